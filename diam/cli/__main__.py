@@ -1,0 +1,3 @@
+from diam.cli.app import main
+
+main()

@@ -1,0 +1,332 @@
+"""The HDF5 dataset file: DSRL's seven keys plus an optional (T, K) cost array.
+
+Layout (one row per transition, episodes contiguous)::
+
+    observations       (T, obs_dim)  float32
+    next_observations  (T, obs_dim)  float32
+    actions            (T, act_dim)  float32
+    rewards            (T,)          float32
+    costs              (T,)          float32   scalar cost (sum over constraints), as DSRL
+    terminals          (T,)          bool
+    timeouts           (T,)          bool
+    cost_vectors       (T, K)        float32   only when K > 1; names in attrs["cost_names"]
+
+Attributes hold metadata: ``env_id``, ``cost_names``, ``cost_limits`` used while collecting,
+``seed``, ``diam_version``. ``n_complete`` counts the rows that belong to finished episodes:
+the writer bumps it only after an episode's rows are flushed, so a file killed mid-write still
+loads every finished episode. A DSRL file (no ``n_complete``) loads unchanged.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from diam.errors import DiamError
+
+REQUIRED_KEYS = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
+FLOAT_KEYS = ("observations", "next_observations", "actions", "rewards", "costs")
+
+
+@dataclass
+class OfflineDataset:
+    """Transitions of a logged dataset, with costs always as a (T, K) array."""
+
+    observations: np.ndarray
+    next_observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    costs: np.ndarray  # (T, K)
+    terminals: np.ndarray
+    timeouts: np.ndarray
+    cost_names: list[str] = field(default_factory=lambda: ["cost"])
+    attrs: dict[str, Any] = field(default_factory=dict)
+    path: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.costs.ndim == 1:
+            self.costs = self.costs[:, None]
+        self.validate()
+
+    @property
+    def n_transitions(self) -> int:
+        return int(self.rewards.shape[0])
+
+    @property
+    def n_costs(self) -> int:
+        return int(self.costs.shape[1])
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def act_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    @property
+    def env_id(self) -> str | None:
+        return self.attrs.get("env_id")
+
+    @property
+    def episode_ends(self) -> np.ndarray:
+        """Boolean mask of the last step of every episode."""
+        return self.terminals | self.timeouts
+
+    def validate(self) -> None:
+        where = f" in {self.path}" if self.path else ""
+        n = self.rewards.shape[0]
+        if n == 0:
+            raise DiamError(f"dataset{where} is empty (0 transitions)")
+        for name in REQUIRED_KEYS:
+            arr = getattr(self, name)
+            if arr.shape[0] != n:
+                raise DiamError(f"'{name}'{where} has {arr.shape[0]} rows but 'rewards' has {n}")
+        for name in ("observations", "next_observations", "actions"):
+            if getattr(self, name).ndim != 2:
+                raise DiamError(f"'{name}'{where} must be 2-D (T, dim), got shape {getattr(self, name).shape}")
+        if self.next_observations.shape != self.observations.shape:
+            raise DiamError(
+                f"'next_observations'{where} has shape {self.next_observations.shape}, "
+                f"'observations' has {self.observations.shape}"
+            )
+        for name in FLOAT_KEYS:
+            arr = getattr(self, name)
+            if not np.isfinite(arr).all():
+                bad = int(np.flatnonzero(~np.isfinite(arr).reshape(n, -1).all(axis=1))[0])
+                raise DiamError(f"'{name}'{where} has NaN or inf values (first at row {bad})")
+        if len(self.cost_names) != self.costs.shape[1]:
+            raise DiamError(f"{len(self.cost_names)} cost names{where} for {self.costs.shape[1]} cost columns")
+        if not self.episode_ends[-1]:
+            # DSRL files occasionally end mid-episode; the tail is treated as a timeout.
+            self.timeouts = self.timeouts.copy()
+            self.timeouts[-1] = True
+
+
+def _read_array(f: h5py.File, key: str, n: int | None, dtype, path: Path) -> np.ndarray:
+    try:
+        ds = f[key]
+        arr = ds[:n] if n is not None else ds[()]
+    except (OSError, KeyError, ValueError) as exc:
+        raise DiamError(f"cannot read '{key}' from {path}: file is truncated or corrupt ({exc})") from None
+    return np.asarray(arr, dtype=dtype)
+
+
+def load_dataset(path: str | os.PathLike) -> OfflineDataset:
+    """Load a diam or DSRL HDF5 dataset, checking keys, shapes and values."""
+    path = Path(path)
+    if not path.exists():
+        raise DiamError(f"dataset file {path} does not exist")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise DiamError(f"cannot open {path} as HDF5: file is truncated or corrupt ({exc})") from None
+    with f:
+        missing = [k for k in REQUIRED_KEYS if k not in f]
+        if missing:
+            raise DiamError(f"{path} is missing dataset keys: {', '.join(missing)}")
+        attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
+        n = attrs.pop("n_complete", None)
+        n = int(n) if n is not None else None
+        arrays = {k: _read_array(f, k, n, np.float32, path) for k in FLOAT_KEYS}
+        for k in ("terminals", "timeouts"):
+            arrays[k] = _read_array(f, k, n, bool, path)
+        cost_names = list(attrs.pop("cost_names", []) or [])
+        if "cost_vectors" in f:
+            arrays["costs"] = _read_array(f, "cost_vectors", n, np.float32, path)
+            if arrays["costs"].ndim != 2:
+                raise DiamError(f"'cost_vectors' in {path} must be (T, K), got {arrays['costs'].shape}")
+        if not cost_names:
+            k = 1 if arrays["costs"].ndim == 1 else arrays["costs"].shape[1]
+            cost_names = ["cost"] if k == 1 else [f"cost_{i}" for i in range(k)]
+    for k in ("rewards", "terminals", "timeouts"):
+        arrays[k] = arrays[k].reshape(-1) if arrays[k].ndim == 2 and arrays[k].shape[1] == 1 else arrays[k]
+        if arrays[k].ndim != 1:
+            raise DiamError(f"'{k}' in {path} must be 1-D, got shape {arrays[k].shape}")
+    return OfflineDataset(**arrays, cost_names=cost_names, attrs=attrs, path=str(path))
+
+
+def _decode_attr(value: Any) -> Any:
+    if isinstance(value, bytes):
+        value = value.decode()
+    if isinstance(value, str) and value[:1] in "[{":
+        try:
+            return json.loads(value)
+        except json.JSONDecodeError:
+            return value
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _encode_attr(value: Any) -> Any:
+    if isinstance(value, (list, tuple, dict)):
+        return json.dumps(value)
+    if value is None:
+        return "null"
+    return value
+
+
+def _create_arrays(f: h5py.File, obs_dim: int, act_dim: int, n_costs: int, n: int = 0) -> None:
+    chunk = 4096
+    shapes = {
+        "observations": (obs_dim,),
+        "next_observations": (obs_dim,),
+        "actions": (act_dim,),
+        "rewards": (),
+        "costs": (),
+        "terminals": (),
+        "timeouts": (),
+    }
+    if n_costs > 1:
+        shapes["cost_vectors"] = (n_costs,)
+    for key, tail in shapes.items():
+        dtype = bool if key in ("terminals", "timeouts") else np.float32
+        f.create_dataset(key, shape=(n, *tail), maxshape=(None, *tail), dtype=dtype, chunks=(chunk, *tail))
+
+
+def _episode_arrays(ds: OfflineDataset) -> dict[str, np.ndarray]:
+    out = {k: getattr(ds, k) for k in ("observations", "next_observations", "actions", "rewards", "terminals", "timeouts")}
+    out["costs"] = ds.costs.sum(axis=1)
+    if ds.n_costs > 1:
+        out["cost_vectors"] = ds.costs
+    return out
+
+
+def save_dataset(path: str | os.PathLike, ds: OfflineDataset, force: bool = False) -> Path:
+    """Write a whole dataset atomically (temporary file, then rename)."""
+    from diam.utils_io import atomic_path
+
+    with atomic_path(path, force=force) as tmp:
+        with h5py.File(tmp, "w") as f:
+            _create_arrays(f, ds.obs_dim, ds.act_dim, ds.n_costs, n=ds.n_transitions)
+            for key, arr in _episode_arrays(ds).items():
+                f[key][...] = arr
+            _write_attrs(f, {**ds.attrs, "cost_names": ds.cost_names})
+            f.attrs["n_complete"] = ds.n_transitions
+    return Path(path)
+
+
+def _write_attrs(f: h5py.File, attrs: dict[str, Any]) -> None:
+    from diam import __version__
+
+    attrs = {"diam_version": __version__, **attrs}
+    for k, v in attrs.items():
+        f.attrs[k] = _encode_attr(v)
+
+
+class DatasetWriter:
+    """Append finished episodes to an HDF5 file; each append is flushed before it counts.
+
+    Rows of an episode are written first, then ``n_complete`` is raised and the file flushed,
+    so a kill at any moment leaves every earlier episode readable.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        obs_dim: int,
+        act_dim: int,
+        cost_names: list[str],
+        attrs: dict[str, Any] | None = None,
+        resume: bool = False,
+        force: bool = False,
+    ) -> None:
+        self.path = Path(path)
+        self.cost_names = list(cost_names)
+        if resume and self.path.exists():
+            try:
+                self._f = h5py.File(self.path, "a")
+            except OSError as exc:
+                raise DiamError(f"cannot resume {self.path}: file is corrupt ({exc})") from None
+            self._check_resume(obs_dim, act_dim)
+            self.n = int(self._f.attrs.get("n_complete", self._f["rewards"].shape[0]))
+            if attrs:
+                merged = {k: _decode_attr(v) for k, v in self._f.attrs.items()}
+                runs = list(merged.get("runs", []))
+                runs.append(attrs)
+                self._f.attrs["runs"] = _encode_attr(runs)
+        else:
+            from diam.utils_io import check_output_path
+
+            check_output_path(self.path, force)
+            try:
+                self._f = h5py.File(self.path, "w")
+            except OSError as exc:
+                raise DiamError(f"cannot write {self.path}: {exc}") from None
+            _create_arrays(self._f, obs_dim, act_dim, len(self.cost_names))
+            _write_attrs(self._f, {**(attrs or {}), "cost_names": self.cost_names, "runs": [attrs or {}]})
+            self.n = 0
+            self._f.attrs["n_complete"] = 0
+            self._f.flush()
+        self.n_episodes_written = 0
+
+    def _check_resume(self, obs_dim: int, act_dim: int) -> None:
+        f = self._f
+        if f["observations"].shape[1] != obs_dim or f["actions"].shape[1] != act_dim:
+            raise DiamError(
+                f"cannot resume {self.path}: it has obs/action sizes {f['observations'].shape[1]}/"
+                f"{f['actions'].shape[1]}, the task has {obs_dim}/{act_dim}"
+            )
+        names = _decode_attr(f.attrs.get("cost_names", '["cost"]'))
+        if list(names) != self.cost_names:
+            raise DiamError(f"cannot resume {self.path}: its costs are {names}, the task's are {self.cost_names}")
+
+    def append_episode(
+        self,
+        observations: np.ndarray,
+        next_observations: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        costs: np.ndarray,
+        terminated: bool,
+    ) -> None:
+        """Append one finished episode; ``terminated`` False means it ended by time limit."""
+        length = len(rewards)
+        costs = np.asarray(costs, dtype=np.float32).reshape(length, -1)
+        terminals = np.zeros(length, dtype=bool)
+        timeouts = np.zeros(length, dtype=bool)
+        (terminals if terminated else timeouts)[-1] = True
+        rows = {
+            "observations": observations,
+            "next_observations": next_observations,
+            "actions": np.asarray(actions).reshape(length, -1),
+            "rewards": rewards,
+            "costs": costs.sum(axis=1),
+            "terminals": terminals,
+            "timeouts": timeouts,
+        }
+        if "cost_vectors" in self._f:
+            rows["cost_vectors"] = costs
+        start, end = self.n, self.n + length
+        for key, arr in rows.items():
+            dset = self._f[key]
+            if dset.shape[0] < end:
+                dset.resize(max(end, 2 * dset.shape[0]), axis=0)
+            dset[start:end] = arr
+        self._f.flush()
+        self.n = end
+        self._f.attrs["n_complete"] = end
+        self._f.flush()
+        self.n_episodes_written += 1
+
+    def close(self) -> None:
+        if self._f.id.valid:
+            for key in list(self._f.keys()):
+                self._f[key].resize(self.n, axis=0)
+            self._f.attrs["n_complete"] = self.n
+            self._f.close()
+
+    def __enter__(self) -> "DatasetWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

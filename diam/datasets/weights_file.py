@@ -1,0 +1,80 @@
+"""Per-trajectory weights on disk, tied to the dataset they were computed for."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from diam.datasets.format import OfflineDataset
+from diam.datasets.trajectories import Trajectories
+from diam.errors import DiamError
+
+
+def dataset_fingerprint(ds: OfflineDataset) -> str:
+    """A short hash of episode boundaries and rewards: cheap, and changes with any other dataset."""
+    h = hashlib.sha256()
+    h.update(np.flatnonzero(ds.episode_ends).astype(np.int64).tobytes())
+    h.update(ds.rewards.astype(np.float32).tobytes())
+    h.update(ds.costs.astype(np.float32).tobytes())
+    return h.hexdigest()[:16]
+
+
+def save_weights(
+    path: str | os.PathLike, weights: np.ndarray, ds: OfflineDataset, meta: dict[str, Any], force: bool = False
+) -> Path:
+    """Write weights (one per trajectory) with the fingerprint of ``ds`` and method metadata."""
+    from diam.utils_io import atomic_path
+
+    n_traj = int(ds.episode_ends.sum())
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.shape != (n_traj,):
+        raise DiamError(f"got {weights.shape} weights for {n_traj} trajectories")
+    path = Path(path)
+    if path.suffix == ".npy":
+        with atomic_path(path, force) as tmp:
+            with open(tmp, "wb") as fh:
+                np.save(fh, weights)
+        return path
+    with atomic_path(path, force) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f["weights"] = weights
+            f.attrs["dataset_fingerprint"] = dataset_fingerprint(ds)
+            f.attrs["n_trajectories"] = n_traj
+            f.attrs["n_transitions"] = ds.n_transitions
+            f.attrs["meta"] = json.dumps(meta)
+    return path
+
+
+def load_weights(path: str | os.PathLike, ds: OfflineDataset) -> tuple[np.ndarray, dict[str, Any]]:
+    """Load weights and refuse them when they were made for another dataset."""
+    path = Path(path)
+    if not path.exists():
+        raise DiamError(f"weights file {path} does not exist")
+    n_traj = Trajectories.from_dataset(ds).n
+    if path.suffix == ".npy":
+        try:
+            weights = np.load(path)
+        except (OSError, ValueError) as exc:
+            raise DiamError(f"cannot read weights {path}: {exc}") from None
+        meta: dict[str, Any] = {}
+    else:
+        try:
+            with h5py.File(path, "r") as f:
+                weights = np.asarray(f["weights"][()], dtype=np.float64)
+                fp = f.attrs.get("dataset_fingerprint")
+                meta = json.loads(f.attrs.get("meta", "{}"))
+        except (OSError, KeyError) as exc:
+            raise DiamError(f"cannot read weights {path}: not a diam weights file ({exc})") from None
+        if fp is not None and fp != dataset_fingerprint(ds):
+            raise DiamError(f"weights {path} were made for another dataset (fingerprint {fp} != {dataset_fingerprint(ds)})")
+    if weights.shape != (n_traj,):
+        raise DiamError(f"weights {path} have shape {weights.shape}, the dataset has {n_traj} trajectories")
+    if not np.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:
+        raise DiamError(f"weights {path} must be finite, >= 0 and not all 0")
+    return weights / weights.sum(), meta

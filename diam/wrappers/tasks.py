@@ -1,0 +1,116 @@
+"""Task registry: every task diam knows, with its cost names and reference ranges.
+
+The six paper tasks (Bullet-Safety-Gym) are registered as ``diam/<Agent><Task>-v0`` and are also
+accepted under their own ids ``Safety<Agent><Task>-v0``. Other modules add their variants with
+:func:`register_task`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any, Callable
+
+import gymnasium as gym
+
+from diam.errors import DiamError
+from diam.wrappers.cost_vector import CostVectorWrapper
+
+PAPER_TASKS = tuple(f"{agent}{task}" for task in ("Circle", "Run") for agent in ("Ball", "Car", "Drone"))
+
+
+@dataclass(frozen=True)
+class TaskInfo:
+    """What the tools need to know about a task without building it."""
+
+    task_id: str  # the diam/... gymnasium id
+    cost_names: tuple[str, ...]
+    max_episode_steps: int
+    description: str
+    # DSRL's episode reward range for normalization; None: use the dataset's own range.
+    reward_range: tuple[float, float] | None = None
+    aliases: tuple[str, ...] = ()
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+_TASKS: dict[str, TaskInfo] = {}
+_ALIASES: dict[str, str] = {}
+
+
+def register_task(info: TaskInfo, entry_point: Callable[..., gym.Env] | str) -> None:
+    """Register a task with gymnasium (so ``gym.make`` works) and with diam's registry."""
+    if info.task_id not in gym.registry:
+        gym.register(id=info.task_id, entry_point=entry_point, max_episode_steps=info.max_episode_steps, kwargs=info.kwargs)
+    _TASKS[info.task_id] = info
+    for alias in (info.task_id, *info.aliases):
+        _ALIASES[alias] = info.task_id
+
+
+def _bullet_reference() -> dict[str, Any]:
+    text = resources.files("diam.wrappers").joinpath("bullet_tasks.json").read_text()
+    return json.loads(text)["tasks"]
+
+
+def _make_bullet(env_id: str, **kwargs) -> gym.Env:
+    import bullet_safety_gym  # noqa: F401  (registers the Safety*-v0 ids)
+
+    # The diam id carries the time limit; build the raw Bullet env without a second one.
+    env = gym.make(env_id, max_episode_steps=None, disable_env_checker=True, **kwargs).unwrapped
+    return CostVectorWrapper(env, cost_names=("cost",))
+
+
+def _register_paper_tasks() -> None:
+    ref = _bullet_reference()
+    for name in PAPER_TASKS:
+        r = ref[name]
+        register_task(
+            TaskInfo(
+                task_id=f"diam/{name}-v0",
+                cost_names=("cost",),
+                max_episode_steps=int(r["max_episode_steps"]),
+                description=f"Bullet-Safety-Gym {r['env_id']} (paper task); cost: leaving the safe region",
+                reward_range=(float(r["min_episode_reward"]), float(r["max_episode_reward"])),
+                aliases=(r["env_id"], name),
+                kwargs={"env_id": r["env_id"]},
+            ),
+            entry_point=_make_bullet,
+        )
+
+
+def resolve_task(task: str) -> TaskInfo:
+    """Map any accepted name of a task to its info, or fail with the list of known tasks."""
+    ensure_registered()
+    if task not in _ALIASES:
+        known = ", ".join(sorted(_TASKS))
+        raise DiamError(f"unknown task '{task}'; known tasks: {known}")
+    return _TASKS[_ALIASES[task]]
+
+
+def all_tasks() -> list[TaskInfo]:
+    ensure_registered()
+    return list(_TASKS.values())
+
+
+def make_env(task: str, **overrides) -> gym.Env:
+    """Build a task by any of its names; the env reports ``info["costs"]`` and has ``cost_names``."""
+    info = resolve_task(task)
+    return gym.make(info.task_id, **overrides)
+
+
+_registered = False
+
+
+def ensure_registered() -> None:
+    """Register all tasks once (cheap: nothing is built)."""
+    global _registered
+    if _registered:
+        return
+    _registered = True
+    _register_paper_tasks()
+    for hook in _EXTRA_REGISTRATIONS:
+        hook()
+
+
+# Modules with more task families append their registration functions here.
+_EXTRA_REGISTRATIONS: list[Callable[[], None]] = []
