@@ -1,0 +1,194 @@
+"""``diam data``: inspect a dataset file (``info``) and plot its episodes (``plot``)."""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from diam.errors import DiamError
+
+data_app = typer.Typer(
+    help="Inspect offline datasets: sizes, reward/cost quantiles, safe fractions, reward-cost plots.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+COST_LIMIT_HELP = (
+    "Cost threshold(s) for the safe fraction. One number applies to every constraint; "
+    "'20,5,5' gives one per constraint. Repeat the option for several threshold sets."
+)
+
+
+def _user_errors(func):
+    """Report a DiamError as one ``error: ...`` line and exit 1, also when called through CliRunner."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except DiamError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+
+    return wrapper
+
+
+def _precheck_limits(values: list[str] | None) -> None:
+    """Fail on a bad threshold before reading a possibly large file."""
+    from diam.datasets.stats import parse_cost_limits
+
+    for text in values or ():
+        parts = str(text).split(",")
+        parse_cost_limits([text], len(parts))
+
+
+def _load(path: Path):
+    from diam.datasets import Trajectories, load_dataset
+
+    ds = load_dataset(path)
+    return ds, Trajectories.from_dataset(ds)
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}" if abs(x) < 1e5 else f"{x:.3e}"
+
+
+def _task_range(task: str | None, env_id: str | None) -> tuple[str | None, tuple[float, float] | None]:
+    """Reward range for normalization: from --task (must exist), else from the file's env id if known."""
+    if task is not None:
+        from diam.wrappers import resolve_task
+
+        info = resolve_task(task)
+        return info.task_id, info.reward_range
+    if env_id:
+        try:
+            from diam.wrappers import resolve_task
+
+            info = resolve_task(str(env_id))
+        except Exception:  # an env id diam does not know (or cannot load) only loses the normalized row
+            return None, None
+        return info.task_id, info.reward_range
+    return None, None
+
+
+@data_app.command("info")
+@_user_errors
+def info_command(
+    file: Path = typer.Argument(..., help="Dataset file (.h5): a diam dataset or a DSRL file."),
+    cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", "-c", help=COST_LIMIT_HELP),
+    task: Optional[str] = typer.Option(
+        None, "--task", help="Task id whose DSRL reward range normalizes the returns (default: the file's env id, if known)."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the statistics as JSON instead of tables."),
+) -> None:
+    """Show sizes, env id, cost names, reward / cost-return quantiles, episode lengths and safe fractions."""
+    from diam.datasets.stats import dataset_stats, parse_cost_limits
+
+    _precheck_limits(cost_limit)
+    if task is not None:
+        _task_range(task, None)  # unknown task: fail before reading the file
+    ds, traj = _load(file)
+    limits = parse_cost_limits(cost_limit, ds.n_costs)
+    stats = dataset_stats(ds, limits, traj=traj)
+    task_id, reward_range = _task_range(task, ds.env_id)
+    norm = None
+    if reward_range is not None and reward_range[1] > reward_range[0]:
+        lo, hi = reward_range
+        norm = [(x - lo) / (hi - lo) for x in stats.episode_return.quantiles()]
+
+    if as_json:
+        out = stats.to_dict()
+        out["task_id"] = task_id
+        out["reward_range"] = list(reward_range) if reward_range else None
+        out["normalized_return_quantiles"] = norm
+        typer.echo(json.dumps(out, indent=2, default=str))
+        return
+
+    console = Console()
+    head = Table(title=f"dataset {file}", show_header=False)
+    head.add_column("field", style="bold")
+    head.add_column("value")
+    head.add_row("env id", str(stats.env_id) if stats.env_id else "(not recorded)")
+    if task_id:
+        head.add_row("task", f"{task_id}" + (f"  (reward range {reward_range[0]:.4g} to {reward_range[1]:.4g})" if reward_range else ""))
+    head.add_row("transitions", f"{stats.n_transitions:,}")
+    head.add_row("episodes", f"{stats.n_episodes:,}  ({stats.n_terminals:,} terminated, {stats.n_timeouts:,} timed out)")
+    head.add_row("obs / act dims", f"{stats.obs_dim} / {stats.act_dim}")
+    head.add_row("costs", ", ".join(stats.cost_names))
+    for key in ("cost_limits", "seed", "diam_version"):
+        if key in stats.attrs:
+            head.add_row(key, str(stats.attrs[key]))
+    console.print(head)
+
+    q = Table(title="per-episode returns and lengths")
+    q.add_column("quantity")
+    for name in ("min", "25%", "50%", "75%", "max", "mean", "std"):
+        q.add_column(name, justify="right")
+
+    def row(label, s):
+        q.add_row(label, *(_fmt(x) for x in (*s.quantiles(), s.mean, s.std)))
+
+    row("reward", stats.episode_return)
+    if norm is not None:
+        q.add_row("reward (norm.)", *(_fmt(x) for x in norm), "", "")
+    for name, s in stats.episode_cost.items():
+        row(f"cost {name}", s)
+    row("length", stats.episode_length)
+    console.print(q)
+
+    if stats.safety:
+        t = Table(title="safe episodes (cost return <= threshold)")
+        t.add_column("thresholds")
+        for name in stats.cost_names:
+            t.add_column(name, justify="right")
+        t.add_column("all", justify="right")
+        t.add_column("n safe", justify="right")
+        for s in stats.safety:
+            t.add_row(
+                ", ".join(f"{x:g}" for x in s.cost_limits),
+                *(f"{s.per_constraint[n]:.1%}" for n in stats.cost_names),
+                f"{s.all:.1%}",
+                f"{s.n_safe:,} / {stats.n_episodes:,}",
+            )
+        console.print(t)
+    else:
+        console.print("[dim]pass --cost-limit to see the fraction of safe episodes[/dim]")
+
+
+@data_app.command("plot")
+@_user_errors
+def plot_command(
+    file: Path = typer.Argument(..., help="Dataset file (.h5): a diam dataset or a DSRL file."),
+    out: Path = typer.Option(..., "--out", "-o", help="Figure to write (.png, .pdf or .svg); written atomically."),
+    cost_limit: Optional[str] = typer.Option(
+        None, "--cost-limit", "-c", help="Threshold line(s): one number for every constraint or 'k1,k2,...' one per constraint."
+    ),
+    title: Optional[str] = typer.Option(None, help="Figure title (default: the file name and env id)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite OUT if it exists."),
+) -> None:
+    """Scatter episode reward against episode cost, one panel per constraint, with the threshold line."""
+    from diam.datasets.plots import plot_format, save_reward_cost_plot
+    from diam.datasets.stats import parse_cost_limits
+    from diam.utils_io import check_output_path
+
+    # Everything that can be refused is refused before the (possibly long) load.
+    plot_format(out)
+    check_output_path(out, force)
+    _precheck_limits([cost_limit] if cost_limit is not None else None)
+    ds, traj = _load(file)
+    limits = parse_cost_limits([cost_limit], ds.n_costs)[0] if cost_limit is not None else None
+    if title is None:
+        title = f"{file.name}" + (f" ({ds.env_id})" if ds.env_id else "") + f": {traj.n:,} episodes"
+    path = save_reward_cost_plot(traj, out, limits, title=title, force=force)
+    typer.echo(f"wrote {path} ({traj.n:,} episodes, {traj.n_costs} panel{'s' if traj.n_costs > 1 else ''})")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(data_app, name="data", help="Inspect a dataset: info (statistics table) and plot (reward vs cost).")
