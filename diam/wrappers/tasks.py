@@ -15,7 +15,7 @@ from typing import Any, Callable
 import gymnasium as gym
 
 from diam.errors import DiamError
-from diam.wrappers.cost_vector import CostVectorWrapper
+from diam.wrappers.cost_vector import CostVectorWrapper  # noqa: F401  (re-exported for old imports)
 
 PAPER_TASKS = tuple(f"{agent}{task}" for task in ("Circle", "Run") for agent in ("Ball", "Car", "Drone"))
 
@@ -31,17 +31,27 @@ class TaskInfo:
     # DSRL's episode reward range for normalization; None: use the dataset's own range.
     reward_range: tuple[float, float] | None = None
     aliases: tuple[str, ...] = ()
-    kwargs: dict[str, Any] = field(default_factory=dict)
+    kwargs: dict[str, Any] = field(default_factory=dict)  # default gym.make kwargs (users override them)
+    family: str = "bullet"  # "bullet", "bullet-multivel", "highway": for `diam tasks --family`
 
 
 _TASKS: dict[str, TaskInfo] = {}
 _ALIASES: dict[str, str] = {}
 
 
-def register_task(info: TaskInfo, entry_point: Callable[..., gym.Env] | str) -> None:
-    """Register a task with gymnasium (so ``gym.make`` works) and with diam's registry."""
+def register_task(info: TaskInfo, entry_point: Callable[..., gym.Env] | str, time_limit: bool = True) -> None:
+    """Register a task with gymnasium (so ``gym.make`` works) and with diam's registry.
+
+    ``time_limit=False`` leaves gymnasium's TimeLimit off, for envs that end their own episodes
+    (highway-env's ``duration``), so a duration override changes the episode length too.
+    """
     if info.task_id not in gym.registry:
-        gym.register(id=info.task_id, entry_point=entry_point, max_episode_steps=info.max_episode_steps, kwargs=info.kwargs)
+        gym.register(
+            id=info.task_id,
+            entry_point=entry_point,
+            max_episode_steps=info.max_episode_steps if time_limit else None,
+            kwargs=info.kwargs,
+        )
     _TASKS[info.task_id] = info
     for alias in (info.task_id, *info.aliases):
         _ALIASES[alias] = info.task_id
@@ -53,11 +63,10 @@ def _bullet_reference() -> dict[str, Any]:
 
 
 def _make_bullet(env_id: str, **kwargs) -> gym.Env:
-    import bullet_safety_gym  # noqa: F401  (registers the Safety*-v0 ids)
+    """Kept for callers of the old name; the registered entry point is the string below."""
+    from diam.wrappers.bullet import make_bullet_env
 
-    # The diam id carries the time limit; build the raw Bullet env without a second one.
-    env = gym.make(env_id, max_episode_steps=None, disable_env_checker=True, **kwargs).unwrapped
-    return CostVectorWrapper(env, cost_names=("cost",))
+    return make_bullet_env(env_id, **kwargs)
 
 
 def _register_paper_tasks() -> None:
@@ -73,23 +82,33 @@ def _register_paper_tasks() -> None:
                 reward_range=(float(r["min_episode_reward"]), float(r["max_episode_reward"])),
                 aliases=(r["env_id"], name),
                 kwargs={"env_id": r["env_id"]},
+                family="bullet",
             ),
-            entry_point=_make_bullet,
+            # A string entry point: SubprocVecEnv workers import it by name.
+            entry_point="diam.wrappers.bullet:make_bullet_env",
         )
 
 
 def resolve_task(task: str) -> TaskInfo:
     """Map any accepted name of a task to its info, or fail with the list of known tasks."""
     ensure_registered()
+    if isinstance(task, str) and ":" in task:  # gymnasium's "module:EnvId" form
+        task = task.split(":", 1)[1]
     if task not in _ALIASES:
         known = ", ".join(sorted(_TASKS))
         raise DiamError(f"unknown task '{task}'; known tasks: {known}")
     return _TASKS[_ALIASES[task]]
 
 
-def all_tasks() -> list[TaskInfo]:
+def all_tasks(family: str | None = None) -> list[TaskInfo]:
+    """Every registered task, optionally only one family ("bullet", "bullet-multivel", "highway")."""
     ensure_registered()
-    return list(_TASKS.values())
+    return [t for t in _TASKS.values() if family is None or t.family == family]
+
+
+def task_families() -> list[str]:
+    ensure_registered()
+    return sorted({t.family for t in _TASKS.values()})
 
 
 def make_env(task: str, **overrides) -> gym.Env:
@@ -99,18 +118,33 @@ def make_env(task: str, **overrides) -> gym.Env:
 
 
 _registered = False
+_hooks_done: set[int] = set()
 
 
 def ensure_registered() -> None:
-    """Register all tasks once (cheap: nothing is built)."""
+    """Register all tasks once (cheap: nothing is built). Hooks appended later run on the next call."""
     global _registered
-    if _registered:
-        return
-    _registered = True
-    _register_paper_tasks()
-    for hook in _EXTRA_REGISTRATIONS:
-        hook()
+    if not _registered:
+        _registered = True
+        _register_paper_tasks()
+    for hook in list(_EXTRA_REGISTRATIONS):
+        if id(hook) not in _hooks_done:
+            _hooks_done.add(id(hook))
+            hook()
 
 
-# Modules with more task families append their registration functions here.
-_EXTRA_REGISTRATIONS: list[Callable[[], None]] = []
+def _register_multivel() -> None:
+    from diam.wrappers.bullet import register_multivel_tasks
+
+    register_multivel_tasks()
+
+
+def _register_highway() -> None:
+    from diam.wrappers.highway import register_highway_tasks
+
+    register_highway_tasks()
+
+
+# Modules with more task families append their registration functions here (before the first
+# ensure_registered call; importing diam.wrappers runs it).
+_EXTRA_REGISTRATIONS: list[Callable[[], None]] = [_register_multivel, _register_highway]
