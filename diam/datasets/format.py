@@ -98,9 +98,12 @@ class OfflineDataset:
             )
         for name in FLOAT_KEYS:
             arr = getattr(self, name)
-            if not np.isfinite(arr).all():
-                bad = int(np.flatnonzero(~np.isfinite(arr).reshape(n, -1).all(axis=1))[0])
-                raise DiamError(f"'{name}'{where} has NaN or inf values (first at row {bad})")
+            # A float64 sum of float32 values cannot overflow and turns any NaN/inf into a non-finite
+            # result, so the common (clean) case needs no full-size boolean temporary.
+            if not np.isfinite(arr.sum(dtype=np.float64)):
+                bad = np.flatnonzero(~np.isfinite(arr).reshape(n, -1).all(axis=1))
+                if bad.size:  # (an all-finite float64 array can still overflow the sum)
+                    raise DiamError(f"'{name}'{where} has NaN or inf values (first at row {int(bad[0])})")
         if len(self.cost_names) != self.costs.shape[1]:
             raise DiamError(f"{len(self.cost_names)} cost names{where} for {self.costs.shape[1]} cost columns")
         if not self.episode_ends[-1]:
@@ -109,13 +112,48 @@ class OfflineDataset:
             self.timeouts[-1] = True
 
 
-def _read_array(f: h5py.File, key: str, n: int | None, dtype, path: Path) -> np.ndarray:
+_READ_ERRORS = (OSError, KeyError, ValueError, RuntimeError, TypeError)
+
+
+def _dataset(f: h5py.File, key: str, path: Path) -> h5py.Dataset:
     try:
         ds = f[key]
-        arr = ds[:n] if n is not None else ds[()]
-    except (OSError, KeyError, ValueError) as exc:
+    except _READ_ERRORS as exc:
         raise DiamError(f"cannot read '{key}' from {path}: file is truncated or corrupt ({exc})") from None
-    return np.asarray(arr, dtype=dtype)
+    if not isinstance(ds, h5py.Dataset):
+        raise DiamError(f"'{key}' in {path} is a group, not an array")
+    if ds.ndim == 0:
+        raise DiamError(f"'{key}' in {path} is a scalar, expected one row per transition")
+    if ds.dtype.kind not in "fiub":
+        raise DiamError(f"'{key}' in {path} has non-numeric dtype {ds.dtype}")
+    return ds
+
+
+def _read_array(ds: h5py.Dataset, n: int, dtype, path: Path) -> np.ndarray:
+    """Read the first ``n`` rows straight into a preallocated array of ``dtype``.
+
+    HDF5 converts float64 -> float32 itself with a small conversion buffer, so a DSRL file with
+    float64 arrays costs no full-size temporary copy (peak stays near the final size).
+    """
+    key = ds.name.lstrip("/")
+    try:
+        if dtype is bool:
+            arr = ds[:n]
+            if arr.dtype != bool:
+                if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+                    raise DiamError(f"'{key}' in {path} has NaN or inf values")
+                arr = arr != 0
+            return arr
+        out = np.empty((n, *ds.shape[1:]), dtype=dtype)
+        if n == 0:
+            return out
+        if ds.dtype.kind == "b":
+            out[...] = ds[:n]
+        else:
+            ds.read_direct(out, source_sel=np.s_[0:n])
+        return out
+    except _READ_ERRORS as exc:
+        raise DiamError(f"cannot read '{key}' from {path}: file is truncated or corrupt ({exc})") from None
 
 
 def load_dataset(path: str | os.PathLike) -> OfflineDataset:
@@ -123,23 +161,46 @@ def load_dataset(path: str | os.PathLike) -> OfflineDataset:
     path = Path(path)
     if not path.exists():
         raise DiamError(f"dataset file {path} does not exist")
+    if not path.is_file():
+        raise DiamError(f"dataset path {path} is not a file")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
+        if "lock" in str(exc).lower():
+            raise DiamError(f"cannot open {path}: another process has it open for writing ({exc})") from None
         raise DiamError(f"cannot open {path} as HDF5: file is truncated or corrupt ({exc})") from None
     with f:
-        missing = [k for k in REQUIRED_KEYS if k not in f]
+        try:
+            present = set(f.keys())
+        except _READ_ERRORS as exc:
+            raise DiamError(f"cannot list the arrays in {path}: file is truncated or corrupt ({exc})") from None
+        missing = [k for k in REQUIRED_KEYS if k not in present]
         if missing:
             raise DiamError(f"{path} is missing dataset keys: {', '.join(missing)}")
         attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
-        n = attrs.pop("n_complete", None)
-        n = int(n) if n is not None else None
-        arrays = {k: _read_array(f, k, n, np.float32, path) for k in FLOAT_KEYS}
+        n_attr = attrs.pop("n_complete", None)
+        keys = [*REQUIRED_KEYS, *(["cost_vectors"] if "cost_vectors" in present else [])]
+        dsets = {k: _dataset(f, k, path) for k in keys}
+        # Check row counts before reading anything large.
+        rows = {k: d.shape[0] for k, d in dsets.items()}
+        if n_attr is not None:
+            n = int(n_attr)
+            short = {k: r for k, r in rows.items() if r < n}
+            if n < 0 or short:
+                k, r = next(iter(short.items())) if short else ("n_complete", n)
+                raise DiamError(f"'{k}' in {path} has {r} rows but attribute n_complete says {n}: file is corrupt")
+        else:
+            n = rows["rewards"]
+            for k, r in rows.items():
+                if r != n:
+                    raise DiamError(f"'{k}' in {path} has {r} rows but 'rewards' has {n}")
+        float_keys = [k for k in FLOAT_KEYS if not (k == "costs" and "cost_vectors" in dsets)]
+        arrays = {k: _read_array(dsets[k], n, np.float32, path) for k in float_keys}
         for k in ("terminals", "timeouts"):
-            arrays[k] = _read_array(f, k, n, bool, path)
+            arrays[k] = _read_array(dsets[k], n, bool, path)
         cost_names = list(attrs.pop("cost_names", []) or [])
-        if "cost_vectors" in f:
-            arrays["costs"] = _read_array(f, "cost_vectors", n, np.float32, path)
+        if "cost_vectors" in dsets:
+            arrays["costs"] = _read_array(dsets["cost_vectors"], n, np.float32, path)
             if arrays["costs"].ndim != 2:
                 raise DiamError(f"'cost_vectors' in {path} must be (T, K), got {arrays['costs'].shape}")
         if not cost_names:
