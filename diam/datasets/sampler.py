@@ -23,8 +23,10 @@ class WeightedTransitionSampler:
         total = weights.sum()
         if total <= 0:
             raise DiamError("weights sum to 0: no trajectory can be sampled")
-        self._cdf = np.cumsum(weights / total)
-        self._cdf[-1] = 1.0
+        # Normalize the running sum by its own last entry: the last positive-weight trajectory then
+        # ends at exactly 1.0 and trailing zero-weight ones can never be drawn (u < 1).
+        self._cdf = np.cumsum(weights / weights.max())  # (scaled first so huge weights cannot overflow)
+        self._cdf /= self._cdf[-1]
         self._starts = traj.starts
         self._lengths = traj.lengths
         self.rng = np.random.default_rng(seed)
@@ -34,5 +36,7 @@ class WeightedTransitionSampler:
         u = self.rng.random((2, batch_size))
         k = np.searchsorted(self._cdf, u[0], side="right")
         np.minimum(k, self._cdf.size - 1, out=k)
-        step = (u[1] * self._lengths[k]).astype(np.int64)
+        lengths = self._lengths[k]
+        step = (u[1] * lengths).astype(np.int64)
+        np.minimum(step, lengths - 1, out=step)  # guard against u * L rounding up to L
         return self._starts[k] + step
