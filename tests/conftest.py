@@ -10,6 +10,8 @@ import pytest
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+
+
 def make_random_dataset(n_episodes=20, obs_dim=4, act_dim=2, n_costs=1, seed=0, max_len=30):
     """A synthetic dataset with episodes of varied length, reward and cost."""
     from diam.datasets import OfflineDataset

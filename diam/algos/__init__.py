@@ -1,0 +1,1 @@
+"""Learners with the Stable-Baselines3 API (online PPO-Lagrangian and the offline learners)."""

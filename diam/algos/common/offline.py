@@ -1,0 +1,275 @@
+"""The base of every offline learner: an SB3 ``BaseAlgorithm`` that learns from a dataset.
+
+SB3 treats offline RL as out of scope; its ``_setup_learn`` asserts an env and resets it, and its
+progress bar needs a training env. This class keeps SB3's API (``learn``, ``predict``, ``save``,
+``load``, callbacks, logger, ``evaluate_policy``) but takes its spaces from the dataset's task when
+no env is given, counts ``num_timesteps`` in gradient steps and brings its own progress bar.
+Subclasses implement ``_setup_networks`` (build ``self.policy`` and optimizers) and
+``train_step(batch) -> dict`` (one gradient step, returning figures to log).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common import utils
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.type_aliases import MaybeCallback
+
+from diam.algos.common.progress import RichProgressCallback
+from diam.datasets import (
+    OfflineDataset,
+    Trajectories,
+    WeightedTransitionSampler,
+    check_cost_limits,
+    load_dataset,
+    load_weights,
+)
+from diam.errors import DiamError
+
+
+@dataclass
+class OfflineBatch:
+    """A minibatch of transitions as float32 tensors; ``costs`` is (B, K), ``dones`` is (B, 1)."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    rewards: th.Tensor  # (B, 1)
+    costs: th.Tensor  # (B, K)
+    dones: th.Tensor  # (B, 1): 1 where the episode terminated (not on time-outs)
+
+
+def spaces_for_dataset(ds: OfflineDataset) -> tuple[spaces.Box, spaces.Box]:
+    """The task's own spaces when the dataset names a known task, else bounds read off the data."""
+    env_id = ds.env_id
+    if env_id:
+        from diam.wrappers import make_env
+
+        try:
+            env = make_env(env_id)
+        except DiamError:
+            env = None
+        if env is not None:
+            obs_space, act_space = env.observation_space, env.action_space
+            env.close()
+            if obs_space.shape == (ds.obs_dim,) and act_space.shape == (ds.act_dim,):
+                return obs_space, act_space
+            raise DiamError(
+                f"dataset sizes obs {ds.obs_dim}/act {ds.act_dim} do not match task {env_id} "
+                f"({obs_space.shape[0]}/{act_space.shape[0]})"
+            )
+    obs_space = spaces.Box(-np.inf, np.inf, shape=(ds.obs_dim,), dtype=np.float32)
+    low = np.minimum(ds.actions.min(axis=0), -1.0)
+    high = np.maximum(ds.actions.max(axis=0), 1.0)
+    return obs_space, spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+class OfflineAlgorithm(BaseAlgorithm):
+    """SB3 algorithm trained on a fixed dataset, optionally sampled by trajectory weights.
+
+    :param policy: policy class or alias ("MlpPolicy")
+    :param env: optional env (or id); used for spaces and by callbacks, never stepped by ``learn``
+    :param dataset: an ``OfflineDataset`` or the path of an HDF5 dataset file
+    :param weights: per-trajectory weights (array) or a weights file made for this dataset
+    :param cost_limit: episode cost limit, one value or one per constraint
+    :param batch_size: transitions per gradient step
+    :param gamma: discount factor
+    """
+
+    policy_aliases: dict[str, type] = {}
+
+    def __init__(
+        self,
+        policy: str | type,
+        env=None,
+        dataset: OfflineDataset | str | None = None,
+        weights: np.ndarray | str | None = None,
+        cost_limit: float | list[float] = 20.0,
+        learning_rate: float = 1e-3,
+        batch_size: int = 512,
+        gamma: float = 0.99,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        torch_threads: int | None = 1,
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            support_multi_env=True,
+            supported_action_spaces=(spaces.Box,),
+        )
+        self.batch_size = batch_size
+        self.gamma = gamma
+        self.torch_threads = torch_threads
+        self.cost_limit = cost_limit
+        self.dataset: OfflineDataset | None = None
+        self.cost_names: list[str] = ["cost"]
+        self.env_id: str | None = None
+        self._sampler: WeightedTransitionSampler | None = None
+        self._tensors: dict[str, th.Tensor] | None = None
+        if dataset is not None:
+            self.set_dataset(dataset, weights)
+        if _init_setup_model:
+            self._setup_model()
+
+    # ----------------------------------------------------------------- data
+    def set_dataset(self, dataset: OfflineDataset | str, weights: np.ndarray | str | None = None) -> None:
+        """Attach a dataset (and weights) to learn from; spaces must match the model's."""
+        ds = load_dataset(dataset) if not isinstance(dataset, OfflineDataset) else dataset
+        if not hasattr(self, "observation_space"):
+            self.observation_space, self.action_space = spaces_for_dataset(ds)
+        elif self.observation_space.shape != (ds.obs_dim,) or self.action_space.shape != (ds.act_dim,):
+            raise DiamError(
+                f"dataset obs/act sizes {ds.obs_dim}/{ds.act_dim} do not match the model's "
+                f"{self.observation_space.shape[0]}/{self.action_space.shape[0]}"
+            )
+        traj = Trajectories.from_dataset(ds)
+        if isinstance(weights, (str,)) or hasattr(weights, "__fspath__"):
+            weights, _ = load_weights(weights, ds)
+        elif weights is not None:
+            weights = np.asarray(weights, dtype=np.float64)
+        self.dataset = ds
+        self.env_id = ds.env_id
+        self.cost_names = list(ds.cost_names)
+        self.cost_limits = check_cost_limits(self.cost_limit, ds.n_costs)
+        self.n_costs = ds.n_costs
+        self._trajectory_weights = weights
+        self._sampler = WeightedTransitionSampler(traj, weights, seed=self.seed)
+        self._tensors = None  # built lazily on the model's device
+
+    def _dataset_tensors(self) -> dict[str, th.Tensor]:
+        if self._tensors is None:
+            ds = self.dataset
+            dones = ds.terminals.astype(np.float32)[:, None]
+            as_t = lambda a: th.as_tensor(np.ascontiguousarray(a, dtype=np.float32), device=self.device)  # noqa: E731
+            self._tensors = {
+                "observations": as_t(ds.observations),
+                "actions": as_t(ds.actions),
+                "next_observations": as_t(ds.next_observations),
+                "rewards": as_t(ds.rewards[:, None]),
+                "costs": as_t(ds.costs),
+                "dones": as_t(dones),
+            }
+        return self._tensors
+
+    def sample_batch(self, batch_size: int | None = None) -> OfflineBatch:
+        """Draw a minibatch through the weighted sampler."""
+        if self._sampler is None:
+            raise DiamError("this model has no dataset: call set_dataset(...) before learn()")
+        idx = th.as_tensor(self._sampler.sample(batch_size or self.batch_size), device=self.device)
+        t = self._dataset_tensors()
+        return OfflineBatch(**{k: v.index_select(0, idx) for k, v in t.items()})
+
+    # ---------------------------------------------------------------- model
+    def _setup_model(self) -> None:
+        if self.torch_threads:
+            th.set_num_threads(self.torch_threads)
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        if not hasattr(self, "cost_limits"):
+            self.cost_limits = np.atleast_1d(np.asarray(self.cost_limit, dtype=np.float64))
+            self.n_costs = self.cost_limits.size
+        self._setup_networks()
+
+    def _setup_networks(self) -> None:
+        raise NotImplementedError
+
+    def train_step(self, batch: OfflineBatch) -> dict[str, float]:
+        """One gradient step on ``batch``; return scalars to log."""
+        raise NotImplementedError
+
+    def _excluded_save_params(self) -> list[str]:
+        # The dataset stays on disk; its path and env id are kept for `diam eval`.
+        return [*super()._excluded_save_params(), "dataset", "_sampler", "_tensors", "_trajectory_weights"]
+
+    # ---------------------------------------------------------------- learn
+    def _init_offline_callback(self, callback: MaybeCallback, progress_bar: bool, total: int) -> BaseCallback:
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if callback is not None and not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        callbacks = [callback] if callback is not None else []
+        if progress_bar:
+            callbacks.append(RichProgressCallback(total, description=type(self).__name__, describe=self._progress_text))
+        callback = CallbackList(callbacks)
+        callback.init_callback(self)
+        return callback
+
+    def _progress_text(self) -> str:
+        logs = getattr(self, "_last_logs", {})
+        keys = [k for k in ("actor_loss", "critic_loss", "cost_critic_loss", "loss") if k in logs]
+        parts = [f"{k}={logs[k]:.3g}" for k in keys[:2]]
+        lag = getattr(self, "lagrangian", None)
+        if lag is not None:
+            parts.append("lambda=" + ",".join(f"{m:.2f}" for m in lag.multipliers))
+        return " ".join(parts)
+
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "run",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ):
+        """Run ``total_timesteps`` gradient steps (SB3's timestep counter counts gradient steps here)."""
+        if self._sampler is None:
+            raise DiamError("this model has no dataset: call set_dataset(...) before learn()")
+        self.start_time = time.time_ns()
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+        self._num_timesteps_at_start = self.num_timesteps
+        self._total_timesteps = self.num_timesteps + total_timesteps
+        if not self._custom_logger:
+            self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        callback = self._init_offline_callback(callback, progress_bar, total_timesteps)
+        callback.on_training_start(locals(), globals())
+        self.policy.set_training_mode(True)
+        sums: dict[str, float] = {}
+        count = 0
+        while self.num_timesteps < self._total_timesteps:
+            self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+            logs = self.train_step(self.sample_batch())
+            self.num_timesteps += 1
+            self._n_updates += 1
+            for k, v in logs.items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+            count += 1
+            self._last_logs = logs
+            callback.update_locals(locals())
+            if not callback.on_step():
+                break
+            if log_interval and self.num_timesteps % log_interval == 0:
+                self._dump(sums, count)
+                sums, count = {}, 0
+        if count:
+            self._dump(sums, count)
+        self.policy.set_training_mode(False)
+        callback.on_training_end()
+        return self
+
+    def _dump(self, sums: dict[str, float], count: int) -> None:
+        elapsed = max((time.time_ns() - self.start_time) / 1e9, 1e-9)
+        for k, v in sums.items():
+            self.logger.record(f"train/{k}", v / count)
+        self.logger.record("time/gradient_steps", self.num_timesteps)
+        self.logger.record("time/steps_per_second", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
+        self.logger.dump(step=self.num_timesteps)

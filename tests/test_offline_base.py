@@ -1,0 +1,69 @@
+"""The SB3 contract of the offline base class, exercised through BC."""
+
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from diam.algos.bc import BC
+from diam.errors import DiamError
+from diam.wrappers import make_env
+from tests.conftest import make_random_dataset
+
+
+@pytest.fixture
+def ball_dataset():
+    ds = make_random_dataset(n_episodes=30, obs_dim=8, act_dim=2)
+    ds.attrs["env_id"] = "diam/BallCircle-v0"
+    return ds
+
+
+def test_bc_learns_save_load_and_evaluate(tmp_path, ball_dataset):
+    ds = ball_dataset
+    # A learnable target: actions are a fixed linear map of observations.
+    ds.actions[:] = np.tanh(ds.observations[:, :2] * 0.5)
+    model = BC("MlpPolicy", dataset=ds, seed=0, learning_rate=1e-3)
+    obs = ds.observations[:256]
+    before = np.mean((model.predict(obs)[0] - ds.actions[:256]) ** 2)
+    model.learn(300)
+    after = np.mean((model.predict(obs)[0] - ds.actions[:256]) ** 2)
+    assert model.num_timesteps == 300
+    assert after < 0.25 * before
+    model.save(tmp_path / "bc.zip")
+    loaded = BC.load(tmp_path / "bc.zip")
+    np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+    assert loaded.env_id == "diam/BallCircle-v0"
+    mean, _ = evaluate_policy(loaded, make_env("diam/BallCircle-v0"), n_eval_episodes=1)
+    assert np.isfinite(mean)
+
+
+def test_callbacks_and_early_stop(tmp_path, ball_dataset):
+    model = BC("MlpPolicy", env=make_env("diam/BallCircle-v0"), dataset=ball_dataset, seed=0)
+    eval_cb = EvalCallback(make_env("diam/BallCircle-v0"), eval_freq=20, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
+    model.learn(40, callback=eval_cb)
+    assert eval_cb.evaluations_timesteps == [20, 40]
+    model.learn(1000, callback=lambda _locals, _globals: _locals["self"].num_timesteps < 10)
+    assert model.num_timesteps == 10
+
+
+def test_weights_steer_sampling_and_mismatch_refused(tmp_path, ball_dataset):
+    from diam.datasets import Trajectories, save_weights
+
+    traj = Trajectories.from_dataset(ball_dataset)
+    w = np.zeros(traj.n)
+    w[3] = 1.0
+    model = BC("MlpPolicy", dataset=ball_dataset, weights=w, seed=0)
+    batch = model.sample_batch(64)
+    s, n = traj.starts[3], traj.lengths[3]
+    inside = ball_dataset.observations[s : s + n]
+    assert all((inside == o).all(axis=1).any() for o in batch.observations.numpy())
+    other = make_random_dataset(n_episodes=30, obs_dim=8, act_dim=2, seed=5)
+    path = save_weights(tmp_path / "w.h5", np.ones(Trajectories.from_dataset(other).n), other, {"method": "vanilla"})
+    with pytest.raises(DiamError, match="another dataset"):
+        BC("MlpPolicy", dataset=ball_dataset, weights=str(path))
+
+
+def test_mismatched_task_sizes_refused(ball_dataset):
+    ball_dataset.attrs["env_id"] = "diam/DroneCircle-v0"
+    with pytest.raises(DiamError, match="do not match"):
+        BC("MlpPolicy", dataset=ball_dataset)
