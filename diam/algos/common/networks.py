@@ -35,3 +35,73 @@ class ActionScaler(nn.Module):
 
     def to_unit(self, action: th.Tensor) -> th.Tensor:
         return ((action - self.center) / self.half_range).clamp(-1.0, 1.0)
+
+
+class EnsembleLinear(nn.Module):
+    """``n`` independent linear layers applied in one batched matmul: (n, B, in) -> (n, B, out)."""
+
+    def __init__(self, n: int, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(th.empty(n, in_dim, out_dim))
+        self.bias = nn.Parameter(th.empty(n, 1, out_dim))
+        bound = 1.0 / in_dim**0.5
+        # Same initialization as nn.Linear, per member.
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return th.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleCritic(nn.Module):
+    """``n`` Q-networks Q(s, a) evaluated together; reward and cost critics can share one ensemble.
+
+    Batching the members turns ``n`` small matmuls into one large one, which is what keeps a
+    single CPU thread busy (see the BCQ-Lag speed benchmark).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, n: int = 2, hidden: tuple[int, ...] = (256, 256)) -> None:
+        super().__init__()
+        self.n = n
+        dims = (obs_dim + act_dim, *hidden)
+        self.hidden = nn.ModuleList(EnsembleLinear(n, i, o) for i, o in zip(dims[:-1], dims[1:]))
+        self.out = EnsembleLinear(n, dims[-1], 1)
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """(B, obs), (B, act) -> (n, B, 1); inputs of shape (n, B, .) give each member its own batch."""
+        x = th.cat([obs, actions], dim=-1)
+        if x.dim() == 2:
+            x = x.unsqueeze(0).expand(self.n, -1, -1)
+        for layer in self.hidden:
+            x = th.relu(layer(x))
+        return self.out(x)
+
+
+class VAE(nn.Module):
+    """Conditional VAE of the behaviour policy (BCQ, Fujimoto et al. 2019; also used by BEAR and CPQ)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, latent_dim: int | None = None, hidden: tuple[int, ...] = (400, 400),
+                 max_latent: float = 0.5) -> None:
+        super().__init__()
+        self.latent_dim = latent_dim or 2 * act_dim
+        self.max_latent = max_latent
+        self.encoder = mlp(obs_dim + act_dim, 2 * self.latent_dim, hidden)
+        self.decoder = mlp(obs_dim + self.latent_dim, act_dim, hidden, output_activation=nn.Tanh)
+
+    def forward(self, obs: th.Tensor, unit_actions: th.Tensor):
+        """Return (reconstruction, mean, std) for actions already scaled to [-1, 1]."""
+        mean, log_std = self.encoder(th.cat([obs, unit_actions], dim=-1)).chunk(2, dim=-1)
+        std = log_std.clamp(-4, 15).exp()
+        z = mean + std * th.randn_like(std)
+        return self.decode(obs, z), mean, std
+
+    def decode(self, obs: th.Tensor, z: th.Tensor | None = None) -> th.Tensor:
+        if z is None:
+            z = th.randn(*obs.shape[:-1], self.latent_dim, device=obs.device).clamp(-self.max_latent, self.max_latent)
+        return self.decoder(th.cat([obs, z], dim=-1))
+
+    def loss(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
+        """Reconstruction + 0.5 KL, as in BCQ."""
+        recon, mean, std = self(obs, unit_actions)
+        kl = -0.5 * (1 + th.log(std.pow(2)) - mean.pow(2) - std.pow(2)).mean()
+        return ((recon - unit_actions) ** 2).mean() + 0.5 * kl
