@@ -20,8 +20,7 @@ class WeightedTransitionSampler:
             raise DiamError(f"got {weights.shape[0] if weights.ndim else 0} weights for {traj.n} trajectories")
         if not np.isfinite(weights).all() or (weights < 0).any():
             raise DiamError("weights must be finite and >= 0")
-        total = weights.sum()
-        if total <= 0:
+        if weights.max() <= 0:
             raise DiamError("weights sum to 0: no trajectory can be sampled")
         # Normalize the running sum by its own last entry: the last positive-weight trajectory then
         # ends at exactly 1.0 and trailing zero-weight ones can never be drawn (u < 1).
