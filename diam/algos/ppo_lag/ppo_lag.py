@@ -1,0 +1,375 @@
+"""PPO-Lagrangian on Stable-Baselines3, with K constraints.
+
+PPO (Schulman et al. 2017) with the Lagrangian method for constrained MDPs (Altman 1999; Ray,
+Achiam and Amodei 2019, "Benchmarking Safe Exploration in Deep RL"): a cost critic and cost
+GAE per constraint, and the clipped surrogate applied to the combined advantage
+
+    A = (A_r - sum_i lambda_i A_ci) / (1 + sum_i lambda_i)
+
+(the rescaling keeps the step size steady as the multipliers grow). Each lambda_i follows a PID
+controller on the mean episode cost against its limit (Stooke, Achiam and Abbeel, ICML 2020).
+"""
+
+from __future__ import annotations
+
+import collections
+from typing import Any, ClassVar, Sequence, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.utils import explained_variance, obs_as_tensor, safe_mean
+from stable_baselines3.common.vec_env import VecEnv
+from torch.nn import functional as F
+
+from diam.algos.ppo_lag.buffers import CostRolloutBuffer
+from diam.algos.ppo_lag.pid import PIDLagrangian
+from diam.algos.ppo_lag.policies import PPOLagPolicy
+
+SelfPPOLag = TypeVar("SelfPPOLag", bound="PPOLag")
+
+
+class PPOLag(PPO):
+    """PPO-Lagrangian: ``PPOLag("MlpPolicy", env, cost_limit=[20.0])``.
+
+    The env must report ``info["costs"]`` (a (K,) vector, as every diam task does) or a scalar
+    ``info["cost"]``. ``cost_limit`` has one entry per constraint (a number is K = 1); it is a
+    limit on the undiscounted episode cost. Every other argument is PPO's.
+
+    :param cost_limit: episode-cost limit per constraint, each > 0.
+    :param pid_kp, pid_ki, pid_kd: PID gains of the multiplier update (Stooke et al. 2020).
+    :param init_multiplier: starting value of every multiplier.
+    :param max_multiplier: upper bound of every multiplier.
+    :param cost_vf_coef: weight of the cost critics' loss (default: ``vf_coef``).
+    :param cost_gamma: discount of cost returns (default: ``gamma``).
+    :param cost_names: names for logging (default: read ``cost_names`` from the env).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": PPOLagPolicy}  # type: ignore[assignment]
+    policy: PPOLagPolicy
+    rollout_buffer: CostRolloutBuffer
+
+    def __init__(
+        self,
+        policy: str | type[PPOLagPolicy],
+        env,
+        cost_limit: float | Sequence[float] = 25.0,
+        pid_kp: float = 0.05,
+        pid_ki: float = 0.01,
+        pid_kd: float = 0.05,
+        init_multiplier: float = 0.0,
+        max_multiplier: float = 100.0,
+        cost_vf_coef: float | None = None,
+        cost_gamma: float | None = None,
+        cost_names: Sequence[str] | None = None,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        limits = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64)).reshape(-1)
+        if limits.size == 0 or not np.all(limits > 0):
+            raise ValueError(f"every cost limit must be > 0, got {limits.tolist()}")
+        self.cost_limit = limits
+        self.n_costs = int(limits.size)
+        self.pid_kp, self.pid_ki, self.pid_kd = pid_kp, pid_ki, pid_kd
+        self.init_multiplier, self.max_multiplier = init_multiplier, max_multiplier
+        self.cost_vf_coef = cost_vf_coef
+        self.cost_gamma = cost_gamma
+        self.cost_names = list(cost_names) if cost_names is not None else None
+        super().__init__(policy, env, _init_setup_model=False, **kwargs)
+        if self.cost_names is None:
+            self.cost_names = _env_cost_names(self.env, self.n_costs)
+        if len(self.cost_names) != self.n_costs:
+            raise ValueError(f"{len(self.cost_limit)} cost limits for {len(self.cost_names)} costs {self.cost_names}")
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        self.rollout_buffer_class = CostRolloutBuffer
+        self.rollout_buffer_kwargs = {
+            **self.rollout_buffer_kwargs,
+            "n_costs": self.n_costs,
+            "cost_gamma": self.cost_gamma,
+        }
+        self.policy_kwargs = {**self.policy_kwargs, "n_costs": self.n_costs}
+        super()._setup_model()
+        # On load, the saved multiplier state arrives before _setup_model runs: keep it.
+        current = getattr(self, "lagrangian", None)
+        if current is None or current.n_constraints != self.n_costs:
+            self.lagrangian = PIDLagrangian(
+                self.cost_limit,
+                kp=self.pid_kp,
+                ki=self.pid_ki,
+                kd=self.pid_kd,
+                init_multiplier=self.init_multiplier,
+                max_multiplier=self.max_multiplier,
+            )
+        self.ep_cost_buffer: collections.deque = collections.deque(maxlen=self._stats_window_size)
+        self._rollout_ep_costs: list[np.ndarray] = []
+        self._ep_cost_acc = np.zeros((self.n_envs, self.n_costs), dtype=np.float64)
+
+    # -- public extras --------------------------------------------------------------------
+    @property
+    def multipliers(self) -> np.ndarray:
+        """Current Lagrange multipliers, one per constraint."""
+        return self.lagrangian.multipliers.copy()
+
+    def set_cost_limit(self, cost_limit: float | Sequence[float]) -> None:
+        """Change the limits (e.g. a schedule over training); the multipliers keep their state."""
+        limits = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64)).reshape(-1)
+        if limits.size != self.n_costs or not np.all(limits > 0):
+            raise ValueError(f"expected {self.n_costs} cost limits > 0, got {limits.tolist()}")
+        self.cost_limit = limits
+        self.lagrangian.set_cost_limits(limits)
+
+    # -- rollout ------------------------------------------------------------------------
+    def _costs_from_infos(self, infos: list[dict]) -> np.ndarray:
+        costs = np.empty((len(infos), self.n_costs), dtype=np.float64)
+        for i, info in enumerate(infos):
+            c = info.get("costs")
+            if c is None:
+                c = info.get("cost", 0.0)
+            costs[i] = c
+        return costs
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        rollout_buffer: RolloutBuffer,
+        n_rollout_steps: int,
+    ) -> bool:
+        """SB3's rollout loop, also reading ``info["costs"]`` and the cost critics.
+
+        Local names match SB3's (``new_obs``, ``rewards``, ``dones``, ``infos``,
+        ``clipped_actions``) so callbacks such as the episode recorder work unchanged;
+        ``costs`` (n_envs, K) is added.
+        """
+        assert self._last_obs is not None, "No previous observation was provided"
+        assert isinstance(rollout_buffer, CostRolloutBuffer)
+        self.policy.set_training_mode(False)
+        n_steps = 0
+        rollout_buffer.reset()
+        if self.use_sde:
+            self.policy.reset_noise(env.num_envs)
+        callback.on_rollout_start()
+        box = isinstance(self.action_space, spaces.Box)
+        low, high = (self.action_space.low, self.action_space.high) if box else (None, None)
+
+        while n_steps < n_rollout_steps:
+            if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
+                self.policy.reset_noise(env.num_envs)
+            with th.no_grad():
+                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
+                actions, values, cost_values, log_probs = self.policy.forward_with_costs(obs_tensor)
+            actions = actions.cpu().numpy()
+            clipped_actions = actions
+            if box:
+                if self.policy.squash_output:
+                    clipped_actions = self.policy.unscale_action(clipped_actions)
+                else:
+                    clipped_actions = np.clip(actions, low, high)
+
+            new_obs, rewards, dones, infos = env.step(clipped_actions)
+            costs = self._costs_from_infos(infos)
+            self.num_timesteps += env.num_envs
+
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+
+            self._update_info_buffer(infos, dones)
+            self._track_episode_costs(costs, dones)
+            n_steps += 1
+
+            if isinstance(self.action_space, spaces.Discrete):
+                actions = actions.reshape(-1, 1)
+
+            # Bootstrap reward and cost values at time-limit ends (SB3 issue #633).
+            cost_rewards = costs.astype(np.float32)
+            for idx in np.flatnonzero(dones):
+                info = infos[idx]
+                if info.get("terminal_observation") is not None and info.get("TimeLimit.truncated", False):
+                    terminal_obs = self.policy.obs_to_tensor(info["terminal_observation"])[0]
+                    with th.no_grad():
+                        v, cv = self.policy.predict_values_with_costs(terminal_obs)  # type: ignore[arg-type]
+                    rewards[idx] += self.gamma * v[0].item()
+                    cost_gamma = self.gamma if self.cost_gamma is None else self.cost_gamma
+                    cost_rewards[idx] += cost_gamma * cv[0].cpu().numpy()
+
+            rollout_buffer.add_costs(cost_rewards, cost_values)
+            rollout_buffer.add(
+                self._last_obs,  # type: ignore[arg-type]
+                actions,
+                rewards,
+                self._last_episode_starts,  # type: ignore[arg-type]
+                values,
+                log_probs,
+            )
+            self._last_obs = new_obs  # type: ignore[assignment]
+            self._last_episode_starts = dones
+
+        with th.no_grad():
+            values, cost_values = self.policy.predict_values_with_costs(obs_as_tensor(new_obs, self.device))  # type: ignore[arg-type]
+        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones, last_cost_values=cost_values)
+        self._update_multipliers()
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def _track_episode_costs(self, costs: np.ndarray, dones: np.ndarray) -> None:
+        self._ep_cost_acc += costs
+        for idx in np.flatnonzero(dones):
+            ep = self._ep_cost_acc[idx].copy()
+            self._rollout_ep_costs.append(ep)
+            self.ep_cost_buffer.append(ep)
+            self._ep_cost_acc[idx] = 0.0
+
+    def _update_multipliers(self) -> None:
+        # The PID reads the episodes that ended in this rollout; with none (episodes longer
+        # than a rollout) the multipliers hold.
+        if self._rollout_ep_costs:
+            self.lagrangian.update(np.mean(self._rollout_ep_costs, axis=0))
+            self._rollout_ep_costs = []
+
+    def _setup_learn(self, total_timesteps, callback=None, reset_num_timesteps=True, tb_log_name="run", progress_bar=False):
+        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if reset_num_timesteps or self._ep_cost_acc.shape[0] != self.n_envs:
+            # The env was reset: costs of unfinished episodes start over.
+            self._ep_cost_acc = np.zeros((self.n_envs, self.n_costs), dtype=np.float64)
+        return out
+
+    # -- update -------------------------------------------------------------------------
+    def train(self) -> None:
+        """PPO's update with the Lagrangian advantage and the cost critics' loss."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
+        clip_range_vf = None
+        if self.clip_range_vf is not None:
+            clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
+        cost_vf_coef = self.vf_coef if self.cost_vf_coef is None else self.cost_vf_coef
+        lambdas = th.as_tensor(self.lagrangian.multipliers, dtype=th.float32, device=self.device)
+        scale = 1.0 / (1.0 + float(self.lagrangian.multipliers.sum()))
+
+        entropy_losses, pg_losses, value_losses, cost_value_losses, clip_fractions = [], [], [], [], []
+        approx_kl_divs: list[float] = []
+        continue_training = True
+        loss = th.zeros(())
+        for epoch in range(self.n_epochs):
+            approx_kl_divs = []
+            for data in self.rollout_buffer.get(self.batch_size):
+                actions = data.actions
+                if isinstance(self.action_space, spaces.Discrete):
+                    actions = data.actions.long().flatten()
+                values, cost_values, log_prob, entropy = self.policy.evaluate_actions_with_costs(data.observations, actions)
+                values = values.flatten()
+                advantages = data.advantages
+                cost_adv = data.cost_advantages
+                if self.normalize_advantage and len(advantages) > 1:
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+                    cost_adv = (cost_adv - cost_adv.mean(dim=0)) / (cost_adv.std(dim=0) + 1e-8)
+                # Lagrangian advantage, rescaled by 1 / (1 + sum lambda).
+                advantages = (advantages - cost_adv @ lambdas) * scale
+
+                ratio = th.exp(log_prob - data.old_log_prob)
+                policy_loss_1 = advantages * ratio
+                policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+                policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
+                pg_losses.append(policy_loss.item())
+                clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
+
+                if clip_range_vf is None:
+                    values_pred, cost_values_pred = values, cost_values
+                else:
+                    values_pred = data.old_values + th.clamp(values - data.old_values, -clip_range_vf, clip_range_vf)
+                    cost_values_pred = data.old_cost_values + th.clamp(
+                        cost_values - data.old_cost_values, -clip_range_vf, clip_range_vf
+                    )
+                value_loss = F.mse_loss(data.returns, values_pred)
+                cost_value_loss = F.mse_loss(data.cost_returns, cost_values_pred)
+                value_losses.append(value_loss.item())
+                cost_value_losses.append(cost_value_loss.item())
+
+                entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
+                entropy_losses.append(entropy_loss.item())
+
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + cost_vf_coef * cost_value_loss
+
+                with th.no_grad():
+                    log_ratio = log_prob - data.old_log_prob
+                    approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio).cpu().numpy()
+                    approx_kl_divs.append(approx_kl_div)
+                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                    break
+
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        explained_var = explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
+        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
+        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
+        self.logger.record("train/value_loss", np.mean(value_losses))
+        self.logger.record("train/cost_value_loss", np.mean(cost_value_losses))
+        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
+        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
+        self.logger.record("train/loss", loss.item())
+        self.logger.record("train/explained_variance", explained_var)
+        if hasattr(self.policy, "log_std"):
+            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            self.logger.record("train/clip_range_vf", clip_range_vf)
+
+    def dump_logs(self, iteration: int = 0) -> None:
+        assert self.cost_names is not None
+        for i, name in enumerate(self.cost_names):
+            self.logger.record(f"lagrangian/multiplier_{name}", float(self.lagrangian.multipliers[i]))
+            self.logger.record(f"lagrangian/cost_limit_{name}", float(self.cost_limit[i]))
+            if len(self.ep_cost_buffer) > 0:
+                self.logger.record(f"rollout/ep_cost_mean_{name}", safe_mean([c[i] for c in self.ep_cost_buffer]))
+        super().dump_logs(iteration)
+
+    def learn(  # type: ignore[override]
+        self: SelfPPOLag,
+        total_timesteps: int,
+        callback=None,
+        log_interval: int = 1,
+        tb_log_name: str = "PPOLag",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfPPOLag:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_rollout_ep_costs", "_ep_cost_acc", "ep_cost_buffer"]
+
+
+def _env_cost_names(env: VecEnv | None, n_costs: int) -> list[str]:
+    if env is not None:
+        try:
+            names = list(env.get_attr("cost_names", indices=[0])[0])
+            if len(names) == n_costs:
+                return names
+        except (AttributeError, IndexError):
+            pass
+    return ["cost"] if n_costs == 1 else [f"cost_{i}" for i in range(n_costs)]
