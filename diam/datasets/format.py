@@ -166,7 +166,7 @@ def load_dataset(path: str | os.PathLike) -> OfflineDataset:
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
-        if "lock" in str(exc).lower():
+        if "unable to lock file" in str(exc).lower():
             raise DiamError(f"cannot open {path}: another process has it open for writing ({exc})") from None
         raise DiamError(f"cannot open {path} as HDF5: file is truncated or corrupt ({exc})") from None
     with f:

@@ -1,0 +1,163 @@
+"""``diam data info`` / ``diam data plot`` through the real Typer app, good and bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from diam.cli.app import app
+from diam.datasets import Trajectories, save_dataset
+from tests.conftest import make_random_dataset
+
+runner = CliRunner()
+
+
+def _ok(args):
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, (result.output, result.exception)
+    return result
+
+
+def _fails(args, *expect: str):
+    """Exit 1 with exactly one stderr line, 'error: ...', naming the problem; no traceback."""
+    result = runner.invoke(app, args)
+    assert result.exit_code == 1, (result.output, result.exception)
+    assert isinstance(result.exception, SystemExit)  # not an uncaught exception
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.output
+    for word in expect:
+        assert word in lines[0], (word, lines[0])
+    return lines[0]
+
+
+@pytest.fixture
+def multi_file(tmp_path):
+    ds = make_random_dataset(n_episodes=50, n_costs=2, seed=1)
+    return save_dataset(tmp_path / "multi.h5", ds), ds
+
+
+def test_info_table_and_json(multi_file):
+    path, ds = multi_file
+    out = _ok(["data", "info", str(path), "--cost-limit", "5", "-c", "4,9"]).stdout
+    for word in ("transitions", "episodes", "diam/BallCircle-v0", "c0", "c1", "25%", "75%", "length", "safe episodes"):
+        assert word in out
+    out = _ok(["data", "info", str(path), "-c", "4,9", "--json"]).stdout
+    d = json.loads(out)
+    traj = Trajectories.from_dataset(ds)
+    assert d["n_transitions"] == ds.n_transitions and d["n_episodes"] == traj.n == 50
+    assert d["obs_dim"] == 4 and d["act_dim"] == 2 and d["cost_names"] == ["c0", "c1"]
+    assert d["episode_return"]["median"] == pytest.approx(np.median(traj.returns))
+    assert d["episode_cost"]["c1"]["q75"] == pytest.approx(np.quantile(traj.cost_returns[:, 1], 0.75))
+    safe = (traj.cost_returns <= [4, 9]).all(axis=1)
+    assert d["safety"][0]["all"] == pytest.approx(safe.mean())
+    assert d["safety"][0]["per_constraint"]["c1"] == pytest.approx((traj.cost_returns[:, 1] <= 9).mean())
+    assert d["task_id"] == "diam/BallCircle-v0" and d["normalized_return_quantiles"] is not None
+
+
+def test_plot_writes_png_and_refuses_overwrite(multi_file, tmp_path):
+    path, _ = multi_file
+    fig = tmp_path / "fig.png"
+    _ok(["data", "plot", str(path), "--cost-limit", "20", "--out", str(fig)])
+    first = fig.read_bytes()
+    assert first[:4] == b"\x89PNG"
+    _fails(["data", "plot", str(path), "--cost-limit", "20", "--out", str(fig)], "already exists", "--force")
+    assert fig.read_bytes() == first
+    _ok(["data", "plot", str(path), "-c", "3,4", "--out", str(fig), "--force", "--title", "t"])
+    assert fig.read_bytes() != first
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig.png", "multi.h5"]  # no temporaries left
+
+
+def _make_bad(tmp_path: Path, problem: str) -> Path:
+    ds = make_random_dataset()
+    path = tmp_path / "bad.h5"
+    if problem == "missing file":
+        return tmp_path / "nope.h5"
+    save_dataset(path, ds)
+    if problem == "truncated":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    elif problem == "not hdf5":
+        path.write_bytes(b"observations,actions\n1,2\n")
+    else:
+        with h5py.File(path, "a") as f:
+            if problem == "missing key":
+                del f["costs"]
+            elif problem == "mismatched lengths":
+                del f["actions"]
+                f["actions"] = np.zeros((5, 2), dtype=np.float32)
+                del f.attrs["n_complete"]
+            elif problem == "nan":
+                f["observations"][7, 1] = np.nan
+            elif problem == "inf":
+                f["rewards"][2] = np.inf
+            elif problem == "empty":
+                f.attrs["n_complete"] = 0
+    return path
+
+
+BAD_FILES = {
+    "missing file": ("does not exist",),
+    "truncated": ("truncated or corrupt",),
+    "not hdf5": ("truncated or corrupt",),
+    "missing key": ("missing dataset keys", "costs"),
+    "mismatched lengths": ("'actions'", "5 rows"),
+    "nan": ("'observations'", "NaN", "row 7"),
+    "inf": ("'rewards'", "NaN or inf", "row 2"),
+    "empty": ("empty",),
+}
+
+
+@pytest.mark.parametrize("problem", list(BAD_FILES))
+def test_bad_files_one_line_error_nothing_overwritten(tmp_path, problem):
+    path = _make_bad(tmp_path, problem)
+    before = path.read_bytes() if path.exists() else None
+    _fails(["data", "info", str(path), "-c", "5"], *BAD_FILES[problem])
+    fig = tmp_path / "old.png"
+    fig.write_bytes(b"keep me")
+    # plot with --force: the bad input is found before the old figure is touched
+    _fails(["data", "plot", str(path), "-c", "5", "--out", str(fig), "--force"], *BAD_FILES[problem])
+    assert fig.read_bytes() == b"keep me"
+    assert (path.read_bytes() if path.exists() else None) == before
+
+
+@pytest.mark.parametrize(
+    "args,expect",
+    [
+        (["-c", "0"], ("cost limits must be", "> 0")),
+        (["-c", "-20"], ("> 0",)),
+        (["-c", "abc"], ("'abc'", "not a number")),
+        (["-c", "5,6,7"], ("3 cost limits for 2 constraints",)),
+        (["--task", "NoSuchTask-v9"], ("unknown task 'NoSuchTask-v9'", "known tasks")),
+    ],
+)
+def test_bad_options(multi_file, args, expect):
+    path, _ = multi_file
+    _fails(["data", "info", str(path), *args], *expect)
+
+
+def test_plot_bad_out_and_limit(multi_file, tmp_path):
+    path, _ = multi_file
+    _fails(["data", "plot", str(path), "-c", "20", "--out", str(tmp_path / "fig.jpgx")], "must end with")
+    _fails(["data", "plot", str(path), "-c", "0", "--out", str(tmp_path / "fig.png")], "> 0")
+    assert not (tmp_path / "fig.png").exists()
+
+
+def test_real_subprocess_no_traceback(tmp_path):
+    """The installed console script: one line on stderr, exit 1, for a missing and a corrupt file."""
+    script = Path(sys.executable).with_name("diam")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "diam.cli"]
+    corrupt = _make_bad(tmp_path, "truncated")
+    for target, word in ((tmp_path / "missing.h5", "does not exist"), (corrupt, "truncated or corrupt")):
+        proc = subprocess.run([*cmd, "data", "info", str(target), "--cost-limit", "20"], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 1, proc
+        assert "Traceback" not in proc.stderr + proc.stdout
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and word in lines[0], proc.stderr
