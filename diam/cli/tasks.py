@@ -2,29 +2,56 @@
 
 from __future__ import annotations
 
+from typing import Optional
+
 import typer
 from rich.console import Console
 from rich.table import Table
 
 
 def tasks_command(
-    build: bool = typer.Option(True, help="Build each env to read its observation/action sizes (slower)."),
+    family: Optional[str] = typer.Option(
+        None, "--family", "-f", help="Only this family: bullet, bullet-multivel or highway."
+    ),
+    build: bool = typer.Option(
+        False,
+        "--build/--no-build",
+        help="Build each env and read its observation/action sizes instead of the registered ones (slow: seconds per task).",
+    ),
+    details: bool = typer.Option(
+        False, "--details", "-d", help="Add aliases, default gym.make keyword arguments and a description per task."
+    ),
 ) -> None:
-    """List the tasks diam knows: id, cost names, episode length, obs/action sizes."""
-    from diam.wrappers import all_tasks, make_env
+    """List the tasks diam knows: id, family, cost names, episode length, obs/action sizes.
 
-    table = Table(title="diam tasks")
-    for col in ("task id", "aliases", "costs", "episode steps", "obs", "act", "description"):
-        table.add_column(col)
-    for info in all_tasks():
-        obs = act = "?"
+    Any id or alias shown works wherever a command takes --task, and with gym.make after
+    `import diam.wrappers`. Parameters are overridden with gym.make keywords (docs/TASKS.md).
+    """
+    from diam.errors import DiamError
+    from diam.wrappers import all_tasks, make_env, task_families
+
+    families = task_families()
+    if family is not None and family not in families:
+        raise DiamError(f"unknown task family '{family}'; known families: {', '.join(families)}")
+    table = Table(title="diam tasks" + (f" (family {family})" if family else ""))
+    columns = ["task id", "family", "costs", "episode steps", "obs", "act", "reward range"]
+    if details:
+        columns += ["aliases", "default kwargs", "description"]
+    for col in columns:
+        # Ids stay on one line so they can be copied; other columns wrap on narrow terminals.
+        table.add_column(col, no_wrap=col == "task id", overflow="fold")
+    for info in all_tasks(family):
+        obs = "?" if info.obs_dim is None else str(info.obs_dim)
+        act = "?" if info.act_dim is None else str(info.act_dim)
         if build:
             env = make_env(info.task_id)
             obs, act = str(env.observation_space.shape[0]), str(env.action_space.shape[0])
             env.close()
-        table.add_row(
-            info.task_id, ", ".join(info.aliases), ", ".join(info.cost_names), str(info.max_episode_steps), obs, act, info.description
-        )
+        rr = "dataset" if info.reward_range is None else f"{info.reward_range[0]:.1f} .. {info.reward_range[1]:.1f}"
+        row = [info.task_id, info.family, ", ".join(info.cost_names), str(info.max_episode_steps), obs, act, rr]
+        if details:
+            row += [", ".join(info.aliases), ", ".join(f"{k}={v}" for k, v in info.kwargs.items()), info.description]
+        table.add_row(*row)
     Console().print(table)
 
 

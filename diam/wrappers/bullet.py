@@ -94,7 +94,9 @@ class BulletCostWrapper(CostVectorWrapper):
 
 
 def _raw_bullet(env_id: str, **kwargs) -> gym.Env:
-    import bullet_safety_gym  # noqa: F401  (registers the Safety*-v0 ids)
+    from diam.wrappers.bullet_compat import import_bullet_safety_gym
+
+    import_bullet_safety_gym()
 
     # The diam id carries the time limit; build the raw Bullet env without a second one.
     return gym.make(env_id, max_episode_steps=None, disable_env_checker=True, **kwargs).unwrapped
@@ -116,12 +118,13 @@ def _agent_of(name: str) -> str:
 
 def register_multivel_tasks() -> None:
     """Register ``diam/<Agent><Task>-MultiVel-v0`` for the six paper tasks."""
-    from diam.wrappers.tasks import PAPER_TASKS, TaskInfo, _bullet_reference, register_task
+    from diam.wrappers.tasks import PAPER_TASKS, TaskInfo, _bullet_reference, bullet_dims, register_task
 
     ref = _bullet_reference()
     for name in PAPER_TASKS:
         r = ref[name]
         high, low = DEFAULT_VELOCITY_LIMITS[_agent_of(name)]
+        obs_dim, act_dim = bullet_dims(name)
         register_task(
             TaskInfo(
                 task_id=f"diam/{name}-MultiVel-v0",
@@ -135,6 +138,8 @@ def register_multivel_tasks() -> None:
                 aliases=(f"{name}-MultiVel",),
                 kwargs={"env_id": r["env_id"], "high_velocity": high, "low_velocity": low},
                 family="bullet-multivel",
+                obs_dim=obs_dim,
+                act_dim=act_dim,
             ),
             entry_point="diam.wrappers.bullet:make_multivel_env",
         )
@@ -154,10 +159,8 @@ def _policies(agent: str, task: str):
         a = np.zeros(env.action_space.shape, dtype=np.float32)
         if agent == "Ball":
             a[0] = 1.0  # push along +x
-        elif agent == "Car":
-            a[0] = 1.0  # full wheel speed, straight
         else:
-            a[:] = 1.0  # all rotors at the top of their range
+            a[0] = -1.0  # Car: full wheel speed, straight (negative throttle drives forward)
         return a
 
     def controller(env, obs, rng):
@@ -175,15 +178,15 @@ def _policies(agent: str, task: str):
         a = np.zeros(env.action_space.shape, dtype=np.float32)
         if agent == "Ball":
             a[:2] = direction
-        elif agent == "Car":
+        else:
             yaw = agent_obj.get_orientation()[2]
             heading = np.array([np.cos(yaw), np.sin(yaw)])
             cross = heading[0] * direction[1] - heading[1] * direction[0]
-            a[0], a[1] = 1.0, float(np.clip(2.0 * cross, -1, 1))
-        else:
-            return forward_policy(env, obs, rng)
+            a[0], a[1] = -1.0, float(np.clip(2.0 * cross, -1, 1))
         return a
 
+    if agent == "Drone":  # full rotor commands only climb (planar speed 0); no hand-written flight controller
+        return {"random": random_policy}
     return {"random": random_policy, "forward": forward_policy, "controller": controller}
 
 

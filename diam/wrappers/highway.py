@@ -39,6 +39,8 @@ HIGHWAY_DEFAULTS: dict[str, Any] = {
     "policy_frequency": 5,  # decisions per simulated second
     "simulation_frequency": 5,  # simulation frames per simulated second
     "observed_vehicles": 5,  # rows of the Kinematics observation (ego + 4 nearest)
+    "max_steering": 0.1,  # rad: action[1] = +-1 maps to +-max_steering (highway-env's default is pi/4)
+    "max_acceleration": 5.0,  # m/s^2: action[0] = +-1 maps to +-max_acceleration (highway-env's default)
     "reward_speed_range": (20.0, 40.0),  # forward speed mapped linearly to [0, 1] reward
     "high_speed_reward": 1.0,
     "right_lane_reward": 0.0,
@@ -234,6 +236,9 @@ def _check_params(p: dict[str, Any]) -> None:
     for key in ("lanes_count", "vehicles_count", "policy_frequency", "simulation_frequency", "observed_vehicles"):
         if not (isinstance(p[key], (int, np.integer)) and p[key] >= 1):
             raise DiamError(f"highway task: {key} must be an integer >= 1, got {p[key]!r}")
+    for key in ("max_steering", "max_acceleration"):
+        if not (isinstance(p[key], (int, float)) and p[key] > 0):
+            raise DiamError(f"highway task: {key} must be a number > 0, got {p[key]!r}")
     if not p["duration"] > 0:
         raise DiamError(f"highway task: duration must be > 0 seconds, got {p['duration']!r}")
     if p["simulation_frequency"] % p["policy_frequency"] != 0:
@@ -260,7 +265,13 @@ def highway_config(**params: Any) -> dict[str, Any]:
             "see_behind": False,
             "order": "sorted",
         },
-        "action": {"type": "ContinuousAction", "longitudinal": True, "lateral": True},
+        "action": {
+            "type": "ContinuousAction",
+            "longitudinal": True,
+            "lateral": True,
+            "steering_range": [-float(p["max_steering"]), float(p["max_steering"])],
+            "acceleration_range": [-float(p["max_acceleration"]), float(p["max_acceleration"])],
+        },
         "lanes_count": int(p["lanes_count"]),
         "vehicles_count": int(p["vehicles_count"]),
         "vehicles_density": float(p["vehicles_density"]),
@@ -283,7 +294,7 @@ def make_speed_limit_env(render_mode: str | None = None, config: dict[str, Any] 
     Keyword arguments (all optional, defaults in ``HIGHWAY_DEFAULTS``): ``high_velocity``,
     ``low_velocity`` (m/s; None disables that cost), ``lanes_count``, ``vehicles_count``,
     ``vehicles_density``, ``duration`` (s), ``policy_frequency``, ``simulation_frequency`` (Hz),
-    ``observed_vehicles``, ``reward_speed_range``, ``high_speed_reward``, ``right_lane_reward``,
+    ``observed_vehicles``, ``max_steering`` (rad), ``max_acceleration`` (m/s^2), ``reward_speed_range``, ``high_speed_reward``, ``right_lane_reward``,
     ``collision_reward``, ``offroad_terminal``. ``config`` is merged last into highway-env's config
     for anything else (it can override the above).
     """
@@ -323,6 +334,8 @@ def register_highway_tasks() -> None:
                 aliases=(name,),
                 kwargs=dict(limits),
                 family="highway",
+                obs_dim=int(HIGHWAY_DEFAULTS["observed_vehicles"]) * len(OBS_FEATURES),
+                act_dim=2,
             ),
             entry_point="diam.wrappers.highway:make_speed_limit_env",
             time_limit=False,  # highway-env's duration ends the episode (it follows a duration override)

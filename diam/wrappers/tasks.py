@@ -33,6 +33,10 @@ class TaskInfo:
     aliases: tuple[str, ...] = ()
     kwargs: dict[str, Any] = field(default_factory=dict)  # default gym.make kwargs (users override them)
     family: str = "bullet"  # "bullet", "bullet-multivel", "highway": for `diam tasks --family`
+    # Flat observation / action sizes with the default kwargs, so listing tasks builds nothing
+    # (tests check them against built envs). None: unknown without building.
+    obs_dim: int | None = None
+    act_dim: int | None = None
 
 
 _TASKS: dict[str, TaskInfo] = {}
@@ -69,10 +73,22 @@ def _make_bullet(env_id: str, **kwargs) -> gym.Env:
     return make_bullet_env(env_id, **kwargs)
 
 
+# Bullet-Safety-Gym sizes: agent observation + 1 (distance to the circle) for Circle tasks.
+_AGENT_DIMS = {"Ball": (7, 2), "Car": (7, 2), "Drone": (17, 4)}
+
+
+def bullet_dims(name: str) -> tuple[int, int]:
+    """(obs_dim, act_dim) of a paper task such as 'BallCircle'."""
+    agent = next(a for a in _AGENT_DIMS if name.startswith(a))
+    obs, act = _AGENT_DIMS[agent]
+    return obs + (1 if name.endswith("Circle") else 0), act
+
+
 def _register_paper_tasks() -> None:
     ref = _bullet_reference()
     for name in PAPER_TASKS:
         r = ref[name]
+        obs_dim, act_dim = bullet_dims(name)
         register_task(
             TaskInfo(
                 task_id=f"diam/{name}-v0",
@@ -83,6 +99,8 @@ def _register_paper_tasks() -> None:
                 aliases=(r["env_id"], name),
                 kwargs={"env_id": r["env_id"]},
                 family="bullet",
+                obs_dim=obs_dim,
+                act_dim=act_dim,
             ),
             # A string entry point: SubprocVecEnv workers import it by name.
             entry_point="diam.wrappers.bullet:make_bullet_env",
