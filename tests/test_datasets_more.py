@@ -46,12 +46,19 @@ def _write_dsrl(path: Path, n_eps: int, ep_len: int, float_dtype, flag_dtype, se
     with h5py.File(path, "w") as f:
         for k, v in arrays.items():
             f.create_dataset(k, data=v)
+        f.create_group("infos").create_dataset("qpos", data=np.zeros((3, 2)))  # extra keys are ignored
     return arrays
 
 
 @pytest.mark.parametrize(
     "float_dtype,flag_dtype,cut_tail",
-    [(np.float32, bool, False), (np.float64, np.float64, False), (np.float64, bool, True), (np.float32, np.float32, True)],
+    [
+        (np.float32, bool, False),
+        (np.float64, np.float64, False),
+        (np.float64, bool, True),
+        (np.float32, np.float32, True),
+        (np.float32, np.uint8, False),
+    ],
 )
 def test_dsrl_file_loads_unchanged(tmp_path, float_dtype, flag_dtype, cut_tail):
     path = tmp_path / "dsrl.hdf5"
@@ -127,6 +134,16 @@ def test_writer_killed_with_sigkill_keeps_finished_episodes(tmp_path, after):
         assert (ds.observations[s : s + n] == k).all(), f"episode {k} is mixed up"
         assert ds.terminals[s + n - 1] == bool(k % 2)
     assert ds.costs.shape[1] == 2 and ds.cost_names == ["cost", "speed"]
+    # Resuming the killed file overwrites the unfinished tail and keeps everything before it.
+    from diam.datasets import DatasetWriter
+
+    with DatasetWriter(path, 18, 2, ["cost", "speed"], resume=True) as w:
+        obs = np.full((5, 18), -1, np.float32)
+        w.append_episode(obs, obs, np.zeros((5, 2)), np.ones(5), np.zeros((5, 2)), terminated=True)
+    back = load_dataset(path)
+    assert back.n_transitions == ds.n_transitions + 5
+    np.testing.assert_array_equal(back.observations[: ds.n_transitions], ds.observations)
+    assert (back.observations[-5:] == -1).all() and back.terminals[-1]
 
 
 def _layout(lengths):
