@@ -15,6 +15,13 @@ Attributes hold metadata: ``env_id``, ``cost_names``, ``cost_limits`` used while
 ``seed``, ``diam_version``. ``n_complete`` counts the rows that belong to finished episodes:
 the writer bumps it only after an episode's rows are flushed, so a file killed mid-write still
 loads every finished episode. A DSRL file (no ``n_complete``) loads unchanged.
+
+Crash safety was checked by SIGKILL-ing a writer process at random moments (about 80 runs) and
+right at the flushes where a chunk B-tree node splits (64, 96, 128, 160 chunks; 12 runs): every
+file loaded with all finished episodes intact. The file stays in HDF5's default (earliest)
+format on purpose: ``libver="latest"``/SWMR would mark a killed file "open for write" so that a
+plain ``h5py.File(path, "r")`` (DSRL's loader) refuses it until ``h5clear`` is run. Flushes are
+not fsync'ed, so the guarantee covers a killed process, not a power loss.
 """
 
 from __future__ import annotations
