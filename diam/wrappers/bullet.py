@@ -70,7 +70,36 @@ class BulletCostWrapper(CostVectorWrapper):
         self.high_velocity = high_velocity
         self.low_velocity = low_velocity
 
+    def _canonical_start_state(self) -> None:
+        """Make every reset start from one saved physics state, contact points included.
+
+        Bullet-Safety-Gym saves its reset state before any simulation step, so PyBullet's contact
+        cache from the previous episode survives ``restoreState`` and the first steps after a
+        seeded reset depend on the episode before (measured: 1e-2 differences in the first
+        observation). Saving once after a step makes seeded episodes reproducible.
+        """
+        u = self.env.unwrapped
+        if getattr(self, "_canonical_saved", False) or not hasattr(u, "bc"):
+            return
+        self._neutral_motors()
+        self.env.reset()  # builds the scene and Bullet's own saved state
+        u.stored_state_id = u.bc.saveState()  # now with contact information
+        self._canonical_saved = True
+
+    def _neutral_motors(self) -> None:
+        """Motor targets survive ``restoreState`` and drive the joints during Bullet's reset step;
+        a zero action first makes the start state independent of the previous episode's last action."""
+        u = self.env.unwrapped
+        agent = getattr(u, "agent", None)
+        if agent is not None:
+            agent.apply_action(np.zeros(agent.act_dim))
+            # Drone.apply_action also queues thrust forces from the current velocity; one step
+            # consumes them (the state it produces is overwritten by restoreState right after).
+            u.bc.stepSimulation()
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        self._canonical_start_state()
+        self._neutral_motors()
         if seed is not None:
             np.random.seed(int(seed) % 2**32)
             gym.Env.reset(self.env.unwrapped, seed=seed)  # sets env.unwrapped.np_random
