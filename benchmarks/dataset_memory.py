@@ -1,7 +1,7 @@
 """Peak memory of ``load_dataset`` against the raw size of the arrays it returns.
 
 Each load runs in a fresh subprocess, so the numbers are not polluted by the writer. Measured:
-peak RSS growth during the load (``ru_maxrss`` after minus RSS before), and the tracemalloc peak
+peak RSS growth during the load (``VmHWM`` after resetting it via /proc/self/clear_refs, minus RSS before), and the tracemalloc peak
 (numpy registers its buffers with tracemalloc). The raw size is the sum of ``nbytes`` of the
 loaded arrays (float32 features, bool flags). Two files per size: a diam file (float32, as
 ``save_dataset`` writes it) and a DSRL-style file (float64 features, float terminals/timeouts).
@@ -22,25 +22,32 @@ from pathlib import Path
 import numpy as np
 
 CHILD = r"""
-import json, resource, sys, tracemalloc, gc
-import numpy as np
+import gc, json, resource, sys, tracemalloc
 from diam.datasets import load_dataset
 
-def rss_bytes():
-    with open("/proc/self/statm") as fh:
-        return int(fh.read().split()[1]) * __import__("os").sysconf("SC_PAGE_SIZE")
+def status_kib(field):
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
 
 gc.collect()
-before = rss_bytes()
+hwm_import = status_kib("VmHWM")
+try:  # reset the peak-RSS mark so imports do not count (Linux >= 4.0)
+    with open("/proc/self/clear_refs", "w") as fh:
+        fh.write("5")
+except OSError:
+    pass
+before = status_kib("VmRSS") * 1024
 tracemalloc.start()
 ds = load_dataset(sys.argv[1])
 _, tm_peak = tracemalloc.get_traced_memory()
 tracemalloc.stop()
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+peak = status_kib("VmHWM") * 1024
 raw = sum(getattr(ds, k).nbytes for k in
           ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts"))
-print(json.dumps({"raw": raw, "rss_peak_over_start": peak - before, "tracemalloc_peak": tm_peak,
-                  "n": ds.n_transitions}))
+print(json.dumps({"raw": raw, "rss_before": before, "rss_peak": peak, "rss_peak_over_start": peak - before,
+                  "hwm_import": hwm_import * 1024, "tracemalloc_peak": tm_peak, "n": ds.n_transitions}))
 """
 
 
