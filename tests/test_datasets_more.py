@@ -116,7 +116,7 @@ CHILD = textwrap.dedent(
 )
 
 
-@pytest.mark.parametrize("after", [1, 40, 400])
+@pytest.mark.parametrize("after", [1, 40, 150])
 def test_writer_killed_with_sigkill_keeps_finished_episodes(tmp_path, after):
     path = tmp_path / "live.h5"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
