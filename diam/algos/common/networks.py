@@ -12,7 +12,9 @@ def mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...] = (256, 256), activat
     layers: list[nn.Module] = []
     last = in_dim
     for h in hidden:
-        layers += [nn.Linear(last, h), activation()]
+        # In place: a Linear's fresh output is safe to overwrite, and it saves one allocation per layer.
+        act = activation(inplace=True) if activation in (nn.ReLU, nn.ELU, nn.LeakyReLU) else activation()
+        layers += [nn.Linear(last, h), act]
         last = h
     layers.append(nn.Linear(last, out_dim))
     if output_activation is not None:
@@ -73,7 +75,7 @@ class EnsembleCritic(nn.Module):
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.n, -1, -1)
         for layer in self.hidden:
-            x = th.relu(layer(x))
+            x = th.relu_(layer(x))  # in place on baddbmm's fresh output (autograd-safe)
         return self.out(x)
 
 

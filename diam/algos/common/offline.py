@@ -71,6 +71,18 @@ def spaces_for_dataset(ds: OfflineDataset) -> tuple[spaces.Box, spaces.Box]:
     return obs_space, spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
 
+def _episode_length(env_id: str | None, traj: Trajectories) -> int:
+    """The task's time limit when diam knows the task, else the longest episode in the data."""
+    if env_id:
+        from diam.wrappers import resolve_task
+
+        try:
+            return int(resolve_task(env_id).max_episode_steps)
+        except DiamError:
+            pass
+    return int(traj.lengths.max())
+
+
 class OfflineAlgorithm(BaseAlgorithm):
     """SB3 algorithm trained on a fixed dataset, optionally sampled by trajectory weights.
 
@@ -122,6 +134,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.dataset: OfflineDataset | None = None
         self.cost_names: list[str] = ["cost"]
         self.env_id: str | None = None
+        self.dataset_path: str | None = None
+        self.dataset_reward_range: tuple[float, float] | None = None
+        self.max_episode_steps: int | None = None
         self._sampler: WeightedTransitionSampler | None = None
         self._tensors: dict[str, th.Tensor] | None = None
         if dataset is not None:
@@ -147,6 +162,10 @@ class OfflineAlgorithm(BaseAlgorithm):
             weights = np.asarray(weights, dtype=np.float64)
         self.dataset = ds
         self.env_id = ds.env_id
+        # Kept in the saved model so `diam eval` can normalize without the dataset at hand.
+        self.dataset_path = ds.path
+        self.dataset_reward_range = (float(traj.returns.min()), float(traj.returns.max()))
+        self.max_episode_steps = _episode_length(ds.env_id, traj)
         self.cost_names = list(ds.cost_names)
         self.cost_limits = check_cost_limits(self.cost_limit, ds.n_costs)
         self.n_costs = ds.n_costs

@@ -1,0 +1,233 @@
+"""BCQ-Lag: batch-constrained Q-learning with a PID Lagrangian over cost critics.
+
+BCQ (Fujimoto, Meger and Precup, "Off-Policy Deep Reinforcement Learning without Exploration",
+ICML 2019) keeps the policy near the data: a conditional VAE models the behaviour policy, a
+perturbation network nudges its samples by at most ``phi``, and the critic's targets take the
+best of ``n_action_samples`` perturbed VAE actions with the soft clipped double-Q mix
+``lmbda * min + (1 - lmbda) * max``. The safe variant (BCQ-L in OSRL, Liu et al. 2023) adds cost
+critics and trains the actor on the Lagrangian ``Q_r - sum_i lambda_i Q_c_i``; the multipliers
+follow a PID controller (Stooke, Achiam and Abbeel, ICML 2020) that compares the cost critic's
+estimate with the per-step discounted threshold
+
+    qc_threshold_i = kappa_i * (1 - gamma^L) / (1 - gamma) / L
+
+(an episode cost ``kappa_i`` spread evenly over ``L`` steps and discounted, as OSRL does).
+
+Every constraint of a multi-cost dataset gets its own cost critics and multiplier. Reward and
+cost critics live in ONE :class:`~diam.algos.common.networks.EnsembleCritic`, so the next-state
+targets for all of them come from a single batched forward over the sampled next actions.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from diam.algos.bcq_lag.policies import BCQLagPolicy
+from diam.algos.common.lagrangian import PIDLagrangian
+from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
+from diam.errors import DiamError
+
+
+class BCQLag(OfflineAlgorithm):
+    """BCQ with a PID Lagrangian per constraint.
+
+    :param n_action_samples: VAE actions sampled per next state for the critic targets
+    :param phi: largest perturbation, in actions scaled to [-1, 1]
+    :param lmbda: soft clipped double-Q weight on the min (the rest goes to the max)
+    :param tau: polyak rate of the target networks
+    :param vae_beta: weight of the VAE's KL term
+    :param pid: (Kp, Ki, Kd) of the multiplier controller
+    :param lagrangian_update_every: gradient steps between multiplier updates
+    :param target_action: "lagrangian": every target is evaluated at the sampled action that
+        maximizes ``Q_r - lambda.Q_c`` (the action the actor would pick); "separate": the reward
+        target takes the max over samples of Q_r and each cost target the max of its own Q_c (OSRL)
+    :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
+    :param max_multiplier: upper clip of each multiplier
+    """
+
+    policy_aliases = {"MlpPolicy": BCQLagPolicy}
+
+    def __init__(
+        self,
+        policy="MlpPolicy",
+        env=None,
+        dataset=None,
+        weights=None,
+        cost_limit=20.0,
+        learning_rate: float = 1e-3,
+        batch_size: int = 512,
+        gamma: float = 0.99,
+        n_action_samples: int = 10,
+        phi: float = 0.05,
+        lmbda: float = 0.75,
+        tau: float = 0.005,
+        vae_beta: float = 0.5,
+        pid: tuple[float, float, float] = (0.1, 0.003, 0.001),
+        lagrangian_update_every: int = 1,
+        target_action: str = "lagrangian",
+        reward_scale: float = 1.0,
+        cost_scale: float = 1.0,
+        max_multiplier: float = 100.0,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device="auto",
+        torch_threads: int | None = 1,
+        _init_setup_model: bool = True,
+    ) -> None:
+        if target_action not in ("lagrangian", "separate"):
+            raise DiamError(f"target_action must be 'lagrangian' or 'separate', got {target_action!r}")
+        if n_action_samples < 1:
+            raise DiamError(f"n_action_samples must be >= 1, got {n_action_samples}")
+        self.n_action_samples = int(n_action_samples)
+        self.phi = float(phi)
+        self.lmbda = float(lmbda)
+        self.tau = float(tau)
+        self.vae_beta = float(vae_beta)
+        self.pid = tuple(float(x) for x in pid)
+        self.lagrangian_update_every = int(lagrangian_update_every)
+        self.target_action = target_action
+        self.reward_scale = float(reward_scale)
+        self.cost_scale = float(cost_scale)
+        self.max_multiplier = float(max_multiplier)
+        self.lagrangian: PIDLagrangian | None = None
+        super().__init__(
+            policy, env=env, dataset=dataset, weights=weights, cost_limit=cost_limit, learning_rate=learning_rate,
+            batch_size=batch_size, gamma=gamma, policy_kwargs=policy_kwargs, tensorboard_log=tensorboard_log,
+            verbose=verbose, seed=seed, device=device, torch_threads=torch_threads, _init_setup_model=_init_setup_model,
+        )
+
+    # ---------------------------------------------------------------- setup
+    @property
+    def qc_thresholds(self) -> np.ndarray:
+        """Per-step discounted cost threshold for each constraint (OSRL's qc_thres), cost-scaled."""
+        length = int(self.max_episode_steps or 1000)
+        g = self.gamma
+        factor = (1 - g**length) / (1 - g) / length if g < 1 else 1.0
+        return np.asarray(self.cost_limits, dtype=np.float64) * factor * self.cost_scale
+
+    def _setup_networks(self) -> None:
+        kwargs = {"phi": self.phi, **self.policy_kwargs, "n_costs": self.n_costs}
+        # Fused Adam: one kernel per optimizer step instead of several per parameter (CPU overhead).
+        kwargs.setdefault("optimizer_kwargs", {"fused": True})
+        self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs).to(self.device)
+        if self.lagrangian is None:  # (a loaded model brings its own controller state)
+            kp, ki, kd = self.pid
+            self.lagrangian = PIDLagrangian(self.qc_thresholds, kp=kp, ki=ki, kd=kd, max_multiplier=self.max_multiplier)
+        self._ensemble_params = list(self.policy.critic.parameters())
+        self._target_pairs = (
+            [*self.policy.critic_target.parameters(), *self.policy.actor_target.parameters()],
+            [*self.policy.critic.parameters(), *self.policy.actor.parameters()],
+        )
+
+    def set_dataset(self, dataset, weights=None) -> None:
+        super().set_dataset(dataset, weights)
+        if self.lagrangian is not None:  # a new dataset may mean a new episode length
+            self.lagrangian.cost_limits = self.qc_thresholds
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        # The critic and VAE optimizers live on the policy module; its state dict covers all networks.
+        return ["policy", "policy.optimizer", "policy.critic_optimizer", "policy.vae_optimizer"], []
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_ensemble_params", "_target_pairs"]
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """SB3's predict, deterministic by default (fixed latent candidates; see the policy)."""
+        return super().predict(observation, state, episode_start, deterministic)
+
+    # ---------------------------------------------------------------- train
+    def _mix(self, q: th.Tensor) -> th.Tensor:
+        """Soft clipped double Q over the member axis 0: lmbda * min + (1 - lmbda) * max."""
+        return self.lmbda * q.min(0).values + (1 - self.lmbda) * q.max(0).values
+
+    def train_step(self, batch: OfflineBatch) -> dict[str, float]:
+        pol = self.policy
+        obs = batch.observations
+        unit_actions = pol.scaler.to_unit(batch.actions)
+        b, m = obs.shape[0], self.n_action_samples
+
+        # 1) behaviour VAE
+        vae_loss = self._vae_loss(obs, unit_actions)
+        pol.vae_optimizer.zero_grad(set_to_none=True)
+        vae_loss.backward()
+        pol.vae_optimizer.step()
+
+        # 2) every critic target from one forward of the target ensemble
+        with th.no_grad():
+            next_rep = batch.next_observations.repeat_interleave(m, 0)
+            next_actions = pol.actor_target(next_rep, pol.vae.decode(next_rep))
+            q_next_r, q_next_c = pol.split_q(pol.critic_target(next_rep, next_actions))
+            mixed_r = self._mix(q_next_r).view(b, m)  # (B, m)
+            mixed_c = th.stack([self._mix(q) for q in q_next_c]).view(self.n_costs, b, m)  # (K, B, m)
+            if self.target_action == "lagrangian":
+                score = mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)
+                best = score.argmax(1, keepdim=True)  # (B, 1)
+                v_r = mixed_r.gather(1, best)  # (B, 1)
+                v_c = mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))  # (K, B, 1)
+            else:
+                v_r = mixed_r.max(1, keepdim=True).values
+                v_c = mixed_c.max(2, keepdim=True).values
+            not_done = 1.0 - batch.dones
+            y_r = self.reward_scale * batch.rewards + self.gamma * not_done * v_r  # (B, 1)
+            y_c = self.cost_scale * batch.costs.T.unsqueeze(-1) + self.gamma * not_done * v_c  # (K, B, 1)
+            targets = th.cat(
+                [y_r.expand(pol.n_reward_critics, -1, -1).reshape(pol.n_reward_critics, b, 1),
+                 y_c.unsqueeze(1).expand(-1, pol.n_cost_critics, -1, -1).reshape(-1, b, 1)],
+                dim=0,
+            )
+
+        # 3) all critics in one batched forward/backward (loss summed over members)
+        q = pol.critic(obs, unit_actions)
+        sq = (q - targets).pow(2).mean(dim=(1, 2))
+        critic_loss = sq.sum()
+        pol.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        pol.critic_optimizer.step()
+
+        # 4) actor on the Lagrangian (critics frozen so no weight gradients are computed for them)
+        for p in self._ensemble_params:
+            p.requires_grad_(False)
+        with th.no_grad():
+            sampled = pol.vae.decode(obs)
+        actions = pol.actor(obs, sampled)
+        q_pi_r, q_pi_c = pol.split_q(pol.critic(obs, actions))
+        q_r = q_pi_r.min(0).values.mean()
+        q_c = q_pi_c.max(1).values.mean(1)  # (K,)
+        lam = pol.multipliers
+        actor_loss = -(q_r - (lam * q_c).sum()) / (1.0 + lam.sum())
+        pol.optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        pol.optimizer.step()
+        for p in self._ensemble_params:
+            p.requires_grad_(True)
+
+        # 5) targets and multipliers
+        with th.no_grad():
+            th._foreach_lerp_(self._target_pairs[0], self._target_pairs[1], self.tau)
+        q_c_np = q_c.detach().cpu().numpy()
+        if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
+            lam_new = self.lagrangian.update(q_c_np)
+            pol.multipliers.copy_(th.as_tensor(lam_new, dtype=th.float32))
+
+        n_r = pol.n_reward_critics
+        logs = {
+            "actor_loss": actor_loss.item(),
+            "critic_loss": sq[:n_r].sum().item(),
+            "cost_critic_loss": sq[n_r:].sum().item(),
+            "vae_loss": vae_loss.item(),
+            "q_reward": q_r.item(),
+        }
+        for i, name in enumerate(self.cost_names[: self.n_costs]):
+            logs[f"q_cost/{name}"] = float(q_c_np[i])
+            logs[f"lambda/{name}"] = float(self.lagrangian.multipliers[i])
+        return logs
+
+    def _vae_loss(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
+        recon, mean, std = self.policy.vae(obs, unit_actions)
+        kl = -0.5 * (1 + th.log(std.pow(2)) - mean.pow(2) - std.pow(2)).mean()
+        return (recon - unit_actions).pow(2).mean() + self.vae_beta * kl

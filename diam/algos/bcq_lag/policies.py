@@ -1,0 +1,138 @@
+"""BCQ-Lag's networks, all in one SB3 policy module so ``save``/``load`` carry every one of them.
+
+Everything works on actions scaled to [-1, 1] (the VAE decoder's tanh range); the scaler maps the
+chosen action back onto the env's box at the very end.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from torch import nn
+
+from diam.algos.common.networks import VAE, ActionScaler, EnsembleCritic, mlp
+
+
+class PerturbationActor(nn.Module):
+    """xi_phi(s, a): nudges a VAE sample by at most ``phi`` (in unit action space), BCQ eq. 11."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], phi: float) -> None:
+        super().__init__()
+        self.phi = float(phi)
+        self.net = mlp(obs_dim + act_dim, act_dim, hidden, output_activation=nn.Tanh)
+
+    def forward(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
+        nudge = self.phi * self.net(th.cat([obs, unit_actions], dim=-1))
+        return (unit_actions + nudge).clamp(-1.0, 1.0)
+
+
+class BCQLagPolicy(BasePolicy):
+    """VAE behaviour model, perturbation actor, and one critic ensemble for rewards and costs.
+
+    The ensemble holds ``n_reward_critics`` reward heads followed by ``n_cost_critics`` heads per
+    constraint (members ``[n_r + i * n_c, n_r + (i + 1) * n_c)`` belong to constraint ``i``), so a
+    single batched forward gives every target. ``multipliers`` is a buffer: the Lagrange
+    multipliers travel with the weights and steer action selection at test time.
+    """
+
+    def __init__(
+        self,
+        observation_space,
+        action_space,
+        lr_schedule,
+        n_costs: int = 1,
+        net_arch: tuple[int, ...] = (256, 256),
+        critic_arch: tuple[int, ...] = (256, 256),
+        vae_arch: tuple[int, ...] = (400, 400),
+        latent_dim: int | None = None,
+        phi: float = 0.05,
+        n_reward_critics: int = 2,
+        n_cost_critics: int = 2,
+        n_eval_candidates: int = 10,
+        candidate_seed: int = 0,
+        **kwargs,
+    ) -> None:
+        super().__init__(observation_space, action_space, **kwargs)
+        obs_dim = observation_space.shape[0]
+        act_dim = action_space.shape[0]
+        self.n_costs = int(n_costs)
+        self.net_arch, self.critic_arch, self.vae_arch = tuple(net_arch), tuple(critic_arch), tuple(vae_arch)
+        self.latent_dim = int(latent_dim or 2 * act_dim)
+        self.phi = float(phi)
+        self.n_reward_critics, self.n_cost_critics = int(n_reward_critics), int(n_cost_critics)
+        self.n_eval_candidates = int(n_eval_candidates)
+        self.candidate_seed = int(candidate_seed)
+
+        self.vae = VAE(obs_dim, act_dim, self.latent_dim, self.vae_arch)
+        self.actor = PerturbationActor(obs_dim, act_dim, self.net_arch, self.phi)
+        self.critic = EnsembleCritic(obs_dim, act_dim, self.n_reward_critics + self.n_costs * self.n_cost_critics, self.critic_arch)
+        self.actor_target = copy.deepcopy(self.actor)
+        self.critic_target = copy.deepcopy(self.critic)
+        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
+            p.requires_grad_(False)
+        self.scaler = ActionScaler(action_space.low, action_space.high)
+        self.register_buffer("multipliers", th.zeros(self.n_costs))
+        # Fixed latent candidates make deterministic prediction reproducible (and equal after load):
+        # the VAE's mode (z = 0) plus draws inside the decoder's clipped latent box.
+        gen = th.Generator().manual_seed(self.candidate_seed)
+        z = th.randn(max(self.n_eval_candidates, 1), self.latent_dim, generator=gen).clamp(-self.vae.max_latent, self.vae.max_latent)
+        z[0] = 0.0
+        self.register_buffer("eval_latents", z)
+
+        lr = lr_schedule(1)
+        self.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)
+        self.critic_optimizer = self.optimizer_class(self.critic.parameters(), lr=lr, **self.optimizer_kwargs)
+        self.vae_optimizer = self.optimizer_class(self.vae.parameters(), lr=lr, **self.optimizer_kwargs)
+
+    # ------------------------------------------------------------- helpers
+    def split_q(self, q: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """(n, B, 1) ensemble output -> reward heads (n_r, B) and cost heads (K, n_c, B)."""
+        q = q.squeeze(-1)
+        reward = q[: self.n_reward_critics]
+        cost = q[self.n_reward_critics :].reshape(self.n_costs, self.n_cost_critics, -1)
+        return reward, cost
+
+    def lagrangian_value(self, q: th.Tensor) -> th.Tensor:
+        """Q_r - sum_i lambda_i Q_c_i (pessimistic heads: min reward, max cost), shape (B,)."""
+        reward, cost = self.split_q(q)
+        return reward.min(0).values - (self.multipliers[:, None] * cost.max(1).values).sum(0)
+
+    # ------------------------------------------------------------- acting
+    def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """BCQ's action selection: decode candidates, perturb them, keep the best by Q_r - lambda.Q_c."""
+        obs = observation.float()
+        b, m = obs.shape[0], self.n_eval_candidates
+        if m <= 1:
+            z = self.eval_latents[:1].expand(b, -1) if deterministic else None
+            return self.scaler(self.actor(obs, self.vae.decode(obs, z)))
+        rep = obs.repeat_interleave(m, 0)
+        if deterministic:
+            z = self.eval_latents.repeat(b, 1)
+        else:
+            z = th.randn(b * m, self.latent_dim, device=obs.device).clamp(-self.vae.max_latent, self.vae.max_latent)
+        actions = self.actor(rep, self.vae.decode(rep, z))
+        score = self.lagrangian_value(self.critic(rep, actions)).view(b, m)
+        best = score.argmax(1)
+        chosen = actions.view(b, m, -1)[th.arange(b, device=obs.device), best]
+        return self.scaler(chosen)
+
+    def _get_constructor_parameters(self) -> dict:
+        data = super()._get_constructor_parameters()
+        data.update(
+            n_costs=self.n_costs,
+            net_arch=self.net_arch,
+            critic_arch=self.critic_arch,
+            vae_arch=self.vae_arch,
+            latent_dim=self.latent_dim,
+            phi=self.phi,
+            n_reward_critics=self.n_reward_critics,
+            n_cost_critics=self.n_cost_critics,
+            n_eval_candidates=self.n_eval_candidates,
+            candidate_seed=self.candidate_seed,
+        )
+        return data

@@ -1,0 +1,85 @@
+"""BCQ-Lag: it learns (reward and cost), saves/loads, and keeps the SB3 contract."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from diam.algos.bcq_lag import BCQLag
+from diam.wrappers import make_env
+from tests.conftest import make_random_dataset
+
+SMALL = {"net_arch": (64, 64), "critic_arch": (64, 64), "vae_arch": (64, 64)}
+
+
+def _bandit_dataset(n_costs=1, seed=0):
+    """Random actions; reward = a0 (more is better), cost = 1 when a1 > 0 (each constraint the same)."""
+    ds = make_random_dataset(n_episodes=40, obs_dim=4, act_dim=2, n_costs=n_costs, seed=seed)
+    ds.attrs.pop("env_id")
+    ds.rewards[:] = ds.actions[:, 0]
+    ds.costs[:] = (ds.actions[:, 1:2] > 0).astype(np.float32)
+    return ds
+
+
+def _model(ds, cost_limit, seed=0, **kw):
+    th.manual_seed(seed)
+    return BCQLag("MlpPolicy", dataset=ds, cost_limit=cost_limit, seed=seed, batch_size=128, gamma=0.9,
+                  policy_kwargs=SMALL, **kw)
+
+
+def test_actor_improves_reward_and_lagrangian_cuts_cost():
+    ds = _bandit_dataset()
+    obs = ds.observations[:200]
+    free = _model(ds, cost_limit=1e6)
+    untrained = free.predict(obs)[0]
+    free.learn(400)
+    free_act = free.predict(obs)[0]
+    # Reward: the learned policy picks larger a0 than the untrained one (data mean is 0).
+    assert free_act[:, 0].mean() > untrained[:, 0].mean() + 0.3
+    assert free.lagrangian.multipliers[0] == 0.0
+    # Cost: with a tiny limit the multiplier rises and the policy moves a1 below 0 (cost-free half).
+    tight = _model(ds, cost_limit=0.1, pid=(0.5, 0.05, 0.0))
+    tight.learn(400)
+    assert tight.lagrangian.multipliers[0] > 0.5
+    tight_act = tight.predict(obs)[0]
+    assert (tight_act[:, 1] > 0).mean() < (free_act[:, 1] > 0).mean() - 0.3
+    # Q_r fits the mean one-step reward scale (gamma 0.9: the targets are bounded by 1 / (1 - 0.9)).
+    assert 0.0 < free._last_logs["q_reward"] < 12.0
+
+
+def test_multi_cost_gets_one_critic_pair_and_multiplier_per_constraint(tmp_path):
+    ds = _bandit_dataset(n_costs=3)
+    model = _model(ds, cost_limit=[5.0, 10.0, 20.0])
+    assert model.policy.critic.n == 2 + 2 * 3
+    assert model.lagrangian.multipliers.shape == (3,)
+    np.testing.assert_allclose(model.qc_thresholds / model.qc_thresholds[0], [1, 2, 4])
+    model.learn(5)
+    assert {f"lambda/c{i}" for i in range(3)} <= set(model._last_logs)
+
+
+def test_save_load_same_actions_and_sb3_evaluation(tmp_path):
+    ds = make_random_dataset(n_episodes=20, obs_dim=8, act_dim=2)  # BallCircle sizes
+    ds.attrs["env_id"] = "diam/BallCircle-v0"
+    model = BCQLag("MlpPolicy", env=make_env("diam/BallCircle-v0"), dataset=ds, seed=1, batch_size=64, policy_kwargs=SMALL)
+    eval_cb = EvalCallback(make_env("diam/BallCircle-v0"), eval_freq=10, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
+    model.learn(20, callback=eval_cb)
+    assert eval_cb.evaluations_timesteps == [10, 20]
+    model.lagrangian.update([1e3])  # non-trivial controller state must survive the round trip
+    model.policy.multipliers.fill_(float(model.lagrangian.multipliers[0]))
+    model.save(tmp_path / "bcq.zip")
+    loaded = BCQLag.load(tmp_path / "bcq.zip")
+    obs = ds.observations[:64]
+    np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+    np.testing.assert_array_equal(loaded.lagrangian.integral, model.lagrangian.integral)
+    assert float(loaded.policy.multipliers[0]) == pytest.approx(float(model.lagrangian.multipliers[0]))
+    for a, b in zip(loaded.policy.critic_target.parameters(), model.policy.critic_target.parameters()):
+        assert th.equal(a, b)
+    assert loaded.env_id == "diam/BallCircle-v0"
+    assert loaded.dataset_reward_range == model.dataset_reward_range
+    assert loaded.max_episode_steps == 200
+    # A loaded model keeps training (optimizer states came back too).
+    loaded.set_dataset(ds)
+    loaded.learn(3)
+    mean, _ = evaluate_policy(loaded, make_env("diam/BallCircle-v0"), n_eval_episodes=1)
+    assert np.isfinite(mean)
