@@ -168,3 +168,18 @@ def test_subproc_vec_env_runs_the_task_in_fresh_processes():
         assert venv.get_attr("low_velocity") == [20.0, -np.inf]
     finally:
         venv.close()
+
+
+def test_env_pickles_and_copies():
+    import copy
+    import pickle
+
+    env = gym.make("diam/Highway-SpeedBand-v0")
+    env.reset(seed=0)
+    clone = pickle.loads(pickle.dumps(env))
+    twin = copy.deepcopy(env)
+    a = np.array([0.3, 0.0], dtype=np.float32)
+    out, out_clone, out_twin = env.step(a), clone.step(a), twin.step(a)
+    np.testing.assert_array_equal(out[0], out_clone[0])
+    np.testing.assert_array_equal(out[0], out_twin[0])
+    np.testing.assert_array_equal(out[4]["costs"], out_clone[4]["costs"])

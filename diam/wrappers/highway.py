@@ -59,7 +59,13 @@ def _highway_classes():
     return HighwayEnvFast, KinematicObservation
 
 
+_OBS_CLASS = None
+
+
 def _fast_kinematics_class():
+    global _OBS_CLASS
+    if _OBS_CLASS is not None:
+        return _OBS_CLASS
     _, KinematicObservation = _highway_classes()
 
     class FastKinematicObservation(KinematicObservation):
@@ -145,7 +151,10 @@ def _fast_kinematics_class():
                 "vy": [-2 * Vehicle.MAX_SPEED, 2 * Vehicle.MAX_SPEED],
             }
 
-    return FastKinematicObservation
+    FastKinematicObservation.__module__ = __name__
+    FastKinematicObservation.__qualname__ = "FastKinematicObservation"
+    _OBS_CLASS = FastKinematicObservation
+    return _OBS_CLASS
 
 
 _ENV_CLASS = None
@@ -189,10 +198,12 @@ def speed_limit_env_class():
 
 
 def __getattr__(name: str):
-    # `diam.wrappers.highway.SpeedLimitHighwayEnv` resolves (also for pickle) without an eager import.
+    # The highway-env subclasses resolve by name (so pickle and copy work) without an eager import.
     if name == "SpeedLimitHighwayEnv":
         return speed_limit_env_class()
-    raise AttributeError(name)
+    if name == "FastKinematicObservation":
+        return _fast_kinematics_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class SpeedCostWrapper(CostVectorWrapper):
