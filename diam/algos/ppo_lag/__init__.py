@@ -1,9 +1,25 @@
-"""PPO-Lagrangian on Stable-Baselines3 (K constraints, PID multipliers) and its episode recorder."""
+"""PPO-Lagrangian on Stable-Baselines3 (K constraints, PID multipliers) and its episode recorder.
 
-from diam.algos.ppo_lag.buffers import CostRolloutBuffer
-from diam.algos.ppo_lag.pid import PIDLagrangian
-from diam.algos.ppo_lag.policies import MlpPolicy, PPOLagPolicy
-from diam.algos.ppo_lag.ppo_lag import PPOLag
-from diam.algos.ppo_lag.recorder import EpisodeRecorder
+Names load lazily so ``diam collect`` can check its input before torch is imported.
+"""
 
-__all__ = ["CostRolloutBuffer", "EpisodeRecorder", "MlpPolicy", "PIDLagrangian", "PPOLag", "PPOLagPolicy"]
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "CostRolloutBuffer": "diam.algos.ppo_lag.buffers",
+    "EpisodeRecorder": "diam.algos.ppo_lag.recorder",
+    "MlpPolicy": "diam.algos.ppo_lag.policies",
+    "PIDLagrangian": "diam.algos.ppo_lag.pid",
+    "PPOLag": "diam.algos.ppo_lag.ppo_lag",
+    "PPOLagPolicy": "diam.algos.ppo_lag.policies",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'diam.algos.ppo_lag' has no attribute '{name}'")

@@ -244,7 +244,13 @@ class PPOLag(PPO):
 
     # -- update -------------------------------------------------------------------------
     def train(self) -> None:
-        """PPO's update with the Lagrangian advantage and the cost critics' loss."""
+        """PPO's update with the Lagrangian advantage and the cost critics' loss.
+
+        Same maths as SB3's ``PPO.train``; the rollout is turned into tensors once per update
+        and minibatches are index views of them, and losses are summed as tensors and read
+        out once at the end (SB3 converts and syncs per minibatch, which dominates with
+        small networks on a CPU).
+        """
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
@@ -255,59 +261,65 @@ class PPOLag(PPO):
         lambdas = th.as_tensor(self.lagrangian.multipliers, dtype=th.float32, device=self.device)
         scale = 1.0 / (1.0 + float(self.lagrangian.multipliers.sum()))
 
-        entropy_losses, pg_losses, value_losses, cost_value_losses, clip_fractions = [], [], [], [], []
+        data = self._rollout_tensors()
+        n = data["advantages"].shape[0]
+        batch_size = self.batch_size or n
+        discrete = isinstance(self.action_space, spaces.Discrete)
+        sums = th.zeros(6, device=self.device)  # pg, value, cost value, entropy, clip fraction, kl
+        n_batches = 0
         approx_kl_divs: list[float] = []
         continue_training = True
-        loss = th.zeros(())
+        loss = th.zeros((), device=self.device)
         for epoch in range(self.n_epochs):
-            approx_kl_divs = []
-            for data in self.rollout_buffer.get(self.batch_size):
-                actions = data.actions
-                if isinstance(self.action_space, spaces.Discrete):
-                    actions = data.actions.long().flatten()
-                values, cost_values, log_prob, entropy = self.policy.evaluate_actions_with_costs(data.observations, actions)
+            order = th.as_tensor(np.random.permutation(n), device=self.device)
+            for start in range(0, n, batch_size):
+                idx = order[start : start + batch_size]
+                obs = data["observations"][idx]
+                actions = data["actions"][idx]
+                if discrete:
+                    actions = actions.long().flatten()
+                values, cost_values, log_prob, entropy = self.policy.evaluate_actions_with_costs(obs, actions)
                 values = values.flatten()
-                advantages = data.advantages
-                cost_adv = data.cost_advantages
+                advantages = data["advantages"][idx]
+                cost_adv = data["cost_advantages"][idx]
                 if self.normalize_advantage and len(advantages) > 1:
                     advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
                     cost_adv = (cost_adv - cost_adv.mean(dim=0)) / (cost_adv.std(dim=0) + 1e-8)
                 # Lagrangian advantage, rescaled by 1 / (1 + sum lambda).
                 advantages = (advantages - cost_adv @ lambdas) * scale
 
-                ratio = th.exp(log_prob - data.old_log_prob)
+                old_log_prob = data["log_probs"][idx]
+                log_ratio = log_prob - old_log_prob
+                ratio = th.exp(log_ratio)
                 policy_loss_1 = advantages * ratio
                 policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
                 policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
-                pg_losses.append(policy_loss.item())
-                clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
 
+                returns, cost_returns = data["returns"][idx], data["cost_returns"][idx]
                 if clip_range_vf is None:
                     values_pred, cost_values_pred = values, cost_values
                 else:
-                    values_pred = data.old_values + th.clamp(values - data.old_values, -clip_range_vf, clip_range_vf)
-                    cost_values_pred = data.old_cost_values + th.clamp(
-                        cost_values - data.old_cost_values, -clip_range_vf, clip_range_vf
-                    )
-                value_loss = F.mse_loss(data.returns, values_pred)
-                cost_value_loss = F.mse_loss(data.cost_returns, cost_values_pred)
-                value_losses.append(value_loss.item())
-                cost_value_losses.append(cost_value_loss.item())
-
+                    old_values, old_cost_values = data["values"][idx], data["cost_values"][idx]
+                    values_pred = old_values + th.clamp(values - old_values, -clip_range_vf, clip_range_vf)
+                    cost_values_pred = old_cost_values + th.clamp(cost_values - old_cost_values, -clip_range_vf, clip_range_vf)
+                value_loss = F.mse_loss(returns, values_pred)
+                cost_value_loss = F.mse_loss(cost_returns, cost_values_pred)
                 entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
-                entropy_losses.append(entropy_loss.item())
-
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + cost_vf_coef * cost_value_loss
 
                 with th.no_grad():
-                    log_ratio = log_prob - data.old_log_prob
-                    approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio).cpu().numpy()
-                    approx_kl_divs.append(approx_kl_div)
-                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
-                    continue_training = False
-                    if self.verbose >= 1:
-                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
-                    break
+                    approx_kl_div = th.mean((ratio - 1) - log_ratio)
+                    clip_fraction = th.mean((th.abs(ratio - 1) > clip_range).float())
+                    sums += th.stack([policy_loss, value_loss, cost_value_loss, entropy_loss, clip_fraction, approx_kl_div]).detach()
+                n_batches += 1
+                if self.target_kl is not None:
+                    kl = float(approx_kl_div)
+                    approx_kl_divs.append(kl)
+                    if kl > 1.5 * self.target_kl:
+                        continue_training = False
+                        if self.verbose >= 1:
+                            print(f"Early stopping at step {epoch} due to reaching max kl: {kl:.2f}")
+                        break
 
                 self.policy.optimizer.zero_grad()
                 loss.backward()
@@ -317,13 +329,14 @@ class PPOLag(PPO):
             if not continue_training:
                 break
 
+        means = (sums / max(n_batches, 1)).cpu().numpy()
         explained_var = explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
-        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
-        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
-        self.logger.record("train/value_loss", np.mean(value_losses))
-        self.logger.record("train/cost_value_loss", np.mean(cost_value_losses))
-        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
-        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
+        self.logger.record("train/policy_gradient_loss", float(means[0]))
+        self.logger.record("train/value_loss", float(means[1]))
+        self.logger.record("train/cost_value_loss", float(means[2]))
+        self.logger.record("train/entropy_loss", float(means[3]))
+        self.logger.record("train/clip_fraction", float(means[4]))
+        self.logger.record("train/approx_kl", float(means[5]))
         self.logger.record("train/loss", loss.item())
         self.logger.record("train/explained_variance", explained_var)
         if hasattr(self.policy, "log_std"):
@@ -332,6 +345,29 @@ class PPOLag(PPO):
         self.logger.record("train/clip_range", clip_range)
         if clip_range_vf is not None:
             self.logger.record("train/clip_range_vf", clip_range_vf)
+
+    def _rollout_tensors(self) -> dict[str, th.Tensor]:
+        buf = self.rollout_buffer
+        k = self.n_costs
+
+        def flat(a: np.ndarray, tail: tuple = ()) -> th.Tensor:
+            a = a.swapaxes(0, 1).reshape(-1, *tail) if not buf.generator_ready else a.reshape(-1, *tail)
+            return th.as_tensor(np.ascontiguousarray(a), device=self.device)
+
+        obs = flat(buf.observations, buf.obs_shape)
+        if obs.dtype == th.float64:
+            obs = obs.float()
+        return {
+            "observations": obs,
+            "actions": flat(buf.actions, (buf.action_dim,)).float(),
+            "values": flat(buf.values),
+            "log_probs": flat(buf.log_probs),
+            "advantages": flat(buf.advantages),
+            "returns": flat(buf.returns),
+            "cost_values": flat(buf.cost_values, (k,)),
+            "cost_advantages": flat(buf.cost_advantages, (k,)),
+            "cost_returns": flat(buf.cost_returns, (k,)),
+        }
 
     def dump_logs(self, iteration: int = 0) -> None:
         assert self.cost_names is not None

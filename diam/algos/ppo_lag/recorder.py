@@ -35,6 +35,7 @@ class EpisodeRecorder(BaseCallback):
         self.episode_costs: collections.deque = collections.deque(maxlen=window)
         self.n_episodes = 0
         self.n_transitions = 0
+        self.n_steps_seen = 0  # env steps observed, finished episodes or not
         self._n_envs = 0
         self._last_new_obs = None
 
@@ -94,6 +95,7 @@ class EpisodeRecorder(BaseCallback):
         self._rew[rows, t] = loc["rewards"]
         self._cost[rows, t] = np.asarray(costs).reshape(n, -1)
         self._t += 1
+        self.n_steps_seen += n
         if dones.any():
             for i in np.flatnonzero(dones):
                 self._finish(i, infos[i])

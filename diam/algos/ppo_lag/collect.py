@@ -1,0 +1,317 @@
+"""``diam collect`` as a library call: train PPO-Lagrangian and log every finished episode.
+
+Coverage follows DSRL (Liu et al. 2023, "Datasets and Benchmarks for Offline Safe RL"): their
+data come from online agents trained under many cost limits so the dataset spans the
+reward-cost plane. Here a cost-limit *schedule* splits the step budget into stages; in
+``continue`` mode one agent sees the limits in turn (loose limits first give the tempting
+high-reward, high-cost episodes, tight limits later the conservative ones), in ``restart`` mode
+each stage is a fresh agent (several runs appended to one file).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from diam.errors import DiamError
+
+SCHEDULE_MODES = ("continue", "restart")
+
+
+# -- input parsing (cheap: nothing heavy is imported) ---------------------------------------
+def _parse_numbers(text: str, what: str) -> list[float]:
+    parts = [p.strip() for p in str(text).split(",")]
+    if not parts or any(p == "" for p in parts):
+        raise DiamError(f"{what} '{text}' is not a comma-separated list of numbers")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise DiamError(f"{what} '{text}' is not a comma-separated list of numbers") from None
+    return values
+
+
+def _check_limits(values: Sequence[float], cost_names: Sequence[str], what: str, text: str) -> list[float]:
+    k = len(cost_names)
+    if len(values) != k:
+        raise DiamError(
+            f"{what} '{text}' has {len(values)} value(s) but the task has {k} cost(s) ({', '.join(cost_names)})"
+        )
+    bad = [v for v in values if not (v > 0) or not np.isfinite(v)]
+    if bad:
+        raise DiamError(f"{what} '{text}': every cost limit must be a finite number > 0, got {bad[0]:g}")
+    return [float(v) for v in values]
+
+
+def parse_cost_limit(text: str, cost_names: Sequence[str]) -> list[float]:
+    """``"20"`` or ``"20,5,5"``: one limit per constraint."""
+    return _check_limits(_parse_numbers(text, "--cost-limit"), cost_names, "--cost-limit", text)
+
+
+def parse_schedule(text: str, cost_names: Sequence[str]) -> list[list[float]]:
+    """``"80,40,20,5"`` (one cost) or ``"80:10:10,20:5:5"`` (stages by ',', constraints by ':')."""
+    stages = [s.strip() for s in str(text).split(",")]
+    if not stages or any(s == "" for s in stages):
+        raise DiamError(f"--cost-limit-schedule '{text}' has an empty stage")
+    out = []
+    for stage in stages:
+        try:
+            values = [float(v) for v in stage.split(":")]
+        except ValueError:
+            raise DiamError(f"--cost-limit-schedule '{text}': stage '{stage}' is not a number list") from None
+        out.append(_check_limits(values, cost_names, "--cost-limit-schedule stage", stage))
+    return out
+
+
+def agent_path_for(out: str | os.PathLike) -> Path:
+    """The trained agent lives beside the data: ``data.h5`` -> ``data.agent.zip``."""
+    out = Path(out)
+    return out.with_name(out.stem + ".agent.zip")
+
+
+# -- envs ---------------------------------------------------------------------------------
+def _worker_env(task_id: str):
+    """Build one monitored env; in a SubprocVecEnv worker also pin torch to one thread and
+    leave Ctrl-C to the main process, which closes the writer and the workers in order."""
+    import sys
+
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    import multiprocessing as mp
+
+    if mp.parent_process() is not None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from stable_baselines3.common.monitor import Monitor
+
+    from diam.wrappers import make_env
+
+    return Monitor(make_env(task_id))
+
+
+def make_vec_env(task_id: str, n_envs: int, start_method: str | None = None):
+    """One env in-process (no IPC cost), several in a SubprocVecEnv to use every core."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    fns = [partial(_worker_env, task_id) for _ in range(n_envs)]
+    if n_envs == 1:
+        return DummyVecEnv(fns)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    return SubprocVecEnv(fns, start_method=start_method)
+
+
+# -- the run ------------------------------------------------------------------------------
+@dataclass
+class CollectConfig:
+    task: str
+    steps: int
+    out: str
+    cost_limit: list[float] | None = None
+    schedule: list[list[float]] | None = None
+    schedule_mode: str = "continue"
+    n_envs: int = 1
+    seed: int = 0
+    resume: bool = False
+    force: bool = False
+    rollout_steps: int = 2048  # per update, over all envs
+    batch_size: int = 64
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    pid: tuple[float, float, float] = (0.05, 0.01, 0.05)
+    torch_threads: int = 1
+    device: str = "cpu"
+    checkpoint_every: int = 50_000
+    ppo_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def stages(self) -> list[list[float]]:
+        if self.schedule:
+            return [list(s) for s in self.schedule]
+        assert self.cost_limit is not None
+        return [list(self.cost_limit)]
+
+    def stage_steps(self) -> list[int]:
+        n = len(self.stages())
+        base = self.steps // n
+        return [base + (1 if i < self.steps - base * n else 0) for i in range(n)]
+
+
+@dataclass
+class CollectResult:
+    out: Path
+    agent_path: Path
+    n_episodes: int
+    n_transitions: int
+    env_steps: int
+    seconds: float
+    interrupted: bool
+    multipliers: list[float]
+    cost_names: list[str]
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.env_steps / max(self.seconds, 1e-9)
+
+
+def validate(cfg: CollectConfig):
+    """Check every input before anything is built; return the task's info."""
+    from diam.utils_io import check_output_path
+    from diam.wrappers import resolve_task
+
+    info = resolve_task(cfg.task)
+    if cfg.steps <= 0:
+        raise DiamError(f"--steps must be > 0, got {cfg.steps}")
+    if cfg.n_envs < 1:
+        raise DiamError(f"--n-envs must be >= 1, got {cfg.n_envs}")
+    if cfg.schedule_mode not in SCHEDULE_MODES:
+        raise DiamError(f"--schedule-mode must be one of {', '.join(SCHEDULE_MODES)}, got '{cfg.schedule_mode}'")
+    if cfg.cost_limit is None and not cfg.schedule:
+        raise DiamError("give --cost-limit or --cost-limit-schedule")
+    for stage in cfg.stages():
+        _check_limits(stage, info.cost_names, "cost limit", ",".join(f"{v:g}" for v in stage))
+    if cfg.rollout_steps < cfg.n_envs or cfg.rollout_steps % cfg.n_envs:
+        raise DiamError(f"--rollout-steps ({cfg.rollout_steps}) must be a multiple of --n-envs ({cfg.n_envs})")
+    out = Path(cfg.out)
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise DiamError(f"--out {out} must end in .h5 or .hdf5")
+    agent = agent_path_for(out)
+    if cfg.resume and out.exists():
+        if not os.access(out, os.W_OK):
+            raise DiamError(f"cannot write {out}: permission denied")
+    else:
+        check_output_path(out, cfg.force)
+        check_output_path(agent, cfg.force or cfg.resume)
+    return info
+
+
+def run_collect(cfg: CollectConfig, progress: bool = False, extra_callbacks: Sequence[Any] = ()) -> CollectResult:
+    """Train PPOLag on ``cfg.task`` and append every finished episode to ``cfg.out``."""
+    info = validate(cfg)
+    import torch
+
+    from diam.algos.ppo_lag.callbacks import Checkpoint, RichProgress, save_agent
+    from diam.algos.ppo_lag.ppo_lag import PPOLag
+    from diam.algos.ppo_lag.recorder import EpisodeRecorder
+    from diam.datasets.format import DatasetWriter
+
+    torch.set_num_threads(cfg.torch_threads)
+    cost_names = list(info.cost_names)
+    stages, stage_steps = cfg.stages(), cfg.stage_steps()
+    out, agent_path = Path(cfg.out), agent_path_for(cfg.out)
+    n_steps = cfg.rollout_steps // cfg.n_envs
+    ppo_kwargs = dict(
+        n_steps=n_steps,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        learning_rate=cfg.learning_rate,
+        pid_kp=cfg.pid[0],
+        pid_ki=cfg.pid[1],
+        pid_kd=cfg.pid[2],
+        device=cfg.device,
+        **cfg.ppo_kwargs,
+    )
+    attrs = {
+        "env_id": info.task_id,
+        "cost_names": cost_names,
+        "cost_limits": stages[0],
+        "cost_limit_schedule": stages,
+        "schedule_mode": cfg.schedule_mode,
+        "stage_steps": stage_steps,
+        "seed": cfg.seed,
+        "steps": cfg.steps,
+        "n_envs": cfg.n_envs,
+        "algo": "PPOLag",
+        "ppo": {k: v for k, v in ppo_kwargs.items() if k != "device"},
+        "collected_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+    venv = make_vec_env(info.task_id, cfg.n_envs)
+    obs_dim = int(np.prod(venv.observation_space.shape))
+    act_dim = int(np.prod(venv.action_space.shape))
+    writer = None
+    model = None
+    interrupted = False
+    t0 = time.perf_counter()
+    seconds = 0.0
+    recorder = None
+    try:
+        writer = DatasetWriter(out, obs_dim, act_dim, cost_names, attrs=attrs, resume=cfg.resume, force=cfg.force)
+        recorder = EpisodeRecorder(writer, len(cost_names))
+        callbacks: list[Any] = [recorder, Checkpoint(agent_path, cfg.checkpoint_every)]
+        bar = RichProgress(sum(stage_steps), recorder, cost_names) if progress else None
+        if bar is not None:
+            callbacks.append(bar)
+        callbacks.extend(extra_callbacks)
+        resumed = False
+        if cfg.resume and agent_path.exists():
+            model = PPOLag.load(agent_path, env=venv, device=cfg.device)
+            if model.n_costs != len(cost_names):
+                raise DiamError(f"cannot resume with {agent_path}: it has {model.n_costs} costs, the task {len(cost_names)}")
+            model._last_obs = None  # a fresh env: learn() must reset it
+            resumed = True
+        t0 = time.perf_counter()
+        if bar is not None:
+            bar.start()
+        try:
+            for i, (limits, n) in enumerate(zip(stages, stage_steps)):
+                if model is None or (cfg.schedule_mode == "restart" and i > 0):
+                    model = PPOLag(
+                        "MlpPolicy", venv, cost_limit=limits, cost_names=cost_names, seed=cfg.seed + i, **ppo_kwargs
+                    )
+                    reset = True
+                else:
+                    model.set_cost_limit(limits)
+                    reset = i == 0 and not resumed
+                if bar is not None:
+                    bar.set_stage(i, len(stages), limits)
+                model.learn(n, callback=list(callbacks), reset_num_timesteps=reset)
+                if len(stages) > 1:
+                    save_agent(model, agent_path)
+        finally:
+            if bar is not None:
+                bar.stop()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        # A second Ctrl-C must not cut the cleanup short.
+        old = _ignore_signals()
+        try:
+            seconds = time.perf_counter() - t0
+            if writer is not None:
+                writer.close()
+            if model is not None:
+                save_agent(model, agent_path)
+            venv.close()
+        finally:
+            _restore_signals(old)
+    return CollectResult(
+        out=out,
+        agent_path=agent_path,
+        n_episodes=recorder.n_episodes if recorder else 0,
+        n_transitions=recorder.n_transitions if recorder else 0,
+        env_steps=recorder.n_steps_seen if recorder else 0,
+        seconds=seconds,
+        interrupted=interrupted,
+        multipliers=model.multipliers.tolist() if model is not None else [],
+        cost_names=cost_names,
+    )
+
+
+def _ignore_signals():
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _restore_signals(old) -> None:
+    if old:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+

@@ -1,0 +1,103 @@
+"""``diam collect``: online PPO-Lagrangian that logs every finished episode to a dataset file."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+
+
+def _sigterm_to_interrupt(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt
+
+
+def collect_command(
+    task: str = typer.Argument(..., help="Task id or alias, e.g. BallCircle, SafetyBallCircle-v0 or diam/BallCircle-v0 (see `diam tasks`)."),
+    steps: int = typer.Option(..., "--steps", help="Env steps to train for (over all envs and all schedule stages)."),
+    out: Path = typer.Option(..., "--out", help="Dataset file to write (.h5). The agent is saved beside it as <name>.agent.zip."),
+    cost_limit: Optional[str] = typer.Option(
+        None, "--cost-limit", help="Episode-cost limit per constraint, comma-separated in the task's cost order, e.g. 20 or 20,5,5. Each > 0."
+    ),
+    cost_limit_schedule: Optional[str] = typer.Option(
+        None,
+        "--cost-limit-schedule",
+        help="Cost limits over training stages of equal length, e.g. 80,40,20,5 (for K costs: 80:10:10,20:5:5). "
+        "Spreads the dataset from tempting (high reward, high cost) to conservative episodes. Replaces --cost-limit.",
+    ),
+    schedule_mode: str = typer.Option(
+        "continue", "--schedule-mode", help="continue: one agent sees the schedule's limits in turn; restart: a fresh agent per stage (several runs in one file)."
+    ),
+    n_envs: int = typer.Option(1, "--n-envs", help="Parallel envs; more than 1 runs them in worker processes (SubprocVecEnv). 2 uses both cores of a 2-core machine."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the agent and the envs (stage i of a restart schedule uses seed + i)."),
+    resume: bool = typer.Option(False, "--resume", help="Append to an existing --out file and continue training its saved agent (if present)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file and agent."),
+    rollout_steps: int = typer.Option(2048, "--rollout-steps", help="Env steps per PPO update, over all envs (n_steps = rollout_steps / n_envs)."),
+    batch_size: int = typer.Option(64, "--batch-size", help="PPO minibatch size."),
+    n_epochs: int = typer.Option(10, "--epochs", help="PPO epochs per update."),
+    learning_rate: float = typer.Option(3e-4, "--lr", help="Adam learning rate."),
+    pid: str = typer.Option("0.05,0.01,0.05", "--pid", help="PID gains Kp,Ki,Kd of the Lagrange multiplier update (Stooke et al. 2020)."),
+    torch_threads: int = typer.Option(1, "--torch-threads", help="Torch threads in the main process (1 is fastest for these small networks)."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+) -> None:
+    """Train PPO-Lagrangian on TASK and record every finished episode into a dataset file.
+
+    Each episode is flushed as it ends: Ctrl-C or a kill keeps every finished episode, and
+    --resume continues into the same file.
+    """
+    from diam.algos.ppo_lag.collect import CollectConfig, parse_cost_limit, parse_schedule, run_collect, validate
+    from diam.errors import DiamError
+    from diam.wrappers import resolve_task
+
+    info = resolve_task(task)
+    limits = parse_cost_limit(cost_limit, info.cost_names) if cost_limit is not None else None
+    schedule = parse_schedule(cost_limit_schedule, info.cost_names) if cost_limit_schedule is not None else None
+    if limits is not None and schedule is not None:
+        raise DiamError("give --cost-limit or --cost-limit-schedule, not both")
+    try:
+        gains = tuple(float(v) for v in pid.split(","))
+    except ValueError:
+        gains = ()
+    if len(gains) != 3 or any(g < 0 for g in gains):
+        raise DiamError(f"--pid '{pid}' must be three gains Kp,Ki,Kd, each >= 0")
+    if torch_threads < 1:
+        raise DiamError(f"--torch-threads must be >= 1, got {torch_threads}")
+    cfg = CollectConfig(
+        task=task,
+        steps=steps,
+        out=str(out),
+        cost_limit=limits,
+        schedule=schedule,
+        schedule_mode=schedule_mode,
+        n_envs=n_envs,
+        seed=seed,
+        resume=resume,
+        force=force,
+        rollout_steps=rollout_steps,
+        batch_size=batch_size,
+        n_epochs=n_epochs,
+        learning_rate=learning_rate,
+        pid=gains,  # type: ignore[arg-type]
+        torch_threads=torch_threads,
+    )
+    validate(cfg)
+    previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)
+    try:
+        result = run_collect(cfg, progress=progress)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    console = Console(stderr=True)
+    lam = ", ".join(f"{n}={m:.3g}" for n, m in zip(result.cost_names, result.multipliers))
+    console.print(
+        f"{'interrupted: kept' if result.interrupted else 'wrote'} {result.n_episodes} episodes "
+        f"({result.n_transitions} transitions) to {result.out}; agent {result.agent_path}; "
+        f"{result.env_steps} env steps in {result.seconds:.1f} s ({result.steps_per_second:,.0f}/s); multipliers {lam}"
+    )
+    if result.interrupted:
+        raise typer.Exit(130)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("collect")(collect_command)
