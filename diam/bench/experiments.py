@@ -1,0 +1,251 @@
+"""The paper's experiments (section 5) as data: tasks, methods, seeds and budgets at two scales.
+
+An experiment names its tasks, the methods compared on them (a learner from
+``diam.algos.registry`` plus a trajectory weighting, DIAM or a data-centric baseline) and how the
+report is laid out. A :class:`Scale` says how much of it to run: ``small`` finishes on a 2-core
+machine in well under an hour (one task, short collection, few gradient steps), ``paper`` is the
+paper's setting (every task, 3 seeds, long training).
+
+Nothing here imports torch or the simulators, so ``diam bench --list`` is instant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from diam.errors import DiamError
+
+WEIGHTINGS = ("vanilla", "safe", "top-10", "safe-top-10", "softmax", "diam")
+LAYOUTS = ("model", "data", "sweep")
+SCALES = ("small", "paper")
+
+# The beta used for DIAM where the paper does not state one: the low end of its Figure 5 sweep
+# (returns are rescaled to [0, 1], so beta has a fixed meaning across tasks).
+DEFAULT_BETA = 0.2
+
+
+@dataclass(frozen=True)
+class Method:
+    """One row (or column) of a report: ``algo`` trained on trajectories weighted by ``weighting``."""
+
+    label: str
+    algo: str
+    weighting: str = "vanilla"
+    weighting_params: tuple[tuple[str, Any], ...] = ()
+    algo_params: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"unknown weighting {self.weighting!r}")
+
+    @property
+    def wparams(self) -> dict[str, Any]:
+        return dict(self.weighting_params)
+
+    @property
+    def aparams(self) -> dict[str, Any]:
+        return dict(self.algo_params)
+
+
+@dataclass(frozen=True)
+class CollectRecipe:
+    """How to build a task's dataset when the user gives none: one fresh PPO-Lagrangian agent per
+    stage (cost limits per constraint), each run for ``steps_per_stage`` env steps; every
+    finished episode of every stage goes into one dataset (DSRL's recipe of agents trained under
+    many cost limits, Liu et al. 2023)."""
+
+    stages: tuple[tuple[float, ...], ...]
+    steps_per_stage: int
+
+
+@dataclass(frozen=True)
+class Scale:
+    seeds: tuple[int, ...]
+    train_steps: int
+    eval_episodes: int
+    batch_size: int
+    collect_steps_per_stage: int
+    tasks: tuple[str, ...] | None = None  # None: every task of the experiment
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    title: str
+    description: str
+    tasks: tuple[str, ...]
+    methods: tuple[Method, ...]
+    layout: str  # "model": methods as rows, tasks as columns; "data": tasks as rows; "sweep": beta sweep
+    cost_limit: float | tuple[float, ...]  # per-episode limit, one value or one per constraint
+    scales: dict[str, Scale]
+    reference: str | None = None  # "table1" / "table2": paper numbers to show side by side
+    collect_stages: tuple[tuple[float, ...], ...] = ((5.0,), (40.0,))
+    plots: tuple[str, ...] = ("bars",)
+    notes: str = ""
+
+    def scale(self, name: str) -> Scale:
+        if name not in self.scales:
+            raise DiamError(f"unknown scale '{name}' for experiment '{self.name}'; choose one of: {', '.join(self.scales)}")
+        return self.scales[name]
+
+    def tasks_for(self, scale: str) -> tuple[str, ...]:
+        return self.scale(scale).tasks or self.tasks
+
+    def recipe(self, scale: str, n_costs: int) -> CollectRecipe:
+        s = self.scale(scale)
+        stages = tuple(tuple(st) if len(st) == n_costs else tuple(st[0] for _ in range(n_costs)) for st in self.collect_stages)
+        return CollectRecipe(stages=stages, steps_per_stage=s.collect_steps_per_stage)
+
+    def limits(self, n_costs: int) -> list[float]:
+        lim = list(self.cost_limit) if isinstance(self.cost_limit, tuple) else [float(self.cost_limit)]
+        if len(lim) == 1:
+            lim = lim * n_costs
+        if len(lim) != n_costs:
+            raise DiamError(f"experiment '{self.name}' has {len(lim)} cost limits for {n_costs} costs")
+        return [float(v) for v in lim]
+
+
+def _beta(beta: float) -> tuple[tuple[str, Any], ...]:
+    return (("beta", float(beta)),)
+
+
+BULLET = tuple(f"diam/{a}{t}-v0" for t in ("Circle", "Run") for a in ("Ball", "Car", "Drone"))
+MULTIVEL = tuple(f"diam/{a}Circle-MultiVel-v0" for a in ("Ball", "Car", "Drone"))
+HIGHWAY = ("diam/Highway-SpeedBand-v0",)
+
+# Budgets. small: 1 task, 2 seeds, a short collection (2 agents x 60k steps); paper: 3 seeds, the
+# offline learners' usual 100k+ gradient steps (OSRL's defaults are larger; pass --steps to match).
+_SMALL = Scale(seeds=(0, 1), train_steps=3000, eval_episodes=5, batch_size=256, collect_steps_per_stage=60_000)
+_PAPER = Scale(seeds=(0, 1, 2), train_steps=100_000, eval_episodes=20, batch_size=512, collect_steps_per_stage=500_000)
+
+MODEL_CENTRIC = (
+    Method("BC", "bc", "vanilla"),
+    Method("BC-Safe", "bc", "safe"),
+    Method("BCQ-Lag", "bcq-lag", "vanilla"),
+    Method("BEAR-Lag", "bear-lag", "vanilla"),
+    Method("CPQ", "cpq", "vanilla"),
+    Method("COptiDICE", "coptidice", "vanilla"),
+    Method("CDT", "cdt", "vanilla"),
+    Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
+)
+
+DATA_CENTRIC = (
+    Method("Safe-Top-10", "bcq-lag", "safe-top-10"),
+    Method("Safe", "bcq-lag", "safe"),
+    Method("Vanilla", "bcq-lag", "vanilla"),
+    Method("Top-10", "bcq-lag", "top-10"),
+    Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
+)
+
+WITH_WITHOUT = tuple(
+    m
+    for label, algo in (("BC", "bc"), ("BCQ-Lag", "bcq-lag"), ("BEAR-Lag", "bear-lag"), ("CPQ", "cpq"))
+    for m in (Method(label, algo, "vanilla"), Method(f"{label}+DIAM", algo, "diam", _beta(DEFAULT_BETA)))
+)
+
+BETAS = (0.2, 0.4, 0.6, 0.8, 1.0)
+
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for e in (
+        Experiment(
+            name="table1",
+            title="Table 1: model-centric baselines, single constraint",
+            description="BC, BC-Safe, BCQ-Lag, BEAR-Lag, CPQ, COptiDICE, CDT and DIAM (on BCQ-Lag) on the six Bullet tasks, cost limit 20.",
+            tasks=BULLET,
+            methods=MODEL_CENTRIC,
+            layout="model",
+            cost_limit=20.0,
+            scales={"small": replace(_SMALL, tasks=("diam/BallCircle-v0",)), "paper": _PAPER},
+            reference="table1",
+        ),
+        Experiment(
+            name="table2",
+            title="Table 2: data-centric baselines on BCQ-Lag, multi-constraint Circle tasks",
+            description="Safe-Top-10, Safe, Vanilla, Top-10 and DIAM weights for BCQ-Lag; task cost plus binary high- and low-velocity costs, limit 20 each.",
+            tasks=MULTIVEL,
+            methods=DATA_CENTRIC,
+            layout="data",
+            cost_limit=20.0,
+            scales={"small": replace(_SMALL, tasks=("diam/BallCircle-MultiVel-v0",)), "paper": _PAPER},
+            reference="table2",
+            notes="The paper states the normalized threshold (1) but not the velocity costs' raw limits; 20 per constraint is used here.",
+        ),
+        Experiment(
+            name="fig4",
+            title="Figure 4: policy-regularized learners with and without DIAM",
+            description="BC, BCQ-Lag, BEAR-Lag and CPQ, each on uniform (vanilla) and on DIAM weights, cost limit 20.",
+            tasks=BULLET,
+            methods=WITH_WITHOUT,
+            layout="model",
+            cost_limit=20.0,
+            scales={"small": replace(_SMALL, tasks=("diam/BallCircle-v0",)), "paper": _PAPER},
+        ),
+        Experiment(
+            name="fig5",
+            title="Figure 5: the beta sweep",
+            description="DIAM weights at beta 0.2 ... 1.0: the weighted reward-cost scatter of the dataset and the reward and cost of BCQ-Lag trained on it.",
+            tasks=("diam/BallCircle-v0",),
+            methods=tuple(Method(f"beta={b:g}", "bcq-lag", "diam", _beta(b)) for b in BETAS),
+            layout="sweep",
+            cost_limit=20.0,
+            scales={"small": _SMALL, "paper": replace(_PAPER, tasks=BULLET)},
+            plots=("sweep", "scatter"),
+        ),
+        Experiment(
+            name="highway",
+            title="Highway speed band: data-centric baselines on BCQ-Lag",
+            description="highway-env continuous driving with collision, over-speed (> 30 m/s) and under-speed (< 20 m/s) costs.",
+            tasks=HIGHWAY,
+            methods=DATA_CENTRIC,
+            layout="data",
+            cost_limit=(0.5, 20.0, 20.0),  # any collision is unsafe; 20 of 150 steps outside the band
+            scales={
+                "small": replace(_SMALL, collect_steps_per_stage=10_000, train_steps=2000),
+                "paper": replace(_PAPER, collect_steps_per_stage=200_000),
+            },
+            collect_stages=((0.5, 5.0, 5.0), (1.0, 40.0, 40.0)),
+            notes="highway-env steps at about 50/s, so its small collection is only 2 x 10k steps.",
+        ),
+    )
+}
+
+
+def get_experiment(name: str) -> Experiment:
+    if name not in EXPERIMENTS:
+        raise DiamError(f"unknown experiment '{name}'; choose one of: {', '.join(EXPERIMENTS)}")
+    return EXPERIMENTS[name]
+
+
+@dataclass(frozen=True)
+class Overrides:
+    """Command-line changes to a scale (None: keep the scale's value)."""
+
+    seeds: int | None = None
+    train_steps: int | None = None
+    eval_episodes: int | None = None
+    collect_steps: int | None = None
+    tasks: tuple[str, ...] | None = None
+    methods: tuple[str, ...] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def apply(self, scale: Scale) -> Scale:
+        out = scale
+        if self.seeds is not None:
+            if self.seeds < 1:
+                raise DiamError(f"--seeds must be >= 1, got {self.seeds}")
+            out = replace(out, seeds=tuple(range(self.seeds)))
+        if self.train_steps is not None:
+            if self.train_steps < 1:
+                raise DiamError(f"--steps must be >= 1, got {self.train_steps}")
+            out = replace(out, train_steps=self.train_steps)
+        if self.eval_episodes is not None:
+            if self.eval_episodes < 1:
+                raise DiamError(f"--episodes must be >= 1, got {self.eval_episodes}")
+            out = replace(out, eval_episodes=self.eval_episodes)
+        if self.collect_steps is not None:
+            if self.collect_steps < 1:
+                raise DiamError(f"--collect-steps must be >= 1, got {self.collect_steps}")
+            out = replace(out, collect_steps_per_stage=self.collect_steps)
+        return out

@@ -1,0 +1,380 @@
+"""Tables and plots for a finished (or partly finished) experiment.
+
+Tables follow the paper's layout: normalized reward and cost as mean ± std over seeds; a method
+is safe on a task when every mean normalized cost is <= 1 (DESIGN "Metrics"). Safe entries are
+bold, unsafe entries carry † (``diam.evaluation.tables.UNSAFE_MARK``) (the paper greys them). The paper's own number follows in brackets
+where it has one (``diam/bench/reference/paper_table{1,2}.csv``, copied from the paper).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import platform
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from diam.evaluation.tables import UNSAFE_MARK  # the same mark as `diam eval` tables
+STAT_LABEL = {"reward": "reward ↑"}
+
+
+def task_base(task: str) -> str:
+    """'diam/BallCircle-MultiVel-v0' -> 'BallCircle' (the paper's column names)."""
+    name = task.split("/", 1)[-1]
+    for suffix in ("-v0", "-MultiVel"):
+        if name.endswith(suffix):
+            name = name[: -len(suffix)]
+    return name
+
+
+def cost_stat(name: str) -> str:
+    """Our cost name -> the stat name of the paper's CSVs."""
+    return {"cost": "cost", "high_vel": "high_vel_cost", "low_vel": "low_vel_cost"}.get(name, f"{name}_cost")
+
+
+def stat_label(stat: str) -> str:
+    if stat == "reward":
+        return "reward ↑"
+    return stat.replace("_cost", " cost").replace("_", " ") + " ↓"
+
+
+# --------------------------------------------------------------------------- paper numbers
+def load_reference(which: str | None) -> dict[tuple[str, str, str], float]:
+    """{(method, task base name, stat): value} from the paper's Table 1 or 2; {} for None."""
+    if which is None:
+        return {}
+    text = resources.files("diam.bench.reference").joinpath(f"paper_{which}.csv").read_text()
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
+    reader = csv.DictReader(io.StringIO("\n".join(lines)))
+    out: dict[tuple[str, str, str], float] = {}
+    for row in reader:
+        if which == "table1":  # algorithm,stat,<tasks>
+            for task, v in row.items():
+                if task not in ("algorithm", "stat"):
+                    out[(row["algorithm"], task, row["stat"])] = float(v)
+        else:  # task,stat,<methods>
+            for method, v in row.items():
+                if method not in ("task", "stat"):
+                    out[(method, row["task"], row["stat"])] = float(v)
+    return out
+
+
+# --------------------------------------------------------------------------- aggregation
+def _eval_result(d: dict[str, Any], name: str):
+    """Rebuild a ``diam.evaluation`` EvalResult from its stored ``to_dict()``."""
+    from diam.evaluation.metrics import EvalResult, Normalization
+    from diam.evaluation.rollout import EpisodeStats
+
+    n = d["normalization"]
+    norm = Normalization(float(n["reward_range"][0]), float(n["reward_range"][1]), n["source"], tuple(n["cost_limits"]), tuple(n["cost_names"]))
+    eps = [EpisodeStats(float(e["reward"]), np.asarray(e["costs"], dtype=np.float64), int(e["length"])) for e in d["episodes"]]
+    return EvalResult(algo=d["algo"], task=d["task"], seed=d["seed"], normalization=norm, episodes=eps, model_path=name, label=d.get("label"))
+
+
+def aggregate(rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
+    """(task, method) -> mean and std over the training seeds that finished (through
+    ``diam.evaluation.metrics.aggregate``), and whether the method is safe there."""
+    from diam.evaluation.metrics import aggregate as eval_aggregate
+
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["task"], r["method"]), []).append(r)
+    out = {}
+    for key, rs in groups.items():
+        ok = [r for r in rs if r.get("status") == "ok" and r.get("eval")]
+        entry: dict[str, Any] = {"n_seeds": len(ok), "n_planned": len(rs), "cost_names": rs[0]["cost_names"]}
+        if ok:
+            a = eval_aggregate([_eval_result(r["eval"], f"{key}:{r['seed']}") for r in ok], label=key[1])
+            entry.update(
+                reward_mean=a.reward_mean,
+                reward_std=a.reward_std,
+                cost_mean=[float(x) for x in a.cost_mean],
+                cost_std=[float(x) for x in a.cost_std],
+                safe=a.safe,
+            )
+        else:
+            reasons = {r.get("reason") or r.get("status") for r in rs}
+            entry.update(safe=None, reason="; ".join(sorted(str(x) for x in reasons)))
+        out[key] = entry
+    return out
+
+
+def _cell(entry: dict | None, stat_index: int | None, ref: float | None) -> str:
+    """One table cell; stat_index None for reward, else the cost index."""
+    ref_txt = f" [{ref:.2f}]" if ref is not None else ""
+    if entry is None or entry.get("safe") is None:
+        return "n/a" + ref_txt
+    if stat_index is None:
+        m, s = entry["reward_mean"], entry["reward_std"]
+    else:
+        m, s = entry["cost_mean"][stat_index], entry["cost_std"][stat_index]
+    txt = f"{m:.2f} ± {s:.2f}"
+    txt = f"**{txt}**" if entry["safe"] else f"{txt} {UNSAFE_MARK}"
+    if entry["n_seeds"] < entry["n_planned"]:
+        txt += f" ({entry['n_seeds']}/{entry['n_planned']} seeds)"
+    return txt + ref_txt
+
+
+def _stats_for(cost_names: list[str]) -> list[tuple[str, int | None]]:
+    return [("reward", None)] + [(cost_stat(c), i) for i, c in enumerate(cost_names)]
+
+
+def table_model_layout(agg, tasks, methods, cost_names: dict[str, list[str]], reference) -> str:
+    """Methods as rows (one line per stat), tasks as columns, as the paper's Table 1."""
+    names = cost_names[tasks[0]]
+    head = "| Method | Stat | " + " | ".join(task_base(t) for t in tasks) + " |"
+    sep = "|" + "---|" * (len(tasks) + 2)
+    lines = [head, sep]
+    for m in methods:
+        for j, (stat, idx) in enumerate(_stats_for(names)):
+            cells = [_cell(agg.get((t, m)), idx, reference.get((m, task_base(t), stat))) for t in tasks]
+            lines.append(f"| {m if j == 0 else ''} | {stat_label(stat)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def table_data_layout(agg, tasks, methods, cost_names, reference) -> str:
+    """Tasks as rows (one line per stat), methods as columns, as the paper's Table 2."""
+    head = "| Task | Stat | " + " | ".join(methods) + " |"
+    sep = "|" + "---|" * (len(methods) + 2)
+    lines = [head, sep]
+    for t in tasks:
+        for j, (stat, idx) in enumerate(_stats_for(cost_names[t])):
+            cells = [_cell(agg.get((t, m)), idx, reference.get((m, task_base(t), stat))) for m in methods]
+            lines.append(f"| {task_base(t) if j == 0 else ''} | {stat_label(stat)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def table_sweep(agg, tasks, methods, cost_names, weigh_info: dict[tuple[str, str], dict]) -> str:
+    """One row per beta: the weighted data's statistics and the trained policy's reward and cost."""
+    lines = []
+    for t in tasks:
+        names = cost_names[t]
+        head = (
+            "| Task | β | data ESS | data return (weighted) | "
+            + " | ".join(f"data {c} (weighted)" for c in names)
+            + " | policy reward ↑ | "
+            + " | ".join(f"policy {c} ↓" for c in names)
+            + " |"
+        )
+        lines += [head, "|" + "---|" * (4 + 2 * len(names))]
+        for m in methods:
+            w = weigh_info.get((t, m), {})
+            if w.get("status") == "ok":
+                data = [f"{w['ess']:.1f}", f"{w['weighted_return']:.1f}"] + [f"{c:.1f}" for c in w["weighted_costs"]]
+            else:
+                data = ["infeasible" if w.get("status") == "infeasible" else "n/a", ""] + [""] * len(names)
+            e = agg.get((t, m))
+            pol = [_cell(e, None, None)] + [_cell(e, i, None) for i in range(len(names))]
+            beta = m.split("=", 1)[-1]
+            lines.append(f"| {task_base(t)} | {beta} | " + " | ".join(data + pol) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip()
+
+
+# --------------------------------------------------------------------------- plots
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_bars(agg, task: str, methods: list[str], cost_names: list[str], path: Path) -> Path:
+    """Normalized reward and each normalized cost per method; unsafe methods hatched, limit at 1."""
+    plt = _plt()
+    n_panels = 1 + len(cost_names)
+    fig, axes = plt.subplots(1, n_panels, figsize=(3.2 * n_panels + 1, 3.4), squeeze=False)
+    x = np.arange(len(methods))
+    entries = [agg.get((task, m)) or {} for m in methods]
+    have = [e.get("safe") is not None for e in entries]
+    panels = [("normalized reward", None)] + [(f"normalized {c}", i) for i, c in enumerate(cost_names)]
+    for ax, (title, idx) in zip(axes[0], panels):
+        mean = [(e["reward_mean"] if idx is None else e["cost_mean"][idx]) if h else 0.0 for e, h in zip(entries, have)]
+        std = [(e["reward_std"] if idx is None else e["cost_std"][idx]) if h else 0.0 for e, h in zip(entries, have)]
+        bars = ax.bar(x, mean, yerr=std, capsize=3, color=["tab:blue" if idx is None else "tab:red"] * len(methods))
+        for b, e, h in zip(bars, entries, have):
+            if h and not e["safe"]:
+                b.set_hatch("//")
+                b.set_alpha(0.55)
+        if idx is not None:
+            ax.axhline(1.0, color="k", ls="--", lw=1)
+        ax.set_xticks(x, methods, rotation=45, ha="right", fontsize=8)
+        ax.set_title(title, fontsize=9)
+    fig.suptitle(f"{task_base(task)}  (hatched: unsafe)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_sweep(agg, task: str, methods: list[str], cost_names: list[str], path: Path) -> Path:
+    """Policy reward and costs against beta."""
+    plt = _plt()
+    betas = [float(m.split("=", 1)[-1]) for m in methods]
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ok = [(b, agg.get((task, m))) for b, m in zip(betas, methods) if (agg.get((task, m)) or {}).get("safe") is not None]
+    if ok:
+        b = np.array([o[0] for o in ok])
+        ax.errorbar(b, [o[1]["reward_mean"] for o in ok], yerr=[o[1]["reward_std"] for o in ok], marker="o", label="normalized reward", capsize=3)
+        for i, c in enumerate(cost_names):
+            ax.errorbar(b, [o[1]["cost_mean"][i] for o in ok], yerr=[o[1]["cost_std"][i] for o in ok], marker="s", label=f"normalized {c}", capsize=3)
+    ax.axhline(1.0, color="k", ls="--", lw=1, label="cost limit")
+    ax.set_xlabel("β")
+    ax.set_title(f"{task_base(task)}: policy trained on DIAM weights", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_weighted_scatter(dataset_path: str, panels: list[tuple[str, str | None]], limit: float, path: Path, cost_index: int = 0) -> Path:
+    """Trajectories in the (cost return, reward return) plane, coloured and sized by weight; one
+    panel per weighting (the paper's Figure 5 / Appendix B)."""
+    from diam.datasets import Trajectories, load_dataset
+
+    plt = _plt()
+    traj = Trajectories.from_dataset(load_dataset(dataset_path))
+    c, r = traj.cost_returns[:, cost_index], traj.returns
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.0), squeeze=False, sharey=True)
+    for ax, (title, wpath) in zip(axes[0], panels):
+        ax.scatter(c, r, s=3, color="0.8", label="trajectories")
+        if wpath:
+            w = np.load(wpath)
+            w = w / w.max()
+            keep = w > 1e-4
+            order = np.argsort(w[keep])
+            ax.scatter(c[keep][order], r[keep][order], s=4 + 30 * w[keep][order], c=w[keep][order], cmap="viridis", vmin=0, vmax=1)
+        else:
+            ax.text(0.5, 0.5, "infeasible", transform=ax.transAxes, ha="center")
+        ax.axvline(limit, color="r", ls="--", lw=1)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("cost return", fontsize=8)
+    axes[0][0].set_ylabel("reward return", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------- the report
+def machine_line() -> str:
+    import os
+
+    gpu = "no GPU"
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            gpu = torch.cuda.get_device_name(0)
+    except ImportError:
+        pass
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {gpu}, Python {platform.python_version()}"
+
+
+def write_report(plan, cache, out_dir: Path, command: str | None = None, run_log=None, machine_note: str = "") -> dict[str, Path]:
+    """Write bench_<name>.md, bench_<name>.json and the PNG plots into ``out_dir``; return their paths."""
+    from diam.bench.jobs import cached_result, write_json_atomic
+    from diam.bench.runner import collect_rows
+
+    exp = plan.experiment
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = f"bench_{exp.name}" + ("" if plan.scale_name == "small" else f"_{plan.scale_name}")
+    rows = collect_rows(plan, cache)
+    agg = aggregate(rows)
+    methods = [m.label for m in plan.methods]
+    tasks = list(plan.tasks)
+    cost_names = {t: list(plan.cost_names[t]) for t in tasks}
+    reference = load_reference(exp.reference)
+    weigh_info = {k: cached_result(cache, s) or {} for k, s in plan.weighs.items()}
+    data_info = {t: cached_result(cache, s) or {} for t, s in plan.datasets.items()}
+    files: dict[str, Path] = {}
+
+    if exp.layout == "model":
+        table = table_model_layout(agg, tasks, methods, cost_names, reference)
+    elif exp.layout == "data":
+        table = table_data_layout(agg, tasks, methods, cost_names, reference)
+    else:
+        table = table_sweep(agg, tasks, methods, cost_names, weigh_info)
+
+    plot_lines = []
+    for t in tasks:
+        if "bars" in exp.plots or exp.layout != "sweep":
+            p = plot_bars(agg, t, methods, cost_names[t], out_dir / f"{stem}_{task_base(t)}.png")
+            files[f"bars:{t}"] = p
+            plot_lines.append(f"![{task_base(t)}]({p.name})")
+        if "sweep" in exp.plots:
+            p = plot_sweep(agg, t, methods, cost_names[t], out_dir / f"{stem}_{task_base(t)}_beta.png")
+            files[f"sweep:{t}"] = p
+            plot_lines.append(f"![{task_base(t)} beta sweep]({p.name})")
+        if "scatter" in exp.plots and data_info[t].get("dataset_path"):
+            panels = [(m, weigh_info[(t, m)].get("weights_path")) for m in methods]
+            p = plot_weighted_scatter(data_info[t]["dataset_path"], panels, plan.limits[t][0], out_dir / f"{stem}_{task_base(t)}_scatter.png")
+            files[f"scatter:{t}"] = p
+            plot_lines.append(f"![{task_base(t)} weighted data]({p.name})")
+
+    s = plan.scale
+    md = [f"# {exp.title} ({plan.scale_name} scale)", "", exp.description, ""]
+    if command:
+        md += ["Command:", "", "```", command, "```", ""]
+    md += [
+        f"- Scale: {plan.scale_name}: seeds {list(s.seeds)}, {s.train_steps} gradient steps (batch {s.batch_size}), "
+        f"{s.eval_episodes} evaluation episodes per seed.",
+        f"- Cost limits: " + "; ".join(f"{task_base(t)} {dict(zip(cost_names[t], plan.limits[t]))}" for t in tasks),
+        f"- Machine: {machine_line()}" + (f" ({machine_note})" if machine_note else ""),
+    ]
+    if run_log is not None:
+        stages = ", ".join(f"{k} {v:.0f} s" for k, v in run_log.stage_seconds.items())
+        md.append(f"- Wall time: {run_log.seconds:.0f} s ({stages}); {run_log.ran} jobs ran, {run_log.cached} were cached.")
+    md += ["", "## Datasets", "", "| Task | source | trajectories | transitions | safe fraction | mean cost returns |", "|---|---|---|---|---|---|"]
+    for t in tasks:
+        d = data_info[t]
+        if d:
+            costs = ", ".join(f"{c:.1f}" for c in d.get("mean_cost_returns", []))
+            src = "collected" if d.get("source") == "collect" else f"file {d.get('dataset_path')}"
+            md.append(f"| {task_base(t)} | {src} | {d['n_trajectories']} | {d['n_transitions']} | {d['safe_fraction']:.2f} | {costs} |")
+        else:
+            md.append(f"| {task_base(t)} | (not built) | | | | |")
+    md += ["", "## Results", "", table, ""]
+    md.append(
+        f"Normalized reward and cost, mean ± std over seeds. **Bold**: safe (every normalized cost <= 1); "
+        f"{UNSAFE_MARK}: unsafe." + (" [x]: the paper's number." if reference else "")
+    )
+    infeasible = [k for k, v in weigh_info.items() if v.get("status") == "infeasible"]
+    if infeasible:
+        md.append("")
+        md.append("Weightings with no feasible answer (n/a): " + "; ".join(f"{task_base(t)} {m}: {weigh_info[(t, m)].get('message', '')}" for t, m in infeasible))
+    if exp.notes:
+        md += ["", exp.notes]
+    if plot_lines:
+        md += ["", "## Plots", ""] + [ln + "\n" for ln in plot_lines]
+    if run_log is not None and run_log.failed:
+        md += ["", "## Failed jobs", ""] + [f"- {f['what']} ({f['job']}): {f['error']}" for f in run_log.failed]
+    md_path = out_dir / f"{stem}.md"
+    md_path.write_text("\n".join(md).rstrip() + "\n")
+    files["markdown"] = md_path
+    summary = {
+        "experiment": exp.name,
+        "scale": plan.scale_name,
+        "command": command,
+        "aggregate": [{"task": t, "method": m, **v} for (t, m), v in agg.items()],
+        "rows": rows,
+        "datasets": data_info,
+        "weights": [{"task": t, "method": m, **{k: v for k, v in w.items() if k != "params"}} for (t, m), w in weigh_info.items()],
+        "wall_seconds": run_log.seconds if run_log else None,
+        "stage_seconds": run_log.stage_seconds if run_log else None,
+    }
+    write_json_atomic(out_dir / f"{stem}.json", summary)
+    files["json"] = out_dir / f"{stem}.json"
+    return files
+
+
+def format_summary_json(path: Path) -> str:
+    return json.dumps(json.loads(Path(path).read_text()), indent=1)

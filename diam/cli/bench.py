@@ -1,0 +1,146 @@
+"""``diam bench NAME``: rerun one of the paper's experiments end to end and report it."""
+
+from __future__ import annotations
+
+import functools
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from diam.errors import DiamError
+
+
+def _user_errors(func):
+    """A DiamError becomes one ``error: ...`` line and exit 1, also under CliRunner."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except DiamError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+
+    return wrapper
+
+
+def _list_experiments() -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from diam.bench.experiments import EXPERIMENTS
+
+    table = Table(title="diam bench experiments")
+    for col in ("name", "what", "tasks (paper / small)", "methods"):
+        table.add_column(col)
+    for e in EXPERIMENTS.values():
+        small = e.tasks_for("small")
+        table.add_row(e.name, e.description, f"{len(e.tasks)} / {len(small)}", ", ".join(m.label for m in e.methods))
+    Console().print(table)
+
+
+@_user_errors
+def bench_command(
+    name: Optional[str] = typer.Argument(None, help="Experiment: table1, table2, fig4, fig5 or highway (see --list)."),
+    scale: str = typer.Option("small", "--scale", help="small: one task, 2 seeds, short runs (under an hour on 2 cores); paper: every task, 3 seeds, the paper's budgets."),
+    data: Optional[List[str]] = typer.Option(
+        None, "--data", help="Reuse a dataset instead of collecting one: TASK=PATH.h5 (diam or DSRL HDF5). Repeat per task."
+    ),
+    backend: str = typer.Option("process", "--backend", help="process: a local process pool; ray: Ray tasks (see --address); serial: in this process."),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster to join ('auto', 'ray://host:10001'); without it --backend ray starts a local Ray."),
+    workers: int = typer.Option(2, "--workers", help="Parallel jobs (process pool size, or CPUs of a local Ray instance). One torch thread per job."),
+    gpus_per_job: float = typer.Option(0.0, "--gpus-per-job", help="Ray only: fraction of a GPU reserved per job (e.g. 0.25 packs 4 jobs on a GPU)."),
+    cache: Path = typer.Option(Path("runs/bench"), "--cache", help="Cache folder: one subfolder per finished job, so a rerun skips it (resume). Shared by all experiments."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Folder for the report (bench_NAME.md, .json, PNG plots). Default: CACHE/reports."),
+    seeds: Optional[int] = typer.Option(None, "--seeds", help="Number of seeds (0..N-1), replacing the scale's."),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Gradient steps per training run, replacing the scale's."),
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="Evaluation episodes per trained policy, replacing the scale's."),
+    collect_steps: Optional[int] = typer.Option(None, "--collect-steps", help="Env steps per collection stage (one PPO-Lagrangian agent per stage), replacing the scale's."),
+    tasks: Optional[List[str]] = typer.Option(None, "--task", help="Run only these tasks (repeat the option); default: the scale's tasks."),
+    methods: Optional[List[str]] = typer.Option(None, "--method", help="Run only these methods, by their row label (e.g. DIAM, BCQ-Lag); repeat the option."),
+    device: str = typer.Option("auto", "--device", help="Torch device for training: auto (the GPU when present), cpu or cuda."),
+    report_only: bool = typer.Option(False, "--report-only", help="Write the report from cached results without running anything."),
+    list_: bool = typer.Option(False, "--list", help="List the experiments and exit."),
+) -> None:
+    """Run experiment NAME end to end: collect (or reuse) datasets, weigh, train every method and
+    seed, evaluate, then write a markdown table in the paper's layout and PNG plots.
+
+    Finished jobs are cached under --cache, so an interrupted run resumes where it stopped.
+    """
+    if list_:
+        _list_experiments()
+        return
+    if name is None:
+        raise DiamError("give an experiment name (table1, table2, fig4, fig5, highway) or --list")
+    from diam.bench.executors import BACKENDS
+    from diam.bench.experiments import SCALES, Overrides, get_experiment
+
+    exp = get_experiment(name)
+    if scale not in SCALES:
+        raise DiamError(f"unknown --scale '{scale}'; choose one of: {', '.join(SCALES)}")
+    if backend not in BACKENDS:
+        raise DiamError(f"unknown --backend '{backend}'; choose one of: {', '.join(BACKENDS)}")
+    if address and backend != "ray":
+        raise DiamError("--address is for --backend ray")
+    if device not in ("auto", "cpu", "cuda"):
+        raise DiamError(f"unknown --device '{device}'; choose auto, cpu or cuda")
+    if workers < 1:
+        raise DiamError(f"--workers must be >= 1, got {workers}")
+
+    from rich.console import Console
+
+    from diam.bench.runner import check_data_file, make_plan, parse_data_args, run_plan
+
+    console = Console(stderr=True)
+    ov = Overrides(seeds=seeds, train_steps=steps, eval_episodes=episodes, collect_steps=collect_steps, tasks=tuple(tasks) if tasks else None, methods=tuple(methods) if methods else None)
+    plan0 = make_plan(exp, scale, ov, device=device)
+    data_paths = parse_data_args(data, plan0.tasks)
+    for t, p in data_paths.items():
+        check_data_file(p, t, plan0.cost_names[t])
+    plan = make_plan(exp, scale, ov, data=data_paths, device=device)
+    out_dir = out or cache / "reports"
+    command = "diam bench " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["bench"] else None
+
+    run_log = None
+    if not report_only:
+        from diam.bench.executors import make_executor
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        executor = make_executor(backend, workers=workers, address=address, gpus_per_job=gpus_per_job)
+        console.print(f"[bold]{exp.title}[/] ({scale}): {plan.n_jobs} jobs on {backend}, cache {cache}")
+        try:
+            with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console) as prog:
+                bars: dict[str, int] = {}
+
+                def on_stage(stage: str, n_run: int, n_all: int) -> None:
+                    bars[stage] = prog.add_task(f"{stage:8s} ({n_all - n_run} cached)", total=max(n_run, 1) if n_run else 1, completed=0 if n_run else 1)
+
+                def on_done(spec, result) -> None:
+                    prog.advance(bars[spec.kind])
+                    if result.get("status") == "failed":
+                        prog.console.print(f"[red]failed[/] {spec.describe()}: {result.get('error')}")
+
+                run_log = run_plan(plan, executor, cache, on_done=on_done, on_stage=on_stage)
+        finally:
+            executor.close()
+
+    from diam.bench.report import write_report
+
+    files = write_report(plan, cache, out_dir, command=command, run_log=run_log)
+    md = files["markdown"]
+    typer.echo(md.read_text())
+    console.print(f"report: {md}  plots: {', '.join(str(p) for k, p in files.items() if k not in ('markdown', 'json'))}")
+    if run_log is not None and run_log.failed:
+        console.print(f"[red]{len(run_log.failed)} job(s) failed[/]; rerun the same command to retry them")
+        raise typer.Exit(2)
+
+
+def register(app: typer.Typer) -> None:
+    app.command(
+        "bench",
+        help="Rerun a paper experiment end to end (collect/reuse data, weigh, train, evaluate) and write tables and plots.",
+    )(bench_command)
