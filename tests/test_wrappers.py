@@ -27,7 +27,7 @@ def test_registry_has_every_task_with_its_costs():
         assert info.cost_names == MULTIVEL_COST_NAMES
         # Same reward as the base task, so the same DSRL range.
         assert info.reward_range == resolve_task(name).reward_range
-        assert info.kwargs["high_velocity"], info.kwargs["low_velocity"] == DEFAULT_VELOCITY_LIMITS[_agent(name)]
+        assert (info.kwargs["high_velocity"], info.kwargs["low_velocity"]) == DEFAULT_VELOCITY_LIMITS[_agent(name)]
     assert {"diam/Highway-SpeedLimit-v0", "diam/Highway-SpeedBand-v0"} <= ids
     assert set(task_families()) == {"bullet", "bullet-multivel", "highway"}
     assert {t.family for t in all_tasks("highway")} == {"highway"}

@@ -113,17 +113,19 @@ def _fast_kinematics_class():
                 sort=self.order == "sorted",
                 vehicles_only=not self.include_obstacles,
             )
+            # count=0 means "all" to highway-env: cap here so observed_vehicles=1 stays ego-only.
+            others = list(others)[: self.vehicles_count - 1]
             n_f = len(self.features)
             obs = np.zeros((self.vehicles_count, n_f), dtype=np.float64)
             ego_row = self._row(ego)
             obs[0] = [ego_row[f] for f in self.features]
             rel = ("x", "y", "vx", "vy") if not self.absolute else ()
-            for i, v in enumerate(others[-self.vehicles_count + 1 :], start=1):
+            for i, v in enumerate(others, start=1):
                 row = self._row(v)
                 for key in rel:
                     row[key] -= ego_row[key]
                 obs[i] = [row[f] for f in self.features]
-            n_rows = 1 + len(others[-self.vehicles_count + 1 :])
+            n_rows = 1 + len(others)
             if self.normalize:
                 if not self.features_range:
                     self.normalize_obs_ranges()
