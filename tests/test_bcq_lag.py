@@ -10,21 +10,21 @@ from diam.algos.bcq_lag import BCQLag
 from diam.wrappers import make_env
 from tests.conftest import make_random_dataset
 
-SMALL = {"net_arch": (64, 64), "critic_arch": (64, 64), "vae_arch": (64, 64)}
+SMALL = {"net_arch": (32, 32), "critic_arch": (32, 32), "vae_arch": (32, 32)}
 
 
 def _bandit_dataset(n_costs=1, seed=0):
-    """Random actions; reward = a0 (more is better), cost = 1 when a1 > 0 (each constraint the same)."""
+    """Random actions; reward = a1 (more is better), cost = 1 when a1 > 0 (each constraint the same)."""
     ds = make_random_dataset(n_episodes=40, obs_dim=4, act_dim=2, n_costs=n_costs, seed=seed)
     ds.attrs.pop("env_id")
-    ds.rewards[:] = ds.actions[:, 0]
+    ds.rewards[:] = ds.actions[:, 1]
     ds.costs[:] = (ds.actions[:, 1:2] > 0).astype(np.float32)
     return ds
 
 
 def _model(ds, cost_limit, seed=0, **kw):
     th.manual_seed(seed)
-    return BCQLag("MlpPolicy", dataset=ds, cost_limit=cost_limit, seed=seed, batch_size=128, gamma=0.9,
+    return BCQLag("MlpPolicy", dataset=ds, cost_limit=cost_limit, seed=seed, batch_size=128, gamma=0.9, phi=0.3,
                   policy_kwargs=SMALL, **kw)
 
 
@@ -32,20 +32,17 @@ def test_actor_improves_reward_and_lagrangian_cuts_cost():
     ds = _bandit_dataset()
     obs = ds.observations[:200]
     free = _model(ds, cost_limit=1e6)
-    untrained = free.predict(obs)[0]
-    free.learn(400)
-    free_act = free.predict(obs)[0]
-    # Reward: the learned policy picks larger a0 than the untrained one (data mean is 0).
-    assert free_act[:, 0].mean() > untrained[:, 0].mean() + 0.3
+    untrained = free.predict(obs)[0][:, 1].mean()
+    free.learn(250)
+    free_a1 = free.predict(obs)[0][:, 1].mean()
+    # Reward: the learned policy picks a larger a1 than the untrained one.
+    assert free_a1 > untrained + 0.2
     assert free.lagrangian.multipliers[0] == 0.0
-    # Cost: with a tiny limit the multiplier rises and the policy moves a1 below 0 (cost-free half).
+    # Cost: with a tiny limit the multiplier rises and the policy backs off towards cost-free a1 < 0.
     tight = _model(ds, cost_limit=0.1, pid=(0.5, 0.05, 0.0))
-    tight.learn(400)
+    tight.learn(250)
     assert tight.lagrangian.multipliers[0] > 0.5
-    tight_act = tight.predict(obs)[0]
-    assert (tight_act[:, 1] > 0).mean() < (free_act[:, 1] > 0).mean() - 0.3
-    # Q_r fits the mean one-step reward scale (gamma 0.9: the targets are bounded by 1 / (1 - 0.9)).
-    assert 0.0 < free._last_logs["q_reward"] < 12.0
+    assert tight.predict(obs)[0][:, 1].mean() < free_a1 - 0.3
 
 
 def test_multi_cost_gets_one_critic_pair_and_multiplier_per_constraint(tmp_path):

@@ -1,0 +1,149 @@
+"""Evaluate saved or in-memory diam models on their own task, and an SB3 callback that does it
+periodically during training."""
+
+from __future__ import annotations
+
+import os
+from typing import Sequence
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from diam.errors import DiamError
+from diam.evaluation.metrics import EvalResult, Normalization, normalization_for_model
+from diam.evaluation.rollout import make_eval_env, run_episodes
+
+
+def load_model(path: str | os.PathLike):
+    """Load a diam model file of any registered learner (the class is read from the file)."""
+    import zipfile
+
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from diam.algos.registry import ALGORITHMS, algorithm_class
+
+    path = str(path)
+    if not os.path.exists(path):
+        raise DiamError(f"model file {path} does not exist")
+    try:
+        data, _, _ = load_from_zip_file(path, load_data=True, device="cpu", print_system_info=False)
+    except (zipfile.BadZipFile, ValueError, KeyError, OSError) as exc:
+        raise DiamError(f"cannot read {path} as a model file: {exc}") from None
+    data = data or {}
+    name = data.get("algo_name")
+    if not name:  # files saved outside `diam train`: find the learner by its policy's package
+        module = getattr(data.get("policy_class"), "__module__", "") or ""
+        name = next((k for k, v in ALGORITHMS.items() if module.startswith(v.split(":")[0] + ".")), None)
+    if not name or name not in ALGORITHMS:
+        raise DiamError(f"{path} is not a diam model file (no known algorithm in it)")
+    cls = algorithm_class(name)
+    try:
+        return cls.load(path, device="cpu")
+    except (ValueError, KeyError, RuntimeError) as exc:
+        raise DiamError(f"cannot load {path}: {exc}") from None
+
+
+def model_task(model) -> str:
+    env_id = getattr(model, "env_id", None)
+    if not env_id:
+        raise DiamError("the model does not record its task (its dataset had no env_id); pass a task")
+    return env_id
+
+
+def evaluate_model(
+    model,
+    n_episodes: int = 10,
+    seed: int | None = 0,
+    env=None,
+    n_envs: int = 1,
+    deterministic: bool = True,
+    algo: str | None = None,
+    model_path: str | None = None,
+    label: str | None = None,
+    normalization: Normalization | None = None,
+) -> EvalResult:
+    """Roll out ``model`` on ``env`` (default: its own task) and normalize the result."""
+    norm = normalization or normalization_for_model(model)
+    task = model_task(model) if env is None or not isinstance(env, str) else env
+    if env is None:
+        env = make_eval_env(task, n_envs)
+    episodes = run_episodes(model, env, n_episodes, seed=seed, deterministic=deterministic,
+                            n_costs=len(norm.cost_names))
+    if algo is None:
+        algo = getattr(model, "algo_name", None) or type(model).__name__
+    return EvalResult(algo=algo, task=task, seed=seed, normalization=norm, episodes=episodes,
+                      model_path=model_path, label=label)
+
+
+def evaluate_models(paths: Sequence[str | os.PathLike], n_episodes: int, seeds: Sequence[int] = (0,),
+                    n_envs: int = 1, on_result=None) -> list[EvalResult]:
+    """Every model with every env seed; ``on_result(result)`` is called after each one."""
+    results = []
+    envs: dict[str, object] = {}
+    for path in paths:
+        model = load_model(path)
+        task = model_task(model)
+        if task not in envs:  # one env per task, reused (building Bullet envs is slow)
+            envs[task] = make_eval_env(task, n_envs)
+        for seed in seeds:
+            r = evaluate_model(model, n_episodes, seed=seed, env=envs[task], model_path=str(path))
+            r.task = task
+            results.append(r)
+            if on_result is not None:
+                on_result(r)
+    for env in envs.values():
+        env.close()
+    return results
+
+
+class CostEvalCallback(BaseCallback):
+    """Every ``eval_freq`` gradient steps, roll out the policy and log reward and every cost.
+
+    Logs ``eval/reward``, ``eval/normalized_reward``, ``eval/cost/<name>``,
+    ``eval/normalized_cost/<name>`` and ``eval/safe`` to the SB3 logger (stdout, CSV, TensorBoard),
+    and keeps every result in ``self.results``. Build the env before any rich display starts.
+    """
+
+    def __init__(self, eval_env, eval_freq: int = 1000, n_eval_episodes: int = 5, seed: int | None = 0,
+                 normalization: Normalization | None = None, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.eval_env = eval_env
+        self.eval_freq = int(eval_freq)
+        self.n_eval_episodes = int(n_eval_episodes)
+        self.seed = seed
+        self.normalization = normalization
+        self.results: list[tuple[int, EvalResult]] = []
+
+    def _evaluate(self) -> None:
+        norm = self.normalization or normalization_for_model(self.model)
+        training = self.model.policy.training
+        self.model.policy.set_training_mode(False)
+        r = evaluate_model(self.model, self.n_eval_episodes, seed=self.seed, env=self.eval_env, normalization=norm)
+        self.model.policy.set_training_mode(training)
+        self.results.append((self.num_timesteps, r))
+        log = self.logger.record
+        log("eval/reward", r.reward)
+        log("eval/normalized_reward", r.normalized_reward)
+        for name, c, nc in zip(norm.cost_names, r.cost, r.normalized_costs):
+            log(f"eval/cost/{name}", float(c))
+            log(f"eval/normalized_cost/{name}", float(nc))
+        log("eval/safe", int(r.safe))
+        self.logger.dump(self.num_timesteps)
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self._evaluate()
+        return True
+
+    @property
+    def last(self) -> EvalResult | None:
+        return self.results[-1][1] if self.results else None
+
+
+def summarize(result: EvalResult) -> str:
+    """One line: normalized reward and costs."""
+    costs = ", ".join(f"{n}={c:.2f}" for n, c in zip(result.normalization.cost_names, result.normalized_costs))
+    return f"reward {result.normalized_reward:.3f} (raw {result.reward:.1f}), cost {costs}, {'safe' if result.safe else 'UNSAFE'}"
+
+
+__all__ = ["CostEvalCallback", "evaluate_model", "evaluate_models", "load_model", "model_task", "summarize", ]
