@@ -84,7 +84,7 @@ class BEARLag(OfflineAlgorithm):
 
     Arguments beyond :class:`~diam.algos.common.OfflineAlgorithm`'s (``learning_rate`` is the
     critics' learning rate; the actor's, VAE's and alpha's are in ``policy_kwargs``:
-    ``actor_lr=1e-4``, ``vae_lr=1e-3``, ``alpha_lr=1e-3``; network sizes ``net_arch``,
+    ``actor_lr=1e-4``, ``vae_lr=1e-3``, ``alpha_lr=1e-2``; network sizes ``net_arch``,
     ``critic_arch``, ``vae_arch``, all (256, 256)):
 
     :param tau: Polyak rate of the target actor and critics

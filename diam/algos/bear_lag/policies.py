@@ -79,7 +79,7 @@ class BEARLagPolicy(BasePolicy):
     def __init__(self, observation_space, action_space, lr_schedule, net_arch: tuple[int, ...] = (256, 256),
                  critic_arch: tuple[int, ...] = (256, 256), vae_arch: tuple[int, ...] = (256, 256), n_costs: int = 1,
                  n_reward_critics: int = 2, n_cost_critics: int = 2, actor_lr: float = 1e-4, vae_lr: float = 1e-3,
-                 alpha_lr: float = 1e-3, init_log_alpha: float = 0.0, **kwargs) -> None:
+                 alpha_lr: float = 1e-2, init_log_alpha: float = 0.0, **kwargs) -> None:
         super().__init__(observation_space, action_space, **kwargs)
         self.net_arch, self.critic_arch, self.vae_arch = tuple(net_arch), tuple(critic_arch), tuple(vae_arch)
         self.n_costs, self.n_reward_critics, self.n_cost_critics = int(n_costs), int(n_reward_critics), int(n_cost_critics)

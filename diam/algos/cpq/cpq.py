@@ -12,7 +12,10 @@ Q-learning for Safe Offline Reinforcement Learning").
   every i] * (min_j Q_rj(s', a') - ent * log pi(a'|s')), with a' ~ pi(s'): an unsafe next action
   contributes no future reward.
 - Actor (SAC-style tanh-Gaussian with entropy temperature tuned to -dim(A)): maximizes min_j Q_r
-  only on states where every Q_ci(s, pi(s)) <= l_i, plus entropy everywhere.
+  only on states where every Q_ci(s, pi(s)) <= l_i, plus entropy everywhere. On the other states
+  the paper's objective has no gradient but the entropy's, so an actor that has crossed the
+  boundary never comes back; there this implementation descends ``unsafe_cost_weight`` times the
+  violated cost values instead (0 gives the paper's objective).
 
 The per-state threshold is l_i = kappa_i (1 - gamma^L) / (1 - gamma) / L, as for BEAR-Lag.
 """
@@ -43,6 +46,7 @@ class CPQ(OfflineAlgorithm):
     :param ood_fraction: share of the candidates (largest VAE KL) treated as OOD
     :param ood_threshold_scale: the OOD multiplier drives E_nu[Q_c] to this times the threshold
     :param max_log_alpha: upper clip of each log alpha (lower clip is -5)
+    :param unsafe_cost_weight: weight of sum_i max(0, Q_ci - l_i) in the actor loss on unsafe states
     :param target_entropy: SAC's entropy target (default -dim(A)); None keeps the temperature fixed
     :param episode_len: L in the threshold transform (default: the task's time limit)
     """
@@ -67,6 +71,7 @@ class CPQ(OfflineAlgorithm):
         ood_fraction: float = 0.25,
         ood_threshold_scale: float = 1.5,
         max_log_alpha: float = 5.0,
+        unsafe_cost_weight: float = 1.0,
         target_entropy: float | str | None = "auto",
         episode_len: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -85,6 +90,7 @@ class CPQ(OfflineAlgorithm):
         self.n_ood_policy, self.n_ood_uniform, self.ood_fraction = n_ood_policy, n_ood_uniform, ood_fraction
         self.ood_threshold_scale, self.max_log_alpha = ood_threshold_scale, max_log_alpha
         self.target_entropy = target_entropy
+        self.unsafe_cost_weight = unsafe_cost_weight
         self.episode_len = episode_len
         super().__init__(policy, env=env, dataset=dataset, weights=weights, cost_limit=cost_limit,
                          learning_rate=learning_rate, batch_size=batch_size, gamma=gamma, policy_kwargs=policy_kwargs,
@@ -170,8 +176,9 @@ class CPQ(OfflineAlgorithm):
         p.critic.requires_grad_(False)
         qr_pi, qc_pi = p.split(p.critic(obs, pi))
         p.critic.requires_grad_(True)
-        safe = (qc_pi <= thres[:, None]).all(0).float().detach()
-        actor_loss = (ent * logp - safe * qr_pi.min(0).values).mean()
+        excess = (qc_pi - thres[:, None]).clamp_min(0.0).sum(0)  # (B,)
+        safe = (excess.detach() == 0).float()
+        actor_loss = (ent * logp - safe * qr_pi.min(0).values + self.unsafe_cost_weight * (1 - safe) * excess).mean()
         p.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         p.actor_optimizer.step()

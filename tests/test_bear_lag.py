@@ -1,0 +1,112 @@
+"""BEAR-Lag: threshold transform, MMD, support constraint and multiplier on a bandit, SB3 contract."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from diam.algos.bear_lag import BEARLag
+from diam.algos.bear_lag.bear_lag import max_episode_length, mmd_squared, q_threshold
+from diam.datasets import OfflineDataset
+from diam.wrappers import make_env
+from tests.conftest import make_random_dataset
+
+SMALL = {"net_arch": (64, 64), "critic_arch": (64, 64), "vae_arch": (64, 64)}
+
+
+def bandit_dataset(n=2000, seed=0):
+    """One-step episodes on BallCircle's spaces: behaviour actions near (-0.4, -0.4), reward a0
+    (the critic wants to go right, off the data), cost 1 when a0 > -0.4 (half the data)."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n, 8)).astype(np.float32)
+    act = np.clip(rng.normal(-0.4, 0.15, size=(n, 2)), -1, 1).astype(np.float32)
+    return OfflineDataset(
+        observations=obs, next_observations=obs.copy(), actions=act, rewards=act[:, 0].copy(),
+        costs=(act[:, :1] > -0.4).astype(np.float32), terminals=np.ones(n, bool), timeouts=np.zeros(n, bool),
+        cost_names=["cost"], attrs={"env_id": "diam/BallCircle-v0"},
+    )
+
+
+@pytest.fixture
+def ball_dataset():
+    ds = make_random_dataset(n_episodes=20, obs_dim=8, act_dim=2)
+    ds.attrs["env_id"] = "diam/BallCircle-v0"
+    return ds
+
+
+def test_threshold_transform_and_episode_length():
+    assert max_episode_length("diam/BallCircle-v0") == 200
+    # kappa = 20 over 200 steps at gamma 0.99: 20 * (1 - 0.99^200) / 0.01 / 200.
+    np.testing.assert_allclose(q_threshold([20.0], 0.99, 200), [20 * (1 - 0.99**200) / 0.01 / 200])
+    ds = make_random_dataset(n_episodes=5, max_len=12)
+    ds.attrs["env_id"] = None
+    assert max_episode_length(None, ds) == int(np.diff(np.concatenate([[-1], np.flatnonzero(ds.timeouts)])).max())
+
+
+@pytest.mark.parametrize("kernel", ["laplacian", "gaussian"])
+def test_mmd_is_near_zero_for_matched_samples_and_grows_with_shift(kernel):
+    g = th.Generator().manual_seed(0)
+    x = th.randn(256, 8, 2, generator=g) * 0.2
+    same = th.randn(256, 8, 2, generator=g) * 0.2
+    near, far = same + 0.2, same + 0.8
+    m_same, m_near, m_far = (mmd_squared(x, y, kernel, 0.5).mean().item() for y in (same, near, far))
+    assert abs(m_same) < 0.02
+    assert m_same < m_near < m_far
+
+
+def test_bear_lag_stays_on_data_support_and_prices_cost():
+    ds = bandit_dataset()
+    model = BEARLag("MlpPolicy", dataset=ds, seed=0, cost_limit=0.1, episode_len=1, batch_size=128,
+                    warmup_steps=150, policy_kwargs={**SMALL, "actor_lr": 1e-3})
+    obs = th.as_tensor(ds.observations[:500])
+    data = th.as_tensor(np.clip(np.random.default_rng(1).normal(-0.4, 0.15, size=(500, 8, 2)), -1, 1), dtype=th.float32)
+
+    def mmd():
+        with th.no_grad():
+            return mmd_squared(model.policy.actor.sample(obs, 8, with_log_prob=False)[0], data).mean().item()
+
+    before = mmd()
+    model.learn(300)
+    after = mmd()
+    assert after < 0.6 * before
+    # Reward grows with a0 off the data; the MMD constraint keeps the actor near the behaviour.
+    mean_action = model.predict(ds.observations[:500])[0].mean(0)
+    np.testing.assert_allclose(mean_action, [-0.4, -0.4], atol=0.2)
+    # Half the data is costly, the limit is 0.1: the multiplier must have risen.
+    assert model.lagrangian.multipliers[0] > 0
+    logs = model._last_logs
+    assert {"critic_loss", "cost_critic_loss", "actor_loss", "vae_loss", "mmd2", "alpha", "lambda/cost"} <= set(logs)
+
+
+def test_save_load_same_actions_and_evaluate_policy(tmp_path, ball_dataset):
+    model = BEARLag("MlpPolicy", dataset=ball_dataset, seed=1, batch_size=64, warmup_steps=5, policy_kwargs=SMALL)
+    assert model.episode_len == 200
+    np.testing.assert_allclose(model.qc_thresholds, q_threshold([20.0], 0.99, 200))
+    model.learn(20)
+    model.save(tmp_path / "bear.zip")
+    loaded = BEARLag.load(tmp_path / "bear.zip")
+    obs = ball_dataset.observations[:64].astype(np.float64)  # float64 must be accepted
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(loaded.lagrangian.multipliers, model.lagrangian.multipliers)
+    assert loaded.policy.log_alpha.item() == model.policy.log_alpha.item()
+    for a, b in zip(loaded.policy.critic_target.parameters(), model.policy.critic_target.parameters()):
+        assert th.equal(a, b)
+    mean, _ = evaluate_policy(loaded, make_env("diam/BallCircle-v0"), n_eval_episodes=1)
+    assert np.isfinite(mean)
+
+
+def test_multi_cost_gets_cost_critics_and_multiplier_per_constraint():
+    ds = make_random_dataset(n_episodes=10, obs_dim=8, act_dim=2, n_costs=3)
+    ds.attrs["env_id"] = "diam/BallCircle-v0"
+    model = BEARLag("MlpPolicy", dataset=ds, cost_limit=[5.0, 10.0, 20.0], seed=0, batch_size=32, policy_kwargs=SMALL)
+    assert model.policy.critic.n == 2 + 2 * 3
+    assert model.qc_thresholds.shape == (3,) and model.lagrangian.multipliers.shape == (3,)
+    model.learn(3)
+    assert {f"lambda/c{i}" for i in range(3)} <= set(model._last_logs)
+
+
+def test_defaults():
+    model = BEARLag("MlpPolicy", dataset=make_random_dataset(n_episodes=3, obs_dim=8, act_dim=2))
+    assert model.batch_size == 512 and model.policy.net_arch == (256, 256) and model.policy.critic_arch == (256, 256)
+    assert model.policy.actor_optimizer.param_groups[0]["lr"] == 1e-4
+    assert model.policy.critic_optimizer.param_groups[0]["lr"] == 1e-3
