@@ -65,7 +65,7 @@ class DiamResult:
     """What the solver returns; ``weights`` is None when no feasible weighting exists."""
 
     weights: np.ndarray | None
-    status: str  # "converged", "max_iter", "infeasible"
+    status: str  # "converged", "max_iter", "stalled" (both feasible) or "infeasible" (no weights)
     message: str
     objective: float = float("nan")
     ratios: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -412,12 +412,12 @@ def solve_diam(
     ratios = safety_ratio(mean, std, kappa)
     if not ratio_satisfied(ratios, s, RATIO_TOL).all():  # pragma: no cover - guarded per iterate
         return fail("internal error: the final weights break a ratio constraint")
-    status = "converged" if core.converged else "max_iter"
-    msg = (
-        f"converged after {iterations} iterations" if core.converged else f"stopped after {max_iter} iterations (feasible)"
-    )
-    if core.note:
-        msg += f"; {core.note}"
+    if core.converged:
+        status, msg = "converged", f"converged after {iterations} iterations"
+    elif core.note:
+        status, msg = "stalled", f"stopped after {iterations} iterations: {core.note} (feasible, maybe not optimal)"
+    else:
+        status, msg = "max_iter", f"stopped at the iteration cap after {iterations} iterations (feasible, maybe not optimal)"
     msg += level_note
     return DiamResult(
         weights=w,

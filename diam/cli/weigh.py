@@ -1,0 +1,153 @@
+"""``diam weigh``: per-trajectory weights (DIAM or a data-centric baseline) for a dataset."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+from diam.errors import DiamError
+
+METHOD_HELP = (
+    "diam (entropy-regularized reweighting as safe as the safe trajectories, paper 4.3), vanilla (uniform), "
+    "safe (uniform on trajectories under every limit), top10 (top --fraction by return), safe-top10 "
+    "(top --fraction among the safe), softmax (w ∝ exp(normalized return / --temperature), Hong et al. 2023a)."
+)
+
+
+def _user_errors(func):
+    """A DiamError becomes one ``error: ...`` line and exit code 1, also under CliRunner."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except DiamError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+
+    return wrapper
+
+
+def _floats(values: list[str] | None, what: str) -> list[float]:
+    """'20' or '20,5,5' (or the option repeated) -> floats."""
+    out: list[float] = []
+    for text in values or ():
+        for part in str(text).split(","):
+            if part.strip():
+                try:
+                    out.append(float(part))
+                except ValueError:
+                    raise DiamError(f"{what} '{part.strip()}' is not a number") from None
+    return out
+
+
+def _fmt(v: float) -> str:
+    v = float(v)
+    if np.isposinf(v):
+        return "+inf"
+    if np.isneginf(v):
+        return "-inf"
+    return f"{v:.4g}"
+
+
+def print_report(result, data: Path, out: Path | None) -> None:
+    """The rich report: sizes, ESS, weighted return, per-constraint cost and ratio against the reference."""
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    params = ", ".join(f"{k}={v}" for k, v in result.params.items())
+    head = Table(title=f"diam weigh: {result.method}" + (f" ({params})" if params else ""), show_header=False)
+    head.add_column("item")
+    head.add_column("value")
+    head.add_row("dataset", str(data))
+    head.add_row("trajectories", f"{result.n_trajectories} ({result.n_carrying} carry weight)")
+    head.add_row("effective sample size", f"{result.ess:.1f} ({100 * result.ess / result.n_trajectories:.1f}% of trajectories)")
+    head.add_row("weighted mean return", f"{result.mean_return:.4g} (normalized {result.mean_normalized_return:.4f})")
+    if result.objective is not None:
+        head.add_row("objective (return + beta*H)", f"{result.objective:.6f}")
+    head.add_row("solve time", f"{result.solve_time * 1e3:.1f} ms" + (f", {result.iterations} iterations" if result.iterations else ""))
+    if result.message:
+        head.add_row("status", f"{result.status}: {result.message}")
+    if out is not None:
+        head.add_row("weights file", str(out))
+    con.print(head)
+    table = Table(title="per constraint")
+    for col in ("cost", "limit", "weighted mean", "weighted std", "ratio (limit-mean)/std", "safe-set ratio", "ok"):
+        table.add_column(col, justify="right" if col != "cost" else "left")
+    for i, name in enumerate(result.cost_names):
+        limit = "-" if result.cost_limits is None else _fmt(result.cost_limits[i])
+        ratio = "-" if result.ratios is None else _fmt(result.ratios[i])
+        ref = "-" if result.reference_ratios is None else _fmt(result.reference_ratios[i])
+        ok = "-"
+        if result.ratios is not None and result.reference_ratios is not None:
+            from diam.weighting.stats import ratio_satisfied
+
+            ok = "[green]yes[/]" if ratio_satisfied(result.ratios[i : i + 1], result.reference_ratios[i : i + 1])[0] else "[red]no[/]"
+        table.add_row(name, limit, _fmt(result.mean_costs[i]), _fmt(result.std_costs[i]), ratio, ref, ok)
+    con.print(table)
+
+
+@_user_errors
+def weigh_command(
+    data: Path = typer.Argument(..., help="Dataset file (HDF5, diam or DSRL format)."),
+    method: str = typer.Option("diam", "--method", "-m", help=METHOD_HELP),
+    beta: float = typer.Option(0.4, "--beta", help="DIAM entropy weight (> 0) on returns normalized to [0, 1]: small concentrates on the best feasible trajectories, large spreads weight evenly."),
+    cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", help="Episode cost limit kappa: one number for every constraint, or '20,5,5' (or the option repeated) with one per constraint. Needed by diam, safe, safe-top10; other methods use it for the report."),
+    support: str = typer.Option("all", "--support", help="DIAM only: which trajectories may carry weight, 'all' (unsafe ones too, as long as every ratio holds) or 'safe'. Default from the comparison in benchmarks/results/weighting_speed.md."),
+    solver: str = typer.Option("fast", "--solver", help="DIAM only: 'fast' (Gibbs dual, numpy) or 'cvxpy' (Clarabel on each convex subproblem; a slow cross-check)."),
+    fraction: float = typer.Option(0.1, "--fraction", help="top10 / safe-top10: the share of trajectories kept, in (0, 1]."),
+    temperature: float = typer.Option(0.1, "--temperature", help="softmax: temperature (> 0) on returns normalized to [0, 1]."),
+    out: Path = typer.Option(..., "--out", "-o", help="Weights file to write: .h5 (with the dataset fingerprint and metadata, checked at train time) or .npy (bare array)."),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="Also write the paper's Figure 5 as a PNG: reward-cost scatter of the trajectories with the weights drawn over it, one panel per constraint."),
+    plot_beta: Optional[list[str]] = typer.Option(None, "--plot-beta", help="DIAM only: betas for --plot, one row each, e.g. '0.2,0.4,0.6,0.8,1.0' (default: --beta)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out / --plot if they exist."),
+) -> None:
+    """Compute per-trajectory sampling weights and write them to --out, with a report.
+
+    Example: diam weigh data.h5 --method diam --beta 0.4 --cost-limit 20 --out weights.h5 --plot fig5.png
+    """
+    from diam.datasets import Trajectories, load_dataset, save_weights
+    from diam.utils_io import check_output_path
+    from diam.weighting import METHODS, weigh
+
+    if method not in METHODS:
+        raise DiamError(f"unknown method '{method}'; choose one of {', '.join(METHODS)}")
+    if out.suffix not in (".h5", ".hdf5", ".npy"):
+        raise DiamError(f"--out must end in .h5, .hdf5 or .npy, got '{out.name}'")
+    check_output_path(out, force)
+    if plot is not None:
+        if plot.suffix.lower() != ".png":
+            raise DiamError(f"--plot must end in .png, got '{plot.name}'")
+        check_output_path(plot, force)
+    betas = _floats(plot_beta, "--plot-beta")
+    if betas and method != "diam":
+        raise DiamError("--plot-beta only applies to --method diam")
+    limits = _floats(cost_limit, "cost limit") or None
+    ds = load_dataset(data)
+    traj = Trajectories.from_dataset(ds)
+    result = weigh(traj, method, limits, beta=beta, support=support, solver=solver, fraction=fraction, temperature=temperature)
+    meta = result.meta()
+    meta.update({"dataset": str(data), "n_transitions": ds.n_transitions, "env_id": ds.env_id})
+    save_weights(out, result.weights, ds, meta, force=force)
+    print_report(result, data, out)
+    if plot is not None:
+        from diam.weighting.plot import plot_weight_rows
+
+        if method == "diam":
+            rows = []
+            for b in betas or [beta]:
+                r = result if b == beta else weigh(traj, "diam", limits, beta=b, support=support, solver=solver)
+                rows.append((f"beta = {b:g} (ESS {r.ess:.0f})", r.weights))
+        else:
+            rows = [(f"{method} (ESS {result.ess:.0f})", result.weights)]
+        plot_weight_rows(traj, rows, result.cost_limits, plot, force=force)
+        typer.echo(f"wrote {plot}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("weigh")(weigh_command)
