@@ -88,8 +88,9 @@ def main() -> None:
         "# highway speed-limit tasks: env steps per second",
         "",
         f"Measured {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC on {platform.machine()} "
-        f"({platform.processor() or 'cpu'}), one process, rendering off, {args.steps} steps per cell; the "
-        "machine (2 cores) was shared with other jobs, so compare rows within this table only.",
+        f"({platform.processor() or 'cpu'}), one process, rendering off, {args.steps} steps per cell (100 for highway-v0); the "
+        "machine (2 cores) was shared with other jobs, so compare rows within this table only. Mean episode "
+        "length is in env steps (random steering leaves the road within a few steps; offroad ends the diam tasks).",
         "",
         "Command: `uv run --frozen --all-extras python benchmarks/highway_speed.py --out benchmarks/results/highway_speed.md`",
         "",
@@ -100,8 +101,10 @@ def main() -> None:
     ]
     print("\n".join(lines))
     for label, env_id, kwargs, continuous in _configs():
-        r_sps, r_len = measure(env_id, kwargs, continuous, "random", args.steps)
-        s_sps, s_len = measure(env_id, kwargs, continuous, "straight", args.steps)
+        # highway-v0 runs a few steps per second: fewer steps keep the whole run to minutes.
+        steps = min(args.steps, 100) if env_id == "highway-v0" else args.steps
+        r_sps, r_len = measure(env_id, kwargs, continuous, "random", steps)
+        s_sps, s_len = measure(env_id, kwargs, continuous, "straight", steps)
         row = f"| {label} | {r_sps:.0f} | {r_len:.0f} | {s_sps:.0f} | {s_len:.0f} |"
         print(row, flush=True)
         lines.append(row)
