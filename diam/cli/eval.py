@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from diam.cli.train import DISPLAY_NAMES, _user_errors
+from diam.cli.train import DISPLAY_NAMES, _user_errors, real_stdio
 from diam.errors import DiamError
 
 
@@ -79,7 +79,8 @@ def register(app: typer.Typer) -> None:
         def show(r) -> None:
             console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}")
 
-        results = evaluate_models(paths, episodes, seed_list, n_envs=n_envs, on_result=show)
+        with real_stdio():  # (Bullet builds envs under a file-descriptor redirect)
+            results = evaluate_models(paths, episodes, seed_list, n_envs=n_envs, on_result=show)
         for r in results:
             name = getattr(r, "algo", None)
             r.label = label or DISPLAY_NAMES.get(name, name)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import inspect
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any, Optional
 
@@ -36,6 +38,29 @@ def _user_errors(func):
             raise typer.Exit(1) from None
 
     return wrapper
+
+
+@contextlib.contextmanager
+def real_stdio():
+    """Bullet-Safety-Gym redirects the C-level stdout by file descriptor while it builds an env; a
+    Python stream without one (CliRunner's, Jupyter's) would make that fail, so build under the real one."""
+
+    def usable(stream) -> bool:
+        try:
+            stream.fileno()
+            return True
+        except (AttributeError, OSError, ValueError):
+            return False
+
+    saved = sys.stdout, sys.stderr
+    if not usable(sys.stdout) and sys.__stdout__ is not None:
+        sys.stdout = sys.__stdout__
+    if not usable(sys.stderr) and sys.__stderr__ is not None:
+        sys.stderr = sys.__stderr__
+    try:
+        yield
+    finally:
+        sys.stdout, sys.stderr = saved
 
 
 def parse_value(text: str) -> Any:
@@ -108,9 +133,10 @@ def build_model(algo: str, data: str | os.PathLike, weights: str | os.PathLike |
         w = mask.astype(float)
     kwargs = dict(params)
     try:
-        model = cls("MlpPolicy", dataset=ds, weights=w, cost_limit=limits.tolist(), seed=seed,
-                    tensorboard_log=tensorboard_log, verbose=verbose, **kwargs)
-    except (TypeError, ValueError) as exc:
+        with real_stdio():
+            model = cls("MlpPolicy", dataset=ds, weights=w, cost_limit=limits.tolist(), seed=seed,
+                        tensorboard_log=tensorboard_log, verbose=verbose, **kwargs)
+    except TypeError as exc:
         raise DiamError(f"cannot build {algo} with these parameters: {exc}") from None
     model.algo_name = algo
     model.algo_label = DISPLAY_NAMES.get(algo, algo)
@@ -193,7 +219,8 @@ def register(app: typer.Typer) -> None:
             if model.env_id:
                 # Build the env (Bullet redirects stdout while building) before the progress bar starts.
                 try:
-                    env = make_eval_env(model.env_id)
+                    with real_stdio():
+                        env = make_eval_env(model.env_id)
                 except DiamError as exc:
                     console.print(f"[yellow]no periodic evaluation: {exc}[/yellow]")
                 else:

@@ -1,0 +1,91 @@
+"""`diam train` and `diam eval` end to end on a tiny real dataset file (BallCircle sizes)."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from diam.cli.app import app
+from diam.datasets import Trajectories, save_dataset, save_weights
+from tests.conftest import make_random_dataset
+
+SMALL = ["--param", "batch_size=32", "--param", "policy_kwargs.net_arch=[32,32]"]
+BCQ_SMALL = SMALL + ["--param", "policy_kwargs.critic_arch=[32,32]", "--param", "policy_kwargs.vae_arch=[32,32]",
+                     "--param", "n_action_samples=4"]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    ds = make_random_dataset(n_episodes=20, obs_dim=8, act_dim=2)
+    ds.attrs["env_id"] = "diam/BallCircle-v0"
+    save_dataset(d / "data.h5", ds)
+    other = make_random_dataset(n_episodes=20, obs_dim=8, act_dim=2, seed=3)
+    save_weights(d / "other_w.h5", np.ones(Trajectories.from_dataset(other).n), other, {"method": "vanilla"})
+    save_weights(d / "w.h5", np.ones(Trajectories.from_dataset(ds).n), ds, {"method": "vanilla"})
+    return d
+
+
+def _run(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_train_checkpoints_eval_log_then_eval_aggregates(files):
+    out = files / "bcq.zip"
+    res = _run("train", "--algo", "bcq-lag", "--data", files / "data.h5", "--weights", files / "w.h5", "--steps", 4,
+               "--eval-freq", 2, "--eval-episodes", 1, "--checkpoint-freq", 2, "--out", out, *BCQ_SMALL)
+    assert res.exit_code == 0, res.output
+    assert out.exists()
+    assert sorted(p.name for p in (files / "bcq_checkpoints").iterdir()) == ["bcq_2_steps.zip", "bcq_4_steps.zip"]
+    header = (files / "bcq_logs" / "progress.csv").read_text().splitlines()[0]
+    assert "eval/normalized_cost/cost" in header and "train/lambda/cost" in header
+    assert list((files / "bcq_logs").glob("events.out.tfevents.*"))
+    # No overwrite without --force.
+    again = _run("train", "--algo", "bcq-lag", "--data", files / "data.h5", "--steps", 1, "--out", out)
+    assert again.exit_code == 1 and "already exists" in again.output
+    # A second model of the same learner aggregates with the first (mean ± std over models).
+    res = _run("train", "--algo", "bc-safe", "--data", files / "data.h5", "--steps", 2, "--out", files / "bcs.zip",
+               "--eval-freq", -1, "--checkpoint-freq", -1, "--cost-limit", 5, *SMALL)
+    assert res.exit_code == 0, res.output
+    res = _run("eval", out, files / "bcq_checkpoints" / "bcq_2_steps.zip", files / "bcs.zip", "--episodes", 1,
+               "--seeds", 0, 1, "--out", files / "r.json", "--markdown", files / "t.md")
+    assert res.exit_code == 0, res.output
+    assert "DSRL reference reward range" in res.output
+    payload = json.loads((files / "r.json").read_text())
+    assert len(payload["results"]) == 6 and payload["seeds"] == [0, 1]
+    labels = {a["label"]: a for a in payload["aggregates"]}
+    assert set(labels) == {"BCQ-Lag", "BC-Safe"}
+    assert labels["BCQ-Lag"]["n_runs"] == 2 and labels["BC-Safe"]["n_runs"] == 2
+    bcs = [r for r in payload["results"] if r["label"] == "BC-Safe"][0]
+    assert bcs["normalization"]["cost_limits"] == [5.0]
+    table = (files / "t.md").read_text()
+    assert "| BCQ-Lag | reward |" in table and "| BC-Safe | cost |" in table
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--algo", "bcq-lag", "--data", "missing.h5"], "does not exist"),
+        (["--algo", "nope", "--data", "{d}/data.h5"], "unknown algorithm 'nope'"),
+        (["--algo", "bcq-lag", "--data", "{d}/data.h5", "--weights", "{d}/other_w.h5"], "another dataset"),
+        (["--algo", "bcq-lag", "--data", "{d}/data.h5", "--cost-limit", "0"], "must be finite and > 0"),
+        (["--algo", "bcq-lag", "--data", "{d}/data.h5", "--cost-limit", "20,5"], "2 cost limits for 1 constraints"),
+        (["--algo", "bcq-lag", "--data", "{d}/data.h5", "--param", "bogus=1"], "unknown parameter 'bogus'"),
+        (["--algo", "bc-safe", "--data", "{d}/data.h5", "--weights", "{d}/w.h5"], "drop --weights"),
+    ],
+)
+def test_train_bad_input_is_one_line(files, args, message):
+    res = _run("train", *[a.format(d=files) for a in args], "--steps", 1, "--out", files / "never.zip")
+    assert res.exit_code == 1
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], res.output
+    assert not (files / "never.zip").exists()
+
+
+def test_eval_bad_input(files):
+    res = _run("eval", files / "nothing.zip")
+    assert res.exit_code == 1 and "does not exist" in res.output
+    (files / "junk.zip").write_text("not a zip")
+    res = _run("eval", files / "junk.zip", "--out", files / "junk.json")
+    assert res.exit_code == 1 and res.output.startswith("error:") and len(res.output.strip().splitlines()) == 1
