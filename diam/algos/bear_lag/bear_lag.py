@@ -104,7 +104,7 @@ class BEARLag(OfflineAlgorithm):
     policy_aliases = {"MlpPolicy": BEARLagPolicy}
     policy: BEARLagPolicy
     # Gradient steps a default run takes (sized for <= 10 minutes on one CPU thread; see tests/README).
-    default_gradient_steps = 10_000
+    default_gradient_steps = 5_000
 
     def __init__(
         self,
@@ -118,13 +118,13 @@ class BEARLag(OfflineAlgorithm):
         gamma: float = 0.99,
         tau: float = 0.005,
         lmbda: float = 0.75,
-        n_target_samples: int = 5,
-        n_mmd_samples: int = 5,
+        n_target_samples: int = 4,
+        n_mmd_samples: int = 4,
         kernel: str = "laplacian",
         mmd_sigma: float = 0.5,
         mmd_epsilon: float = 0.05,
         max_log_alpha: float = 5.0,
-        warmup_steps: int = 1000,
+        warmup_steps: int = 500,
         episode_len: int | None = None,
         pid_kp: float = 0.1,
         pid_ki: float = 0.003,

@@ -53,7 +53,7 @@ class CPQ(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": CPQPolicy}
     policy: CPQPolicy
-    default_gradient_steps = 10_000
+    default_gradient_steps = 5_000
 
     def __init__(
         self,
