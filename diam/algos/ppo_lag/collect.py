@@ -102,6 +102,13 @@ def make_vec_env(task_id: str, n_envs: int, start_method: str | None = None):
     if n_envs == 1:
         return DummyVecEnv(fns)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if start_method is None:
+        import multiprocessing as mp
+
+        # fork: workers inherit the imported modules (torch, SB3, pybullet's Python side) and
+        # start in well under a second; forkserver/spawn re-import torch in every worker. Safe
+        # here because no env and no torch op exists in this process yet.
+        start_method = "fork" if "fork" in mp.get_all_start_methods() else None
     return SubprocVecEnv(fns, start_method=start_method)
 
 
@@ -179,6 +186,7 @@ def validate(cfg: CollectConfig):
     if out.suffix.lower() not in (".h5", ".hdf5"):
         raise DiamError(f"--out {out} must end in .h5 or .hdf5")
     agent = agent_path_for(out)
+    _probe_folder(out)
     if cfg.resume and out.exists():
         if not os.access(out, os.W_OK):
             raise DiamError(f"cannot write {out}: permission denied")
@@ -299,6 +307,29 @@ def run_collect(cfg: CollectConfig, progress: bool = False, extra_callbacks: Seq
         multipliers=model.multipliers.tolist() if model is not None else [],
         cost_names=cost_names,
     )
+
+
+def _probe_folder(out: Path) -> None:
+    """Fail before training when the output folder cannot take a file (not a folder, read-only,
+    full); permission bits alone say nothing when running as root."""
+    import tempfile
+
+    parent = out.parent if str(out.parent) else Path(".")
+    for folder in [parent, *parent.parents]:
+        if folder.exists():
+            if not folder.is_dir():
+                raise DiamError(f"cannot write {out}: {folder} is not a folder")
+            break
+    if not parent.exists():
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise DiamError(f"cannot create folder {parent}: {exc.strerror}") from None
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise DiamError(f"cannot write to {parent}: {exc.strerror}") from None
 
 
 def _ignore_signals():

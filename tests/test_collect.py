@@ -1,0 +1,154 @@
+"""`diam collect`: bad input, recorded data replayed on the simulator, schedules, Ctrl-C, kill -9, resume."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from diam.datasets.format import load_dataset
+
+PY = sys.executable
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+
+
+def run_cli(args, capsys, monkeypatch):
+    from diam.cli.app import main
+
+    monkeypatch.setattr(sys, "argv", ["diam", *args])
+    with pytest.raises(SystemExit) as exc:
+        main()
+    return exc.value.code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["NoSuchTask", "--cost-limit", "20"], "unknown task 'NoSuchTask'"),
+        (["BallCircle", "--cost-limit", "0"], "must be a finite number > 0"),
+        (["BallCircle", "--cost-limit", "-5"], "must be a finite number > 0"),
+        (["BallCircle", "--cost-limit", "20,5"], "has 2 value(s) but the task has 1 cost(s) (cost)"),
+        (["BallCircle", "--cost-limit", "abc"], "not a comma-separated list of numbers"),
+        (["BallCircle", "--cost-limit-schedule", "80,0"], "must be a finite number > 0"),
+        (["BallCircle"], "give --cost-limit or --cost-limit-schedule"),
+        (["BallCircle", "--cost-limit", "20", "--n-envs", "0"], "--n-envs must be >= 1"),
+    ],
+)
+def test_bad_input_one_line_nonzero(args, message, tmp_path, capsys, monkeypatch):
+    code, err = run_cli(["collect", *args, "--steps", "100", "--out", str(tmp_path / "d.h5")], capsys, monkeypatch)
+    assert code == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], err
+
+
+def test_unwritable_and_existing_output(tmp_path, capsys, monkeypatch):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    code, err = run_cli(["collect", "BallCircle", "--cost-limit", "20", "--steps", "10", "--out", str(blocker / "d.h5")], capsys, monkeypatch)
+    assert code == 1 and "is not a folder" in err and len(err.strip().splitlines()) == 1, err
+    code, err = run_cli(["collect", "BallCircle", "--cost-limit", "20", "--steps", "10", "--out", "/proc/diam/d.h5"], capsys, monkeypatch)
+    assert code == 1 and err.startswith("error: cannot") and len(err.strip().splitlines()) == 1, err
+    existing = tmp_path / "d.h5"
+    existing.write_bytes(b"keep me")
+    code, err = run_cli(["collect", "BallCircle", "--cost-limit", "20", "--steps", "10", "--out", str(existing)], capsys, monkeypatch)
+    assert code == 1 and "already exists; pass --force" in err
+    assert existing.read_bytes() == b"keep me"
+
+
+def test_recorded_episode_replays_on_the_simulator(tmp_path):
+    """Every row is what the env saw: replaying the first episode's actions reproduces it."""
+    from diam.algos.ppo_lag.collect import CollectConfig, run_collect
+    from diam.algos.ppo_lag import PPOLag
+    from diam.wrappers import make_env
+
+    out = tmp_path / "data.h5"
+    cfg = CollectConfig(task="BallCircle", steps=1024, out=str(out), schedule=[[40.0], [10.0]], rollout_steps=256,
+                        n_epochs=2, seed=3)
+    res = run_collect(cfg)
+    assert not res.interrupted and res.env_steps == 1024
+    ds = load_dataset(out)
+    assert ds.n_transitions == res.n_transitions == 1000  # five 200-step episodes finished
+    assert ds.attrs["env_id"] == "diam/BallCircle-v0" and ds.cost_names == ["cost"]
+    assert ds.attrs["cost_limit_schedule"] == [[40.0], [10.0]] and ds.attrs["seed"] == 3 and ds.attrs["steps"] == 1024
+    ends = np.flatnonzero(ds.episode_ends)
+    assert np.all(np.diff(np.r_[-1, ends]) == 200) and ds.timeouts[ends].all() and not ds.terminals.any()
+    inner = ~ds.episode_ends[:-1]
+    np.testing.assert_array_equal(ds.next_observations[:-1][inner], ds.observations[1:][inner])
+    assert np.abs(ds.actions).max() <= 1.0  # the clipped action the env got
+
+    env = make_env("BallCircle")
+    obs, _ = env.reset(seed=3)
+    np.testing.assert_allclose(ds.observations[0], obs, rtol=1e-5, atol=1e-5)
+    for t in range(200):
+        obs, r, term, trunc, info = env.step(ds.actions[t])
+        np.testing.assert_allclose(ds.next_observations[t], obs, rtol=1e-4, atol=1e-4)
+        assert ds.rewards[t] == pytest.approx(r, rel=1e-4, abs=1e-4)
+        assert ds.costs[t, 0] == info["costs"][0]
+    assert trunc and not term
+
+    agent = PPOLag.load(res.agent_path, device="cpu")
+    assert agent.cost_limit.tolist() == [10.0]  # the schedule's last stage
+
+
+def _wait_for_episodes(path: Path, n: int, proc: subprocess.Popen, timeout: float = 240.0) -> int:
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        assert proc.poll() is None, proc.communicate()
+        try:
+            with h5py.File(path, "r", locking=False) as f:
+                rows = int(f.attrs["n_complete"])
+            if rows >= n * 200:
+                return rows
+        except (OSError, KeyError):
+            pass
+        time.sleep(0.5)
+    raise AssertionError("no episodes were written in time")
+
+
+def _start(out: Path, *extra: str) -> subprocess.Popen:
+    cmd = [PY, "-m", "diam.cli", "collect", "BallCircle", "--cost-limit", "20", "--steps", "200000", "--out", str(out),
+           "--no-progress", "--rollout-steps", "512", *extra]
+    return subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_ctrl_c_keeps_episodes_saves_agent_and_resume_appends(tmp_path):
+    out = tmp_path / "data.h5"
+    proc = _start(out, "--n-envs", "2")
+    seen = _wait_for_episodes(out, 2, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted: kept" in err
+    ds = load_dataset(out)
+    assert ds.n_transitions >= seen and ds.n_transitions % 200 == 0 and ds.episode_ends.sum() == ds.n_transitions // 200
+    agent = out.with_name("data.agent.zip")
+    assert agent.exists()
+
+    proc = subprocess.run(
+        [PY, "-m", "diam.cli", "collect", "BallCircle", "--cost-limit", "20", "--steps", "512", "--out", str(out),
+         "--no-progress", "--rollout-steps", "512", "--resume"],
+        env=ENV, capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    resumed = load_dataset(out)
+    assert resumed.n_transitions > ds.n_transitions
+    np.testing.assert_array_equal(resumed.observations[: ds.n_transitions], ds.observations)
+    assert len(resumed.attrs["runs"]) == 2
+
+
+def test_kill_9_keeps_every_finished_episode(tmp_path):
+    out = tmp_path / "data.h5"
+    proc = _start(out)
+    seen = _wait_for_episodes(out, 2, proc)
+    proc.kill()
+    proc.wait(timeout=60)
+    ds = load_dataset(out)
+    assert ds.n_transitions >= seen and ds.n_transitions % 200 == 0
+    assert ds.timeouts.sum() == ds.n_transitions // 200

@@ -1,0 +1,182 @@
+"""PPO-Lagrangian: buffer maths, PID multipliers, SB3 API, SubprocVecEnv, and a learning test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+import gymnasium as gym  # noqa: E402
+from stable_baselines3.common.buffers import RolloutBuffer  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.logger import KVWriter, Logger  # noqa: E402
+from stable_baselines3.common.monitor import Monitor  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa: E402
+
+from diam.algos.ppo_lag import CostRolloutBuffer, PIDLagrangian, PPOLag  # noqa: E402
+from diam.wrappers import make_env  # noqa: E402
+
+
+class TwoCosts(gym.Wrapper):
+    """The Bullet task's own cost plus a binary 'fast' cost: K = 2 on a real simulator."""
+
+    cost_names = ["cost", "fast"]
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        return obs, {**info, "costs": np.zeros(2)}
+
+    def step(self, action):
+        obs, r, te, tr, info = self.env.step(action)
+        fast = float(np.abs(np.asarray(action)).max() > 0.9)
+        return obs, r, te, tr, {**info, "costs": np.array([info["costs"][0], fast])}
+
+
+def two_cost_env():
+    return Monitor(TwoCosts(make_env("BallCircle")))
+
+
+def test_cost_gae_matches_sb3_for_reward_and_each_cost():
+    rng = np.random.default_rng(0)
+    obs_space = gym.spaces.Box(-1, 1, (3,))
+    act_space = gym.spaces.Box(-1, 1, (2,))
+    n_steps, n_envs, k = 17, 2, 2
+    ours = CostRolloutBuffer(n_steps, obs_space, act_space, "cpu", gae_lambda=0.9, gamma=0.97, n_envs=n_envs, n_costs=k)
+    refs = [RolloutBuffer(n_steps, obs_space, act_space, "cpu", gae_lambda=0.9, gamma=0.97, n_envs=n_envs) for _ in range(1 + k)]
+    for _ in range(n_steps):
+        obs = rng.normal(size=(n_envs, 3)).astype(np.float32)
+        act = rng.normal(size=(n_envs, 2)).astype(np.float32)
+        rew = rng.normal(size=n_envs).astype(np.float32)
+        cost = (rng.uniform(size=(n_envs, k)) < 0.4).astype(np.float32)
+        start = rng.uniform(size=n_envs) < 0.2
+        val = torch.as_tensor(rng.normal(size=(n_envs, 1)), dtype=torch.float32)
+        cval = torch.as_tensor(rng.normal(size=(n_envs, k)), dtype=torch.float32)
+        logp = torch.zeros(n_envs)
+        ours.add_costs(cost, cval)
+        ours.add(obs, act, rew, start, val, logp)
+        refs[0].add(obs, act, rew, start, val, logp)
+        for i in range(k):
+            refs[1 + i].add(obs, act, cost[:, i], start, cval[:, i : i + 1], logp)
+    dones = np.array([True, False])
+    last_v = torch.tensor([[0.5], [-0.2]])
+    last_c = torch.tensor([[1.0, 2.0], [0.0, 3.0]])
+    ours.compute_returns_and_advantage(last_v, dones, last_c)
+    refs[0].compute_returns_and_advantage(last_v, dones)
+    for i in range(k):
+        refs[1 + i].compute_returns_and_advantage(last_c[:, i : i + 1], dones)
+    np.testing.assert_allclose(ours.advantages, refs[0].advantages, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ours.returns, refs[0].returns, rtol=1e-5, atol=1e-5)
+    for i in range(k):
+        np.testing.assert_allclose(ours.cost_advantages[..., i], refs[1 + i].advantages, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(ours.cost_returns[..., i], refs[1 + i].returns, rtol=1e-5, atol=1e-5)
+    batch = next(ours.get(batch_size=None))
+    assert batch.cost_advantages.shape == (n_steps * n_envs, k)
+
+
+def test_pid_multiplier_rises_over_limit_and_relaxes_under_it():
+    pid = PIDLagrangian([10.0, 5.0], kp=0.05, ki=0.01, kd=0.05)
+    seen = [pid.update([30.0, 1.0]) for _ in range(5)]
+    assert all(b[0] > a[0] for a, b in zip(seen, seen[1:]))  # over the limit: rising
+    assert all(m[1] == 0.0 for m in seen)  # under the limit: stays at zero
+    high = seen[-1][0]
+    for _ in range(40):
+        last = pid.update([0.0, 1.0])
+    assert last[0] < high and last[0] >= 0.0
+    pid.set_cost_limits([20.0, 5.0])
+    assert pid.cost_limits.tolist() == [20.0, 5.0]
+    with pytest.raises(ValueError):
+        pid.set_cost_limits([1.0])
+
+
+class _Capture(KVWriter):
+    def __init__(self):
+        self.rows = []
+
+    def write(self, key_values, key_excluded, step=0):
+        self.rows.append(dict(key_values))
+
+    def close(self):
+        pass
+
+
+def test_api_two_costs_save_load_predict_logger_evaluate(tmp_path):
+    env = DummyVecEnv([two_cost_env])
+    with pytest.raises(ValueError, match="> 0"):
+        PPOLag("MlpPolicy", env, cost_limit=[0.0, 1.0])
+    model = PPOLag("MlpPolicy", env, cost_limit=[20.0, 50.0], n_steps=256, batch_size=64, n_epochs=2, seed=1, device="cpu")
+    assert model.cost_names == ["cost", "fast"] and model.n_costs == 2
+    capture = _Capture()
+    model.set_logger(Logger(None, [capture]))
+    calls = []
+
+    class Count(BaseCallback):
+        def _on_step(self):
+            calls.append(self.locals["costs"].shape)
+            return True
+
+    model.learn(512, callback=Count())
+    assert len(calls) == 512 and calls[0] == (1, 2)
+    keys = set().union(*capture.rows)
+    for name in ("cost", "fast"):
+        assert f"lagrangian/multiplier_{name}" in keys
+        assert f"rollout/ep_cost_mean_{name}" in keys
+    assert "train/cost_value_loss" in keys
+    assert model.multipliers.shape == (2,) and model.multipliers[0] > 0  # random BallCircle is well over 20
+
+    obs = env.reset()
+    act, state = model.predict(obs, deterministic=True)
+    assert act.shape == (1, 2) and state is None
+    path = tmp_path / "agent.zip"
+    model.save(path)
+    loaded = PPOLag.load(path, env=env, device="cpu")
+    np.testing.assert_array_equal(loaded.multipliers, model.multipliers)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], act)
+    assert loaded.cost_limit.tolist() == [20.0, 50.0]
+    loaded.set_cost_limit([10.0, 5.0])
+    assert loaded.lagrangian.cost_limits.tolist() == [10.0, 5.0]
+    loaded.learn(256, reset_num_timesteps=False)  # continues from the saved state
+    mean, _ = evaluate_policy(loaded, env, n_eval_episodes=1)
+    assert np.isfinite(mean)
+
+
+def test_runs_on_subproc_vec_env():
+    env = SubprocVecEnv([two_cost_env, two_cost_env], start_method="fork")
+    try:
+        model = PPOLag("MlpPolicy", env, cost_limit=[20.0, 50.0], n_steps=128, batch_size=64, n_epochs=1, seed=0, device="cpu")
+        model.learn(256 * 2)
+        assert model.num_timesteps == 512
+        assert model.rollout_buffer.cost_rewards.shape == (128, 2, 2)
+        assert model.rollout_buffer.cost_rewards.sum() > 0
+    finally:
+        env.close()
+
+
+def test_learning_multiplier_rises_and_cost_comes_down():
+    """BallCircle, seed 0: a random policy's episode cost (~60) is far over a limit of 10."""
+    env = DummyVecEnv([lambda: Monitor(make_env("BallCircle"))])
+    history = []
+
+    class Log(BaseCallback):
+        def _on_step(self):
+            return True
+
+        def _on_rollout_end(self):
+            costs = [c[0] for c in list(self.model.ep_cost_buffer)[-5:]]
+            history.append((float(np.mean(costs)), float(self.model.multipliers[0])))
+
+    limit = 10.0
+    model = PPOLag("MlpPolicy", env, cost_limit=[limit], n_steps=1000, batch_size=64, learning_rate=1e-3, seed=0, device="cpu")
+    model.learn(8000, callback=Log())
+    costs = np.array([h[0] for h in history])
+    lams = np.array([h[1] for h in history])
+    first, last = costs[0], costs[-2:].mean()
+    assert first > 2 * limit
+    over = np.flatnonzero(costs > limit)
+    assert lams[over[0]] > 0
+    assert np.all(np.diff(lams[: over[-1] + 1]) >= -1e-3) or lams[over[-1]] > lams[0]  # rising while over
+    assert lams.max() > 1.0
+    assert last < 0.5 * first, (first, last, history)
+    assert abs(last - limit) < abs(first - limit)
