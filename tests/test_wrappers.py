@@ -96,7 +96,9 @@ def test_reset_emits_the_same_info_keys_as_step(task):
 
 def test_costs_match_the_underlying_bullet_env_step_by_step():
     """Lockstep rollout: raw SafetyBallCircle-v0 vs diam/BallCircle-MultiVel-v0, same seed and actions."""
-    import bullet_safety_gym  # noqa: F401
+    from diam.wrappers.bullet_compat import import_bullet_safety_gym
+
+    import_bullet_safety_gym()  # registers Safety*-v0; works under pytest capture
 
     high, low = DEFAULT_VELOCITY_LIMITS["Ball"]
     raw = gym.make("SafetyBallCircle-v0", disable_env_checker=True).unwrapped
