@@ -2,7 +2,13 @@
 
 All variants run in one process, interleaved round by round (so a change in machine load hits
 them alike), with the same task, PPO settings (SB3 defaults: 2048 steps per update, batch 64,
-10 epochs) and one torch thread. Timings cover training only (not env or worker start-up).
+10 epochs) and one torch thread. Wall timings cover training only (not env or worker start-up).
+
+On a shared, overloaded machine wall-clock rates mostly measure the other jobs, so CPU time is
+recorded too: main-process CPU seconds per env step (load-insensitive) and, with workers, their
+CPU seconds. For --n-envs 2 on an idle 2-core machine the main process and the two workers
+alternate each step, so its wall time is estimated as main CPU + worker CPU / n_envs
+(the workers' env steps overlap each other, not the main process's inference and training).
 
     uv run --frozen --all-extras python benchmarks/collect_speed.py --steps 20480 --rounds 3 \
         --out benchmarks/results/collect_speed.md
@@ -21,7 +27,21 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def plain_ppo(task: str, steps: int, seed: int, threads: int) -> float:
+def _cpu():
+    import resource
+
+    return time.process_time(), resource.getrusage(resource.RUSAGE_CHILDREN)
+
+
+def _cpu_delta(before):
+    import resource
+
+    p0, c0 = before
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() - p0, (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime)
+
+
+def plain_ppo(task: str, steps: int, seed: int, threads: int) -> dict:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.monitor import Monitor
@@ -32,21 +52,27 @@ def plain_ppo(task: str, steps: int, seed: int, threads: int) -> float:
     torch.set_num_threads(threads)
     env = DummyVecEnv([lambda: Monitor(make_env(task))])
     model = PPO("MlpPolicy", env, seed=seed, device="cpu")
+    before = _cpu()
     t0 = time.perf_counter()
     model.learn(steps)
     dt = time.perf_counter() - t0
+    main_cpu, _ = _cpu_delta(before)
     env.close()
-    return model.num_timesteps / dt
+    n = model.num_timesteps
+    return {"wall": n / dt, "main_cpu": main_cpu / n, "worker_cpu": 0.0, "n_envs": 1}
 
 
-def diam_collect(task: str, steps: int, seed: int, n_envs: int, threads: int, folder: str) -> float:
+def diam_collect(task: str, steps: int, seed: int, n_envs: int, threads: int, folder: str) -> dict:
     from diam.algos.ppo_lag.collect import CollectConfig, run_collect
 
     out = Path(folder) / f"bench_{n_envs}_{time.time_ns()}.h5"
     cfg = CollectConfig(task=task, steps=steps, out=str(out), cost_limit=[20.0], n_envs=n_envs, seed=seed,
                         torch_threads=threads, checkpoint_every=0)
+    before = _cpu()
     res = run_collect(cfg)
-    return res.steps_per_second
+    main_cpu, worker_cpu = _cpu_delta(before)
+    n = res.env_steps
+    return {"wall": res.steps_per_second, "main_cpu": main_cpu / n, "worker_cpu": worker_cpu / n, "n_envs": n_envs}
 
 
 def main() -> None:
@@ -66,21 +92,30 @@ def main() -> None:
     }
     if args.also_two_threads:
         variants["diam collect --n-envs 1, 2 torch threads"] = lambda d: diam_collect(args.task, args.steps, 0, 1, 2, d)
-    rates: dict[str, list[float]] = {k: [] for k in variants}
+    runs: dict[str, list[dict]] = {k: [] for k in variants}
     load = []
     with tempfile.TemporaryDirectory() as folder:
         for r in range(args.rounds):
             for name, fn in variants.items():
-                rate = fn(folder)
-                rates[name].append(rate)
+                m = fn(folder)
+                runs[name].append(m)
                 load.append(os.getloadavg()[0])
-                print(f"round {r + 1} {name}: {rate:,.0f} env steps/s", flush=True)
+                wall_, main_, work_ = m["wall"], 1e3 * m["main_cpu"], 1e3 * m["worker_cpu"]
+                print(f"round {r + 1} {name}: {wall_:,.0f} env steps/s wall, main CPU {main_:.3f} ms/step, "
+                      f"worker CPU {work_:.3f} ms/step", flush=True)
 
-    med = {k: statistics.median(v) for k, v in rates.items()}
-    base, one, two = med["SB3 PPO (1 env)"], med["diam collect --n-envs 1"], med["diam collect --n-envs 2"]
-    # Per-round ratios: both numbers of a ratio come from the same round.
-    r1 = [a / b for a, b in zip(rates["diam collect --n-envs 1"], rates["SB3 PPO (1 env)"])]
-    r2 = [a / b for a, b in zip(rates["diam collect --n-envs 2"], rates["diam collect --n-envs 1"])]
+    def est(m):  # estimated idle-machine env steps/s from CPU time
+        return 1.0 / (m["main_cpu"] + m["worker_cpu"] / m["n_envs"])
+
+    wall = {k: [m["wall"] for m in v] for k, v in runs.items()}
+    idle = {k: [est(m) for m in v] for k, v in runs.items()}
+    med = {k: statistics.median(v) for k, v in wall.items()}
+    med_idle = {k: statistics.median(v) for k, v in idle.items()}
+    a, b, c = "SB3 PPO (1 env)", "diam collect --n-envs 1", "diam collect --n-envs 2"
+    r1 = [x / y for x, y in zip(wall[b], wall[a])]
+    r2 = [x / y for x, y in zip(wall[c], wall[b])]
+    e1 = [x / y for x, y in zip(idle[b], idle[a])]
+    e2 = [x / y for x, y in zip(idle[c], idle[b])]
     lines = [
         "# diam collect speed",
         "",
@@ -88,20 +123,32 @@ def main() -> None:
         f"--steps {args.steps} --rounds {args.rounds} --threads {args.threads}"
         f"{' --also-two-threads' if args.also_two_threads else ''}`",
         "",
-        f"Machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, load average during the run "
-        f"{min(load):.1f} to {max(load):.1f} (other work was running). Run at {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        f"Machine: {os.cpu_count()} cores, {platform.machine()}, shared with other jobs: load average during the run "
+        f"{min(load):.1f} to {max(load):.1f}. Run at {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
-        "| variant | env steps/s per round | median |",
-        "|---|---|---|",
+        "| variant | wall env steps/s per round | main CPU ms/step | worker CPU ms/step | idle estimate steps/s |",
+        "|---|---|---|---|---|",
     ]
-    for k, v in rates.items():
-        lines.append(f"| {k} | {', '.join(f'{x:,.0f}' for x in v)} | {med[k]:,.0f} |")
+    for k, v in runs.items():
+        cols = [
+            ", ".join(f"{m_['wall']:,.0f}" for m_ in v),
+            ", ".join(f"{1e3 * m_['main_cpu']:.3f}" for m_ in v),
+            ", ".join(f"{1e3 * m_['worker_cpu']:.3f}" for m_ in v),
+            ", ".join(f"{est(m_):,.0f}" for m_ in v),
+        ]
+        lines.append(f"| {k} | " + " | ".join(cols) + " |")
     lines += [
         "",
-        f"- diam collect (PPOLag + recorder) / SB3 PPO: {one / base:.2f}x (median of medians); per round "
-        f"{', '.join(f'{x:.2f}' for x in r1)}. Target >= 0.85x.",
-        f"- --n-envs 2 / --n-envs 1: {two / one:.2f}x; per round {', '.join(f'{x:.2f}' for x in r2)}. Target >= 1.5x.",
+        f"- diam collect / SB3 PPO, wall clock: {med[b] / med[a]:.2f}x (medians); per round {', '.join(f'{x:.2f}' for x in r1)}.",
+        f"- diam collect / SB3 PPO, CPU time per step (load-insensitive): {med_idle[b] / med_idle[a]:.2f}x; per round "
+        f"{', '.join(f'{x:.2f}' for x in e1)}. Target >= 0.85x.",
+        f"- --n-envs 2 / --n-envs 1, wall clock under this load: {med[c] / med[b]:.2f}x; per round {', '.join(f'{x:.2f}' for x in r2)}.",
+        f"- --n-envs 2 / --n-envs 1, idle-machine estimate from CPU time: {med_idle[c] / med_idle[b]:.2f}x; per round "
+        f"{', '.join(f'{x:.2f}' for x in e2)}. Target >= 1.5x.",
     ]
+    if len(variants) > 3:
+        d = "diam collect --n-envs 1, 2 torch threads"
+        lines.append(f"- 2 torch threads / 1 (--n-envs 1), wall: {med[d] / med[b]:.2f}x; CPU-time estimate {med_idle[d] / med_idle[b]:.2f}x.")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
