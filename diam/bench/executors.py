@@ -117,8 +117,6 @@ class RayExecutor(Executor):
         self._started = False
         if not ray.is_initialized():
             kwargs = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
-            # Workers import diam from this interpreter's environment; pass the env's settings on.
-            kwargs["runtime_env"] = {"env_vars": {"OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}}
             try:
                 if address:
                     ray.init(address=address, **kwargs)
@@ -126,6 +124,10 @@ class RayExecutor(Executor):
                     ray.init(num_cpus=num_cpus, **kwargs)
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 raise DiamError(f"cannot start or join Ray at {address or 'a local instance'}: {exc}") from None
+            except Exception as exc:  # Ray raises a bare Exception when its node times out starting
+                # Seen on a 2-core machine under load 8+: the raylet gives the dashboard agent about
+                # 15 s to report its ports and aborts the node after that.
+                raise DiamError(f"cannot start a local Ray instance: {exc}") from None
             self._started = True
         self._remote = ray.remote(num_cpus=1, num_gpus=gpus_per_job, max_retries=0)(_ray_job)
 

@@ -114,9 +114,11 @@ BULLET = tuple(f"diam/{a}{t}-v0" for t in ("Circle", "Run") for a in ("Ball", "C
 MULTIVEL = tuple(f"diam/{a}Circle-MultiVel-v0" for a in ("Ball", "Car", "Drone"))
 HIGHWAY = ("diam/Highway-SpeedBand-v0",)
 
-# Budgets. small: 1 task, 2 seeds, a short collection (2 agents x 60k steps); paper: 3 seeds, the
-# offline learners' usual 100k+ gradient steps (OSRL's defaults are larger; pass --steps to match).
-_SMALL = Scale(seeds=(0, 1), train_steps=3000, eval_episodes=5, batch_size=256, collect_steps_per_stage=60_000)
+# Budgets. small: 1 task, 2 seeds, a short collection (2 agents x 60k steps) and 1,000 gradient
+# steps: BCQ-Lag ran at about 4 steps/s per process on the shared 2-core machine (measured while
+# 7 others worked), so this is what fits "well under an hour"; it is a smoke-scale rerun, not the
+# paper's budget. paper: 3 seeds, 100k gradient steps (OSRL's defaults; pass --steps to change).
+_SMALL = Scale(seeds=(0, 1), train_steps=1000, eval_episodes=5, batch_size=256, collect_steps_per_stage=60_000)
 _PAPER = Scale(seeds=(0, 1, 2), train_steps=100_000, eval_episodes=20, batch_size=512, collect_steps_per_stage=500_000)
 
 MODEL_CENTRIC = (
@@ -202,7 +204,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             layout="data",
             cost_limit=(0.5, 20.0, 20.0),  # any collision is unsafe; 20 of 150 steps outside the band
             scales={
-                "small": replace(_SMALL, collect_steps_per_stage=10_000, train_steps=2000),
+                "small": replace(_SMALL, collect_steps_per_stage=10_000),
                 "paper": replace(_PAPER, collect_steps_per_stage=200_000),
             },
             collect_stages=((0.5, 5.0, 5.0), (1.0, 40.0, 40.0)),
