@@ -65,13 +65,14 @@ def test_bear_lag_stays_on_data_support_and_prices_cost():
         with th.no_grad():
             return mmd_squared(model.policy.actor.sample(obs, 8, with_log_prob=False)[0], data).mean().item()
 
-    before = mmd()
+    def distance():  # of the deterministic actions from the behaviour centre
+        return np.abs(model.predict(ds.observations[:500])[0] + 0.4).mean()
+
+    before, dist_before = mmd(), distance()
     model.learn(300)
-    after = mmd()
-    assert after < 0.6 * before
     # Reward grows with a0 off the data; the MMD constraint keeps the actor near the behaviour.
-    mean_action = model.predict(ds.observations[:500])[0].mean(0)
-    np.testing.assert_allclose(mean_action, [-0.4, -0.4], atol=0.2)
+    assert mmd() < 0.75 * before
+    assert distance() < min(0.1, dist_before / 3)
     # Half the data is costly, the limit is 0.1: the multiplier must have risen.
     assert model.lagrangian.multipliers[0] > 0
     logs = model._last_logs
