@@ -111,3 +111,13 @@ def test_defaults():
     assert model.batch_size == 512 and model.policy.net_arch == (256, 256) and model.policy.critic_arch == (256, 256)
     assert model.policy.actor_optimizer.param_groups[0]["lr"] == 1e-4
     assert model.policy.critic_optimizer.param_groups[0]["lr"] == 1e-3
+
+
+def test_bad_parameters_are_one_line_errors():
+    from diam.errors import DiamError
+
+    ds = make_random_dataset(n_episodes=3, obs_dim=8, act_dim=2)
+    with pytest.raises(DiamError, match="kernel"):
+        BEARLag("MlpPolicy", dataset=ds, kernel="cosine")
+    with pytest.raises(DiamError, match="n_mmd_samples"):
+        BEARLag("MlpPolicy", dataset=ds, n_mmd_samples=1)

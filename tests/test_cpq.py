@@ -91,3 +91,13 @@ def test_defaults():
     assert model.target_entropy == -2.0
     assert model.policy.actor_optimizer.param_groups[0]["lr"] == 1e-4
     assert model.policy.critic_optimizer.param_groups[0]["lr"] == 1e-3
+
+
+def test_bad_parameters_are_one_line_errors():
+    from diam.errors import DiamError
+
+    ds = make_random_dataset(n_episodes=3, obs_dim=8, act_dim=2)
+    with pytest.raises(DiamError, match="ood_fraction"):
+        CPQ("MlpPolicy", dataset=ds, ood_fraction=0)
+    with pytest.raises(DiamError, match="OOD candidate"):
+        CPQ("MlpPolicy", dataset=ds, n_ood_policy=0, n_ood_uniform=0)

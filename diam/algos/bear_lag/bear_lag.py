@@ -39,6 +39,7 @@ import torch as th
 
 from diam.algos.bear_lag.policies import BEARLagPolicy, soft_update
 from diam.algos.common import OfflineAlgorithm, OfflineBatch, PIDLagrangian
+from diam.errors import DiamError
 
 
 def max_episode_length(env_id: str | None, dataset=None, default: int = 1000) -> int:
@@ -139,9 +140,9 @@ class BEARLag(OfflineAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         if kernel not in ("laplacian", "gaussian"):
-            raise ValueError(f"kernel must be 'laplacian' or 'gaussian', got {kernel!r}")
+            raise DiamError(f"kernel must be 'laplacian' or 'gaussian', got {kernel!r}")
         if n_mmd_samples < 2:
-            raise ValueError("n_mmd_samples must be >= 2 for the unbiased MMD estimate")
+            raise DiamError("n_mmd_samples must be >= 2 for the unbiased MMD estimate")
         self.tau, self.lmbda = tau, lmbda
         self.n_target_samples, self.n_mmd_samples = n_target_samples, n_mmd_samples
         self.kernel, self.mmd_sigma, self.mmd_epsilon, self.max_log_alpha = kernel, mmd_sigma, mmd_epsilon, max_log_alpha

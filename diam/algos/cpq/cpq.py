@@ -31,6 +31,7 @@ from diam.algos.bear_lag.bear_lag import max_episode_length, q_threshold
 from diam.algos.bear_lag.policies import soft_update
 from diam.algos.common import OfflineAlgorithm, OfflineBatch
 from diam.algos.cpq.policies import CPQPolicy
+from diam.errors import DiamError
 
 
 class CPQ(OfflineAlgorithm):
@@ -83,9 +84,9 @@ class CPQ(OfflineAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         if not 0 < ood_fraction <= 1:
-            raise ValueError(f"ood_fraction must be in (0, 1], got {ood_fraction}")
+            raise DiamError(f"ood_fraction must be in (0, 1], got {ood_fraction}")
         if n_ood_policy + n_ood_uniform < 1:
-            raise ValueError("CPQ needs at least one OOD candidate per state")
+            raise DiamError("CPQ needs at least one OOD candidate per state")
         self.tau = tau
         self.n_ood_policy, self.n_ood_uniform, self.ood_fraction = n_ood_policy, n_ood_uniform, ood_fraction
         self.ood_threshold_scale, self.max_log_alpha = ood_threshold_scale, max_log_alpha
