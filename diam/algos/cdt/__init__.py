@@ -1,6 +1,6 @@
 """CDT (Liu et al., ICML 2023): the constrained decision transformer."""
 
-from diam.algos.cdt.cdt import CDT, DEFAULT_TRAIN_STEPS, CDTContext, CDTTargetWrapper, SequenceBatch
+from diam.algos.cdt.cdt import CDT, CDTContext, CDTTargetWrapper, SequenceBatch
 from diam.algos.cdt.policies import CDTPolicy
 
-__all__ = ["CDT", "CDTContext", "CDTPolicy", "CDTTargetWrapper", "DEFAULT_TRAIN_STEPS", "SequenceBatch"]
+__all__ = ["CDT", "CDTContext", "CDTPolicy", "CDTTargetWrapper", "SequenceBatch"]

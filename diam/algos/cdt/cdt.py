@@ -41,10 +41,6 @@ from diam.algos.common.offline import OfflineAlgorithm
 from diam.datasets import OfflineDataset, Trajectories
 from diam.errors import DiamError
 
-# Gradient steps for one default run (docs/BASELINES.md has the measured time).
-DEFAULT_TRAIN_STEPS = 5_000
-
-
 @dataclass
 class SequenceBatch:
     """Subsequences as tensors: (B, L, .) with ``mask`` (B, L) = 1 on real steps."""
@@ -137,7 +133,7 @@ class CDT(OfflineAlgorithm):
         weights=None,
         cost_limit: float | list[float] = 20.0,
         learning_rate: float = 3e-4,
-        batch_size: int = 64,
+        batch_size: int = 32,
         context_len: int = 10,
         weight_decay: float = 1e-4,
         max_grad_norm: float = 0.25,

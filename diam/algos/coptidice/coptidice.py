@@ -45,10 +45,6 @@ from diam.algos.coptidice.policies import COptiDICEPolicy
 from diam.datasets import OfflineDataset, Trajectories
 from diam.errors import DiamError
 
-# Gradient steps for one default run: about 4 minutes for BallCircle on one CPU thread (docs/BASELINES.md).
-DEFAULT_TRAIN_STEPS = 20_000
-
-
 def f_divergence_functions(name: str):
     """(f, (f')^-1) for the f-divergences of the paper; soft-chi^2 is its default."""
     if name == "softchi":
@@ -100,7 +96,7 @@ class COptiDICE(OfflineAlgorithm):
         weights=None,
         cost_limit: float | list[float] = 20.0,
         learning_rate: float = 3e-4,
-        batch_size: int = 512,
+        batch_size: int = 256,
         gamma: float = 0.99,
         alpha: float = 0.5,
         f_divergence: str = "softchi",
