@@ -73,7 +73,7 @@ def test_save_load_same_actions_and_sb3_evaluation(tmp_path):
     for a, b in zip(loaded.policy.critic_target.parameters(), model.policy.critic_target.parameters()):
         assert th.equal(a, b)
     assert loaded.env_id == "diam/BallCircle-v0"
-    assert loaded.dataset_reward_range == model.dataset_reward_range
+    assert list(loaded.dataset_reward_range) == list(model.dataset_reward_range)
     assert loaded.max_episode_steps == 200
     # A loaded model keeps training (optimizer states came back too).
     loaded.set_dataset(ds)
