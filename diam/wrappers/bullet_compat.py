@@ -1,14 +1,17 @@
 """Import Bullet-Safety-Gym so it works when ``sys.stdout``/``sys.stderr`` are not the real streams.
 
 Bullet-Safety-Gym silences PyBullet by redirecting the C streams, and to flush them it looks up
-``sys.stdout.name`` as a libc symbol. Under pytest's capture, Jupyter or a rich progress bar with
-``redirect_stdout`` that name is not a symbol and building any env raises ``ValueError``. We import
-it against the real stderr and make its flush use ``fflush(NULL)`` (flush every C stream) instead.
+``sys.stdout.name`` as a libc symbol and duplicates ``sys.stdout.fileno()``. Under pytest's capture,
+Jupyter, Typer's test runner (also in forked SubprocVecEnv workers) or a rich progress bar with
+``redirect_stdout`` neither works and building any env raises. The redirect is about file
+descriptors, so we point it at the interpreter's original streams and make its flush use
+``fflush(NULL)`` (flush every C stream).
 """
 
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
 
 _patched = False
@@ -26,6 +29,15 @@ def import_bullet_safety_gym():
         finally:
             sys.stderr = saved
         libc = ctypes.CDLL(None)
-        builder.RedirectStream._flush_c_stream = staticmethod(lambda stream: libc.fflush(None))
+        redirect = builder.RedirectStream
+        redirect._flush_c_stream = staticmethod(lambda stream: libc.fflush(None))
+        original_init = redirect.__init__
+
+        def init_on_real_stream(self, stream=None, file=os.devnull):
+            wants_stderr = stream is sys.stderr or stream is sys.__stderr__
+            real = sys.__stderr__ if wants_stderr else sys.__stdout__
+            original_init(self, real if real is not None else stream, file)
+
+        redirect.__init__ = init_on_real_stream
         _patched = True
     return sys.modules["bullet_safety_gym"]
