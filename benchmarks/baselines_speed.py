@@ -18,6 +18,9 @@ import numpy as np
 import torch as th
 
 
+IDLE_GFLOPS = 157.0  # one idle core, 256x256 matmul (DESIGN.md)
+
+
 def ballcircle_like(n_episodes: int = 100, seed: int = 0):
     from diam.datasets import OfflineDataset
 
@@ -93,7 +96,7 @@ def main() -> None:
         steps, warmup = (2, 1) if "2048" in label else (args.steps, 10)
         sps, gflops = time_config(cls, ds, steps, warmup, **kwargs)
         rows.append((name, label, sps, gflops))
-        print(f"{name:9s} {label:70s} {sps:8.1f} steps/s   matmul {gflops:6.1f} GFLOP/s", flush=True)
+        print(f"{name:9s} {label:70s} {sps:8.3g} steps/s   matmul {gflops:6.1f} GFLOP/s", flush=True)
     cdt = CDT(dataset=ds, seed=0)
     g = matmul_gflops()
     pps = time_cdt_predict(cdt)
@@ -106,11 +109,17 @@ def main() -> None:
             f"Machine: {platform.machine()}, torch {th.__version__}, shared with other jobs (see the matmul column).",
             "Dataset: synthetic, BallCircle sizes (obs 8, act 2, 100 episodes of 200 steps).",
             "",
-            "| learner | configuration | gradient steps/s | 256x256 matmul GFLOP/s, same run | minutes for 10k steps |",
-            "|---|---|---|---|---|",
+            "The last two columns scale steps/s by 157 / (measured GFLOP/s), the single-thread figure of an idle core",
+            "(DESIGN.md): an estimate for an unloaded machine, not a measurement.",
+            "",
+            "| learner | configuration | gradient steps/s | 256x256 matmul GFLOP/s, same run | minutes for 10k steps |"
+            " | steps/s, idle estimate | minutes for 10k, idle estimate |",
+            "|---|---|---|---|---|---|---|",
         ]
         for name, label, sps, gflops in rows:
-            lines.append(f"| {name} | {label} | {sps:.1f} | {gflops:.0f} | {10_000 / sps / 60:.1f} |")
+            idle = sps * IDLE_GFLOPS / gflops
+            lines.append(f"| {name} | {label} | {sps:.3g} | {gflops:.0f} | {10_000 / sps / 60:.1f} | {idle:.3g} |"
+                         f" {10_000 / idle / 60:.1f} |")
         lines += ["", f"CDT `predict` (one env, full context window): {pps:.0f} calls/s at {g:.0f} GFLOP/s.", ""]
         with open(args.out, "w") as fh:
             fh.write("\n".join(lines))
