@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 import sys
@@ -49,6 +50,30 @@ for _name in COMMAND_MODULES:
             raise
         continue
     _module.register(app)
+
+
+def _one_line_errors(callback):
+    """A DiamError becomes one ``error: ...`` line and exit code 1, however the command is invoked."""
+
+    @functools.wraps(callback)
+    def wrapper(*args, **kwargs):
+        try:
+            return callback(*args, **kwargs)
+        except DiamError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+
+    return wrapper
+
+
+def _wrap_commands(typer_app: typer.Typer) -> None:
+    for info in typer_app.registered_commands:
+        info.callback = _one_line_errors(info.callback)
+    for group in typer_app.registered_groups:
+        _wrap_commands(group.typer_instance)
+
+
+_wrap_commands(app)
 
 
 def main() -> None:
