@@ -49,6 +49,9 @@ class BCQLag(OfflineAlgorithm):
     """
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
+    # `diam train`'s default: about 10 minutes at the measured single-thread speed (see
+    # benchmarks/results/bcq_lag_speed.md).
+    default_train_steps = 4000
 
     def __init__(
         self,
