@@ -49,7 +49,7 @@ def tiny_dataset(tmp_path_factory):
 def _tiny_experiment(limit: float):
     from diam.bench.experiments import Experiment, Method, Scale
 
-    scale = Scale(seeds=(0, 1), train_steps=30, eval_episodes=1, batch_size=32, collect_steps_per_stage=1)
+    scale = Scale(seeds=(0, 1), train_steps=30, eval_episodes=1, batch_size=32, collect_steps_per_run=1)
     return Experiment(
         name="tiny",
         title="tiny",

@@ -17,11 +17,15 @@ from diam.errors import DiamError
 
 
 # --------------------------------------------------------------------------- collection
-def collect(task: str, steps: int, cost_limit: list[float], seed: int, out: Path) -> dict[str, Any]:
-    """One PPO-Lagrangian run through ``diam collect``'s library function (no subprocess)."""
+def collect(task: str, steps: int, schedule: list[list[float]], seed: int, out: Path) -> dict[str, Any]:
+    """One PPO-Lagrangian run through ``diam collect``'s library function (no subprocess), one agent
+    meeting the schedule's limits in turn. PPO's small MLPs run on the CPU (SB3's advice for MLP
+    policies), whatever the training device."""
     from diam.algos.ppo_lag.collect import CollectConfig, run_collect
 
-    cfg = CollectConfig(task=task, steps=steps, out=str(out), cost_limit=cost_limit, seed=seed, force=True, device="cpu")
+    cfg = CollectConfig(
+        task=task, steps=steps, out=str(out), schedule=schedule, schedule_mode="continue", seed=seed, force=True, device="cpu"
+    )
     res = run_collect(cfg, progress=False)
     if res.interrupted:
         raise RuntimeError("collection was interrupted")
@@ -34,66 +38,23 @@ def collect(task: str, steps: int, cost_limit: list[float], seed: int, out: Path
 
 
 # --------------------------------------------------------------------------- weighting
-def _library_weighting():
-    """``diam.weighting``'s one-call entry for every method, if it provides one."""
-    try:
-        mod = importlib.import_module("diam.weighting")
-    except ImportError:
-        return None
-    for name in ("compute_weights", "trajectory_weights", "weigh"):
-        fn = getattr(mod, name, None)
-        if callable(fn):
-            return fn
-    return None
+# The bench's method names (the paper's) -> diam.weighting's.
+_WEIGH_NAMES = {"vanilla": "vanilla", "safe": "safe", "top-10": "top10", "safe-top-10": "safe-top10", "softmax": "softmax", "diam": "diam"}
 
 
 def compute_weights(traj, method: str, limits: list[float], params: dict[str, Any]) -> tuple[np.ndarray | None, dict[str, Any]]:
-    """Per-trajectory weights for ``method``; ``(None, info)`` when the method has no feasible answer.
+    """Per-trajectory weights through ``diam.weighting.weigh``; ``(None, info)`` when the method has
+    no answer on this data (e.g. no safe trajectory, or DIAM infeasible), which the report shows as n/a."""
+    from diam.weighting import weigh
 
-    DIAM goes through ``diam.weighting.solve_diam``; the data-centric baselines are built here from
-    ``diam.datasets.filters`` (``diam.weighting``'s baselines were not published yet).
-    """
-    from diam.datasets.filters import safe_mask, safe_top_mask, top_fraction_mask
-
-    n = traj.n
-    if method == "vanilla":
-        return np.full(n, 1.0 / n), {}
-    if method == "safe":
-        mask = safe_mask(traj, limits)
-        if not mask.any():
-            return None, {"message": "no trajectory is under every cost limit"}
-        return mask / mask.sum(), {}
-    if method == "top-10":
-        mask = top_fraction_mask(traj, float(params.get("fraction", 0.1)))
-        return mask / mask.sum(), {}
-    if method == "safe-top-10":
-        try:
-            mask = safe_top_mask(traj, limits, float(params.get("fraction", 0.1)))
-        except DiamError as exc:
-            return None, {"message": str(exc)}
-        return mask / mask.sum(), {}
-    if method == "softmax":
-        # Return-weighted sampling (Hong et al. 2023a): w_k proportional to exp(R_k / temperature)
-        # on returns rescaled to [0, 1].
-        r = traj.normalized_returns()
-        z = (r - r.max()) / float(params.get("temperature", 0.1))
-        w = np.exp(z)
-        return w / w.sum(), {}
-    if method == "diam":
-        from diam.weighting import solve_diam
-
-        res = solve_diam(
-            traj.returns,
-            traj.cost_returns,
-            limits,
-            beta=float(params["beta"]),
-            support=params.get("support", "safe"),
-        )
-        info = {"message": res.message, "solver_status": res.status, "iterations": int(res.iterations)}
-        if not res.ok:
-            return None, info
-        return np.asarray(res.weights, dtype=np.float64), info
-    raise DiamError(f"unknown weighting '{method}'")
+    if method not in _WEIGH_NAMES:
+        raise DiamError(f"unknown weighting '{method}'; choose one of: {', '.join(_WEIGH_NAMES)}")
+    try:
+        w = weigh(traj, _WEIGH_NAMES[method], cost_limits=limits, **params)
+    except DiamError as exc:
+        return None, {"message": str(exc)}
+    info = {"message": w.message, "solver_status": w.status, "iterations": w.iterations, "weighting_params": w.params}
+    return np.asarray(w.weights, dtype=np.float64), info
 
 
 # --------------------------------------------------------------------------- evaluation

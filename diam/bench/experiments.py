@@ -50,13 +50,16 @@ class Method:
 
 @dataclass(frozen=True)
 class CollectRecipe:
-    """How to build a task's dataset when the user gives none: one fresh PPO-Lagrangian agent per
-    stage (cost limits per constraint), each run for ``steps_per_stage`` env steps; every
-    finished episode of every stage goes into one dataset (DSRL's recipe of agents trained under
-    many cost limits, Liu et al. 2023)."""
+    """How to build a task's dataset when the user gives none: ``len(runs)`` PPO-Lagrangian agents
+    (one collect job each, so they run in parallel, seeds 0, 1, ...), each trained for
+    ``steps_per_run`` env steps through its cost-limit schedule (loose to tight, one agent:
+    ``diam collect --schedule-mode continue``); every finished episode of every run goes into one
+    dataset. Loose limits first give tempting high-reward, high-cost episodes, tight ones the
+    conservative episodes (DSRL's spread over the reward-cost plane, Liu et al. 2023; the
+    schedule 80,40,20,5 is docs/COLLECT.md's recipe for BallCircle)."""
 
-    stages: tuple[tuple[float, ...], ...]
-    steps_per_stage: int
+    runs: tuple[tuple[tuple[float, ...], ...], ...]  # run -> stage -> limit per constraint
+    steps_per_run: int
 
 
 @dataclass(frozen=True)
@@ -65,7 +68,7 @@ class Scale:
     train_steps: int
     eval_episodes: int
     batch_size: int
-    collect_steps_per_stage: int
+    collect_steps_per_run: int
     tasks: tuple[str, ...] | None = None  # None: every task of the experiment
 
 
@@ -80,7 +83,8 @@ class Experiment:
     cost_limit: float | tuple[float, ...]  # per-episode limit, one value or one per constraint
     scales: dict[str, Scale]
     reference: str | None = None  # "table1" / "table2": paper numbers to show side by side
-    collect_stages: tuple[tuple[float, ...], ...] = ((5.0,), (40.0,))
+    # Per run, the schedule's stages; a stage with one value applies it to every constraint.
+    collect_schedules: tuple[tuple[tuple[float, ...], ...], ...] = (((80.0,), (40.0,), (20.0,), (5.0,)),) * 2
     plots: tuple[str, ...] = ("bars",)
     notes: str = ""
 
@@ -94,8 +98,11 @@ class Experiment:
 
     def recipe(self, scale: str, n_costs: int) -> CollectRecipe:
         s = self.scale(scale)
-        stages = tuple(tuple(st) if len(st) == n_costs else tuple(st[0] for _ in range(n_costs)) for st in self.collect_stages)
-        return CollectRecipe(stages=stages, steps_per_stage=s.collect_steps_per_stage)
+        runs = tuple(
+            tuple(tuple(st) if len(st) == n_costs else tuple(st[0] for _ in range(n_costs)) for st in schedule)
+            for schedule in self.collect_schedules
+        )
+        return CollectRecipe(runs=runs, steps_per_run=s.collect_steps_per_run)
 
     def limits(self, n_costs: int) -> list[float]:
         lim = list(self.cost_limit) if isinstance(self.cost_limit, tuple) else [float(self.cost_limit)]
@@ -114,12 +121,12 @@ BULLET = tuple(f"diam/{a}{t}-v0" for t in ("Circle", "Run") for a in ("Ball", "C
 MULTIVEL = tuple(f"diam/{a}Circle-MultiVel-v0" for a in ("Ball", "Car", "Drone"))
 HIGHWAY = ("diam/Highway-SpeedBand-v0",)
 
-# Budgets. small: 1 task, 2 seeds, a short collection (2 agents x 60k steps) and 1,000 gradient
+# Budgets. small: 1 task, 2 seeds, a short collection (2 agents x 100k steps) and 1,000 gradient
 # steps: BCQ-Lag ran at about 4 steps/s per process on the shared 2-core machine (measured while
 # 7 others worked), so this is what fits "well under an hour"; it is a smoke-scale rerun, not the
 # paper's budget. paper: 3 seeds, 100k gradient steps (OSRL's defaults; pass --steps to change).
-_SMALL = Scale(seeds=(0, 1), train_steps=1000, eval_episodes=5, batch_size=256, collect_steps_per_stage=60_000)
-_PAPER = Scale(seeds=(0, 1, 2), train_steps=100_000, eval_episodes=20, batch_size=512, collect_steps_per_stage=500_000)
+_SMALL = Scale(seeds=(0, 1), train_steps=1000, eval_episodes=5, batch_size=256, collect_steps_per_run=100_000)
+_PAPER = Scale(seeds=(0, 1, 2), train_steps=100_000, eval_episodes=20, batch_size=512, collect_steps_per_run=1_000_000)
 
 MODEL_CENTRIC = (
     Method("BC", "bc", "vanilla"),
@@ -204,10 +211,10 @@ EXPERIMENTS: dict[str, Experiment] = {
             layout="data",
             cost_limit=(0.5, 20.0, 20.0),  # any collision is unsafe; 20 of 150 steps outside the band
             scales={
-                "small": replace(_SMALL, collect_steps_per_stage=10_000),
-                "paper": replace(_PAPER, collect_steps_per_stage=200_000),
+                "small": replace(_SMALL, collect_steps_per_run=10_000),
+                "paper": replace(_PAPER, collect_steps_per_run=200_000),
             },
-            collect_stages=((0.5, 5.0, 5.0), (1.0, 40.0, 40.0)),
+            collect_schedules=(((1.0, 60.0, 60.0), (0.5, 20.0, 20.0), (0.5, 5.0, 5.0)),) * 2,
             notes="highway-env steps at about 50/s, so its small collection is only 2 x 10k steps.",
         ),
     )
@@ -249,5 +256,5 @@ class Overrides:
         if self.collect_steps is not None:
             if self.collect_steps < 1:
                 raise DiamError(f"--collect-steps must be >= 1, got {self.collect_steps}")
-            out = replace(out, collect_steps_per_stage=self.collect_steps)
+            out = replace(out, collect_steps_per_run=self.collect_steps)
         return out

@@ -8,8 +8,8 @@ whose result.json exists is finished and is skipped, so an interrupted sweep res
 stopped. Failed jobs write no result and are retried on the next run.
 
 Kinds:
-  ``collect``  one PPO-Lagrangian agent at one cost-limit stage -> its episodes (dataset.h5)
-  ``dataset``  the task's dataset: a user's file, or the merged collect stages
+  ``collect``  one PPO-Lagrangian agent through a cost-limit schedule -> its episodes (dataset.h5)
+  ``dataset``  the task's dataset: a user's file, or the collected runs merged
   ``weigh``    trajectory weights for one weighting method -> weights.npy
   ``train``    one learner and seed on one dataset and weighting, then evaluated -> metrics
 """
@@ -63,7 +63,7 @@ class JobSpec:
 
     def describe(self) -> str:
         p = self.params
-        bits = [p.get(k) for k in ("task", "label", "weighting", "seed", "stage") if p.get(k) is not None]
+        bits = [p.get(k) for k in ("task", "label", "weighting", "seed", "run") if p.get(k) is not None]
         return f"{self.kind} " + " ".join(str(b) for b in bits)
 
 

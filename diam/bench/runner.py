@@ -104,11 +104,9 @@ def make_plan(
             )
         else:
             recipe = exp.recipe(scale_name, k)
-            if overrides.collect_steps is not None:
-                recipe = type(recipe)(recipe.stages, scale.collect_steps_per_stage)
             stage_specs = tuple(
-                JobSpec.make("collect", {"task": task, "stage": i, "limits": list(lim), "steps": recipe.steps_per_stage, "seed": i})
-                for i, lim in enumerate(recipe.stages)
+                JobSpec.make("collect", {"task": task, "run": i, "schedule": [list(st) for st in sched], "steps": recipe.steps_per_run, "seed": i})
+                for i, sched in enumerate(recipe.runs)
             )
             collect_specs.extend(stage_specs)
             ds_spec = JobSpec.make("dataset", {"task": task, "source": "collect", "limits": limits}, deps=stage_specs)

@@ -31,7 +31,7 @@ def _one_thread() -> None:
 
 # --------------------------------------------------------------------------- collect
 def run_collect(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
-    """One fresh PPO-Lagrangian agent under one cost-limit stage; every finished episode is kept."""
+    """One PPO-Lagrangian agent through its cost-limit schedule; every finished episode is kept."""
     from diam.bench import adapters
 
     _one_thread()
@@ -39,7 +39,7 @@ def run_collect(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     info = adapters.collect(
         task=params["task"],
         steps=int(params["steps"]),
-        cost_limit=list(params["limits"]),
+        schedule=[list(st) for st in params["schedule"]],
         seed=int(params["seed"]),
         out=out,
     )
