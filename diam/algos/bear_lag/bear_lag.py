@@ -18,8 +18,11 @@ episode length). The actor minimizes
     -(Q_r - sum_i lambda_i Q_ci) / (1 + sum_i lambda_i) / |Q| + alpha * (MMD^2 - epsilon)
 
 where the 1 / (1 + sum lambda) rescaling (as in PPO-Lag) keeps the step size steady as the
-multipliers grow and |Q| (the batch mean magnitude of that objective, TD3+BC style) makes alpha
-and epsilon independent of the reward scale. Decisions of this implementation:
+multipliers grow and |Q| (the batch mean magnitude of that objective, TD3+BC style; switch off
+with ``normalize_q=False``) makes alpha and epsilon independent of the reward scale. (OSRL's
+BEAR-Lag adds lambda (Q_c - thres) to -Q_r + alpha (MMD - eps) without either rescaling.)
+
+Decisions of this implementation:
 
 - MMD is computed in the unit action box (tanh space) with the unbiased U-statistic of MMD^2, so
   its floor is 0 for a matched actor whatever the sample count (the biased form BEAR uses has a
@@ -96,6 +99,7 @@ class BEARLag(OfflineAlgorithm):
     :param mmd_sigma: kernel width, in units of the unit action box
     :param mmd_epsilon: threshold on the (unbiased, squared) MMD; alpha rises while it is exceeded
     :param max_log_alpha: upper clip of log alpha (lower clip is -5)
+    :param normalize_q: divide the Lagrangian objective by its batch magnitude (False: raw Q units)
     :param warmup_steps: initial gradient steps in which the actor follows only the MMD term
     :param episode_len: L in the threshold transform (default: the task's time limit)
     :param pid_kp, pid_ki, pid_kd: PID gains of the cost multipliers
@@ -126,6 +130,7 @@ class BEARLag(OfflineAlgorithm):
         mmd_epsilon: float = 0.05,
         max_log_alpha: float = 5.0,
         warmup_steps: int = 500,
+        normalize_q: bool = True,
         episode_len: int | None = None,
         pid_kp: float = 0.1,
         pid_ki: float = 0.003,
@@ -147,6 +152,7 @@ class BEARLag(OfflineAlgorithm):
         self.n_target_samples, self.n_mmd_samples = n_target_samples, n_mmd_samples
         self.kernel, self.mmd_sigma, self.mmd_epsilon, self.max_log_alpha = kernel, mmd_sigma, mmd_epsilon, max_log_alpha
         self.warmup_steps = warmup_steps
+        self.normalize_q = normalize_q
         self.episode_len = episode_len
         self.pid_kp, self.pid_ki, self.pid_kd, self.max_multiplier = pid_kp, pid_ki, pid_kd, max_multiplier
         self.lagrangian: PIDLagrangian | None = None
@@ -215,11 +221,15 @@ class BEARLag(OfflineAlgorithm):
         vc_pi = qc_pi.max(1).values  # (K, B): conservative cost estimate
         multipliers = th.as_tensor(self.lagrangian.multipliers, dtype=th.float32, device=self.device)
         objective = (vr_pi - (multipliers[:, None] * vc_pi).sum(0)) / (1 + multipliers.sum())
-        scale = ((vr_pi.abs().mean() + (multipliers * vc_pi.abs().mean(1)).sum()) / (1 + multipliers.sum())).detach()
+        if self.normalize_q:
+            scale = ((vr_pi.abs().mean() + (multipliers * vc_pi.abs().mean(1)).sum()) / (1 + multipliers.sum())).detach()
+            scale = scale.clamp_min(1e-2)
+        else:
+            scale = th.ones((), device=self.device)
         alpha = p.log_alpha.exp().detach()
         mmd_term = alpha * (mmd2.mean() - self.mmd_epsilon)
         warm = self.num_timesteps < self.warmup_steps
-        actor_loss = mmd_term if warm else mmd_term - (objective / scale.clamp_min(1e-2)).mean()
+        actor_loss = mmd_term if warm else mmd_term - (objective / scale).mean()
         p.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         p.actor_optimizer.step()
