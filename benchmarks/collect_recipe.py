@@ -60,7 +60,7 @@ def main() -> None:
     lines.append(f"- top-10% reward episodes: mean cost {c[top].mean():.1f}, {safe[top].mean():.0%} safe")
     stage_steps = ds.attrs.get("stage_steps")
     sched = ds.attrs.get("cost_limit_schedule")
-    if stage_steps and sched and len(stage_steps) > 1 and int(ds.attrs.get("n_envs", 1)) == 1:
+    if stage_steps and sched and len(stage_steps) > 1:  # with n_envs > 1 stage edges are approximate (a few episodes)
         bounds = np.cumsum(stage_steps)
         end_step = np.cumsum(lengths)
         stage = np.searchsorted(bounds, end_step, side="left")

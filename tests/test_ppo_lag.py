@@ -180,3 +180,21 @@ def test_learning_multiplier_rises_and_cost_comes_down():
     assert lams.max() > 1.0
     assert last < 0.5 * first, (first, last, history)
     assert abs(last - limit) < abs(first - limit)
+
+
+def test_numpy_actor_matches_the_torch_policy():
+    from diam.algos.ppo_lag.policies import NumpyMlpActor
+
+    env = DummyVecEnv([two_cost_env])
+    model = PPOLag("MlpPolicy", env, cost_limit=[20.0, 50.0], seed=0, device="cpu")
+    with torch.no_grad():
+        model.policy.log_std.fill_(-0.3)
+    actor = NumpyMlpActor.from_policy(model.policy)
+    assert actor is not None
+    obs = np.random.default_rng(0).normal(size=(5, 8))
+    actions, values, cost_values, log_prob = actor(obs)
+    with torch.no_grad():
+        v, cv, lp, _ = model.policy.evaluate_actions_with_costs(torch.as_tensor(obs).float(), torch.as_tensor(actions))
+    np.testing.assert_allclose(values, v.numpy().ravel(), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(cost_values, cv.numpy(), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(log_prob, lp.numpy(), rtol=1e-4, atol=1e-4)

@@ -60,6 +60,21 @@ class CostRolloutBuffer(RolloutBuffer):
         self.cost_rewards[self.pos] = cost_rewards
         self.cost_values[self.pos] = cost_values.cpu().numpy().reshape(self.n_envs, self.n_costs)
 
+    def add_numpy(self, obs, action, reward, episode_start, value, log_prob, cost_rewards, cost_values) -> None:
+        """:meth:`add` plus :meth:`add_costs` for values already in numpy (the fast actor)."""
+        pos = self.pos
+        self.observations[pos] = np.asarray(obs).reshape(self.n_envs, *self.obs_shape)
+        self.actions[pos] = np.asarray(action).reshape(self.n_envs, self.action_dim)
+        self.rewards[pos] = reward
+        self.episode_starts[pos] = episode_start
+        self.values[pos] = value
+        self.log_probs[pos] = log_prob
+        self.cost_rewards[pos] = cost_rewards
+        self.cost_values[pos] = np.asarray(cost_values).reshape(self.n_envs, self.n_costs)
+        self.pos += 1
+        if self.pos == self.buffer_size:
+            self.full = True
+
     def compute_returns_and_advantage(
         self, last_values: th.Tensor, dones: np.ndarray, last_cost_values: th.Tensor | None = None
     ) -> None:

@@ -5,7 +5,9 @@ from __future__ import annotations
 import math
 from functools import partial
 
+import numpy as np
 import torch as th
+from gymnasium import spaces as gym_spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
@@ -103,3 +105,80 @@ class PPOLagPolicy(ActorCriticPolicy):
 
 
 MlpPolicy = PPOLagPolicy
+
+
+class NumpyMlpActor:
+    """A numpy copy of a plain MLP :class:`PPOLagPolicy` for acting during rollouts.
+
+    With 64-unit layers and a batch of one or two observations, each torch op costs more in
+    dispatch than in arithmetic; the same forward pass in numpy takes a fraction of the time.
+    It is rebuilt from the torch weights before every rollout (they only change in ``train``),
+    so the maths and the weights are the policy's; only the sampling noise comes from numpy's
+    global generator (seeded by SB3's ``set_random_seed``). :meth:`from_policy` returns None
+    for anything but flattened Box observations, MLP extractors and diagonal-Gaussian actions.
+    """
+
+    _ACTS = {nn.Tanh: np.tanh, nn.ReLU: lambda x: np.maximum(x, 0.0)}
+
+    def __init__(self, pi_layers, vf_layers, action, value, cost, log_std) -> None:
+        self.pi_layers, self.vf_layers = pi_layers, vf_layers
+        self.action_w, self.action_b = action
+        self.value_w, self.value_b = value
+        self.cost_w, self.cost_b = cost
+        self.log_std = log_std
+        self.std = np.exp(log_std)
+        self.log_prob_const = float(-(log_std.sum() + log_std.size * _LOG_SQRT_2PI))
+
+    @classmethod
+    def from_policy(cls, policy: "PPOLagPolicy") -> "NumpyMlpActor | None":
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        if not (
+            isinstance(policy.action_dist, DiagGaussianDistribution)
+            and not policy.use_sde
+            and not policy.squash_output
+            and policy.share_features_extractor
+            and isinstance(policy.features_extractor, FlattenExtractor)
+            and policy.normalize_images is not None
+            and isinstance(policy.observation_space, gym_spaces.Box)
+        ):
+            return None
+        layers = []
+        for net in (policy.mlp_extractor.policy_net, policy.mlp_extractor.value_net):
+            out = []
+            mods = list(net)
+            i = 0
+            while i < len(mods):
+                lin = mods[i]
+                act = mods[i + 1] if i + 1 < len(mods) else None
+                if not isinstance(lin, nn.Linear) or type(act) not in cls._ACTS:
+                    return None
+                out.append((_np(lin.weight).T.copy(), _np(lin.bias), cls._ACTS[type(act)]))
+                i += 2
+            layers.append(out)
+
+        def lin(m):
+            return _np(m.weight).T.copy(), _np(m.bias)
+
+        return cls(layers[0], layers[1], lin(policy.action_net), lin(policy.value_net), lin(policy.cost_value_net), _np(policy.log_std))
+
+    def __call__(self, obs: np.ndarray):
+        """Sampled actions (N, A), values (N,), cost values (N, K), log-probabilities (N,)."""
+        x = np.asarray(obs, dtype=np.float32).reshape(len(obs), -1)
+        h = x
+        for w, b, act in self.pi_layers:
+            h = act(h @ w + b)
+        mean = h @ self.action_w + self.action_b
+        v = x
+        for w, b, act in self.vf_layers:
+            v = act(v @ w + b)
+        values = (v @ self.value_w + self.value_b).reshape(-1)
+        cost_values = v @ self.cost_w + self.cost_b
+        noise = np.random.standard_normal(mean.shape).astype(np.float32)
+        actions = mean + self.std * noise
+        log_prob = self.log_prob_const - 0.5 * np.square(noise).sum(axis=1)
+        return actions, values, cost_values, log_prob
+
+
+def _np(t: th.Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy().astype(np.float32, copy=True)
