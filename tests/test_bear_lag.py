@@ -109,6 +109,7 @@ def test_multi_cost_gets_cost_critics_and_multiplier_per_constraint():
 def test_defaults():
     model = BEARLag("MlpPolicy", dataset=make_random_dataset(n_episodes=3, obs_dim=8, act_dim=2))
     assert model.batch_size == 512 and model.policy.net_arch == (256, 256) and model.policy.critic_arch == (256, 256)
+    assert BEARLag.default_train_steps == 5000
     assert model.policy.actor_optimizer.param_groups[0]["lr"] == 1e-4
     assert model.policy.critic_optimizer.param_groups[0]["lr"] == 1e-3
 

@@ -108,8 +108,10 @@ class BEARLag(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": BEARLagPolicy}
     policy: BEARLagPolicy
-    # Gradient steps a default run takes (sized for <= 10 minutes on one CPU thread; see tests/README).
-    default_gradient_steps = 5_000
+    # `diam train`'s default. Measured 4.8 steps/s at a 38 GFLOP/s single-thread matmul (shared 2-core
+    # machine); scaled to an idle core (157 GFLOP/s) about 20 steps/s, 5k steps in ~4 minutes
+    # (matmul-linear scaling; the memory-bound part scales less, hence the margin).
+    default_train_steps = 5_000
 
     def __init__(
         self,

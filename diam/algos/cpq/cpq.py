@@ -54,7 +54,10 @@ class CPQ(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": CPQPolicy}
     policy: CPQPolicy
-    default_gradient_steps = 5_000
+    # `diam train`'s default. Measured 6.2 steps/s at a 36 GFLOP/s single-thread matmul (shared 2-core
+    # machine); scaled to an idle core (157 GFLOP/s) about 27 steps/s, 5k steps in ~3 minutes
+    # (matmul-linear scaling; the memory-bound part scales less, hence the margin).
+    default_train_steps = 5_000
 
     def __init__(
         self,
