@@ -72,14 +72,32 @@ def job_dir(cache: str | os.PathLike, spec: JobSpec) -> Path:
 
 
 def cached_result(cache: str | os.PathLike, spec: JobSpec) -> dict[str, Any] | None:
-    """The stored result of a finished job, or None (missing or unreadable: run it again)."""
+    """The stored result of a finished job, or None (missing or unreadable: run it again).
+    Artifact paths are stored relative to the cache (so a cache folder can move) and come back absolute."""
     path = job_dir(cache, spec) / "result.json"
     if not path.exists():
         return None
     try:
-        return json.loads(path.read_text())
+        result = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+    root = Path(cache).resolve()
+    for k, v in result.items():
+        if k.endswith("_path") and isinstance(v, str) and not os.path.isabs(v):
+            result[k] = str(root / v)
+    return result
+
+
+def _relative_paths(result: dict[str, Any], cache: str) -> dict[str, Any]:
+    root = Path(cache).resolve()
+    out = dict(result)
+    for k, v in result.items():
+        if k.endswith("_path") and isinstance(v, str):
+            try:
+                out[k] = str(Path(v).resolve().relative_to(root))
+            except ValueError:  # a user's file outside the cache stays absolute
+                pass
+    return out
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
@@ -122,5 +140,5 @@ def run_job(spec: JobSpec, cache: str) -> dict[str, Any]:
         }
     result = {**result, "job": spec.name, "kind": spec.kind, "params": spec.params, "seconds": time.perf_counter() - t0}
     result.setdefault("status", "ok")
-    write_json_atomic(folder / "result.json", result)
+    write_json_atomic(folder / "result.json", _relative_paths(result, cache))
     return {**result, "cached": False}

@@ -104,6 +104,7 @@ def make_plan(
             )
         else:
             recipe = exp.recipe(scale_name, k)
+            recipe = type(recipe)(recipe.runs, scale.collect_steps_per_run)  # --collect-steps applies
             stage_specs = tuple(
                 JobSpec.make("collect", {"task": task, "run": i, "schedule": [list(st) for st in sched], "steps": recipe.steps_per_run, "seed": i})
                 for i, sched in enumerate(recipe.runs)
@@ -118,7 +119,9 @@ def make_plan(
             )
             weigh_specs.append(w_spec)
             plan.weighs[(task, m.label)] = w_spec
-            for seed in scale.seeds:
+        # Seed-major order: an interrupted or partly finished sweep has every method at its first seeds.
+        for seed in scale.seeds:
+            for m in methods:
                 t_spec = JobSpec.make(
                     "train",
                     {
@@ -134,7 +137,7 @@ def make_plan(
                         "limits": limits,
                         "device": device,
                     },
-                    deps=(ds_spec, w_spec),
+                    deps=(ds_spec, plan.weighs[(task, m.label)]),
                 )
                 train_specs.append(t_spec)
                 plan.trains[(task, m.label, seed)] = t_spec
