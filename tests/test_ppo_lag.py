@@ -165,19 +165,21 @@ def test_learning_multiplier_rises_and_cost_comes_down():
 
         def _on_rollout_end(self):
             costs = [c[0] for c in list(self.model.ep_cost_buffer)[-5:]]
-            history.append((float(np.mean(costs)), float(self.model.multipliers[0])))
+            history.append((float(np.mean(costs)), float(self.model.multipliers[0]), float(self.model.lagrangian.integral[0])))
 
     limit = 10.0
     model = PPOLag("MlpPolicy", env, cost_limit=[limit], n_steps=1000, batch_size=64, learning_rate=1e-3, seed=0, device="cpu")
     model.learn(8000, callback=Log())
     costs = np.array([h[0] for h in history])
     lams = np.array([h[1] for h in history])
+    integral = np.array([h[2] for h in history])
     first, last = costs[0], costs[-2:].mean()
     assert first > 2 * limit
-    over = np.flatnonzero(costs > limit)
-    assert lams[over[0]] > 0
-    assert np.all(np.diff(lams[: over[-1] + 1]) >= -1e-3) or lams[over[-1]] > lams[0]  # rising while over
-    assert lams.max() > 1.0
+    over = costs > limit
+    # The multiplier's integral term rises at every update made while the cost is over the limit
+    # (the PID reads the rollout's episodes, so integral[i] follows costs[i]).
+    assert np.all(np.diff(np.r_[0.0, integral])[over] > 0), history
+    assert np.all(lams[over] > 0.5), history
     assert last < 0.5 * first, (first, last, history)
     assert abs(last - limit) < abs(first - limit)
 
