@@ -63,7 +63,16 @@ def solve_gibbs_dual(
     tol: np.ndarray | float = 1e-13,
     max_iter: int = 200,
 ) -> DualSolution:
-    """Solve the entropy LP above; ``tol`` bounds the KKT residual per constraint (same units as G)."""
+    """Solve the entropy LP above; ``tol`` bounds the KKT residual per constraint (same units as G).
+
+    When the linear constraints leave no interior point the dual runs off to infinity; the loop
+    then stops with ``converged`` False (overflow is expected there, so numpy warnings are off).
+    """
+    with np.errstate(all="ignore"):
+        return _solve(r, G, beta, mu0, tol, max_iter)
+
+
+def _solve(r, G, beta, mu0, tol, max_iter) -> DualSolution:
     K = G.shape[0]
     dual = _Dual(np.asarray(r, dtype=np.float64) / beta, G)
     mu = np.zeros(K) if mu0 is None else np.maximum(np.asarray(mu0, dtype=np.float64), 0.0)
@@ -106,6 +115,9 @@ def solve_gibbs_dual(
             if not step.any():
                 break
             f_new, w_new = dual.value(mu_new, keep=w)
+            if not np.isfinite(f_new):
+                alpha *= 0.5
+                continue
             if f_new <= f + 1e-4 * (g @ step) or (f_new <= f and alpha < 1e-8):
                 accepted = True
                 break

@@ -219,6 +219,8 @@ def _sca(
     note = ""
     it = 0
     converged = False
+    # cvxpy's interior point stops near 1e-8: asking w to settle below that would never end.
+    w_tol = tol if sub is solve_gibbs_dual else max(tol, 1e-6)
     for it in range(1, max_iter + 1):
         _build_tangent(G, ct, kappa, s, x[:K], x[K:], margin)
         if sub is solve_gibbs_dual:
@@ -251,7 +253,7 @@ def _sca(
         plain = np.concatenate((m_new, np.maximum(sd_new, 1e-300)))
         res = (plain - x) / sc
         small = float(np.abs(res).max())
-        if moved <= tol and small <= 1e3 * tol:
+        if moved <= w_tol and small <= 1e3 * w_tol:
             converged = True
             break
         xs.append(x.copy())
@@ -270,6 +272,41 @@ def _sca(
     return _Core(best_w, best_f, it, converged, note)
 
 
+def _level_starts(r: np.ndarray, ct: np.ndarray, kappa: np.ndarray, s: np.ndarray, beta: float, count: int) -> list[np.ndarray]:
+    """Feasible starts away from the reference: softmax(R / beta) on one exact cost level.
+
+    The ratio constraint is not convex: any weighting whose carried trajectories share one cost
+    vector below the limits has std 0 and ratio +inf, so it is feasible whatever s is, and
+    weightings near it stay feasible. Those regions hold local optima the reference's basin does
+    not reach (for small beta the optimum sits there, paper Appendix B). The pure level
+    solution's objective is beta * logsumexp(R_level / beta); the ``count`` best levels seed
+    extra SCA runs. Levels are found with a random projection of the cost rows (exact ties only;
+    a collision would only give a start that fails its feasibility check).
+    """
+    if count <= 0 or ct.shape[0] == 0:
+        return []
+    ok = np.logical_and.reduce((ct < kappa[:, None]) | ((ct == kappa[:, None]) & (s[:, None] <= 0)), axis=0)
+    cand = np.flatnonzero(ok)
+    if cand.size == 0:
+        return []
+    proj = np.random.default_rng(12345).uniform(1.0, 2.0, size=ct.shape[0]) @ ct[:, cand]
+    keys, inverse = np.unique(proj, return_inverse=True)
+    z = r[cand] / beta
+    zmax = np.full(keys.size, -np.inf)
+    np.maximum.at(zmax, inverse, z)
+    tot = np.zeros(keys.size)
+    np.add.at(tot, inverse, np.exp(z - zmax[inverse]))
+    value = zmax + np.log(tot)
+    starts = []
+    for j in np.argsort(-value, kind="stable")[:count]:
+        members = cand[inverse == j]
+        w0 = np.zeros(r.size)
+        e = np.exp(z[inverse == j] - zmax[j])
+        w0[members] = e / e.sum()
+        starts.append(w0)
+    return starts
+
+
 def solve_diam(
     returns: np.ndarray,
     cost_returns: np.ndarray,
@@ -281,6 +318,7 @@ def solve_diam(
     max_iter: int = 500,
     tol: float = 1e-9,
     max_levels: int = 64,
+    n_starts: int = 2,
     normalize: bool = True,
 ) -> DiamResult:
     """DIAM weights for trajectories with ``returns`` (N,) and ``cost_returns`` (N, K).
@@ -288,7 +326,8 @@ def solve_diam(
     ``support``: "safe" (only trajectories under every limit carry weight), "all", or a boolean
     mask. ``solver``: "fast" (Gibbs dual, numpy only) or "cvxpy" (Clarabel on each convex
     subproblem). ``reference_weights`` replaces the uniform safe reference (Python API only).
-    Returns are rescaled to [0, 1] first unless ``normalize`` is False.
+    Returns are rescaled to [0, 1] first unless ``normalize`` is False. ``n_starts``: besides the
+    reference, how many cost-level starts (see ``_level_starts``) the SCA loop is also run from.
     """
     t0 = time.perf_counter()
     r_raw, c = _check_inputs(returns, cost_returns, beta)
@@ -379,24 +418,20 @@ def solve_diam(
         idx = np.arange(n) if everything else np.flatnonzero(g)
         cg = ct if everything and fin.all() else ct[fin][:, idx]
         rg = r if everything else r[idx]
-        if from_ref:
-            w0 = w_ref if everything else w_ref[idx]
-        else:
-            ok = np.logical_and.reduce((cg < kg[:, None]) | ((cg == kg[:, None]) & (sg[:, None] <= 0)), axis=0)
-            if not ok.any():
-                continue
-            w0 = np.zeros(idx.size)
-            w0[np.flatnonzero(ok)[np.argmax(rg[ok])]] = 1.0
-        if not ratio_satisfied(safety_ratio(*weighted_moments_t(w0, cg), kg), sg, RATIO_TOL).all():
-            continue
         # Constraints whose cost is the same on every carried trajectory are met or not once for all.
         lo, hi = cg.min(axis=1), cg.max(axis=1)
         keep = ~((lo == hi) & ((lo < kg) | ((lo == kg) & (sg <= 0))))
-        cg = cg if keep.all() else cg[keep]
-        core = _sca(rg, cg, kg[keep], sg[keep], w0, beta, sub, margin_rel, max_iter, tol)
-        iterations += core.iterations
-        if best is None or core.objective > best[0]:
-            best = (core.objective, idx, core)
+        ck = cg if keep.all() else cg[keep]
+        kk, sk = kg[keep], sg[keep]
+        w_starts = [w_ref if everything else w_ref[idx]] if from_ref else []
+        w_starts += _level_starts(rg, ck, kk, sk, beta, n_starts)
+        for w0 in w_starts:
+            if not ratio_satisfied(safety_ratio(*weighted_moments_t(w0, ck), kk), sk, RATIO_TOL).all():
+                continue
+            core = _sca(rg, ck, kk, sk, w0, beta, sub, margin_rel, max_iter, tol)
+            iterations += core.iterations
+            if best is None or core.objective > best[0]:
+                best = (core.objective, idx, core)
     if best is None:
         return fail(
             "no feasible starting weighting inside the support (the reference lies outside it and no single "
