@@ -118,3 +118,21 @@ def test_cdt_multi_cost_weights_save_load(tmp_path):
     np.testing.assert_array_equal(a1, a2)
     np.testing.assert_array_equal(model.predict(obs, s1, np.zeros(5, bool), deterministic=True)[0],
                                   loaded.predict(obs, s2, np.zeros(5, bool), deterministic=True)[0])
+
+
+def test_cdt_targets_through_diam_train(tmp_path):
+    from typer.testing import CliRunner
+
+    from diam.cli.app import app
+    from diam.datasets import save_dataset
+
+    data = tmp_path / "d.h5"
+    save_dataset(data, ball_dataset(n_episodes=10))
+    out = tmp_path / "cdt.zip"
+    args = ["train", "--algo", "cdt", "--data", str(data), "--steps", "3", "--out", str(out), "--eval-freq", "-1",
+            "--checkpoint-freq", "-1", "--no-progress", "--param", "target_return=42",
+            "--param", "target_costs=[3]", "--param", "policy_kwargs.embed_dim=16"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    model = CDT.load(out)
+    assert model.target_return == 42.0 and model.target_costs.tolist() == [3.0]
