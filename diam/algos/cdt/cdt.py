@@ -124,6 +124,9 @@ class CDT(OfflineAlgorithm):
     """
 
     policy_aliases = {"MlpPolicy": CDTPolicy, "TransformerPolicy": CDTPolicy}
+    # `diam train` without --steps: ~5 min for BallCircle on an idle core, measured under load and
+    # scaled by matmul GFLOP/s (benchmarks/results/baselines_speed.md).
+    default_train_steps = 10_000
 
     def __init__(
         self,
