@@ -76,8 +76,9 @@ def print_report(result, data: Path, out: Path | None) -> None:
     if out is not None:
         head.add_row("weights file", str(out))
     con.print(head)
-    table = Table(title="per constraint")
-    for col in ("cost", "limit", "weighted mean", "weighted std", "ratio (limit-mean)/std", "safe-set ratio", "ok"):
+    table = Table(title="per constraint: ratio = (limit - mean) / std, weighted; ref = safe trajectories, uniform")
+    # ratio = (limit - weighted mean) / weighted std; ref = the same for the safe set, uniformly weighted.
+    for col in ("cost", "limit", "mean", "std", "ratio", "ref ratio", "ok"):
         table.add_column(col, justify="right" if col != "cost" else "left")
     for i, name in enumerate(result.cost_names):
         limit = "-" if result.cost_limits is None else _fmt(result.cost_limits[i])

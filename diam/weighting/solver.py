@@ -154,7 +154,9 @@ def _build_tangent(G, ct, kappa, s, m, t, margin) -> None:
     """Row i of G: the linearized constraint sum_k w_k G_ik <= 0 at mean m_i and tangent point t_i > 0."""
     for i in range(G.shape[0]):
         if s[i] == 0:
+            # Linear and exact: no margin, so a reference sitting on the limit keeps a feasible subproblem.
             np.subtract(ct[i], kappa[i], out=G[i])
+            continue
         else:
             np.subtract(ct[i], m[i], out=G[i])
             np.square(G[i], out=G[i])
