@@ -24,8 +24,9 @@ def collect_command(
     cost_limit_schedule: Optional[str] = typer.Option(
         None,
         "--cost-limit-schedule",
-        help="Cost limits over training stages of equal length, e.g. 80,40,20,5 (for K costs: 80:10:10,20:5:5). "
-        "Spreads the dataset from tempting (high reward, high cost) to conservative episodes. Replaces --cost-limit.",
+        help="Cost limits over training stages of equal length, e.g. 5,20,40,80 (for K costs: 5:1:1,80:10:10). "
+        "Spreads the dataset from conservative to tempting (high reward, high cost) episodes; tight first, loose last "
+        "makes the high-cost episodes the most rewarding (docs/COLLECT.md). Replaces --cost-limit.",
     ),
     schedule_mode: str = typer.Option(
         "continue", "--schedule-mode", help="continue: one agent sees the schedule's limits in turn; restart: a fresh agent per stage (several runs in one file)."
