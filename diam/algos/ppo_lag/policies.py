@@ -141,6 +141,7 @@ class NumpyMlpActor:
             and isinstance(policy.features_extractor, FlattenExtractor)
             and policy.normalize_images is not None
             and isinstance(policy.observation_space, gym_spaces.Box)
+            and len(policy.observation_space.shape) == 1  # images would need SB3's /255 scaling
         ):
             return None
         layers = []

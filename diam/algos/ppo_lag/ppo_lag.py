@@ -140,6 +140,10 @@ class PPOLag(PPO):
             c = info.get("costs")
             if c is None:
                 c = info.get("cost", 0.0)
+            if np.size(c) != self.n_costs:
+                raise ValueError(
+                    f"the env reports {np.size(c)} cost(s) in info['costs'], PPOLag has {self.n_costs} cost limit(s)"
+                )
             costs[i] = c
         return costs
 
