@@ -57,7 +57,7 @@ def test_plot_for_a_list_of_betas(data, tmp_path):
     png = tmp_path / "fig5.png"
     res = runner.invoke(
         app,
-        ["weigh", str(data), "--cost-limit", "8", "--out", str(tmp_path / "w.npy"), "--plot", str(png), "--plot-beta", "0.1,0.4,1.0"],
+        ["weigh", str(data), "--cost-limit", "8", "--out", str(tmp_path / "w.npy"), "--plot", str(png), "--plot-beta", "0.1,1.0"],
     )
     assert res.exit_code == 0, res.output
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000

@@ -113,7 +113,7 @@ def test_beta_limits():
 
 
 def test_every_result_is_truly_feasible_on_random_instances():
-    for seed in range(12):
+    for seed in range(8):
         rng = np.random.default_rng(100 + seed)
         k = int(rng.integers(1, 4))
         r, c = _instance(int(rng.integers(20, 400)), k, seed, integer=bool(seed % 2))

@@ -314,7 +314,7 @@ def solve_diam(
     cost_returns: np.ndarray,
     cost_limits,
     beta: float,
-    support: str | np.ndarray = "safe",
+    support: str | np.ndarray = "all",
     solver: str = "fast",
     reference_weights: np.ndarray | None = None,
     max_iter: int = 500,
