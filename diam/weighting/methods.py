@@ -105,7 +105,7 @@ def weigh(
     method: str,
     cost_limits=None,
     beta: float = 0.4,
-    support: str = "all",
+    support: str = "safe",
     solver: str = "fast",
     fraction: float = 0.1,
     temperature: float = 0.1,

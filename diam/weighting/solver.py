@@ -314,13 +314,13 @@ def solve_diam(
     cost_returns: np.ndarray,
     cost_limits,
     beta: float,
-    support: str | np.ndarray = "all",
+    support: str | np.ndarray = "safe",
     solver: str = "fast",
     reference_weights: np.ndarray | None = None,
     max_iter: int = 500,
     tol: float = 1e-9,
     max_levels: int = 64,
-    n_starts: int = 2,
+    n_starts: int = 1,
     normalize: bool = True,
 ) -> DiamResult:
     """DIAM weights for trajectories with ``returns`` (N,) and ``cost_returns`` (N, K).
