@@ -1,7 +1,10 @@
-"""PID Lagrange multipliers, one per constraint (Stooke, Achiam and Abbeel, ICML 2020).
+"""PID Lagrange multipliers, one per constraint.
 
-The plain Lagrangian is the integral term alone; the proportional and derivative terms damp the
-oscillation of cost around its limit. State is plain numpy so it pickles with the model.
+Stooke, Achiam and Abbeel, "Responsive Safety in Reinforcement Learning by PID Lagrangian
+Methods", ICML 2020 (Algorithm 2). The classic Lagrangian update is the integral term alone;
+the proportional term reacts to the current violation and the derivative term to a rising
+cost, which damps the overshoot-and-oscillate pattern of plain gradient ascent on lambda.
+State is plain numpy so it pickles with the model.
 """
 
 from __future__ import annotations
@@ -10,37 +13,61 @@ import numpy as np
 
 
 class PIDLagrangian:
-    """lambda_i = max(0, Kp e_i + Ki sum(e_i) + Kd max(0, d e_i)), with e_i = cost_i - limit_i."""
+    """``lambda_i = clip(Kp * e_i + I_i + Kd * max(0, dJ_i), 0, max)`` with ``e_i = J_i - d_i``.
+
+    ``J_i`` is the mean episode cost of constraint ``i`` over the last batch of episodes and
+    ``d_i`` its limit. ``I_i = max(0, I_i + Ki * e_i)`` never goes negative, so a long safe
+    stretch cannot bank negative pressure. The proportional and derivative inputs are
+    smoothed by exponential moving averages (``ema_p``, ``ema_d``), as in the paper.
+    """
 
     def __init__(
         self,
-        cost_limits: np.ndarray,
-        kp: float = 0.1,
-        ki: float = 0.003,
-        kd: float = 0.01,
+        cost_limits,
+        kp: float = 0.05,
+        ki: float = 0.01,
+        kd: float = 0.05,
+        ema_p: float = 0.9,
+        ema_d: float = 0.9,
         init_multiplier: float = 0.0,
         max_multiplier: float = 100.0,
-        ema: float = 0.9,
     ) -> None:
         self.cost_limits = np.asarray(cost_limits, dtype=np.float64).reshape(-1)
-        self.kp, self.ki, self.kd = kp, ki, kd
-        self.max_multiplier = max_multiplier
-        self.ema = ema
+        self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
+        self.ema_p, self.ema_d = float(ema_p), float(ema_d)
+        self.max_multiplier = float(max_multiplier)
         k = self.cost_limits.size
-        self.integral = np.full(k, init_multiplier / ki if ki > 0 else 0.0)
-        self._smoothed_error = np.zeros(k)
-        self._previous_cost = None
-        self.multipliers = np.full(k, init_multiplier, dtype=np.float64)
+        self.integral = np.full(k, float(init_multiplier))
+        self.multipliers = np.full(k, float(init_multiplier))
+        self._smoothed_error: np.ndarray | None = None
+        self._smoothed_cost: np.ndarray | None = None
+        self._previous_smoothed_cost: np.ndarray | None = None
 
-    def update(self, costs: np.ndarray) -> np.ndarray:
-        """Feed the current cost estimate (K,), get the new multipliers (K,)."""
-        costs = np.asarray(costs, dtype=np.float64).reshape(-1)
-        error = costs - self.cost_limits
-        # The integral is kept non-negative so a long safe stretch cannot bank negative pressure.
-        self.integral = np.maximum(0.0, self.integral + error)
-        self._smoothed_error = self.ema * self._smoothed_error + (1 - self.ema) * error
-        derivative = np.zeros_like(costs) if self._previous_cost is None else np.maximum(0.0, costs - self._previous_cost)
-        self._previous_cost = costs
-        raw = self.kp * self._smoothed_error + self.ki * self.integral + self.kd * derivative
+    @property
+    def n_constraints(self) -> int:
+        return int(self.cost_limits.size)
+
+    def set_cost_limits(self, cost_limits) -> None:
+        limits = np.asarray(cost_limits, dtype=np.float64).reshape(-1)
+        if limits.size != self.n_constraints:
+            raise ValueError(f"expected {self.n_constraints} cost limits, got {limits.size}")
+        self.cost_limits = limits
+
+    def update(self, episode_costs) -> np.ndarray:
+        """Feed the mean episode cost per constraint (K,); returns the new multipliers (K,)."""
+        cost = np.asarray(episode_costs, dtype=np.float64).reshape(-1)
+        error = cost - self.cost_limits
+        self.integral = np.maximum(0.0, self.integral + self.ki * error)
+        if self._smoothed_error is None:
+            self._smoothed_error, self._smoothed_cost = error.copy(), cost.copy()
+        else:
+            self._smoothed_error = self.ema_p * self._smoothed_error + (1 - self.ema_p) * error
+            self._smoothed_cost = self.ema_d * self._smoothed_cost + (1 - self.ema_d) * cost
+        if self._previous_smoothed_cost is None:
+            derivative = np.zeros_like(cost)
+        else:
+            derivative = np.maximum(0.0, self._smoothed_cost - self._previous_smoothed_cost)
+        self._previous_smoothed_cost = self._smoothed_cost.copy()
+        raw = self.kp * self._smoothed_error + self.integral + self.kd * derivative
         self.multipliers = np.clip(raw, 0.0, self.max_multiplier)
-        return self.multipliers
+        return self.multipliers.copy()

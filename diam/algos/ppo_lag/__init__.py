@@ -11,7 +11,7 @@ _EXPORTS = {
     "CostRolloutBuffer": "diam.algos.ppo_lag.buffers",
     "EpisodeRecorder": "diam.algos.ppo_lag.recorder",
     "MlpPolicy": "diam.algos.ppo_lag.policies",
-    "PIDLagrangian": "diam.algos.ppo_lag.pid",
+    "PIDLagrangian": "diam.algos.common.lagrangian",
     "PPOLag": "diam.algos.ppo_lag.ppo_lag",
     "PPOLagPolicy": "diam.algos.ppo_lag.policies",
 }

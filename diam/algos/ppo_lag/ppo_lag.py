@@ -27,7 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from diam.algos.ppo_lag.buffers import CostRolloutBuffer
-from diam.algos.ppo_lag.pid import PIDLagrangian
+from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.ppo_lag.policies import NumpyMlpActor, PPOLagPolicy
 
 SelfPPOLag = TypeVar("SelfPPOLag", bound="PPOLag")
