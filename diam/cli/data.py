@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 from pathlib import Path
 from typing import Optional
@@ -11,7 +10,6 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from diam.errors import DiamError
 
 data_app = typer.Typer(
     help="Inspect offline datasets: sizes, reward/cost quantiles, safe fractions, reward-cost plots.",
@@ -24,20 +22,6 @@ COST_LIMIT_HELP = (
     "Cost threshold(s) for the safe fraction. One number applies to every constraint; "
     "'20,5,5' gives one per constraint. Repeat the option for several threshold sets."
 )
-
-
-def _user_errors(func):
-    """Report a DiamError as one ``error: ...`` line and exit 1, also when called through CliRunner."""
-
-    @functools.wraps(func)
-    def wrapper(*args, **kwargs):
-        try:
-            return func(*args, **kwargs)
-        except DiamError as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(1) from None
-
-    return wrapper
 
 
 def _precheck_limits(values: list[str] | None) -> None:
@@ -79,7 +63,6 @@ def _task_range(task: str | None, env_id: str | None) -> tuple[str | None, tuple
 
 
 @data_app.command("info")
-@_user_errors
 def info_command(
     file: Path = typer.Argument(..., help="Dataset file (.h5): a diam dataset or a DSRL file."),
     cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", "-c", help=COST_LIMIT_HELP),
@@ -163,7 +146,6 @@ def info_command(
 
 
 @data_app.command("plot")
-@_user_errors
 def plot_command(
     file: Path = typer.Argument(..., help="Dataset file (.h5): a diam dataset or a DSRL file."),
     out: Path = typer.Option(..., "--out", "-o", help="Figure to write (.png, .pdf or .svg); written atomically."),

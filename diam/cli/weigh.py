@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 from typing import Optional
 
@@ -16,20 +15,6 @@ METHOD_HELP = (
     "safe (uniform on trajectories under every limit), top10 (top --fraction by return), safe-top10 "
     "(top --fraction among the safe), softmax (w ∝ exp(normalized return / --temperature), Hong et al. 2023a)."
 )
-
-
-def _user_errors(func):
-    """A DiamError becomes one ``error: ...`` line and exit code 1, also under CliRunner."""
-
-    @functools.wraps(func)
-    def wrapper(*args, **kwargs):
-        try:
-            return func(*args, **kwargs)
-        except DiamError as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(1) from None
-
-    return wrapper
 
 
 def _floats(values: list[str] | None, what: str) -> list[float]:
@@ -93,7 +78,6 @@ def print_report(result, data: Path, out: Path | None) -> None:
     con.print(table)
 
 
-@_user_errors
 def weigh_command(
     data: Path = typer.Argument(..., help="Dataset file (HDF5, diam or DSRL format)."),
     method: str = typer.Option("diam", "--method", "-m", help=METHOD_HELP),
