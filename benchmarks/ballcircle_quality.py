@@ -44,7 +44,7 @@ def _job(spec: dict) -> dict:
     model.save(path)
     r = evaluate_model(model, spec["episodes"], seed=1000 + spec["seed"], model_path=str(path), label=spec["label"])
     d = r.to_dict()
-    d.update(train_cpu_s=train_cpu, total_cpu_s=time.process_time() - t_cpu, wall_s=time.time() - t_wall,
+    d.update(train_seed=spec["seed"], train_cpu_s=train_cpu, total_cpu_s=time.process_time() - t_cpu, wall_s=time.time() - t_wall,
              steps=spec["steps"], params=spec["params"], weights=spec["weights"])
     lam = getattr(model, "lagrangian", None)
     d["multipliers"] = [float(x) for x in lam.multipliers] if lam is not None else None
@@ -68,6 +68,7 @@ def main() -> None:
     ap.add_argument("--model-dir", default="/tmp/ballcircle_quality_models")
     ap.add_argument("--out", default=None)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--only", nargs="+", default=None, help="run only these rows (e.g. 'BCQ-Lag (Safe)')")
     ap.add_argument("--commands", default="", help="text describing how data and weights were made (put in the report)")
     args = ap.parse_args()
     os.makedirs(args.model_dir, exist_ok=True)
@@ -83,6 +84,8 @@ def main() -> None:
         ("BCQ-Lag (Safe)", "bcq-lag", args.safe_weights, args.bcq_steps, bcq_params),
         ("BCQ-Lag (DIAM)", "bcq-lag", args.diam_weights, args.bcq_steps, bcq_params),
     ]
+    if args.only:
+        configs = [c for c in configs if c[0] in args.only]
     specs = [dict(common, label=lab, algo=algo, weights=w, steps=steps, params=p, seed=s)
              for lab, algo, w, steps, p in configs for s in args.seeds]
     # Longest jobs first so the pool finishes together.
@@ -107,16 +110,17 @@ def main() -> None:
     lines = ["# BallCircle quality: BC vs BCQ-Lag on Safe and DIAM weights", "", args.commands, "",
              "Command:", "", "```", "uv run --frozen --all-extras python benchmarks/ballcircle_quality.py "
              + " ".join(f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
-                        for k, v in vars(args).items() if v not in (None, "", []) and k not in ("commands", "bcq_param"))
+                        for k, v in vars(args).items() if v not in (None, "", []) and k not in ("commands", "bcq_param", "only"))
+             + "".join(f" --only '{o}'" for o in (args.only or []))
              + "".join(f" --bcq-param {p}" for p in args.bcq_param), "```", "",
              f"Cost limit {args.cost_limit:g}; {args.episodes} evaluation episodes per model (env seeds 1000+seed); "
              f"BC steps {args.bc_steps}, BCQ-Lag steps {args.bcq_steps}; BCQ-Lag params {bcq_params or 'defaults'}.",
              f"Total CPU {cpu / 60:.1f} min over {len(runs)} runs, wall {wall / 60:.1f} min with {args.jobs} workers.", "",
-             table, "", "Per run:", "", "| run | seed | normalized reward | normalized cost | multiplier | CPU s |", "|---|---|---|---|---|---|"]
-    for d in sorted(runs, key=lambda d: (order.index(d["label"]), d["seed"])):
+             table, "", "Per run:", "", "| run | training seed | normalized reward | normalized cost | multiplier | CPU s |", "|---|---|---|---|---|---|"]
+    for d in sorted(runs, key=lambda d: (order.index(d["label"]), d["train_seed"])):
         c = list(d["normalized_costs"].values())
         lam = "" if d["multipliers"] is None else ", ".join(f"{x:.2f}" for x in d["multipliers"])
-        lines.append(f"| {d['label']} | {d['seed']} | {d['normalized_reward']:.3f} | {', '.join(f'{x:.2f}' for x in c)} | {lam} | {d['total_cpu_s']:.0f} |")
+        lines.append(f"| {d['label']} | {d['train_seed']} | {d['normalized_reward']:.3f} | {', '.join(f'{x:.2f}' for x in c)} | {lam} | {d['total_cpu_s']:.0f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
