@@ -130,7 +130,7 @@ class BCQLag(OfflineAlgorithm):
     def set_dataset(self, dataset, weights=None) -> None:
         super().set_dataset(dataset, weights)
         if self.lagrangian is not None:  # a new dataset may mean a new episode length
-            self.lagrangian.cost_limits = self.qc_thresholds
+            self.lagrangian.set_cost_limits(self.qc_thresholds)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # The critic and VAE optimizers live on the policy module; its state dict covers all networks.
