@@ -333,6 +333,17 @@ def write_report(plan, cache, out_dir: Path, command: str | None = None, run_log
     if run_log is not None:
         stages = ", ".join(f"{k} {v:.0f} s" for k, v in run_log.stage_seconds.items())
         md.append(f"- Wall time: {run_log.seconds:.0f} s ({stages}); {run_log.ran} jobs ran, {run_log.cached} were cached.")
+    job_secs = {}
+    for stage_name, specs in zip(("collect", "dataset", "weigh", "train"), plan.stages):
+        secs = [(cached_result(cache, sp) or {}).get("seconds") for sp in specs]
+        if specs and all(x is not None for x in secs):
+            job_secs[stage_name] = (len(specs), sum(secs))
+    if job_secs:
+        md.append(
+            "- Job time (each job's own wall time, summed; includes jobs cached from earlier runs): "
+            + ", ".join(f"{k} {n} job(s) {t:.0f} s" for k, (n, t) in job_secs.items())
+            + "."
+        )
     md += ["", "## Datasets", "", "| Task | source | trajectories | transitions | safe fraction | mean cost returns |", "|---|---|---|---|---|---|"]
     for t in tasks:
         d = data_info[t]
