@@ -1,13 +1,8 @@
-"""Thin bridges from the benchmark to the library: collection, weighting, evaluation.
-
-Each calls the library function when it is there (``diam.algos.ppo_lag.collect.run_collect``,
-``diam.weighting``, ``diam.evaluation``) and keeps a small local fallback where the library's
-interface was still being written when this package was (noted in each function).
-"""
+"""Thin bridges from the benchmark to the library: collection (``diam.algos.ppo_lag.collect``),
+weighting (``diam.weighting.weigh``) and evaluation (``diam.evaluation``)."""
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 from typing import Any
 

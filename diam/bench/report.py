@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import platform
 from importlib import resources
 from pathlib import Path
@@ -160,7 +159,7 @@ def table_sweep(agg, tasks, methods, cost_names, weigh_info: dict[tuple[str, str
             + " | ".join(f"policy {c} ↓" for c in names)
             + " |"
         )
-        lines += [head, "|" + "---|" * (4 + 2 * len(names))]
+        lines += [head, "|" + "---|" * (5 + 2 * len(names))]
         for m in methods:
             w = weigh_info.get((t, m), {})
             if w.get("status") == "ok":
@@ -385,7 +384,3 @@ def write_report(plan, cache, out_dir: Path, command: str | None = None, run_log
     write_json_atomic(out_dir / f"{stem}.json", summary)
     files["json"] = out_dir / f"{stem}.json"
     return files
-
-
-def format_summary_json(path: Path) -> str:
-    return json.dumps(json.loads(Path(path).read_text()), indent=1)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import functools
 import shlex
 import sys
-import time
 from pathlib import Path
 from typing import List, Optional
 
