@@ -168,7 +168,7 @@ def register(app: typer.Typer) -> None:
         checkpoint_freq: int = typer.Option(0, "--checkpoint-freq", help="Save a checkpoint every N steps into <out>_checkpoints/ (0: every steps/5; -1: never)."),
         log_dir: Optional[Path] = typer.Option(None, "--log-dir", help="Folder for the SB3 logger's CSV and TensorBoard files (default: <out>_logs/)."),
         log_interval: int = typer.Option(1000, "--log-interval", help="Steps between training-log rows."),
-        threads: int = typer.Option(1, "--threads", help="Torch CPU threads (1 measured fastest on a 2-core machine; see benchmarks/results/bcq_lag_speed.md)."),
+        threads: int = typer.Option(1, "--threads", help="Torch CPU threads. 1 is robust when anything else runs; on an otherwise idle 2-core machine 2 was 1.5x faster for BCQ-Lag (benchmarks/results/bcq_lag_speed.md)."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the rich progress bar."),
         force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
     ) -> None:
