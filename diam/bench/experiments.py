@@ -215,7 +215,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                 "paper": replace(_PAPER, collect_steps_per_run=200_000),
             },
             collect_schedules=(((1.0, 60.0, 60.0), (0.5, 20.0, 20.0), (0.5, 5.0, 5.0)),) * 2,
-            notes="highway-env steps at about 50/s, so its small collection is only 2 x 10k steps.",
+            notes="highway-env is slower to simulate than Bullet (DESIGN: about 48 steps/s for highway-fast-v0), so its small collection is 2 x 10k steps.",
         ),
     )
 }
