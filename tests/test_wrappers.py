@@ -178,4 +178,5 @@ def test_cli_tasks_lists_every_task_and_filters_by_family():
     assert "diam/Highway-SpeedBand-v0" in res.output and "diam/BallCircle-v0" not in res.output
     assert "low_velocity=20.0" in res.output
     res = runner.invoke(app, ["tasks", "--family", "nope"])
-    assert isinstance(res.exception, DiamError) and "unknown task family 'nope'" in str(res.exception)
+    assert res.exit_code == 1
+    assert res.output.strip().splitlines()[-1].startswith("error: unknown task family 'nope'")
