@@ -89,3 +89,19 @@ def test_eval_bad_input(files):
     (files / "junk.zip").write_text("not a zip")
     res = _run("eval", files / "junk.zip", "--out", files / "junk.json")
     assert res.exit_code == 1 and res.output.startswith("error:") and len(res.output.strip().splitlines()) == 1
+
+
+def test_eval_sets_cdt_targets_and_refuses_them_for_other_learners(files):
+    cdt = files / "cdt.zip"
+    res = _run("train", "--algo", "cdt", "--data", files / "data.h5", "--steps", 2, "--out", cdt,
+               "--eval-freq", -1, "--checkpoint-freq", -1, "--param", "batch_size=4", "--param", "policy_kwargs.embed_dim=16")
+    assert res.exit_code == 0, res.output
+    res = _run("eval", cdt, "--episodes", 1, "--target-return", 123.0, "--target-cost", 4, "--out", files / "cdt.json")
+    assert res.exit_code == 0, res.output
+    # The targets reach the model: a wrong count is refused by CDT.set_targets.
+    res = _run("eval", cdt, "--episodes", 1, "--target-cost", "4,5", "--out", files / "z.json")
+    assert res.exit_code == 1 and "2 cost targets for 1 constraints" in res.output
+    res = _run("eval", files / "bcs.zip", "--episodes", 1, "--target-return", 5, "--out", files / "x.json")
+    assert res.exit_code == 1 and "(CDT) only" in res.output
+    res = _run("eval", cdt, "--episodes", 1, "--target-cost", "abc", "--out", files / "y.json")
+    assert res.exit_code == 1 and "'abc' is not a number" in res.output

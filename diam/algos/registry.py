@@ -17,6 +17,17 @@ ALGORITHMS: dict[str, str] = {
     "cdt": "diam.algos.cdt:CDT",
 }
 
+# How tables and logs name each learner (the paper's spelling).
+DISPLAY_NAMES: dict[str, str] = {
+    "bc": "BC",
+    "bc-safe": "BC-Safe",
+    "bcq-lag": "BCQ-Lag",
+    "bear-lag": "BEAR-Lag",
+    "cpq": "CPQ",
+    "coptidice": "COptiDICE",
+    "cdt": "CDT",
+}
+
 
 def algorithm_class(name: str) -> type:
     """The class behind an algorithm name, or a one-line error listing the known names."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import shlex
 import sys
 from pathlib import Path
@@ -11,20 +10,6 @@ from typing import List, Optional
 import typer
 
 from diam.errors import DiamError
-
-
-def _user_errors(func):
-    """A DiamError becomes one ``error: ...`` line and exit 1, also under CliRunner."""
-
-    @functools.wraps(func)
-    def wrapper(*args, **kwargs):
-        try:
-            return func(*args, **kwargs)
-        except DiamError as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(1) from None
-
-    return wrapper
 
 
 def _list_experiments() -> None:
@@ -42,7 +27,6 @@ def _list_experiments() -> None:
     Console().print(table)
 
 
-@_user_errors
 def bench_command(
     name: Optional[str] = typer.Argument(None, help="Experiment: table1, table2, fig4, fig5 or highway (see --list)."),
     scale: str = typer.Option("small", "--scale", help="small: one task, 2 seeds, short runs (under an hour on 2 cores); paper: every task, 3 seeds, the paper's budgets."),

@@ -8,7 +8,8 @@ from typing import Optional
 
 import typer
 
-from diam.cli.train import DISPLAY_NAMES, _user_errors, real_stdio
+from diam.algos.registry import DISPLAY_NAMES
+from diam.cli.options import parse_numbers
 from diam.errors import DiamError
 
 
@@ -18,14 +19,7 @@ def split_models_and_seeds(models: list[str], seeds: list[str] | None) -> tuple[
     Click gives an option one value, so in ``--seeds 0 1 2`` the 1 and 2 land among the model
     paths; integers that are not existing files are taken back as seeds (only when --seeds is used).
     """
-    parsed: list[int] = []
-    for text in seeds or ():
-        for part in str(text).split(","):
-            if part.strip():
-                try:
-                    parsed.append(int(part))
-                except ValueError:
-                    raise DiamError(f"seed '{part}' is not an integer") from None
+    parsed = parse_numbers(seeds, "seed", int)
     paths: list[str] = []
     for m in models:
         if seeds and m.lstrip("-").isdigit() and not Path(m).exists():
@@ -39,7 +33,6 @@ def split_models_and_seeds(models: list[str], seeds: list[str] | None) -> tuple[
 
 def register(app: typer.Typer) -> None:
     @app.command("eval")
-    @_user_errors
     def eval_(
         models: list[str] = typer.Argument(..., help="Model files from `diam train` (one per training seed aggregates into mean ± std)."),
         episodes: int = typer.Option(20, "--episodes", help="Episodes per model and env seed."),
@@ -48,6 +41,8 @@ def register(app: typer.Typer) -> None:
         markdown: Optional[Path] = typer.Option(None, "--markdown", help="Also write the table as markdown (paper layout)."),
         label: Optional[str] = typer.Option(None, "--label", help="Row name for these models in the table (default: the algorithm's name)."),
         n_envs: int = typer.Option(1, "--n-envs", help="Envs stepped together in one VecEnv."),
+        target_return: Optional[float] = typer.Option(None, "--target-return", help="CDT only: episode reward target (default: the best return among the dataset's trajectories within every cost limit)."),
+        target_cost: Optional[list[str]] = typer.Option(None, "--target-cost", help="CDT only: episode cost target per constraint, '20' or '20,5,5' (default: the cost limits)."),
         force: bool = typer.Option(False, "--force", help="Overwrite --out / --markdown if they exist."),
     ) -> None:
         """Evaluate models on their task: raw and normalized reward, normalized cost per constraint, safe or not.
@@ -79,8 +74,9 @@ def register(app: typer.Typer) -> None:
         def show(r) -> None:
             console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}")
 
-        with real_stdio():  # (Bullet builds envs under a file-descriptor redirect)
-            results = evaluate_models(paths, episodes, seed_list, n_envs=n_envs, on_result=show)
+        costs = parse_numbers(target_cost, "--target-cost") or None
+        results = evaluate_models(paths, episodes, seed_list, n_envs=n_envs, on_result=show,
+                                  target_return=target_return, target_costs=costs)
         for r in results:
             name = getattr(r, "algo", None)
             r.label = label or DISPLAY_NAMES.get(name, name)

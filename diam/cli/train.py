@@ -2,66 +2,17 @@
 
 from __future__ import annotations
 
-import contextlib
-import functools
 import inspect
 import json
 import os
-import sys
 from pathlib import Path
 from typing import Any, Optional
 
 import typer
 
+from diam.algos.registry import DISPLAY_NAMES
+from diam.cli.options import parse_numbers
 from diam.errors import DiamError
-
-DISPLAY_NAMES = {
-    "bc": "BC",
-    "bc-safe": "BC-Safe",
-    "bcq-lag": "BCQ-Lag",
-    "bear-lag": "BEAR-Lag",
-    "cpq": "CPQ",
-    "coptidice": "COptiDICE",
-    "cdt": "CDT",
-}
-
-
-def _user_errors(func):
-    """Report a DiamError as one ``error: ...`` line and exit 1, also when called through CliRunner."""
-
-    @functools.wraps(func)
-    def wrapper(*args, **kwargs):
-        try:
-            return func(*args, **kwargs)
-        except DiamError as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(1) from None
-
-    return wrapper
-
-
-@contextlib.contextmanager
-def real_stdio():
-    """Bullet-Safety-Gym redirects the C-level stdout by file descriptor while it builds an env; a
-    Python stream without one (CliRunner's, Jupyter's) would make that fail, so build under the real one."""
-
-    def usable(stream) -> bool:
-        try:
-            stream.fileno()
-            return True
-        except (AttributeError, OSError, ValueError):
-            return False
-
-    saved = sys.stdout, sys.stderr
-    if not usable(sys.stdout) and sys.__stdout__ is not None:
-        sys.stdout = sys.__stdout__
-    if not usable(sys.stderr) and sys.__stderr__ is not None:
-        sys.stderr = sys.__stderr__
-    try:
-        yield
-    finally:
-        sys.stdout, sys.stderr = saved
-
 
 def parse_value(text: str) -> Any:
     """'3' -> 3, '1e-3' -> 0.001, 'true' -> True, '[64,64]' -> [64, 64], 'none' -> None, else the text."""
@@ -96,16 +47,7 @@ def parse_params(items: list[str] | None, cls: type, algo: str) -> dict[str, Any
 
 def parse_cost_limits(values: list[str]) -> list[float]:
     """'20' or '20,5,5' (or the option repeated) -> floats, each > 0."""
-    limits: list[float] = []
-    for text in values:
-        for part in str(text).split(","):
-            part = part.strip()
-            if not part:
-                continue
-            try:
-                limits.append(float(part))
-            except ValueError:
-                raise DiamError(f"cost limit '{part}' is not a number") from None
+    limits = parse_numbers(values, "cost limit")
     if not limits:
         raise DiamError("give at least one cost limit")
     bad = [x for x in limits if not x > 0 or x == float("inf")]
@@ -133,9 +75,8 @@ def build_model(algo: str, data: str | os.PathLike, weights: str | os.PathLike |
         w = mask.astype(float)
     kwargs = dict(params)
     try:
-        with real_stdio():
-            model = cls("MlpPolicy", dataset=ds, weights=w, cost_limit=limits.tolist(), seed=seed,
-                        tensorboard_log=tensorboard_log, verbose=verbose, **kwargs)
+        model = cls("MlpPolicy", dataset=ds, weights=w, cost_limit=limits.tolist(), seed=seed,
+                    tensorboard_log=tensorboard_log, verbose=verbose, **kwargs)
     except TypeError as exc:
         raise DiamError(f"cannot build {algo} with these parameters: {exc}") from None
     model.algo_name = algo
@@ -153,7 +94,6 @@ def _save_atomic(model, out: Path, force: bool) -> None:
 
 def register(app: typer.Typer) -> None:
     @app.command("train")
-    @_user_errors
     def train(
         algo: str = typer.Option(..., "--algo", help="Learner: bc, bc-safe (BC on the Safe trajectories), bcq-lag, bear-lag, cpq, coptidice, cdt."),
         data: Path = typer.Option(..., "--data", help="Dataset file (HDF5, diam or DSRL format)."),
@@ -221,8 +161,7 @@ def register(app: typer.Typer) -> None:
             if model.env_id:
                 # Build the env (Bullet redirects stdout while building) before the progress bar starts.
                 try:
-                    with real_stdio():
-                        env = make_eval_env(model.env_id)
+                    env = make_eval_env(model.env_id)
                 except DiamError as exc:
                     console.print(f"[yellow]no periodic evaluation: {exc}[/yellow]")
                 else:

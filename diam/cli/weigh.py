@@ -8,6 +8,7 @@ from typing import Optional
 import numpy as np
 import typer
 
+from diam.cli.options import parse_numbers
 from diam.errors import DiamError
 
 METHOD_HELP = (
@@ -15,19 +16,6 @@ METHOD_HELP = (
     "safe (uniform on trajectories under every limit), top10 (top --fraction by return), safe-top10 "
     "(top --fraction among the safe), softmax (w ∝ exp(normalized return / --temperature), Hong et al. 2023a)."
 )
-
-
-def _floats(values: list[str] | None, what: str) -> list[float]:
-    """'20' or '20,5,5' (or the option repeated) -> floats."""
-    out: list[float] = []
-    for text in values or ():
-        for part in str(text).split(","):
-            if part.strip():
-                try:
-                    out.append(float(part))
-                except ValueError:
-                    raise DiamError(f"{what} '{part.strip()}' is not a number") from None
-    return out
 
 
 def _fmt(v: float) -> str:
@@ -109,10 +97,10 @@ def weigh_command(
         if plot.suffix.lower() != ".png":
             raise DiamError(f"--plot must end in .png, got '{plot.name}'")
         check_output_path(plot, force)
-    betas = _floats(plot_beta, "--plot-beta")
+    betas = parse_numbers(plot_beta, "--plot-beta")
     if betas and method != "diam":
         raise DiamError("--plot-beta only applies to --method diam")
-    limits = _floats(cost_limit, "cost limit") or None
+    limits = parse_numbers(cost_limit, "cost limit") or None
     ds = load_dataset(data)
     traj = Trajectories.from_dataset(ds)
     result = weigh(traj, method, limits, beta=beta, support=support, solver=solver, fraction=fraction, temperature=temperature)

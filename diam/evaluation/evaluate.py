@@ -76,12 +76,20 @@ def evaluate_model(
 
 
 def evaluate_models(paths: Sequence[str | os.PathLike], n_episodes: int, seeds: Sequence[int] = (0,),
-                    n_envs: int = 1, on_result=None) -> list[EvalResult]:
-    """Every model with every env seed; ``on_result(result)`` is called after each one."""
+                    n_envs: int = 1, on_result=None, target_return: float | None = None,
+                    target_costs: Sequence[float] | None = None) -> list[EvalResult]:
+    """Every model with every env seed; ``on_result(result)`` is called after each one.
+
+    ``target_return`` / ``target_costs`` set the return targets of return-conditioned models (CDT).
+    """
     results = []
     envs: dict[str, object] = {}
     for path in paths:
         model = load_model(path)
+        if target_return is not None or target_costs is not None:
+            if not hasattr(model, "set_targets"):
+                raise DiamError(f"{path}: reward/cost targets apply to return-conditioned models (CDT) only")
+            model.set_targets(target_return, target_costs)
         task = model_task(model)
         if task not in envs:  # one env per task, reused (building Bullet envs is slow)
             envs[task] = make_eval_env(task, n_envs)

@@ -75,6 +75,9 @@ def run_episodes(
     if n_episodes < 1:
         raise DiamError(f"need at least one episode, got {n_episodes}")
     vec = _as_vec_env(env)
+    if hasattr(model, "wrap_eval_env"):
+        # Return-conditioned models (CDT) lower their targets by the rewards and costs received.
+        vec = model.wrap_eval_env(vec)
     k = int(n_costs or getattr(model, "n_costs", 1) or 1)
     n_envs = vec.num_envs
     targets = np.array([(n_episodes + i) // n_envs for i in range(n_envs)])
