@@ -72,7 +72,7 @@ def main() -> None:
     for n in (100_000, 1_000_000):
         r, c = instance(n)
         for support in ("all", "safe"):
-            for starts in (2, 0):
+            for starts in (1, 0):  # 1 is the default
                 res, best, med = timed(lambda: solve_diam(r, c, 20, 0.4, support=support, n_starts=starts), rep if n < 10**6 else 2)
                 tracemalloc.start()
                 solve_diam(r, c, 20, 0.4, support=support, n_starts=starts)
