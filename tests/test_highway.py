@@ -183,3 +183,33 @@ def test_env_pickles_and_copies():
     np.testing.assert_array_equal(out[0], out_clone[0])
     np.testing.assert_array_equal(out[0], out_twin[0])
     np.testing.assert_array_equal(out[4]["costs"], out_clone[4]["costs"])
+
+
+def test_collect_weigh_train_eval_round_trip_with_three_constraints(tmp_path):
+    """The whole pipeline on a highway variant: three cost dimensions end to end, dataset normalization."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from diam.cli.app import app
+    from diam.datasets import load_dataset
+
+    def run(*args):
+        res = CliRunner().invoke(app, [str(a) for a in args])
+        assert res.exit_code == 0, res.output
+        return res.output
+
+    data, w, model = tmp_path / "hw.h5", tmp_path / "w.h5", tmp_path / "m.zip"
+    limits = "0.5,20,20"
+    run("collect", "Highway-SpeedBand", "--steps", 256, "--rollout-steps", 128, "--cost-limit", limits, "--out", data)
+    ds = load_dataset(data)
+    assert ds.cost_names == ["collision", "over_speed", "under_speed"] and ds.costs.shape[1] == 3
+    run("data", "plot", data, "--cost-limit", limits, "--out", tmp_path / "plot.png")
+    out = run("weigh", data, "--method", "safe", "--cost-limit", limits, "--out", w)
+    assert "under_speed" in out
+    run("train", "--algo", "bcq-lag", "--data", data, "--weights", w, "--cost-limit", limits, "--steps", 3,
+        "--eval-freq", -1, "--checkpoint-freq", -1, "--out", model, "--param", "batch_size=32")
+    out = run("eval", model, "--episodes", 1, "--out", tmp_path / "r.json")
+    assert "dataset" in out  # normalized by the dataset's own reward range (no DSRL range for highway)
+    result = json.loads((tmp_path / "r.json").read_text())["results"][0]
+    assert set(result["normalized_costs"]) == {"collision", "over_speed", "under_speed"}
