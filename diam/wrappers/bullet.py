@@ -14,6 +14,7 @@ chosen from (docs/TASKS.md).
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -128,7 +129,10 @@ def _raw_bullet(env_id: str, **kwargs) -> gym.Env:
     import_bullet_safety_gym()
 
     # The diam id carries the time limit; build the raw Bullet env without a second one.
-    return gym.make(env_id, max_episode_steps=None, disable_env_checker=True, **kwargs).unwrapped
+    with warnings.catch_warnings():
+        # Bullet declares float64 bounds of +-1000 that gymnasium checks in a float32 cast; harmless.
+        warnings.filterwarnings("ignore", message="overflow encountered in cast", category=RuntimeWarning)
+        return gym.make(env_id, max_episode_steps=None, disable_env_checker=True, **kwargs).unwrapped
 
 
 def make_bullet_env(env_id: str, **kwargs) -> gym.Env:
