@@ -63,7 +63,20 @@ def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
             t.lerp_(s, tau)
 
 
-class BEARLagPolicy(BasePolicy):
+class TanhGaussianActorPolicy(BasePolicy):
+    """Acts with ``self.actor`` (a TanhGaussianActor) scaled by ``self.scaler``: the tanh mean when
+    deterministic, a sample otherwise. Shared by BEAR-Lag and CPQ."""
+
+    def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        obs = observation.float()  # VecEnvs may hand over float64
+        unit = self.actor.deterministic(obs) if deterministic else self.actor.sample(obs, with_log_prob=False)[0]
+        return self.scaler(unit)
+
+
+class BEARLagPolicy(TanhGaussianActorPolicy):
     """Actor, target actor, critic ensemble (+ target), behaviour VAE and the MMD dual variable.
 
     The critic ensemble holds ``n_reward_critics`` reward members followed by
@@ -112,14 +125,6 @@ class BEARLagPolicy(BasePolicy):
         q = q.squeeze(-1)
         nr = self.n_reward_critics
         return q[:nr], q[nr:].reshape(self.n_costs, self.n_cost_critics, -1)
-
-    def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        return self._predict(obs, deterministic)
-
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        obs = observation.float()  # VecEnvs may hand over float64
-        unit = self.actor.deterministic(obs) if deterministic else self.actor.sample(obs, with_log_prob=False)[0]
-        return self.scaler(unit)
 
     def _get_constructor_parameters(self) -> dict:
         data = super()._get_constructor_parameters()

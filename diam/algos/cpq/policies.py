@@ -5,14 +5,13 @@ learned coefficients (OOD penalty per constraint, entropy temperature)."""
 from __future__ import annotations
 
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
-from diam.algos.bear_lag.policies import TanhGaussianActor
+from diam.algos.bear_lag.policies import TanhGaussianActor, TanhGaussianActorPolicy
 from diam.algos.common.networks import VAE, ActionScaler, EnsembleCritic
 
 
-class CPQPolicy(BasePolicy):
+class CPQPolicy(TanhGaussianActorPolicy):
     """Members ``0 .. n_reward_critics-1`` of ``critic`` are reward critics, member
     ``n_reward_critics + i`` the conservative cost critic of constraint i.
 
@@ -58,14 +57,6 @@ class CPQPolicy(BasePolicy):
         """(n, B, 1) ensemble output -> reward (n_r, B) and cost (K, B) values."""
         q = q.squeeze(-1)
         return q[: self.n_reward_critics], q[self.n_reward_critics :]
-
-    def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        return self._predict(obs, deterministic)
-
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        obs = observation.float()  # VecEnvs may hand over float64
-        unit = self.actor.deterministic(obs) if deterministic else self.actor.sample(obs, with_log_prob=False)[0]
-        return self.scaler(unit)
 
     def _get_constructor_parameters(self) -> dict:
         data = super()._get_constructor_parameters()
