@@ -41,7 +41,7 @@ def demo_command(
     # A schedule from tempting to conservative limits gives both kinds of trajectory to reweigh.
     stages = [
         ("collect", ["collect", task, "--steps", str(steps), "--cost-limit-schedule", "60,30,10",
-                     "--n-envs", "2", "--seed", str(seed), "--out", str(data), *again]),
+                     "--seed", str(seed), "--out", str(data), *again]),
         ("data info", ["data", "info", str(data), "--cost-limit", limit]),
         ("weigh", ["weigh", str(data), "--method", "diam", "--beta", str(beta), "--cost-limit", limit,
                    "--out", str(weights), "--plot", str(out / "weights.png"), *again]),
