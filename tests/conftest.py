@@ -36,6 +36,18 @@ def make_random_dataset(n_episodes=20, obs_dim=4, act_dim=2, n_costs=1, seed=0, 
     )
 
 
+def make_ball_dataset(n_episodes=20, **kw):
+    """A random dataset with BallCircle's sizes (obs 8, act 2), tagged with that task."""
+    ds = make_random_dataset(n_episodes=n_episodes, obs_dim=8, act_dim=2, **kw)
+    ds.attrs["env_id"] = "diam/BallCircle-v0"
+    return ds
+
+
+@pytest.fixture
+def ball_dataset():
+    return make_ball_dataset()
+
+
 @pytest.fixture
 def random_dataset():
     return make_random_dataset()

@@ -27,13 +27,6 @@ def bandit_dataset(n=2000, seed=0):
     )
 
 
-@pytest.fixture
-def ball_dataset():
-    ds = make_random_dataset(n_episodes=20, obs_dim=8, act_dim=2)
-    ds.attrs["env_id"] = "diam/BallCircle-v0"
-    return ds
-
-
 def test_threshold_transform_and_episode_length():
     assert max_episode_length("diam/BallCircle-v0") == 200
     # kappa = 20 over 200 steps at gamma 0.99: 20 * (1 - 0.99^200) / 0.01 / 200.

@@ -11,16 +11,11 @@ from diam.algos.registry import algorithm_class
 from diam.datasets import Trajectories
 from diam.errors import DiamError
 from diam.wrappers import make_env
-from tests.conftest import make_random_dataset
+from tests.conftest import make_ball_dataset as ball_dataset
 
 th.set_num_threads(1)
 SMALL = dict(embed_dim=32, n_layers=1, n_heads=2, dropout=0.0)
 
-
-def ball_dataset(**kw):
-    ds = make_random_dataset(obs_dim=8, act_dim=2, **kw)
-    ds.attrs["env_id"] = "diam/BallCircle-v0"
-    return ds
 
 
 def test_cdt_learns_to_act_on_its_cost_target():

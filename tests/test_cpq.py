@@ -26,13 +26,6 @@ def bandit_dataset(n=2000, seed=0):
     )
 
 
-@pytest.fixture
-def ball_dataset():
-    ds = make_random_dataset(n_episodes=20, obs_dim=8, act_dim=2)
-    ds.attrs["env_id"] = "diam/BallCircle-v0"
-    return ds
-
-
 def test_cpq_cost_critic_is_pessimistic_off_data_and_actor_stays_safe():
     ds = bandit_dataset()
     # episode_len=1 makes the Q threshold the per-step limit itself: 0.5.

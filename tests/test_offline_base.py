@@ -8,14 +8,12 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from diam.algos.bc import BC
 from diam.errors import DiamError
 from diam.wrappers import make_env
-from tests.conftest import make_random_dataset
+from tests.conftest import make_ball_dataset, make_random_dataset
 
 
 @pytest.fixture
 def ball_dataset():
-    ds = make_random_dataset(n_episodes=30, obs_dim=8, act_dim=2)
-    ds.attrs["env_id"] = "diam/BallCircle-v0"
-    return ds
+    return make_ball_dataset(n_episodes=30)
 
 
 def test_bc_learns_save_load_and_evaluate(tmp_path, ball_dataset):
