@@ -80,3 +80,30 @@ def test_save_load_same_actions_and_sb3_evaluation(tmp_path):
     loaded.learn(3)
     mean, _ = evaluate_policy(loaded, make_env("diam/BallCircle-v0"), n_eval_episodes=1)
     assert np.isfinite(mean)
+
+
+def test_critic_warmup_fits_monte_carlo_returns_then_hands_over_to_td():
+    from diam.datasets import Trajectories, discounted_to_go
+
+    ds = _bandit_dataset()
+    traj = Trajectories.from_dataset(ds)
+    cut = ds.timeouts[traj.starts + traj.lengths - 1]
+    mc_cost = discounted_to_go(ds.costs, traj, 0.9, cut)[:, 0]
+    obs = th.as_tensor(ds.observations)
+    act = th.as_tensor(ds.actions)
+
+    def cost_error(model):
+        q = model.policy.split_q(model.policy.critic(obs, model.policy.scaler.to_unit(act)))[1][0].mean(0)
+        return float((q.detach().numpy() - mc_cost).__abs__().mean())
+
+    warm = _model(ds, cost_limit=5.0, critic_warmup_steps=150)
+    cold = _model(ds, cost_limit=5.0)
+    warm.learn(150)
+    cold.learn(150)
+    # Same step budget: the warmed-up cost critic sits on the data's cost-to-go, the TD one far below.
+    assert cost_error(warm) < 0.5 * cost_error(cold)
+    assert warm.lagrangian.multipliers[0] == 0.0  # the multiplier waits for the warm-up
+    for a, b in zip(warm.policy.critic_target.parameters(), warm.policy.critic.parameters()):
+        assert th.equal(a, b)  # targets start from the fitted critics
+    warm.learn(20, reset_num_timesteps=False)
+    assert "actor_loss" in warm._last_logs

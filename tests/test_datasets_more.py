@@ -220,3 +220,25 @@ def test_load_rejects_short_arrays_against_n_complete(tmp_path):
         f["costs"] = np.zeros(n - 3, dtype=np.float32)
     with pytest.raises(DiamError, match="'costs'.*n_complete"):
         load_dataset(path)
+
+
+def test_discounted_to_go_matches_a_loop_and_bootstraps_time_outs():
+    from diam.datasets import Trajectories, discounted_to_go
+
+    ds = make_random_dataset(n_episodes=6, n_costs=2, seed=3)
+    traj = Trajectories.from_dataset(ds)
+    ds.timeouts[:] = False
+    last = traj.starts + traj.lengths - 1
+    cut = np.array([True, False, True, False, False, True])
+    ds.timeouts[last[cut]] = True
+    ds.terminals[last[~cut]] = True
+    gamma = 0.9
+    got = discounted_to_go(ds.costs, traj, gamma, cut)
+    assert got.shape == ds.costs.shape
+    for i, (s, n) in enumerate(zip(traj.starts, traj.lengths)):
+        seg = ds.costs[s : s + n].astype(np.float64)
+        tail = seg.mean(axis=0) / (1 - gamma) if cut[i] else np.zeros(2)
+        g = tail.copy()
+        for t in range(n - 1, -1, -1):
+            g = seg[t] + gamma * g
+            np.testing.assert_allclose(got[s + t], g, rtol=1e-10)

@@ -3,13 +3,14 @@
 from diam.datasets.filters import check_cost_limits, safe_mask, safe_top_mask, top_fraction_mask
 from diam.datasets.format import DatasetWriter, OfflineDataset, load_dataset, save_dataset
 from diam.datasets.sampler import WeightedTransitionSampler
-from diam.datasets.trajectories import Trajectories
+from diam.datasets.trajectories import Trajectories, discounted_to_go
 from diam.datasets.weights_file import dataset_fingerprint, load_weights, save_weights
 
 __all__ = [
     "DatasetWriter",
     "OfflineDataset",
     "Trajectories",
+    "discounted_to_go",
     "WeightedTransitionSampler",
     "check_cost_limits",
     "dataset_fingerprint",

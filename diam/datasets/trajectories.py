@@ -42,3 +42,27 @@ class Trajectories:
         if hi - lo <= 0:
             return np.zeros_like(self.returns)
         return (self.returns - lo) / (hi - lo)
+
+
+def discounted_to_go(values: np.ndarray, traj: Trajectories, gamma: float, timed_out: np.ndarray) -> np.ndarray:
+    """Per-step discounted sums ``G_t = sum_{j>=t} gamma^(j-t) v_j`` within each episode.
+
+    ``values`` is (T,) or (T, K). An episode cut by its time limit (``timed_out[i]``) did not end,
+    so its tail is bootstrapped as if the episode's mean per-step value went on forever
+    (``gamma^(L-t) * mean / (1 - gamma)``): the infinite-horizon value a critic that bootstraps
+    through time-outs converges to. Used to warm-start critics on Monte-Carlo targets.
+    """
+    from scipy.signal import lfilter
+
+    v = np.asarray(values, dtype=np.float64)
+    flat = v.reshape(v.shape[0], -1)
+    out = np.empty_like(flat)
+    tail = 1.0 / (1.0 - gamma) if gamma < 1 else 0.0
+    for start, length, cut in zip(traj.starts, traj.lengths, timed_out):
+        seg = flat[start : start + length]
+        # Reverse-time IIR filter y_t = v_t + gamma * y_{t+1}: the discounted sum, per column.
+        g = lfilter([1.0], [1.0, -gamma], seg[::-1], axis=0)[::-1]
+        if cut:
+            g = g + np.power(gamma, np.arange(length, 0, -1))[:, None] * seg.mean(axis=0) * tail
+        out[start : start + length] = g
+    return out.reshape(v.shape)

@@ -46,6 +46,11 @@ class BCQLag(OfflineAlgorithm):
         target takes the max over samples of Q_r and each cost target the max of its own Q_c (OSRL)
     :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
     :param max_multiplier: upper clip of each multiplier
+    :param critic_warmup_steps: the first gradient steps fit every critic to the data's discounted
+        Monte-Carlo returns-to-go (and train the VAE) before temporal-difference learning starts;
+        the actor and multipliers wait. Bootstrapped critics start at 0 and need many target
+        periods to reach a 100-step horizon, so at CPU budgets the cost critic stays under its
+        threshold and the multiplier never engages (benchmarks/results/ballcircle_quality.md).
     """
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
@@ -74,6 +79,7 @@ class BCQLag(OfflineAlgorithm):
         reward_scale: float = 1.0,
         cost_scale: float = 1.0,
         max_multiplier: float = 100.0,
+        critic_warmup_steps: int = 0,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -97,6 +103,9 @@ class BCQLag(OfflineAlgorithm):
         self.reward_scale = float(reward_scale)
         self.cost_scale = float(cost_scale)
         self.max_multiplier = float(max_multiplier)
+        if critic_warmup_steps < 0:
+            raise DiamError(f"critic_warmup_steps must be >= 0, got {critic_warmup_steps}")
+        self.critic_warmup_steps = int(critic_warmup_steps)
         self.lagrangian: PIDLagrangian | None = None
         super().__init__(
             policy, env=env, dataset=dataset, weights=weights, cost_limit=cost_limit, learning_rate=learning_rate,
@@ -105,6 +114,10 @@ class BCQLag(OfflineAlgorithm):
         )
 
     # ---------------------------------------------------------------- setup
+    @property
+    def uses_returns_to_go(self) -> bool:  # type: ignore[override]
+        return getattr(self, "critic_warmup_steps", 0) > 0
+
     @property
     def qc_thresholds(self) -> np.ndarray:
         """Per-step discounted cost threshold for each constraint (OSRL's qc_thres), cost-scaled."""
@@ -148,6 +161,35 @@ class BCQLag(OfflineAlgorithm):
         """Soft clipped double Q over the member axis 0: lmbda * min + (1 - lmbda) * max."""
         return self.lmbda * q.min(0).values + (1 - self.lmbda) * q.max(0).values
 
+    def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor) -> th.Tensor:
+        """All critics in one batched forward/backward on ``targets`` (n, B, 1); per-member MSE."""
+        pol = self.policy
+        sq = (pol.critic(obs, unit_actions) - targets).pow(2).mean(dim=(1, 2))
+        pol.critic_optimizer.zero_grad(set_to_none=True)
+        sq.sum().backward()
+        pol.critic_optimizer.step()
+        return sq
+
+    def _member_targets(self, y_r: th.Tensor, y_c: th.Tensor) -> th.Tensor:
+        """Reward targets (B, 1) and cost targets (K, B, 1) laid out like the ensemble's members."""
+        pol, b = self.policy, y_r.shape[0]
+        return th.cat(
+            [y_r.expand(pol.n_reward_critics, -1, -1).reshape(pol.n_reward_critics, b, 1),
+             y_c.unsqueeze(1).expand(-1, pol.n_cost_critics, -1, -1).reshape(-1, b, 1)],
+            dim=0,
+        )
+
+    def _warmup_step(self, batch: OfflineBatch, obs: th.Tensor, unit_actions: th.Tensor, vae_loss: th.Tensor) -> dict[str, float]:
+        """Critics regress on Monte-Carlo returns-to-go; at the last warm-up step targets sync."""
+        y_r = self.reward_scale * batch.reward_to_go
+        y_c = self.cost_scale * batch.cost_to_go.T.unsqueeze(-1)
+        sq = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
+        if self._n_updates + 1 == self.critic_warmup_steps:
+            pol = self.policy
+            pol.critic_target.load_state_dict(pol.critic.state_dict())
+        n_r = self.policy.n_reward_critics
+        return {"critic_loss": sq[:n_r].sum().item(), "cost_critic_loss": sq[n_r:].sum().item(), "vae_loss": vae_loss.item()}
+
     def train_step(self, batch: OfflineBatch) -> dict[str, float]:
         pol = self.policy
         obs = batch.observations
@@ -159,6 +201,8 @@ class BCQLag(OfflineAlgorithm):
         pol.vae_optimizer.zero_grad(set_to_none=True)
         vae_loss.backward()
         pol.vae_optimizer.step()
+        if self._n_updates < self.critic_warmup_steps:
+            return self._warmup_step(batch, obs, unit_actions, vae_loss)
 
         # 2) every critic target from one forward of the target ensemble
         with th.no_grad():
@@ -178,19 +222,9 @@ class BCQLag(OfflineAlgorithm):
             not_done = 1.0 - batch.dones
             y_r = self.reward_scale * batch.rewards + self.gamma * not_done * v_r  # (B, 1)
             y_c = self.cost_scale * batch.costs.T.unsqueeze(-1) + self.gamma * not_done * v_c  # (K, B, 1)
-            targets = th.cat(
-                [y_r.expand(pol.n_reward_critics, -1, -1).reshape(pol.n_reward_critics, b, 1),
-                 y_c.unsqueeze(1).expand(-1, pol.n_cost_critics, -1, -1).reshape(-1, b, 1)],
-                dim=0,
-            )
 
         # 3) all critics in one batched forward/backward (loss summed over members)
-        q = pol.critic(obs, unit_actions)
-        sq = (q - targets).pow(2).mean(dim=(1, 2))
-        critic_loss = sq.sum()
-        pol.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        pol.critic_optimizer.step()
+        sq = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
 
         # 4) actor on the Lagrangian (critics frozen so no weight gradients are computed for them)
         for p in self._ensemble_params:

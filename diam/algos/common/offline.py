@@ -28,6 +28,7 @@ from diam.datasets import (
     Trajectories,
     WeightedTransitionSampler,
     check_cost_limits,
+    discounted_to_go,
     load_dataset,
     load_weights,
 )
@@ -44,6 +45,10 @@ class OfflineBatch:
     rewards: th.Tensor  # (B, 1)
     costs: th.Tensor  # (B, K)
     dones: th.Tensor  # (B, 1): 1 where the episode terminated (not on time-outs)
+    # Discounted Monte-Carlo returns-to-go, present when the learner asks for them
+    # (``uses_returns_to_go``): (B, 1) and (B, K).
+    reward_to_go: th.Tensor | None = None
+    cost_to_go: th.Tensor | None = None
 
 
 def spaces_for_dataset(ds: OfflineDataset) -> tuple[spaces.Box, spaces.Box]:
@@ -96,6 +101,9 @@ class OfflineAlgorithm(BaseAlgorithm):
     """
 
     policy_aliases: dict[str, type] = {}
+    # Learners that warm-start critics on Monte-Carlo targets set this (then every batch carries
+    # ``reward_to_go`` and ``cost_to_go``).
+    uses_returns_to_go: bool = False
 
     def __init__(
         self,
@@ -186,6 +194,11 @@ class OfflineAlgorithm(BaseAlgorithm):
                 "costs": as_t(ds.costs),
                 "dones": as_t(dones),
             }
+            if self.uses_returns_to_go:
+                traj = Trajectories.from_dataset(ds)
+                cut = ds.timeouts[traj.starts + traj.lengths - 1]
+                self._tensors["reward_to_go"] = as_t(discounted_to_go(ds.rewards, traj, self.gamma, cut)[:, None])
+                self._tensors["cost_to_go"] = as_t(discounted_to_go(ds.costs, traj, self.gamma, cut))
         return self._tensors
 
     def sample_batch(self, batch_size: int | None = None) -> OfflineBatch:
