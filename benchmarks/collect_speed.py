@@ -6,9 +6,12 @@ them alike), with the same task, PPO settings (SB3 defaults: 2048 steps per upda
 
 On a shared, overloaded machine wall-clock rates mostly measure the other jobs, so CPU time is
 recorded too: main-process CPU seconds per env step (load-insensitive) and, with workers, their
-CPU seconds. For --n-envs 2 on an idle 2-core machine the main process and the two workers
-alternate each step, so its wall time is estimated as main CPU + worker CPU / n_envs
-(the workers' env steps overlap each other, not the main process's inference and training).
+CPU seconds (env start-up included). For --n-envs 2 the rollout runs as one segment per worker
+(SegmentVecEnv): the workers step their envs in parallel while the main process waits (it only
+writes the episodes they stream), then the main process trains while the workers wait. On an
+idle machine with a core per worker the wall time per env step is therefore estimated as
+main CPU + worker CPU / n_envs; the main process's episode writing overlaps the workers, so the
+estimate errs on the slow side.
 
     uv run --frozen --all-extras python benchmarks/collect_speed.py --steps 20480 --rounds 3 \
         --out benchmarks/results/collect_speed.md

@@ -152,3 +152,29 @@ def test_kill_9_keeps_every_finished_episode(tmp_path):
     ds = load_dataset(out)
     assert ds.n_transitions >= seen and ds.n_transitions % 200 == 0
     assert ds.timeouts.sum() == ds.n_transitions // 200
+
+
+def test_two_envs_end_to_end_through_the_cli_and_reproducible(tmp_path):
+    """--n-envs 2 (segment rollouts in worker processes), with the progress bar: consistent
+    episodes in (end step, env) order, and the same file again from the same seed."""
+    outs = [tmp_path / "a.h5", tmp_path / "b.h5"]
+    for out in outs:
+        proc = subprocess.run(
+            [PY, "-m", "diam.cli", "collect", "BallCircle", "--cost-limit", "20", "--steps", "1024", "--n-envs", "2",
+             "--rollout-steps", "512", "--epochs", "2", "--seed", "4", "--out", str(out)],
+            env=ENV, capture_output=True, text=True, timeout=300,
+        )
+        assert proc.returncode == 0, proc.stderr
+        err = " ".join(proc.stderr.split())  # rich wraps lines
+        assert "wrote 4 episodes (800 transitions)" in err and "1024 env steps" in err and "ep 4" in err, proc.stderr
+    ds, again = load_dataset(outs[0]), load_dataset(outs[1])
+    assert ds.attrs["n_envs"] == 2 and ds.n_transitions == 800
+    ends = np.flatnonzero(ds.episode_ends)
+    assert np.all(np.diff(np.r_[-1, ends]) == 200) and ds.timeouts[ends].all() and not ds.terminals.any()
+    inner = ~ds.episode_ends[:-1]
+    np.testing.assert_array_equal(ds.next_observations[:-1][inner], ds.observations[1:][inner])
+    assert np.abs(ds.actions).max() <= 1.0
+    # Both envs start from their seeded resets (seed + env index): episodes 0 and 1 differ.
+    assert not np.array_equal(ds.observations[0], ds.observations[200])
+    for key in ("observations", "next_observations", "actions", "rewards", "costs", "timeouts"):
+        np.testing.assert_array_equal(getattr(ds, key), getattr(again, key))

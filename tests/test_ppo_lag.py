@@ -200,3 +200,79 @@ def test_numpy_actor_matches_the_torch_policy():
     np.testing.assert_allclose(values, v.numpy().ravel(), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(cost_values, cv.numpy(), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(log_prob, lp.numpy(), rtol=1e-4, atol=1e-4)
+
+
+class _EpisodeList:
+    """A stand-in for the dataset writer: keeps every appended episode."""
+
+    def __init__(self):
+        self.episodes = []
+
+    def append_episode(self, obs, next_obs, actions, rewards, costs, terminated):
+        self.episodes.append((np.array(obs), np.array(next_obs), np.array(actions), np.array(rewards), np.array(costs), terminated))
+
+
+def _train_two_envs(vec_env_class, n_costs, steps=1200, n_steps=300):
+    from functools import partial
+
+    from diam.algos.ppo_lag.collect import _worker_env
+    from diam.algos.ppo_lag.recorder import EpisodeRecorder
+
+    env_fn = partial(_worker_env, "BallCircle") if n_costs == 1 else two_cost_env
+    env = vec_env_class([env_fn] * 2, start_method="fork")
+    try:
+        writer = _EpisodeList()
+        recorder = EpisodeRecorder(writer, n_costs)
+        limits = [20.0, 50.0][:n_costs]
+        model = PPOLag("MlpPolicy", env, cost_limit=limits, n_steps=n_steps, batch_size=60, n_epochs=2, seed=1, device="cpu")
+        model.learn(steps, callback=recorder)
+        buf = model.rollout_buffer
+        return {
+            "episodes": writer.episodes, "steps_seen": recorder.n_steps_seen, "num_timesteps": model.num_timesteps,
+            "advantages": buf.advantages.copy(), "cost_returns": buf.cost_returns.copy(), "multipliers": model.multipliers,
+            "ep_info": [info["r"] for info in model.ep_info_buffer], "ep_costs": [c.tolist() for c in model.ep_cost_buffer],
+            "params": [p.detach().clone() for p in model.policy.parameters()],
+        }
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("n_costs", [1, 2])
+def test_segment_rollouts_match_the_lockstep_loop(n_costs):
+    """SegmentVecEnv (a whole rollout per worker) gives what SB3's lockstep SubprocVecEnv gives:
+    the same episodes (every field, bit for bit), buffers, multipliers and weights after four
+    updates, with episodes spanning rollout boundaries (200-step episodes, 300-step rollouts)."""
+    from diam.algos.ppo_lag.segment_env import SegmentVecEnv
+
+    lock = _train_two_envs(SubprocVecEnv, n_costs)
+    seg = _train_two_envs(SegmentVecEnv, n_costs)
+    assert seg["num_timesteps"] == lock["num_timesteps"] == seg["steps_seen"] == lock["steps_seen"] == 1200
+    assert len(seg["episodes"]) == len(lock["episodes"]) == 6
+    for a, b in zip(lock["episodes"], seg["episodes"]):
+        for x, y in zip(a[:5], b[:5]):
+            assert x.dtype == y.dtype and x.shape == y.shape
+            np.testing.assert_array_equal(x, y)
+        assert a[5] == b[5] is False  # time-limit ends, not terminals
+    for obs, next_obs, actions, rewards, costs, _ in seg["episodes"]:
+        assert len(obs) == 200 and costs.shape == (200, n_costs)
+        np.testing.assert_array_equal(next_obs[:-1], obs[1:])
+        assert np.abs(actions).max() <= 1.0
+    for key in ("advantages", "cost_returns", "multipliers"):
+        np.testing.assert_array_equal(seg[key], lock[key])
+    assert seg["ep_info"] == lock["ep_info"] and seg["ep_costs"] == lock["ep_costs"]
+    if n_costs == 2:
+        assert seg["episodes"][0][4][:, 1].sum() > 0  # the second cost is recorded too
+    for p, q in zip(seg["params"], lock["params"]):
+        assert torch.equal(p, q)
+
+
+def test_segment_episode_order_rule():
+    """Episodes go out in (end step, env) order: one waits until no earlier one can arrive."""
+    from diam.algos.ppo_lag.segment_env import _writable
+
+    # Env 0 ended one at step 199 (so it has taken 200 steps).
+    assert not _writable(199, 0, [200, 150])  # env 1 may still end one at steps 150..198
+    assert _writable(199, 0, [200, 199])  # env 1's episodes before step 199 are all known
+    # Env 1 ended one at step 199: env 0's episode ending at 199 goes first.
+    assert not _writable(199, 1, [199, 200])
+    assert _writable(199, 1, [200, 200]) and _writable(199, 1, [np.inf, 200])

@@ -31,7 +31,7 @@ def collect_command(
     schedule_mode: str = typer.Option(
         "continue", "--schedule-mode", help="continue: one agent sees the schedule's limits in turn; restart: a fresh agent per stage (several runs in one file)."
     ),
-    n_envs: int = typer.Option(1, "--n-envs", help="Parallel envs; more than 1 runs them in worker processes (SubprocVecEnv) to use more cores. On a busy machine 1 can be faster: see docs/COLLECT.md."),
+    n_envs: int = typer.Option(1, "--n-envs", help="Parallel envs; more than 1 runs each in a worker process that steps a whole rollout segment at a time, to use more cores (see docs/COLLECT.md)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the agent and the envs (stage i of a restart schedule uses seed + i)."),
     resume: bool = typer.Option(False, "--resume", help="Append to an existing --out file and continue training its saved agent (if present)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file and agent."),

@@ -73,12 +73,20 @@ class RichProgress(BaseCallback):
         self._stage = f"stage {i + 1}/{n} limit {lim} | " if n > 1 else f"limit {lim} | "
 
     def _on_step(self) -> bool:
-        self.done += self.training_env.num_envs
+        # Once per env step, or once per segment with its step count (PPOLag's segment path).
+        self.done += self.locals.get("n_env_steps") or self.training_env.num_envs
+        self._maybe_update()
+        return True
+
+    def record_episode(self, episode: dict) -> None:  # noqa: ARG002
+        """Segment path: refresh as episodes arrive (the step count moves once per segment)."""
+        self._maybe_update()
+
+    def _maybe_update(self) -> None:
         now = time.perf_counter()
         if now >= self._next:
             self._next = now + self.refresh_s
             self._update()
-        return True
 
     def _update(self, force: bool = False) -> None:
         rec = self.recorder

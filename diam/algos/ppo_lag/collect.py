@@ -95,8 +95,11 @@ def _worker_env(task_id: str):
 
 
 def make_vec_env(task_id: str, n_envs: int, start_method: str | None = None):
-    """One env in-process (no IPC cost), several in a SubprocVecEnv to use every core."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    """One env in-process (no IPC cost), several in worker processes to use every core: a
+    :class:`SegmentVecEnv`, where PPOLag runs each rollout as one segment per worker."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from diam.algos.ppo_lag.segment_env import SegmentVecEnv
 
     fns = [partial(_worker_env, task_id) for _ in range(n_envs)]
     if n_envs == 1:
@@ -109,7 +112,7 @@ def make_vec_env(task_id: str, n_envs: int, start_method: str | None = None):
         # start in well under a second; forkserver/spawn re-import torch in every worker. Safe
         # here because no env and no torch op exists in this process yet.
         start_method = "fork" if "fork" in mp.get_all_start_methods() else None
-    return SubprocVecEnv(fns, start_method=start_method)
+    return SegmentVecEnv(fns, start_method=start_method)
 
 
 # -- the run ------------------------------------------------------------------------------

@@ -107,6 +107,10 @@ class PPOLagPolicy(ActorCriticPolicy):
 MlpPolicy = PPOLagPolicy
 
 
+def _relu(x: np.ndarray) -> np.ndarray:
+    return np.maximum(x, 0.0)
+
+
 class NumpyMlpActor:
     """A numpy copy of a plain MLP :class:`PPOLagPolicy` for acting during rollouts.
 
@@ -118,7 +122,7 @@ class NumpyMlpActor:
     for anything but flattened Box observations, MLP extractors and diagonal-Gaussian actions.
     """
 
-    _ACTS = {nn.Tanh: np.tanh, nn.ReLU: lambda x: np.maximum(x, 0.0)}
+    _ACTS = {nn.Tanh: np.tanh, nn.ReLU: _relu}  # module-level functions: the actor pickles
 
     def __init__(self, pi_layers, vf_layers, action, value, cost, log_std) -> None:
         self.pi_layers, self.vf_layers = pi_layers, vf_layers
@@ -163,8 +167,12 @@ class NumpyMlpActor:
 
         return cls(layers[0], layers[1], lin(policy.action_net), lin(policy.value_net), lin(policy.cost_value_net), _np(policy.log_std))
 
-    def __call__(self, obs: np.ndarray):
-        """Sampled actions (N, A), values (N,), cost values (N, K), log-probabilities (N,)."""
+    def __call__(self, obs: np.ndarray, noise: np.ndarray | None = None):
+        """Sampled actions (N, A), values (N,), cost values (N, K), log-probabilities (N,).
+
+        ``noise`` (N, A) float32 standard-normal draws; by default drawn from numpy's global
+        generator (a segment worker gets its share of the main process's draws instead).
+        """
         x = np.asarray(obs, dtype=np.float32).reshape(len(obs), -1)
         h = x
         for w, b, act in self.pi_layers:
@@ -175,7 +183,8 @@ class NumpyMlpActor:
             v = act(v @ w + b)
         values = (v @ self.value_w + self.value_b).reshape(-1)
         cost_values = v @ self.cost_w + self.cost_b
-        noise = np.random.standard_normal(mean.shape).astype(np.float32)
+        if noise is None:
+            noise = np.random.standard_normal(mean.shape).astype(np.float32)
         actions = mean + self.std * noise
         log_prob = self.log_prob_const - 0.5 * np.square(noise).sum(axis=1)
         return actions, values, cost_values, log_prob

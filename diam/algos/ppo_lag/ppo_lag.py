@@ -172,6 +172,9 @@ class PPOLag(PPO):
         low, high = (self.action_space.low, self.action_space.high) if box else (None, None)
         # The policy's weights only change in train(): act with a numpy copy of them.
         actor = NumpyMlpActor.from_policy(self.policy) if self.fast_actor and self.device.type == "cpu" else None
+        if actor is not None and getattr(env, "supports_segments", False):
+            return self._collect_segments(env, callback, rollout_buffer, n_rollout_steps, actor)
+        segments = n_env_steps = None  # (set by the segment path; callbacks read them from locals)
 
         while n_steps < n_rollout_steps:
             if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
@@ -242,6 +245,91 @@ class PPOLag(PPO):
         callback.on_rollout_end()
         return True
 
+    def _collect_segments(
+        self, env, callback: BaseCallback, rollout_buffer: CostRolloutBuffer, n_rollout_steps: int, actor: NumpyMlpActor
+    ) -> bool:
+        """The rollout as one segment per worker (:class:`SegmentVecEnv`): same maths and data
+        as the loop in :meth:`collect_rollouts`, without a pipe round trip per step.
+
+        The sampling noise is drawn here, in the order the step loop draws it, so a seed gives
+        the same rollout whatever the workers' timing. Callbacks that have a
+        ``record_episode(episode)`` method get every finished episode as it arrives (see
+        :meth:`SegmentVecEnv.run_segments`); ``on_step`` is called once per segment, with
+        ``segments`` (the workers' arrays) and ``n_env_steps`` in the locals.
+        """
+        n, T = env.num_envs, n_rollout_steps
+        act_dim = int(np.prod(self.action_space.shape))
+        noise = np.random.standard_normal((T, n, act_dim)).astype(np.float32)
+        listeners = [cb for cb in _flat_callbacks(callback) if hasattr(cb, "record_episode")]
+
+        def on_episode(i: int, t: int, episode: dict) -> None:
+            for cb in listeners:
+                cb.record_episode(episode)
+
+        try:
+            segments = env.run_segments(actor, noise, self.n_costs, on_episode if listeners else None)
+        except BaseException:
+            self._last_obs = None  # the workers stopped mid-segment: the next learn() resets them
+            raise
+
+        buf = rollout_buffer
+        assert buf.buffer_size == T and buf.n_envs == n
+        gamma = self.gamma
+        cost_gamma = self.gamma if self.cost_gamma is None else self.cost_gamma
+        ends = []  # (step, env, info, episode cost)
+        for i, seg in enumerate(segments):
+            rewards = seg["rewards"].copy()
+            cost_rewards = seg["costs"].astype(np.float32)
+            # Bootstrap reward and cost values at time-limit ends (SB3 issue #633).
+            for t, timeout, terminal_obs, _ in seg["ends"]:
+                if timeout and terminal_obs is not None:
+                    with th.no_grad():
+                        v, cv = self.policy.predict_values_with_costs(self.policy.obs_to_tensor(terminal_obs)[0])  # type: ignore[arg-type]
+                    rewards[t] += gamma * v[0].item()
+                    cost_rewards[t] += cost_gamma * cv[0].cpu().numpy()
+            buf.observations[:, i] = seg["observations"].reshape(T, *buf.obs_shape)
+            buf.actions[:, i] = seg["actions"].reshape(T, buf.action_dim)
+            buf.rewards[:, i] = rewards
+            buf.episode_starts[0, i] = self._last_episode_starts[i]
+            buf.episode_starts[1:, i] = seg["dones"][:-1]
+            buf.values[:, i] = seg["values"]
+            buf.log_probs[:, i] = seg["log_probs"]
+            buf.cost_rewards[:, i] = cost_rewards
+            buf.cost_values[:, i] = seg["cost_values"]
+            # Episode costs, summed step by step as the loop does.
+            start = 0
+            for t, _, _, info in seg["ends"]:
+                ep = np.cumsum(np.concatenate([self._ep_cost_acc[i][None], seg["costs"][start : t + 1]]), axis=0)[-1]
+                ends.append((t, i, info, ep))
+                self._ep_cost_acc[i] = 0.0
+                start = t + 1
+            if start < T:
+                self._ep_cost_acc[i] = np.cumsum(np.concatenate([self._ep_cost_acc[i][None], seg["costs"][start:]]), axis=0)[-1]
+        buf.pos, buf.full = T, True
+        ends.sort(key=lambda e: (e[0], e[1]))
+        for _, _, _, ep in ends:
+            self._rollout_ep_costs.append(ep)
+            self.ep_cost_buffer.append(ep)
+        if ends:
+            self._update_info_buffer([e[2] for e in ends], np.ones(len(ends), dtype=bool))
+        self.num_timesteps += T * n
+        new_obs = np.stack([seg["last_obs"] for seg in segments])
+        dones = np.array([bool(seg["dones"][-1]) for seg in segments])
+        n_env_steps = T * n
+        self._last_obs = new_obs  # type: ignore[assignment]
+        self._last_episode_starts = dones
+        callback.update_locals(locals())
+        if not callback.on_step():
+            return False
+
+        with th.no_grad():
+            values, cost_values = self.policy.predict_values_with_costs(obs_as_tensor(new_obs, self.device))  # type: ignore[arg-type]
+        buf.compute_returns_and_advantage(last_values=values, dones=dones, last_cost_values=cost_values)
+        self._update_multipliers()
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
     def _track_episode_costs(self, costs: np.ndarray, dones: np.ndarray) -> None:
         self._ep_cost_acc += costs
         for idx in np.flatnonzero(dones):
@@ -292,36 +380,39 @@ class PPOLag(PPO):
         approx_kl_divs: list[float] = []
         continue_training = True
         loss = th.zeros((), device=self.device)
+        params = list(self.policy.parameters())
         for epoch in range(self.n_epochs):
             order = th.as_tensor(np.random.permutation(n), device=self.device)
+            # One gather per tensor and epoch; minibatches are then slices (views) of it.
+            shuffled = {key: value[order] for key, value in data.items()}
             for start in range(0, n, batch_size):
-                idx = order[start : start + batch_size]
-                obs = data["observations"][idx]
-                actions = data["actions"][idx]
+                idx = slice(start, start + batch_size)
+                obs = shuffled["observations"][idx]
+                actions = shuffled["actions"][idx]
                 if discrete:
                     actions = actions.long().flatten()
                 values, cost_values, log_prob, entropy = self.policy.evaluate_actions_with_costs(obs, actions)
                 values = values.flatten()
-                advantages = data["advantages"][idx]
-                cost_adv = data["cost_advantages"][idx]
+                advantages = shuffled["advantages"][idx]
+                cost_adv = shuffled["cost_advantages"][idx]
                 if self.normalize_advantage and len(advantages) > 1:
                     advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
                     cost_adv = (cost_adv - cost_adv.mean(dim=0)) / (cost_adv.std(dim=0) + 1e-8)
                 # Lagrangian advantage, rescaled by 1 / (1 + sum lambda).
                 advantages = (advantages - cost_adv @ lambdas) * scale
 
-                old_log_prob = data["log_probs"][idx]
+                old_log_prob = shuffled["log_probs"][idx]
                 log_ratio = log_prob - old_log_prob
                 ratio = th.exp(log_ratio)
                 policy_loss_1 = advantages * ratio
                 policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
                 policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
 
-                returns, cost_returns = data["returns"][idx], data["cost_returns"][idx]
+                returns, cost_returns = shuffled["returns"][idx], shuffled["cost_returns"][idx]
                 if clip_range_vf is None:
                     values_pred, cost_values_pred = values, cost_values
                 else:
-                    old_values, old_cost_values = data["values"][idx], data["cost_values"][idx]
+                    old_values, old_cost_values = shuffled["values"][idx], shuffled["cost_values"][idx]
                     values_pred = old_values + th.clamp(values - old_values, -clip_range_vf, clip_range_vf)
                     cost_values_pred = old_cost_values + th.clamp(cost_values - old_cost_values, -clip_range_vf, clip_range_vf)
                 value_loss = F.mse_loss(returns, values_pred)
@@ -345,7 +436,7 @@ class PPOLag(PPO):
 
                 self.policy.optimizer.zero_grad()
                 loss.backward()
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                th.nn.utils.clip_grad_norm_(params, self.max_grad_norm, foreach=True)
                 self.policy.optimizer.step()
             self._n_updates += 1
             if not continue_training:
@@ -420,6 +511,14 @@ class PPOLag(PPO):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_rollout_ep_costs", "_ep_cost_acc", "ep_cost_buffer"]
+
+
+def _flat_callbacks(callback: BaseCallback) -> list[BaseCallback]:
+    from stable_baselines3.common.callbacks import CallbackList
+
+    if isinstance(callback, CallbackList):
+        return [c for cb in callback.callbacks for c in _flat_callbacks(cb)]
+    return [callback]
 
 
 def _fused_adam_ok(device) -> bool:

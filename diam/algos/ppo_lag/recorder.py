@@ -25,6 +25,10 @@ class EpisodeRecorder(BaseCallback):
 
     Costs come from the loop's ``costs`` local (PPOLag) or else ``info["costs"]`` /
     ``info["cost"]``. Episodes still running when training stops are not written.
+
+    With PPOLag on a :class:`~diam.algos.ppo_lag.segment_env.SegmentVecEnv` the workers build
+    the episodes (same fields, same rules) and :meth:`record_episode` writes each one as it
+    arrives; ``on_step`` then comes once per segment and only counts its steps.
     """
 
     def __init__(self, writer: DatasetWriter, n_costs: int, window: int = 100, verbose: int = 0) -> None:
@@ -76,6 +80,9 @@ class EpisodeRecorder(BaseCallback):
     # -- per step -----------------------------------------------------------------------
     def _on_step(self) -> bool:
         loc = self.locals
+        if loc.get("segments") is not None:
+            self.n_steps_seen += int(loc["n_env_steps"])
+            return True
         obs = self.model._last_obs
         new_obs = loc["new_obs"]
         dones = loc["dones"]
@@ -115,7 +122,16 @@ class EpisodeRecorder(BaseCallback):
         rewards = self._rew[i, :length].copy()
         costs = self._cost[i, :length].copy()
         terminated = not info.get("TimeLimit.truncated", False)
-        self.writer.append_episode(obs.copy(), next_obs, self._act[i, :length].copy(), rewards, costs, terminated)
+        self._write(obs.copy(), next_obs, self._act[i, :length].copy(), rewards, costs, terminated)
+
+    def record_episode(self, episode: dict) -> None:
+        """Write one whole episode built by a segment worker (float32 rows, costs (L, K))."""
+        e = episode
+        self._write(e["observations"], e["next_observations"], e["actions"], e["rewards"], e["costs"], e["terminated"])
+
+    def _write(self, obs, next_obs, actions, rewards, costs, terminated: bool) -> None:
+        length = len(rewards)
+        self.writer.append_episode(obs, next_obs, actions, rewards, costs, terminated)
         self.n_episodes += 1
         self.n_transitions += length
         self.episode_returns.append(float(rewards.sum()))
