@@ -11,6 +11,7 @@ from gymnasium import spaces as gym_spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
+from torch.nn import functional as F
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -46,10 +47,36 @@ class PPOLagPolicy(ActorCriticPolicy):
         return self.mlp_extractor.latent_dim_vf
 
     # -- fused passes -------------------------------------------------------------------
+    def _plain_mlp(self):
+        """(policy layers, value layers) as (Linear, activation) pairs when both trunks are
+        plain Linear/Tanh/ReLU stacks, else None. Calling the functions directly skips the
+        nn.Module call machinery (about 5% of a PPO minibatch here); same ops, same numbers."""
+        if not hasattr(self, "_plain_layers"):
+            acts = {nn.Tanh: th.tanh, nn.ReLU: th.relu}
+            out = []
+            for net in (self.mlp_extractor.policy_net, self.mlp_extractor.value_net):
+                mods = list(net) if isinstance(net, nn.Sequential) else None
+                if mods is None or len(mods) % 2 or not all(
+                    isinstance(lin, nn.Linear) and type(act) in acts for lin, act in zip(mods[::2], mods[1::2])
+                ):
+                    out = None
+                    break
+                out.append([(lin, acts[type(act)]) for lin, act in zip(mods[::2], mods[1::2])])
+            self._plain_layers = tuple(out) if out is not None else None
+        return self._plain_layers
+
     def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)
         if self.share_features_extractor:
-            return self.mlp_extractor(features)
+            plain = self._plain_mlp()
+            if plain is None:
+                return self.mlp_extractor(features)
+            h = v = features
+            for lin, act in plain[0]:
+                h = act(F.linear(h, lin.weight, lin.bias))
+            for lin, act in plain[1]:
+                v = act(F.linear(v, lin.weight, lin.bias))
+            return h, v
         pi_features, vf_features = features
         return self.mlp_extractor.forward_actor(pi_features), self.mlp_extractor.forward_critic(vf_features)
 
