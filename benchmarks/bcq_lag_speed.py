@@ -34,6 +34,9 @@ def matmul_rate(m: int, k: int = 256, n: int = 256, seconds: float = 0.3) -> flo
 
 
 def make_model(n_costs: int = 1, batch: int = 512, samples: int = 10, threads: int = 1, **kw):
+    """The issue's common configuration by default (batch 512, 10 samples, VAE 2x400), spelled
+    out because diam's own defaults are smaller (sized for a CPU budget)."""
+    kw.setdefault("policy_kwargs", {"vae_arch": (400, 400)})
     from diam.algos.bcq_lag import BCQLag
     from diam.datasets import OfflineDataset
 

@@ -96,8 +96,8 @@ def test_critic_warmup_fits_monte_carlo_returns_then_hands_over_to_td():
         q = model.policy.split_q(model.policy.critic(obs, model.policy.scaler.to_unit(act)))[1][0].mean(0)
         return float((q.detach().numpy() - mc_cost).__abs__().mean())
 
-    warm = _model(ds, cost_limit=5.0, critic_warmup_steps=150)
-    cold = _model(ds, cost_limit=5.0)
+    warm = _model(ds, cost_limit=5.0, critic_warmup_steps=150, tau=0.005)
+    cold = _model(ds, cost_limit=5.0, tau=0.005)
     warm.learn(150)
     cold.learn(150)
     # Same step budget: the warmed-up cost critic sits on the data's cost-to-go, the TD one far below.

@@ -20,9 +20,9 @@ WEIGHTINGS = ("vanilla", "safe", "top-10", "safe-top-10", "softmax", "diam")
 LAYOUTS = ("model", "data", "sweep")
 SCALES = ("small", "paper")
 
-# The beta used for DIAM where the paper does not state one: the low end of its Figure 5 sweep
-# (returns are rescaled to [0, 1], so beta has a fixed meaning across tasks).
-DEFAULT_BETA = 0.2
+# The beta used for DIAM where the paper does not state one: `diam weigh`'s default, inside its
+# Figure 5 sweep (returns are rescaled to [0, 1], so beta has a fixed meaning across tasks).
+DEFAULT_BETA = 0.4
 
 
 @dataclass(frozen=True)
@@ -65,9 +65,9 @@ class CollectRecipe:
 @dataclass(frozen=True)
 class Scale:
     seeds: tuple[int, ...]
-    train_steps: int
+    train_steps: int | None  # None: each learner's own default_train_steps (what `diam train` uses)
     eval_episodes: int
-    batch_size: int
+    batch_size: int | None  # None: each learner's own default batch size
     collect_steps_per_run: int
     tasks: tuple[str, ...] | None = None  # None: every task of the experiment
 
@@ -121,11 +121,11 @@ BULLET = tuple(f"diam/{a}{t}-v0" for t in ("Circle", "Run") for a in ("Ball", "C
 MULTIVEL = tuple(f"diam/{a}Circle-MultiVel-v0" for a in ("Ball", "Car", "Drone"))
 HIGHWAY = ("diam/Highway-SpeedBand-v0",)
 
-# Budgets. small: 1 task, 2 seeds, a short collection (2 agents x 100k steps) and 1,000 gradient
-# steps: BCQ-Lag ran at about 4 steps/s per process on the shared 2-core machine (measured while
-# 7 others worked), so this is what fits "well under an hour"; it is a smoke-scale rerun, not the
-# paper's budget. paper: 3 seeds, 100k gradient steps (OSRL's defaults; pass --steps to change).
-_SMALL = Scale(seeds=(0, 1), train_steps=1000, eval_episodes=5, batch_size=256, collect_steps_per_run=100_000)
+# Budgets. small: 1 task, 2 seeds, a short collection (2 agents x 100k steps) and every learner at
+# its own `diam train` defaults (steps and batch, each sized to a few minutes on one core; BCQ-Lag:
+# 6,000 steps, where it gave safe policies on BallCircle, benchmarks/results/ballcircle_quality.md).
+# paper: 3 seeds, 100k gradient steps at batch 512 (OSRL's defaults; pass --steps to change).
+_SMALL = Scale(seeds=(0, 1), train_steps=None, eval_episodes=10, batch_size=None, collect_steps_per_run=100_000)
 _PAPER = Scale(seeds=(0, 1, 2), train_steps=100_000, eval_episodes=20, batch_size=512, collect_steps_per_run=1_000_000)
 
 MODEL_CENTRIC = (

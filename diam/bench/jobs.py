@@ -63,7 +63,7 @@ class JobSpec:
 
     def describe(self) -> str:
         p = self.params
-        bits = [p.get(k) for k in ("task", "label", "weighting", "seed", "run") if p.get(k) is not None]
+        bits = [p.get(k) for k in ("task", "algo", "weighting", "seed", "run") if p.get(k) is not None]
         return f"{self.kind} " + " ".join(str(b) for b in bits)
 
 

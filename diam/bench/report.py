@@ -324,8 +324,10 @@ def write_report(plan, cache, out_dir: Path, command: str | None = None, run_log
     if command:
         md += ["Command:", "", "```", command, "```", ""]
     md += [
-        f"- Scale: {plan.scale_name}: seeds {list(s.seeds)}, {s.train_steps} gradient steps (batch {s.batch_size}), "
-        f"{s.eval_episodes} evaluation episodes per seed.",
+        f"- Scale: {plan.scale_name}: seeds {list(s.seeds)}, "
+        + (f"{s.train_steps} gradient steps" if s.train_steps else "each learner's default gradient steps")
+        + (f" (batch {s.batch_size}), " if s.batch_size else " and batch size, ")
+        + f"{s.eval_episodes} evaluation episodes per seed.",
         f"- Cost limits: " + "; ".join(f"{task_base(t)} {dict(zip(cost_names[t], plan.limits[t]))}" for t in tasks),
         f"- Machine: {machine_line()}" + (f" ({machine_note})" if machine_note else ""),
     ]

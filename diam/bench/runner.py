@@ -33,6 +33,12 @@ class Plan:
         return sum(len(s) for s in self.stages)
 
 
+def _default_train_steps(algo: str) -> int:
+    from diam.algos.registry import algorithm_class
+
+    return int(algorithm_class(algo).default_train_steps)
+
+
 def parse_data_args(items: list[str] | None, tasks: tuple[str, ...]) -> dict[str, str]:
     """``--data TASK=PATH`` items -> {task id: absolute path}; TASK must be one of the experiment's."""
     from diam.wrappers import resolve_task
@@ -122,15 +128,16 @@ def make_plan(
         # Seed-major order: an interrupted or partly finished sweep has every method at its first seeds.
         for seed in scale.seeds:
             for m in methods:
+                # The row label stays out of the key, so experiments that train the same thing
+                # (table1's DIAM and fig4's BCQ-Lag+DIAM) share one job.
                 t_spec = JobSpec.make(
                     "train",
                     {
                         "task": task,
-                        "label": m.label,
                         "algo": m.algo,
                         "aparams": m.aparams,
                         "weighting": m.weighting,
-                        "steps": scale.train_steps,
+                        "steps": scale.train_steps or _default_train_steps(m.algo),
                         "batch_size": scale.batch_size,
                         "episodes": scale.eval_episodes,
                         "seed": seed,

@@ -131,7 +131,7 @@ def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
         cost_limit=params["limits"],
         seed=int(params["seed"]),
         device=device,
-        batch_size=int(params["batch_size"]),
+        **({"batch_size": int(params["batch_size"])} if params.get("batch_size") else {}),
         **params.get("aparams", {}),
     )
     model.learn(int(params["steps"]))

@@ -99,7 +99,7 @@ def register(app: typer.Typer) -> None:
         data: Path = typer.Option(..., "--data", help="Dataset file (HDF5, diam or DSRL format)."),
         weights: Optional[Path] = typer.Option(None, "--weights", help="Trajectory weights made for this dataset by `diam weigh` (.h5 or .npy); default: uniform over transitions."),
         cost_limit: list[str] = typer.Option(["20"], "--cost-limit", help="Episode cost limit: one number for every constraint, or '20,5,5' with one per constraint."),
-        steps: int = typer.Option(0, "--steps", help="Gradient steps to train for (0: the learner's default_train_steps, else 10000; BCQ-Lag: 4000)."),
+        steps: int = typer.Option(0, "--steps", help="Gradient steps to train for (0: the learner's default, sized to a few minutes on one core: BCQ-Lag 6000, BEAR-Lag and CPQ 5000, others 10000)."),
         seed: int = typer.Option(0, "--seed", help="Random seed (networks, batch sampling, eval envs)."),
         out: Path = typer.Option(Path("model.zip"), "--out", help="Where to write the trained model (written atomically)."),
         param: Optional[list[str]] = typer.Option(None, "--param", help="Learner hyperparameter key=value, repeatable, e.g. --param batch_size=256 --param policy_kwargs.net_arch=[64,64]."),
@@ -123,7 +123,7 @@ def register(app: typer.Typer) -> None:
 
         console = Console(stderr=True)
         if steps == 0:
-            steps = int(getattr(algorithm_class(algo), "default_train_steps", 10_000))
+            steps = int(algorithm_class(algo).default_train_steps)
         if steps < 1:
             raise DiamError(f"--steps must be >= 1, got {steps}")
         if eval_episodes < 1:

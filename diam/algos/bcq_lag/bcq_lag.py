@@ -41,9 +41,12 @@ class BCQLag(OfflineAlgorithm):
     :param vae_beta: weight of the VAE's KL term
     :param pid: (Kp, Ki, Kd) of the multiplier controller
     :param lagrangian_update_every: gradient steps between multiplier updates
-    :param target_action: "lagrangian": every target is evaluated at the sampled action that
-        maximizes ``Q_r - lambda.Q_c`` (the action the actor would pick); "separate": the reward
-        target takes the max over samples of Q_r and each cost target the max of its own Q_c (OSRL)
+    :param target_action: "separate" (OSRL's, the default): the reward target takes the max over
+        samples of Q_r and each cost target the max of its own Q_c, a pessimistic cost estimate
+        (the costliest action the VAE proposes); "lagrangian": every target is evaluated at the
+        sampled action that maximizes ``Q_r - lambda.Q_c`` (the action the actor would pick). On
+        BallCircle the "lagrangian" cost critic stayed under its threshold, the multiplier at 0 and
+        the policy unsafe; "separate" engages it (benchmarks/results/ballcircle_quality.md, run 6)
     :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
     :param max_multiplier: upper clip of each multiplier
     :param critic_warmup_steps: the first gradient steps fit every critic to the data's discounted
@@ -54,9 +57,9 @@ class BCQLag(OfflineAlgorithm):
     """
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
-    # `diam train`'s default: about 10 minutes at the measured single-thread speed (see
-    # benchmarks/results/bcq_lag_speed.md).
-    default_train_steps = 4000
+    # `diam train`'s default: about 3.5 minutes on one core of the 2-core machine at the default
+    # sizes (benchmarks/results/ballcircle_quality.md, run 6, where it gave safe policies).
+    default_train_steps = 6000
 
     def __init__(
         self,
@@ -66,16 +69,16 @@ class BCQLag(OfflineAlgorithm):
         weights=None,
         cost_limit=20.0,
         learning_rate: float = 1e-3,
-        batch_size: int = 512,
+        batch_size: int = 256,
         gamma: float = 0.99,
-        n_action_samples: int = 10,
+        n_action_samples: int = 5,
         phi: float = 0.05,
         lmbda: float = 0.75,
-        tau: float = 0.005,
+        tau: float = 0.05,
         vae_beta: float = 0.5,
         pid: tuple[float, float, float] = (0.1, 0.003, 0.001),
         lagrangian_update_every: int = 1,
-        target_action: str = "lagrangian",
+        target_action: str = "separate",
         reward_scale: float = 1.0,
         cost_scale: float = 1.0,
         max_multiplier: float = 100.0,

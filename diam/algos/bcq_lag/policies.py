@@ -45,7 +45,7 @@ class BCQLagPolicy(BasePolicy):
         n_costs: int = 1,
         net_arch: tuple[int, ...] = (256, 256),
         critic_arch: tuple[int, ...] = (256, 256),
-        vae_arch: tuple[int, ...] = (400, 400),
+        vae_arch: tuple[int, ...] = (256, 256),
         latent_dim: int | None = None,
         phi: float = 0.05,
         n_reward_critics: int = 2,
