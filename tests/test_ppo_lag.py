@@ -202,6 +202,78 @@ def test_numpy_actor_matches_the_torch_policy():
     np.testing.assert_allclose(log_prob, lp.numpy(), rtol=1e-4, atol=1e-4)
 
 
+def _train_twice(fast, kwargs, seed=0):
+    """Two PPO updates from the same rollout, weights and Adam state, fast path or autograd's."""
+    import copy
+
+    env = DummyVecEnv([two_cost_env])
+    model = PPOLag("MlpPolicy", env, cost_limit=[5.0, 50.0], init_multiplier=0.5, seed=seed, device="cpu", n_steps=256, **kwargs)
+    model.learn(512)  # fills the buffer, gives Adam a state and the multipliers a value
+    state = copy.deepcopy(model.policy.state_dict())
+    opt_state = copy.deepcopy(model.policy.optimizer.state_dict())
+    out = {}
+    for flag in (fast, not fast):
+        model.policy.load_state_dict(state)
+        model.policy.optimizer.load_state_dict(copy.deepcopy(opt_state))
+        model.fast_update = flag
+        np.random.seed(seed)
+        model.train()
+        model.train()
+        out[flag] = (
+            [p.detach().clone() for p in model.policy.parameters()],
+            copy.deepcopy(model.policy.optimizer.state_dict()["state"]),
+            {k: v for k, v in model.logger.name_to_value.items() if k.startswith("train/") and k != "train/n_updates"},
+        )
+    return out, state
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"clip_range_vf": 0.05, "batch_size": 100, "ent_coef": 0.01,
+         "policy_kwargs": {"net_arch": [32, 32, 16], "activation_fn": torch.nn.ReLU}},
+        {"normalize_advantage": False, "target_kl": 0.02, "policy_kwargs": {"optimizer_kwargs": {"eps": 1e-5}, "net_arch": [16]}},
+    ],
+    ids=["default", "vf-clip-relu-3-layers", "plain-adam-kl-stop"],
+)
+def test_fast_update_matches_autograd(kwargs):
+    """FlatMlpUpdate (hand-written gradients on flat buffers) gives the weights, Adam state and
+    logged losses of the autograd loop, to float32 rounding, over two updates (so Adam's state
+    also makes the round trip through the optimizer between updates)."""
+    from diam.algos.ppo_lag.fast_update import FlatMlpUpdate
+
+    model = PPOLag("MlpPolicy", DummyVecEnv([two_cost_env]), cost_limit=[5.0, 50.0], device="cpu", **kwargs)
+    assert FlatMlpUpdate.build(model.policy, model.policy.optimizer) is not None
+    out, start = _train_twice(True, kwargs)
+    (fast_p, fast_s, fast_log), (ref_p, ref_s, ref_log) = out[True], out[False]
+    moved = max(float((p - q).abs().max()) for p, q in zip(fast_p, start.values()))
+    assert moved > 1e-3  # the updates did something
+    for p, q in zip(fast_p, ref_p):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+    assert fast_s.keys() == ref_s.keys()
+    for i in ref_s:
+        assert fast_s[i]["step"].dtype == ref_s[i]["step"].dtype and float(fast_s[i]["step"]) == float(ref_s[i]["step"])
+        torch.testing.assert_close(fast_s[i]["exp_avg"], ref_s[i]["exp_avg"], rtol=1e-4, atol=1e-7)
+        torch.testing.assert_close(fast_s[i]["exp_avg_sq"], ref_s[i]["exp_avg_sq"], rtol=1e-4, atol=1e-9)
+    assert fast_log.keys() == ref_log.keys()
+    for key in ref_log:
+        assert fast_log[key] == pytest.approx(ref_log[key], rel=1e-4, abs=1e-6), key
+
+
+def test_fast_update_falls_back_for_other_networks():
+    """Trunks of different shapes (or other optimizers) take the autograd loop."""
+    from diam.algos.ppo_lag.fast_update import FlatMlpUpdate
+
+    env = DummyVecEnv([two_cost_env])
+    model = PPOLag("MlpPolicy", env, cost_limit=[5.0, 50.0], device="cpu", n_steps=128, batch_size=64, n_epochs=1,
+                   policy_kwargs={"net_arch": {"pi": [32], "vf": [64]}})
+    assert FlatMlpUpdate.build(model.policy, model.policy.optimizer) is None
+    model.learn(256)
+    sgd = PPOLag("MlpPolicy", env, cost_limit=[5.0, 50.0], device="cpu", policy_kwargs={"optimizer_class": torch.optim.SGD})
+    assert FlatMlpUpdate.build(sgd.policy, sgd.policy.optimizer) is None
+
+
 class _EpisodeList:
     """A stand-in for the dataset writer: keeps every appended episode."""
 

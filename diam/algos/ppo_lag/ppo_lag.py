@@ -28,6 +28,7 @@ from torch.nn import functional as F
 
 from diam.algos.ppo_lag.buffers import CostRolloutBuffer
 from diam.algos.common.lagrangian import PIDLagrangian
+from diam.algos.ppo_lag.fast_update import FlatMlpUpdate
 from diam.algos.ppo_lag.policies import NumpyMlpActor, PPOLagPolicy
 
 SelfPPOLag = TypeVar("SelfPPOLag", bound="PPOLag")
@@ -49,6 +50,10 @@ class PPOLag(PPO):
     :param cost_names: names for logging (default: read ``cost_names`` from the env).
     :param fast_actor: act during rollouts with a numpy copy of the policy (plain MLP policies on
         CPU only; the same function, about 3x cheaper per step for these small networks).
+    :param fast_update: run the minibatch update with hand-written gradients on flat buffers
+        (:class:`~diam.algos.ppo_lag.fast_update.FlatMlpUpdate`: plain MLP trunks of the same
+        shape, diagonal-Gaussian actions, Adam; the same loss and gradient to float rounding,
+        several times cheaper per minibatch for small networks); otherwise autograd's.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": PPOLagPolicy}  # type: ignore[assignment]
@@ -69,6 +74,7 @@ class PPOLag(PPO):
         cost_gamma: float | None = None,
         cost_names: Sequence[str] | None = None,
         fast_actor: bool = True,
+        fast_update: bool = True,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
@@ -83,6 +89,7 @@ class PPOLag(PPO):
         self.cost_gamma = cost_gamma
         self.cost_names = list(cost_names) if cost_names is not None else None
         self.fast_actor = fast_actor
+        self.fast_update = fast_update
         super().__init__(policy, env, _init_setup_model=False, **kwargs)
         if self.cost_names is None:
             self.cost_names = _env_cost_names(self.env, self.n_costs)
@@ -359,7 +366,9 @@ class PPOLag(PPO):
         Same maths as SB3's ``PPO.train``; the rollout is turned into tensors once per update
         and minibatches are index views of them, and losses are summed as tensors and read
         out once at the end (SB3 converts and syncs per minibatch, which dominates with
-        small networks on a CPU).
+        small networks on a CPU). With ``fast_update`` and a plain MLP policy the minibatch
+        step is :class:`FlatMlpUpdate` (the same loss and gradient, hand-written, on flat
+        buffers); otherwise it is autograd's.
         """
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
@@ -367,11 +376,80 @@ class PPOLag(PPO):
         clip_range_vf = None
         if self.clip_range_vf is not None:
             clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
+        data = self._rollout_tensors()
+        flat = FlatMlpUpdate.build(self.policy, self.policy.optimizer) if self.fast_update else None
+        if flat is not None:
+            sums, n_batches, loss = self._train_flat(flat, data, clip_range, clip_range_vf)
+        else:
+            sums, n_batches, loss = self._train_autograd(data, clip_range, clip_range_vf)
+        self._log_train(sums, n_batches, loss, clip_range, clip_range_vf)
+
+    def _minibatch_advantages(self, advantages: th.Tensor, cost_adv: th.Tensor, lambdas: th.Tensor, scale: float) -> th.Tensor:
+        if self.normalize_advantage and len(advantages) > 1:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+            cost_adv = (cost_adv - cost_adv.mean(dim=0)) / (cost_adv.std(dim=0) + 1e-8)
+        # Lagrangian advantage, rescaled by 1 / (1 + sum lambda).
+        return (advantages - cost_adv @ lambdas) * scale
+
+    def _train_flat(self, flat: FlatMlpUpdate, data: dict, clip_range: float, clip_range_vf: float | None):
+        cost_vf_coef = self.vf_coef if self.cost_vf_coef is None else self.cost_vf_coef
+        scale = 1.0 / (1.0 + float(self.lagrangian.multipliers.sum()))
+        # A = (A_r - lambda . A_c) * scale as one product with [1, -lambda] * scale.
+        weights = th.as_tensor(np.concatenate([[1.0], -self.lagrangian.multipliers]) * scale, dtype=th.float32, device=self.device)
+        cat = lambda a, b: th.cat([data[a].unsqueeze(1), data[b]], dim=1)  # noqa: E731
+        data = {
+            "observations": data["observations"],
+            "actions": data["actions"],
+            "log_probs": data["log_probs"],
+            "advantages": cat("advantages", "cost_advantages"),
+            "returns": cat("returns", "cost_returns"),
+            "values": cat("values", "cost_values"),
+        }
+        n = data["advantages"].shape[0]
+        batch_size = self.batch_size or n
+        data["log_probs"] = flat.neg_log_prob_offset(data["log_probs"])
+        flat.begin(clip_range, clip_range_vf, self.vf_coef, cost_vf_coef, self.ent_coef, self.max_grad_norm)
+        eps = th.tensor(1e-8, device=self.device)
+        stats, log_std_sums, sizes = [], [], []
+        continue_training = True
+        for epoch in range(self.n_epochs):
+            order = th.as_tensor(np.random.permutation(n), device=self.device)
+            shuffled = [value[order] for value in data.values()]
+            for start in range(0, n, batch_size):
+                obs, actions, neg_old, adv, returns, old_values = (v[start : start + batch_size] for v in shuffled)
+                b = obs.shape[0]
+                if self.normalize_advantage and b > 1:
+                    std, mean = th.std_mean(adv, dim=0)
+                    adv = (adv - mean).div_(std.add_(eps)) @ weights
+                else:
+                    adv = adv @ weights
+                sums, log_std_sum = flat.minibatch(obs, actions, neg_old, adv, returns, old_values)
+                stats.append(sums)
+                log_std_sums.append(log_std_sum)
+                sizes.append(b)
+                if self.target_kl is not None:
+                    kl = float(sums[1]) / b
+                    if kl > 1.5 * self.target_kl:
+                        continue_training = False
+                        if self.verbose >= 1:
+                            print(f"Early stopping at step {epoch} due to reaching max kl: {kl:.2f}")
+                        break
+                flat.clip_and_step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+        flat.store()
+        if not stats:
+            return th.zeros(6, device=self.device), 0, th.zeros((), device=self.device)
+        per_batch = flat.loss_stats(th.stack(stats), th.stack(log_std_sums), th.tensor(sizes, dtype=th.float32, device=self.device))
+        pg, vl, cvl, ent = per_batch[-1, :4]
+        loss = pg + self.ent_coef * ent + self.vf_coef * vl + cost_vf_coef * cvl
+        return per_batch.sum(dim=0), len(stats), loss
+
+    def _train_autograd(self, data: dict, clip_range: float, clip_range_vf: float | None):
         cost_vf_coef = self.vf_coef if self.cost_vf_coef is None else self.cost_vf_coef
         lambdas = th.as_tensor(self.lagrangian.multipliers, dtype=th.float32, device=self.device)
         scale = 1.0 / (1.0 + float(self.lagrangian.multipliers.sum()))
-
-        data = self._rollout_tensors()
         n = data["advantages"].shape[0]
         batch_size = self.batch_size or n
         discrete = isinstance(self.action_space, spaces.Discrete)
@@ -393,13 +471,7 @@ class PPOLag(PPO):
                     actions = actions.long().flatten()
                 values, cost_values, log_prob, entropy = self.policy.evaluate_actions_with_costs(obs, actions)
                 values = values.flatten()
-                advantages = shuffled["advantages"][idx]
-                cost_adv = shuffled["cost_advantages"][idx]
-                if self.normalize_advantage and len(advantages) > 1:
-                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-                    cost_adv = (cost_adv - cost_adv.mean(dim=0)) / (cost_adv.std(dim=0) + 1e-8)
-                # Lagrangian advantage, rescaled by 1 / (1 + sum lambda).
-                advantages = (advantages - cost_adv @ lambdas) * scale
+                advantages = self._minibatch_advantages(shuffled["advantages"][idx], shuffled["cost_advantages"][idx], lambdas, scale)
 
                 old_log_prob = shuffled["log_probs"][idx]
                 log_ratio = log_prob - old_log_prob
@@ -442,6 +514,9 @@ class PPOLag(PPO):
             if not continue_training:
                 break
 
+        return sums, n_batches, loss
+
+    def _log_train(self, sums: th.Tensor, n_batches: int, loss: th.Tensor, clip_range: float, clip_range_vf: float | None) -> None:
         means = (sums / max(n_batches, 1)).cpu().numpy()
         explained_var = explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
         self.logger.record("train/policy_gradient_loss", float(means[0]))
