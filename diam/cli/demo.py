@@ -23,7 +23,7 @@ def demo_command(
     task: str = typer.Option("BallCircle", help="Task to run the demo on (see `diam tasks`)."),
     out: Path = typer.Option(Path("demo_out"), help="Folder for the dataset, weights, model and results."),
     steps: int = typer.Option(40_000, help="Environment steps of online PPO-Lagrangian data collection."),
-    train_steps: int = typer.Option(3_000, help="Gradient steps of offline BCQ-Lag training."),
+    train_steps: int = typer.Option(6_000, help="Gradient steps of offline BCQ-Lag training (its `diam train` default)."),
     cost_limit: float = typer.Option(20.0, help="Episode cost threshold kappa."),
     beta: float = typer.Option(0.4, help="DIAM entropy temperature."),
     episodes: int = typer.Option(5, help="Evaluation episodes."),
