@@ -30,7 +30,7 @@ def demo_command(
     seed: int = typer.Option(0, help="Seed for every step."),
     force: bool = typer.Option(False, "--force", help="Overwrite earlier demo outputs."),
 ) -> None:
-    """Collect a small dataset, weigh it with DIAM, train BCQ-Lag on it and evaluate (about 6 minutes on 2 cores; the small default policy is not safe, see README)."""
+    """Collect a small dataset, weigh it with DIAM, train BCQ-Lag on it and evaluate (about 3.5 minutes on 2 cores; at the defaults the policy comes out safe, see README)."""
     from diam.cli.app import app
 
     console = Console()
