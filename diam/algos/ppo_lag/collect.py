@@ -288,17 +288,15 @@ def run_collect(cfg: CollectConfig, progress: bool = False, extra_callbacks: Seq
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        # A second Ctrl-C must not cut the cleanup short.
-        old = _ignore_signals()
-        try:
+        from diam.algos.ppo_lag.signals import signals_ignored
+
+        with signals_ignored():
             seconds = time.perf_counter() - t0
             if writer is not None:
                 writer.close()
             if model is not None:
                 save_agent(model, agent_path)
             venv.close()
-        finally:
-            _restore_signals(old)
     return CollectResult(
         out=out,
         agent_path=agent_path,
@@ -333,19 +331,3 @@ def _probe_folder(out: Path) -> None:
             pass
     except OSError as exc:
         raise DiamError(f"cannot write to {parent}: {exc.strerror}") from None
-
-
-def _ignore_signals():
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        return None
-    return {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
-
-
-def _restore_signals(old) -> None:
-    if old:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-

@@ -45,9 +45,9 @@ import math
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.distributions import DiagGaussianDistribution
-from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
+
+from diam.algos.ppo_lag.policies import is_plain_gaussian_mlp
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -108,11 +108,7 @@ class FlatMlpUpdate:
     def build(cls, policy, optimizer) -> "FlatMlpUpdate | None":
         """The fused update for ``policy`` and its ``optimizer``, or None where it does not apply."""
         if not (
-            isinstance(policy.action_dist, DiagGaussianDistribution)
-            and not policy.use_sde
-            and not policy.squash_output
-            and policy.share_features_extractor
-            and isinstance(policy.features_extractor, FlattenExtractor)
+            is_plain_gaussian_mlp(policy)
             and isinstance(optimizer, th.optim.Adam)
             and len(optimizer.param_groups) == 1
         ):

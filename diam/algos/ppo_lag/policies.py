@@ -138,6 +138,20 @@ def _relu(x: np.ndarray) -> np.ndarray:
     return np.maximum(x, 0.0)
 
 
+def is_plain_gaussian_mlp(policy) -> bool:
+    """A diagonal-Gaussian policy on flat observations with no gSDE or squashing: what the numpy
+    actor and the hand-written update (fast_update.py) both handle."""
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    return (
+        isinstance(policy.action_dist, DiagGaussianDistribution)
+        and not policy.use_sde
+        and not policy.squash_output
+        and policy.share_features_extractor
+        and isinstance(policy.features_extractor, FlattenExtractor)
+    )
+
+
 class NumpyMlpActor:
     """A numpy copy of a plain MLP :class:`PPOLagPolicy` for acting during rollouts.
 
@@ -162,14 +176,8 @@ class NumpyMlpActor:
 
     @classmethod
     def from_policy(cls, policy: "PPOLagPolicy") -> "NumpyMlpActor | None":
-        from stable_baselines3.common.torch_layers import FlattenExtractor
-
         if not (
-            isinstance(policy.action_dist, DiagGaussianDistribution)
-            and not policy.use_sde
-            and not policy.squash_output
-            and policy.share_features_extractor
-            and isinstance(policy.features_extractor, FlattenExtractor)
+            is_plain_gaussian_mlp(policy)
             and policy.normalize_images is not None
             and isinstance(policy.observation_space, gym_spaces.Box)
             and len(policy.observation_space.shape) == 1  # images would need SB3's /255 scaling

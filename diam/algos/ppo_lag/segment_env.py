@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import heapq
 import multiprocessing as mp
-import signal
-import threading
 import traceback
 from multiprocessing.connection import wait as wait_for
 from typing import Any, Callable
@@ -24,6 +22,8 @@ from typing import Any, Callable
 import numpy as np
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
+
+from diam.algos.ppo_lag.signals import signals_ignored
 
 # Without an episode end, a worker reports its progress every this many steps, so the main
 # process can write the other workers' episodes that end earlier (see _writable).
@@ -300,8 +300,7 @@ class SegmentVecEnv(SubprocVecEnv):
                 flush()
         except BaseException as exc:
             self._stop.value = 1
-            old = _ignore_signals()
-            try:
+            with signals_ignored():
                 while any(r is None for r in results):
                     index = {self.remotes[i]: i for i in range(n) if results[i] is None}
                     ready = wait_for(list(index), timeout=120)
@@ -311,8 +310,6 @@ class SegmentVecEnv(SubprocVecEnv):
                         receive(index[conn])
                 if isinstance(exc, KeyboardInterrupt):
                     flush(everything=True)
-            finally:
-                _restore_signals(old)
             raise
         flush(everything=True)
         return results  # type: ignore[return-value]
@@ -326,15 +323,3 @@ def _writable(t: int, i: int, progress: list) -> bool:
     ending before ``t`` and those ending at ``t`` in envs with a smaller index.
     """
     return all(p >= t + (1 if j < i else 0) for j, p in enumerate(progress) if j != i)
-
-
-def _ignore_signals():
-    if threading.current_thread() is not threading.main_thread():
-        return None
-    return {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
-
-
-def _restore_signals(old) -> None:
-    if old:
-        for s, h in old.items():
-            signal.signal(s, h)
