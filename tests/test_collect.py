@@ -113,7 +113,9 @@ def _wait_for_episodes(path: Path, n: int, proc: subprocess.Popen, timeout: floa
 
 
 def _start(out: Path, *extra: str) -> subprocess.Popen:
-    cmd = [PY, "-m", "diam.cli", "collect", "BallCircle", "--cost-limit", "20", "--steps", "200000", "--out", str(out),
+    # Far more steps than the test waits for: at ~5,000 env steps/s a short run can finish
+    # before the signal arrives (seen once in CI with 200,000).
+    cmd = [PY, "-m", "diam.cli", "collect", "BallCircle", "--cost-limit", "20", "--steps", "5000000", "--out", str(out),
            "--no-progress", "--rollout-steps", "512", *extra]
     return subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -121,10 +123,12 @@ def _start(out: Path, *extra: str) -> subprocess.Popen:
 def test_ctrl_c_keeps_episodes_saves_agent_and_resume_appends(tmp_path):
     out = tmp_path / "data.h5"
     proc = _start(out, "--n-envs", "2")
+    t0 = time.time()
     seen = _wait_for_episodes(out, 2, proc)
+    waited = time.time() - t0
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
+    assert proc.returncode == 130, f"saw {seen} rows after {waited:.1f} s; {err}"
     assert "interrupted: kept" in err
     ds = load_dataset(out)
     assert ds.n_transitions >= seen and ds.n_transitions % 200 == 0 and ds.episode_ends.sum() == ds.n_transitions // 200
