@@ -119,7 +119,7 @@ class BCQLag(OfflineAlgorithm):
     # ---------------------------------------------------------------- setup
     @property
     def uses_returns_to_go(self) -> bool:  # type: ignore[override]
-        return getattr(self, "critic_warmup_steps", 0) > 0
+        return self.critic_warmup_steps > 0
 
     @property
     def qc_thresholds(self) -> np.ndarray:

@@ -244,10 +244,7 @@ class PPOLag(PPO):
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
 
-        with th.no_grad():
-            values, cost_values = self.policy.predict_values_with_costs(obs_as_tensor(new_obs, self.device))  # type: ignore[arg-type]
-        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones, last_cost_values=cost_values)
-        self._update_multipliers()
+        values, cost_values = self._finish_rollout(rollout_buffer, new_obs, dones)
         callback.update_locals(locals())
         callback.on_rollout_end()
         return True
@@ -329,13 +326,19 @@ class PPOLag(PPO):
         if not callback.on_step():
             return False
 
+        values, cost_values = self._finish_rollout(buf, new_obs, dones)
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def _finish_rollout(self, buf: CostRolloutBuffer, new_obs, dones: np.ndarray):
+        """Both rollout paths end alike: bootstrap from the last observation, GAE, multipliers.
+        Returns the last values (kept in the caller's locals for callbacks, as SB3 does)."""
         with th.no_grad():
             values, cost_values = self.policy.predict_values_with_costs(obs_as_tensor(new_obs, self.device))  # type: ignore[arg-type]
         buf.compute_returns_and_advantage(last_values=values, dones=dones, last_cost_values=cost_values)
         self._update_multipliers()
-        callback.update_locals(locals())
-        callback.on_rollout_end()
-        return True
+        return values, cost_values
 
     def _track_episode_costs(self, costs: np.ndarray, dones: np.ndarray) -> None:
         self._ep_cost_acc += costs
