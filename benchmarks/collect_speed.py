@@ -66,7 +66,7 @@ def plain_ppo(task: str, steps: int, seed: int, threads: int) -> dict:
 
 
 def diam_collect(task: str, steps: int, seed: int, n_envs: int, threads: int, folder: str) -> dict:
-    from diam.algos.ppo_lag.collect import CollectConfig, run_collect
+    from diam.collection.run import CollectConfig, run_collect
 
     out = Path(folder) / f"bench_{n_envs}_{time.time_ns()}.h5"
     cfg = CollectConfig(task=task, steps=steps, out=str(out), cost_limit=[20.0], n_envs=n_envs, seed=seed,

@@ -64,7 +64,7 @@ def test_unwritable_and_existing_output(tmp_path, capsys, monkeypatch):
 
 def test_recorded_episode_replays_on_the_simulator(tmp_path):
     """Every row is what the env saw: replaying the first episode's actions reproduces it."""
-    from diam.algos.ppo_lag.collect import CollectConfig, run_collect
+    from diam.collection.run import CollectConfig, run_collect
     from diam.algos.ppo_lag import PPOLag
     from diam.wrappers import make_env
 

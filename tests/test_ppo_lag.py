@@ -287,8 +287,8 @@ class _EpisodeList:
 def _train_two_envs(vec_env_class, n_costs, steps=1200, n_steps=300):
     from functools import partial
 
-    from diam.algos.ppo_lag.collect import _worker_env
-    from diam.algos.ppo_lag.recorder import EpisodeRecorder
+    from diam.collection.run import _worker_env
+    from diam.collection.recorder import EpisodeRecorder
 
     env_fn = partial(_worker_env, "BallCircle") if n_costs == 1 else two_cost_env
     env = vec_env_class([env_fn] * 2, start_method="fork")
@@ -314,7 +314,7 @@ def test_segment_rollouts_match_the_lockstep_loop(n_costs):
     """SegmentVecEnv (a whole rollout per worker) gives what SB3's lockstep SubprocVecEnv gives:
     the same episodes (every field, bit for bit), buffers, multipliers and weights after four
     updates, with episodes spanning rollout boundaries (200-step episodes, 300-step rollouts)."""
-    from diam.algos.ppo_lag.segment_env import SegmentVecEnv
+    from diam.collection.segment_env import SegmentVecEnv
 
     lock = _train_two_envs(SubprocVecEnv, n_costs)
     seg = _train_two_envs(SegmentVecEnv, n_costs)
@@ -340,7 +340,7 @@ def test_segment_rollouts_match_the_lockstep_loop(n_costs):
 
 def test_segment_episode_order_rule():
     """Episodes go out in (end step, env) order: one waits until no earlier one can arrive."""
-    from diam.algos.ppo_lag.segment_env import _writable
+    from diam.collection.segment_env import _writable
 
     # Env 0 ended one at step 199 (so it has taken 200 steps).
     assert not _writable(199, 0, [200, 150])  # env 1 may still end one at steps 150..198

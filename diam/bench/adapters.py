@@ -1,4 +1,4 @@
-"""Thin bridges from the benchmark to the library: collection (``diam.algos.ppo_lag.collect``),
+"""Thin bridges from the benchmark to the library: collection (``diam.collection.run``),
 weighting (``diam.weighting.weigh``) and evaluation (``diam.evaluation``)."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ def collect(task: str, steps: int, schedule: list[list[float]], seed: int, out: 
     """One PPO-Lagrangian run through ``diam collect``'s library function (no subprocess), one agent
     meeting the schedule's limits in turn. PPO's small MLPs run on the CPU (SB3's advice for MLP
     policies), whatever the training device."""
-    from diam.algos.ppo_lag.collect import CollectConfig, run_collect
+    from diam.collection.run import CollectConfig, run_collect
 
     cfg = CollectConfig(
         task=task, steps=steps, out=str(out), schedule=schedule, schedule_mode="continue", seed=seed, force=True, device="cpu"

@@ -48,7 +48,7 @@ def collect_command(
     Each episode is flushed as it ends: Ctrl-C or a kill keeps every finished episode, and
     --resume continues into the same file.
     """
-    from diam.algos.ppo_lag.collect import CollectConfig, parse_cost_limit, parse_schedule, run_collect, validate
+    from diam.collection.run import CollectConfig, parse_cost_limit, parse_schedule, run_collect, validate
     from diam.errors import DiamError
     from diam.wrappers import resolve_task
 

@@ -1,4 +1,7 @@
-"""PPO-Lagrangian on Stable-Baselines3 (K constraints, PID multipliers) and its episode recorder.
+"""PPO-Lagrangian on Stable-Baselines3 (K constraints, PID multipliers): the learner only.
+
+The collect application that drives it (recorder, segment env, checkpoints) is
+:mod:`diam.collection`; nothing here imports it.
 
 Names load lazily so ``diam collect`` can check its input before torch is imported.
 """
@@ -9,7 +12,6 @@ import importlib
 
 _EXPORTS = {
     "CostRolloutBuffer": "diam.algos.ppo_lag.buffers",
-    "EpisodeRecorder": "diam.algos.ppo_lag.recorder",
     "MlpPolicy": "diam.algos.ppo_lag.policies",
     "PIDLagrangian": "diam.algos.common.lagrangian",
     "PPOLag": "diam.algos.ppo_lag.ppo_lag",

@@ -252,14 +252,16 @@ class PPOLag(PPO):
     def _collect_segments(
         self, env, callback: BaseCallback, rollout_buffer: CostRolloutBuffer, n_rollout_steps: int, actor: NumpyMlpActor
     ) -> bool:
-        """The rollout as one segment per worker (:class:`SegmentVecEnv`): same maths and data
-        as the loop in :meth:`collect_rollouts`, without a pipe round trip per step.
+        """The rollout as one segment per worker: same maths and data as the loop in
+        :meth:`collect_rollouts`, without a pipe round trip per step.
 
+        ``env`` is any VecEnv with ``supports_segments`` and ``run_segments`` (diam's is
+        :class:`diam.collection.segment_env.SegmentVecEnv`; the learner does not import it).
         The sampling noise is drawn here, in the order the step loop draws it, so a seed gives
         the same rollout whatever the workers' timing. Callbacks that have a
         ``record_episode(episode)`` method get every finished episode as it arrives (see
-        :meth:`SegmentVecEnv.run_segments`); ``on_step`` is called once per segment, with
-        ``segments`` (the workers' arrays) and ``n_env_steps`` in the locals.
+        ``run_segments``); ``on_step`` is called once per segment, with ``segments`` (the
+        workers' arrays) and ``n_env_steps`` in the locals.
         """
         n, T = env.num_envs, n_rollout_steps
         act_dim = int(np.prod(self.action_space.shape))

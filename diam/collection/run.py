@@ -99,7 +99,7 @@ def make_vec_env(task_id: str, n_envs: int, start_method: str | None = None):
     :class:`SegmentVecEnv`, where PPOLag runs each rollout as one segment per worker."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from diam.algos.ppo_lag.segment_env import SegmentVecEnv
+    from diam.collection.segment_env import SegmentVecEnv
 
     fns = [partial(_worker_env, task_id) for _ in range(n_envs)]
     if n_envs == 1:
@@ -204,9 +204,9 @@ def run_collect(cfg: CollectConfig, progress: bool = False, extra_callbacks: Seq
     info = validate(cfg)
     import torch
 
-    from diam.algos.ppo_lag.callbacks import Checkpoint, RichProgress, save_agent
+    from diam.collection.callbacks import Checkpoint, RichProgress, save_agent
     from diam.algos.ppo_lag.ppo_lag import PPOLag
-    from diam.algos.ppo_lag.recorder import EpisodeRecorder
+    from diam.collection.recorder import EpisodeRecorder
     from diam.datasets.format import DatasetWriter
 
     torch.set_num_threads(cfg.torch_threads)
@@ -288,7 +288,7 @@ def run_collect(cfg: CollectConfig, progress: bool = False, extra_callbacks: Seq
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        from diam.algos.ppo_lag.signals import signals_ignored
+        from diam.collection.signals import signals_ignored
 
         with signals_ignored():
             seconds = time.perf_counter() - t0

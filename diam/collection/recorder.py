@@ -26,7 +26,7 @@ class EpisodeRecorder(BaseCallback):
     Costs come from the loop's ``costs`` local (PPOLag) or else ``info["costs"]`` /
     ``info["cost"]``. Episodes still running when training stops are not written.
 
-    With PPOLag on a :class:`~diam.algos.ppo_lag.segment_env.SegmentVecEnv` the workers build
+    With PPOLag on a :class:`~diam.collection.segment_env.SegmentVecEnv` the workers build
     the episodes (same fields, same rules) and :meth:`record_episode` writes each one as it
     arrives; ``on_step`` then comes once per segment and only counts its steps.
     """

@@ -23,7 +23,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
-from diam.algos.ppo_lag.signals import signals_ignored
+from diam.collection.signals import signals_ignored
 
 # Without an episode end, a worker reports its progress every this many steps, so the main
 # process can write the other workers' episodes that end earlier (see _writable).
