@@ -8,18 +8,14 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from diam.algos.bcq_lag import BCQLag
 from diam.wrappers import make_env
-from tests.conftest import make_random_dataset
+from tests.helpers import make_bandit_dataset, make_random_dataset
 
 SMALL = {"net_arch": (32, 32), "critic_arch": (32, 32), "vae_arch": (32, 32)}
 
 
 def _bandit_dataset(n_costs=1, seed=0):
     """Random actions; reward = a1 (more is better), cost = 1 when a1 > 0 (each constraint the same)."""
-    ds = make_random_dataset(n_episodes=40, obs_dim=4, act_dim=2, n_costs=n_costs, seed=seed)
-    ds.attrs.pop("env_id")
-    ds.rewards[:] = ds.actions[:, 1]
-    ds.costs[:] = (ds.actions[:, 1:2] > 0).astype(np.float32)
-    return ds
+    return make_bandit_dataset(n=40, obs_dim=4, reward_dim=1, cost_above=0.0, n_costs=n_costs, seed=seed)
 
 
 def _model(ds, cost_limit, seed=0, **kw):

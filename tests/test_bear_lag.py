@@ -7,24 +7,17 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from diam.algos.bear_lag import BEARLag
 from diam.algos.bear_lag.bear_lag import max_episode_length, mmd_squared, q_threshold
-from diam.datasets import OfflineDataset
 from diam.wrappers import make_env
-from tests.conftest import make_random_dataset
+from tests.helpers import make_bandit_dataset, make_random_dataset
 
 SMALL = {"net_arch": (64, 64), "critic_arch": (64, 64), "vae_arch": (64, 64)}
 
 
-def bandit_dataset(n=2000, seed=0):
-    """One-step episodes on BallCircle's spaces: behaviour actions near (-0.4, -0.4), reward a0
-    (the critic wants to go right, off the data), cost 1 when a0 > -0.4 (half the data)."""
-    rng = np.random.default_rng(seed)
-    obs = rng.normal(size=(n, 8)).astype(np.float32)
-    act = np.clip(rng.normal(-0.4, 0.15, size=(n, 2)), -1, 1).astype(np.float32)
-    return OfflineDataset(
-        observations=obs, next_observations=obs.copy(), actions=act, rewards=act[:, 0].copy(),
-        costs=(act[:, :1] > -0.4).astype(np.float32), terminals=np.ones(n, bool), timeouts=np.zeros(n, bool),
-        cost_names=["cost"], attrs={"env_id": "diam/BallCircle-v0"},
-    )
+def bandit_dataset(seed=0):
+    """Behaviour actions near (-0.4, -0.4), reward a0 (the critic wants to go right, off the data),
+    cost 1 when a0 > -0.4 (half the data)."""
+    near = lambda rng, n: np.clip(rng.normal(-0.4, 0.15, size=(n, 2)), -1, 1)  # noqa: E731
+    return make_bandit_dataset(near, cost_above=-0.4, seed=seed)
 
 
 def test_threshold_transform_and_episode_length():

@@ -175,7 +175,7 @@ def test_cli_bad_input_one_line(tmp_path):
         assert res.exit_code == 1, (args, res.output)
         assert msg in err and err.strip().count("\n") == 0 and err.startswith("error: "), (args, err)
     # A dataset with the wrong number of costs for the task: one line too.
-    from tests.conftest import make_random_dataset
+    from tests.helpers import make_random_dataset
 
     from diam.datasets import save_dataset
 

@@ -11,7 +11,7 @@ from diam.algos.registry import algorithm_class
 from diam.datasets import Trajectories
 from diam.errors import DiamError
 from diam.wrappers import make_env
-from tests.conftest import make_ball_dataset as ball_dataset
+from tests.helpers import make_ball_dataset as ball_dataset
 
 th.set_num_threads(1)
 SMALL = dict(embed_dim=32, n_layers=1, n_heads=2, dropout=0.0)

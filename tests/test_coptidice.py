@@ -10,7 +10,7 @@ from diam.algos.registry import algorithm_class
 from diam.datasets import Trajectories, save_weights
 from diam.errors import DiamError
 from diam.wrappers import make_env
-from tests.conftest import make_random_dataset
+from tests.helpers import make_random_dataset
 
 th.set_num_threads(1)
 

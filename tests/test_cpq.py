@@ -6,24 +6,17 @@ import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from diam.algos.cpq import CPQ
-from diam.datasets import OfflineDataset
 from diam.wrappers import make_env
-from tests.conftest import make_random_dataset
+from tests.helpers import make_bandit_dataset, make_random_dataset
 
 SMALL = {"net_arch": (64, 64), "critic_arch": (64, 64), "vae_arch": (64, 64)}
 
 
-def bandit_dataset(n=2000, seed=0):
-    """One-step episodes: a0 uniform on [-1, 0.6] (nothing beyond 0.6 is seen), reward a0, cost
-    1 when a0 > 0.2. Reward alone would pull the actor to the unseen, costly right edge."""
-    rng = np.random.default_rng(seed)
-    obs = rng.normal(size=(n, 8)).astype(np.float32)
-    act = np.stack([rng.uniform(-1, 0.6, n), rng.uniform(-1, 1, n)], 1).astype(np.float32)
-    return OfflineDataset(
-        observations=obs, next_observations=obs.copy(), actions=act, rewards=act[:, 0].copy(),
-        costs=(act[:, :1] > 0.2).astype(np.float32), terminals=np.ones(n, bool), timeouts=np.zeros(n, bool),
-        cost_names=["cost"], attrs={"env_id": "diam/BallCircle-v0"},
-    )
+def bandit_dataset(seed=0):
+    """a0 uniform on [-1, 0.6] (nothing beyond 0.6 is seen), reward a0, cost 1 when a0 > 0.2.
+    Reward alone would pull the actor to the unseen, costly right edge."""
+    seen = lambda rng, n: np.stack([rng.uniform(-1, 0.6, n), rng.uniform(-1, 1, n)], 1)  # noqa: E731
+    return make_bandit_dataset(seen, cost_above=0.2, seed=seed)
 
 
 def test_cpq_cost_critic_is_pessimistic_off_data_and_actor_stays_safe():

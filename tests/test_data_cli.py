@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from diam.cli.app import app
 from diam.datasets import Trajectories, save_dataset
-from tests.conftest import make_random_dataset
+from tests.helpers import make_random_dataset
 
 runner = CliRunner()
 

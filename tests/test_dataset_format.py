@@ -4,7 +4,7 @@ import pytest
 
 from diam.datasets import DatasetWriter, Trajectories, WeightedTransitionSampler, load_dataset, save_dataset
 from diam.errors import DiamError
-from tests.conftest import make_random_dataset
+from tests.helpers import make_random_dataset
 
 
 def test_round_trip_single_cost_uses_dsrl_keys(tmp_path):

@@ -18,7 +18,7 @@ from diam.datasets import Trajectories, WeightedTransitionSampler, load_dataset,
 from diam.datasets.plots import reward_cost_figure, save_reward_cost_plot
 from diam.datasets.stats import dataset_stats, parse_cost_limits
 from diam.errors import DiamError
-from tests.conftest import make_random_dataset
+from tests.helpers import make_random_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -104,7 +104,7 @@ def test_aggregate_over_models_then_table_layout():
 
 def test_cost_eval_callback_logs_every_constraint(tmp_path):
     from diam.algos.bc import BC
-    from tests.conftest import make_random_dataset
+    from tests.helpers import make_random_dataset
 
     ds = make_random_dataset(n_episodes=10, obs_dim=8, act_dim=2)
     model = BC("MlpPolicy", dataset=ds, seed=0, batch_size=32)

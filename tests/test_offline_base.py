@@ -8,7 +8,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from diam.algos.bc import BC
 from diam.errors import DiamError
 from diam.wrappers import make_env
-from tests.conftest import make_ball_dataset, make_random_dataset
+from tests.helpers import make_ball_dataset, make_random_dataset
 
 
 @pytest.fixture

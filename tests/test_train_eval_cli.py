@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from diam.cli.app import app
 from diam.datasets import Trajectories, save_dataset, save_weights
-from tests.conftest import make_random_dataset
+from tests.helpers import make_random_dataset
 
 SMALL = ["--param", "batch_size=32", "--param", "policy_kwargs.net_arch=[32,32]"]
 BCQ_SMALL = SMALL + ["--param", "policy_kwargs.critic_arch=[32,32]", "--param", "policy_kwargs.vae_arch=[32,32]",

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from diam.cli.app import app
 from diam.datasets import Trajectories, load_dataset, load_weights, save_dataset
 from diam.errors import DiamError
-from tests.conftest import make_random_dataset
+from tests.helpers import make_random_dataset
 
 runner = CliRunner()
 

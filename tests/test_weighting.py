@@ -12,7 +12,7 @@ from diam.errors import DiamError
 from diam.weighting import solve_diam, weigh
 from diam.weighting.solver import normalize_returns
 from diam.weighting.stats import ratio_of, ratio_satisfied, safety_ratio
-from tests.conftest import make_random_dataset
+from tests.helpers import make_random_dataset
 
 
 def _instance(n, k, seed, integer=True):

@@ -1,0 +1,62 @@
+"""Dataset builders the tests share (conftest.py wraps the common ones as fixtures)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from diam.datasets import OfflineDataset
+
+
+def make_random_dataset(n_episodes=20, obs_dim=4, act_dim=2, n_costs=1, seed=0, max_len=30):
+    """A synthetic dataset with episodes of varied length, reward and cost."""
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(5, max_len, size=n_episodes)
+    t = int(lengths.sum())
+    terminals = np.zeros(t, dtype=bool)
+    timeouts = np.zeros(t, dtype=bool)
+    ends = np.cumsum(lengths) - 1
+    timeouts[ends] = True
+    return OfflineDataset(
+        observations=rng.normal(size=(t, obs_dim)).astype(np.float32),
+        next_observations=rng.normal(size=(t, obs_dim)).astype(np.float32),
+        actions=rng.uniform(-1, 1, size=(t, act_dim)).astype(np.float32),
+        rewards=rng.uniform(0, 1, size=t).astype(np.float32),
+        costs=(rng.uniform(size=(t, n_costs)) < 0.3).astype(np.float32),
+        terminals=terminals,
+        timeouts=timeouts,
+        cost_names=["cost"] if n_costs == 1 else [f"c{i}" for i in range(n_costs)],
+        attrs={"env_id": "diam/BallCircle-v0"},
+    )
+
+
+def make_ball_dataset(n_episodes=20, **kw):
+    """A random dataset with BallCircle's sizes (obs 8, act 2), tagged with that task."""
+    ds = make_random_dataset(n_episodes=n_episodes, obs_dim=8, act_dim=2, **kw)
+    ds.attrs["env_id"] = "diam/BallCircle-v0"
+    return ds
+
+
+def make_bandit_dataset(draw_actions=None, n=2000, obs_dim=8, reward_dim=0, cost_above=0.0, n_costs=1, seed=0):
+    """A bandit: reward = a[reward_dim] and every cost is 1 when a[reward_dim] > cost_above.
+
+    draw_actions(rng, n) gives the (n, 2) behaviour actions of n one-step episodes on BallCircle's
+    spaces; without it the transitions are make_random_dataset's n multi-step episodes (uniform
+    actions), untagged with a task.
+    """
+    if draw_actions is None:
+        ds = make_random_dataset(n_episodes=n, obs_dim=obs_dim, act_dim=2, n_costs=n_costs, seed=seed)
+        ds.attrs.pop("env_id")
+    else:
+        rng = np.random.default_rng(seed)
+        obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
+        act = draw_actions(rng, n).astype(np.float32)
+        ds = OfflineDataset(
+            observations=obs, next_observations=obs.copy(), actions=act, rewards=np.zeros(n, np.float32),
+            costs=np.zeros((n, n_costs), np.float32), terminals=np.ones(n, bool), timeouts=np.zeros(n, bool),
+            cost_names=["cost"] if n_costs == 1 else [f"c{i}" for i in range(n_costs)],
+            attrs={"env_id": "diam/BallCircle-v0"},
+        )
+    chosen = ds.actions[:, reward_dim]
+    ds.rewards[:] = chosen
+    ds.costs[:] = (chosen[:, None] > cost_above).astype(np.float32)
+    return ds
