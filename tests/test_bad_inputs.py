@@ -1,0 +1,216 @@
+"""Every command against its bad values: one `error:` line, exit 1, no traceback, nothing written.
+
+Table-driven: each case is a command line with placeholders ({data}, {out}, ...) filled in from
+real files made once per module. The whole working folder is listed before and after each case,
+so any file or folder a refused command creates (a half-made --out, an empty dataset, a demo
+folder, a temp file) fails the case.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from diam.cli.app import app
+from diam.datasets import Trajectories, save_dataset, save_weights
+from tests.conftest import make_ball_dataset
+
+# A folder nobody can create entries in, root included (tests may run as root, where permission
+# bits do not stop writes).
+UNWRITABLE = "/proc/diam-no-such-folder"
+
+COLLECT = ["collect", "BallCircle", "--steps", "2048", "--cost-limit", "20", "--no-progress"]
+TRAIN = ["train", "--algo", "bc", "--data", "{data}", "--steps", "2", "--eval-freq", "-1", "--checkpoint-freq", "-1",
+         "--no-progress"]
+WEIGH = ["weigh", "{data}", "--cost-limit", "20"]
+EVAL = ["eval", "{model}", "--episodes", "1"]
+DEMO = ["demo", "--steps", "2048", "--train-steps", "2", "--episodes", "1"]
+
+CASES: dict[str, list[str]] = {
+    # collect: every numeric option at 0, negative, nan; cost limits; paths
+    "collect seed -1": [*COLLECT, "--seed=-1", "--out", "{new}.h5"],
+    "collect steps 0": ["collect", "BallCircle", "--steps", "0", "--cost-limit", "20", "--out", "{new}.h5"],
+    "collect batch-size 0": [*COLLECT, "--batch-size", "0", "--out", "{new}.h5"],
+    "collect lr nan": [*COLLECT, "--lr", "nan", "--out", "{new}.h5"],
+    "collect lr -1": [*COLLECT, "--lr=-1", "--out", "{new}.h5"],
+    "collect lr inf": [*COLLECT, "--lr", "inf", "--out", "{new}.h5"],
+    "collect pid nan": [*COLLECT, "--pid", "nan,0,0", "--out", "{new}.h5"],
+    "collect pid negative": [*COLLECT, "--pid", "0.1,-1,0", "--out", "{new}.h5"],
+    "collect pid two gains": [*COLLECT, "--pid", "0.1,0", "--out", "{new}.h5"],
+    "collect epochs 0": [*COLLECT, "--epochs", "0", "--out", "{new}.h5"],
+    "collect n-envs 0": [*COLLECT, "--n-envs", "0", "--out", "{new}.h5"],
+    "collect rollout-steps 0": [*COLLECT, "--rollout-steps", "0", "--out", "{new}.h5"],
+    "collect torch-threads 0": [*COLLECT, "--torch-threads", "0", "--out", "{new}.h5"],
+    "collect cost limit 0": ["collect", "BallCircle", "--steps", "2048", "--cost-limit", "0", "--out", "{new}.h5"],
+    "collect cost limit nan": ["collect", "BallCircle", "--steps", "2048", "--cost-limit", "nan", "--out", "{new}.h5"],
+    "collect cost limit inf": ["collect", "BallCircle", "--steps", "2048", "--cost-limit", "inf", "--out", "{new}.h5"],
+    "collect cost limit count": ["collect", "BallCircle", "--steps", "2048", "--cost-limit", "20,5", "--out", "{new}.h5"],
+    "collect schedule empty stage": ["collect", "BallCircle", "--steps", "2048", "--cost-limit-schedule", "80,,5",
+                                     "--out", "{new}.h5"],
+    "collect no limit": ["collect", "BallCircle", "--steps", "2048", "--out", "{new}.h5"],
+    "collect unknown task": ["collect", "NoSuchTask", "--steps", "2048", "--cost-limit", "20", "--out", "{new}.h5"],
+    "collect schedule mode": [*COLLECT, "--schedule-mode", "sometimes", "--out", "{new}.h5"],
+    "collect out is a folder": [*COLLECT, "--out", "{folder}"],
+    "collect out not h5": [*COLLECT, "--out", "{new}.txt"],
+    "collect out under a file": [*COLLECT, "--out", "{data}/x.h5"],
+    "collect out unwritable": [*COLLECT, "--out", UNWRITABLE + "/x.h5"],
+    "collect out exists": [*COLLECT, "--out", "{data}"],
+    "collect resume onto weights": [*COLLECT, "--resume", "--out", "{weights}"],
+    # train
+    "train seed -1": [*TRAIN, "--seed=-1", "--out", "{new}.zip"],
+    "train steps -1": ["train", "--algo", "bc", "--data", "{data}", "--steps=-1", "--out", "{new}.zip"],
+    "train batch_size -3": [*TRAIN, "--param", "batch_size=-3", "--out", "{new}.zip"],
+    "train batch_size 0": [*TRAIN, "--param", "batch_size=0", "--out", "{new}.zip"],
+    "train learning_rate abc": [*TRAIN, "--param", "learning_rate=abc", "--out", "{new}.zip"],
+    "train learning_rate nan": [*TRAIN, "--param", "learning_rate=nan", "--out", "{new}.zip"],
+    "train gamma 2": [*TRAIN, "--param", "gamma=2", "--out", "{new}.zip"],
+    "train unknown param": [*TRAIN, "--param", "no_such_knob=1", "--out", "{new}.zip"],
+    "train param without =": [*TRAIN, "--param", "batch_size", "--out", "{new}.zip"],
+    "train eval-episodes 0": [*TRAIN, "--eval-episodes", "0", "--out", "{new}.zip"],
+    "train eval-freq -5": [*TRAIN, "--eval-freq", "-5", "--out", "{new}.zip"],
+    "train checkpoint-freq -5": [*TRAIN, "--checkpoint-freq", "-5", "--out", "{new}.zip"],
+    "train log-interval -1": [*TRAIN, "--log-interval", "-1", "--out", "{new}.zip"],
+    "train threads 0": [*TRAIN, "--threads", "0", "--out", "{new}.zip"],
+    "train cost limit 0": [*TRAIN, "--cost-limit", "0", "--out", "{new}.zip"],
+    "train cost limit nan": [*TRAIN, "--cost-limit", "nan", "--out", "{new}.zip"],
+    "train cost limit count": [*TRAIN, "--cost-limit", "20,5", "--out", "{new}.zip"],
+    "train unknown algo": ["train", "--algo", "dqn", "--data", "{data}", "--out", "{new}.zip"],
+    "train missing data": ["train", "--algo", "bc", "--data", "{new}.h5", "--out", "{new}.zip"],
+    "train corrupt data": [*TRAIN[:4], "{garbage}", *TRAIN[5:], "--out", "{new}.zip"],
+    "train data is a folder": [*TRAIN[:4], "{folder}", *TRAIN[5:], "--out", "{new}.zip"],
+    "train missing weights": [*TRAIN, "--weights", "{new}.h5", "--out", "{new}.zip"],
+    "train corrupt weights": [*TRAIN, "--weights", "{garbage}", "--out", "{new}.zip"],
+    "train bc-safe with weights": ["train", "--algo", "bc-safe", "--data", "{data}", "--weights", "{weights}",
+                                   "--steps", "2", "--out", "{new}.zip"],
+    "train out is a folder": [*TRAIN, "--out", "{folder}"],
+    "train out under a file": [*TRAIN, "--out", "{data}/m.zip"],
+    "train out exists": [*TRAIN, "--out", "{model}"],
+    "train out is the data": [*TRAIN, "--out", "{data}", "--force"],
+    "train log-dir unwritable": [*TRAIN, "--log-dir", UNWRITABLE, "--out", "{new}.zip"],
+    "train log-dir is a file": [*TRAIN, "--log-dir", "{garbage}", "--out", "{new}.zip"],
+    # weigh
+    "weigh beta 0": [*WEIGH, "--beta", "0", "--out", "{new}.h5"],
+    "weigh beta nan": [*WEIGH, "--beta", "nan", "--out", "{new}.h5"],
+    "weigh beta -1": [*WEIGH, "--beta=-1", "--out", "{new}.h5"],
+    "weigh beta inf": [*WEIGH, "--beta", "inf", "--out", "{new}.h5"],
+    "weigh cost limit 0": ["weigh", "{data}", "--cost-limit", "0", "--out", "{new}.h5"],
+    "weigh cost limit nan": ["weigh", "{data}", "--cost-limit", "nan", "--out", "{new}.h5"],
+    "weigh cost limit count": ["weigh", "{data}", "--cost-limit", "20,5", "--out", "{new}.h5"],
+    "weigh fraction 0": [*WEIGH, "--method", "top10", "--fraction", "0", "--out", "{new}.h5"],
+    "weigh fraction 1.5": [*WEIGH, "--method", "top10", "--fraction", "1.5", "--out", "{new}.h5"],
+    "weigh temperature 0": [*WEIGH, "--method", "softmax", "--temperature", "0", "--out", "{new}.h5"],
+    "weigh unknown method": [*WEIGH, "--method", "magic", "--out", "{new}.h5"],
+    "weigh unknown support": [*WEIGH, "--support", "some", "--out", "{new}.h5"],
+    "weigh unknown solver": [*WEIGH, "--solver", "gurobi", "--out", "{new}.h5"],
+    "weigh plot-beta nan": [*WEIGH, "--plot", "{new}.png", "--plot-beta", "0.4,nan", "--out", "{new}.h5"],
+    "weigh plot-beta 0": [*WEIGH, "--plot", "{new}.png", "--plot-beta", "0", "--out", "{new}.h5"],
+    "weigh out is the data": [*WEIGH, "--out", "{data}", "--force"],
+    "weigh plot is the data": [*WEIGH, "--out", "{new}.h5", "--plot", "{data}", "--force"],
+    "weigh out is a folder": [*WEIGH, "--out", "{folder}"],
+    "weigh out under a file": [*WEIGH, "--out", "{data}/w.h5"],
+    "weigh out unwritable": [*WEIGH, "--out", UNWRITABLE + "/w.h5"],
+    "weigh out exists": [*WEIGH, "--out", "{weights}"],
+    "weigh out bad suffix": [*WEIGH, "--out", "{new}.csv"],
+    "weigh missing data": ["weigh", "{new}.h5", "--cost-limit", "20", "--out", "{new}.h5"],
+    "weigh corrupt data": ["weigh", "{garbage}", "--cost-limit", "20", "--out", "{new}.h5"],
+    "weigh data is a folder": ["weigh", "{folder}", "--cost-limit", "20", "--out", "{new}.h5"],
+    # eval
+    "eval seeds -1": [*EVAL, "--seeds=-1", "--out", "{new}.json"],
+    "eval seeds abc": [*EVAL, "--seeds", "abc", "--out", "{new}.json"],
+    "eval episodes 0": ["eval", "{model}", "--episodes", "0", "--out", "{new}.json"],
+    "eval n-envs 0": [*EVAL, "--n-envs", "0", "--out", "{new}.json"],
+    "eval target-cost nan": [*EVAL, "--target-cost", "nan", "--out", "{new}.json"],
+    "eval target-return nan": [*EVAL, "--target-return", "nan", "--out", "{new}.json"],
+    "eval missing model": ["eval", "{new}.zip", "--out", "{new}.json"],
+    "eval corrupt model": ["eval", "{garbage}", "--out", "{new}.json"],
+    "eval model is a dataset": ["eval", "{data}", "--out", "{new}.json"],
+    "eval model is a folder": ["eval", "{folder}", "--out", "{new}.json"],
+    "eval out is a folder": [*EVAL, "--out", "{folder}"],
+    "eval out is the model": [*EVAL, "--out", "{model}", "--force"],
+    "eval out exists": [*EVAL, "--out", "{data}"],
+    "eval markdown unwritable": [*EVAL, "--out", "{new}.json", "--markdown", UNWRITABLE + "/t.md"],
+    # data
+    "data info cost limit 0": ["data", "info", "{data}", "--cost-limit", "0"],
+    "data info cost limit nan": ["data", "info", "{data}", "--cost-limit", "nan"],
+    "data info missing": ["data", "info", "{new}.h5"],
+    "data info corrupt": ["data", "info", "{garbage}"],
+    "data info unknown task": ["data", "info", "{data}", "--task", "NoSuchTask"],
+    "data plot cost limit -1": ["data", "plot", "{data}", "--cost-limit=-1", "--out", "{new}.png"],
+    "data plot out is a folder": ["data", "plot", "{data}", "--out", "{folder}"],
+    "data plot out is the data": ["data", "plot", "{data}", "--out", "{data}", "--force"],
+    "data plot out exists": ["data", "plot", "{data}", "--out", "{weights}"],
+    # demo: every check before it collects anything
+    "demo beta 0": [*DEMO, "--beta", "0", "--out", "{new}"],
+    "demo beta nan": [*DEMO, "--beta", "nan", "--out", "{new}"],
+    "demo steps 0": ["demo", "--steps", "0", "--out", "{new}"],
+    "demo train-steps 0": ["demo", "--train-steps", "0", "--out", "{new}"],
+    "demo episodes 0": ["demo", "--episodes", "0", "--out", "{new}"],
+    "demo cost limit 0": [*DEMO, "--cost-limit", "0", "--out", "{new}"],
+    "demo seed -1": [*DEMO, "--seed=-1", "--out", "{new}"],
+    "demo unknown task": [*DEMO, "--task", "NoSuchTask", "--out", "{new}"],
+    "demo out is a file": [*DEMO, "--out", "{data}"],
+    "demo out unwritable": [*DEMO, "--out", UNWRITABLE],
+    # bench
+    "bench unknown experiment": ["bench", "table9", "--cache", "{new}"],
+    "bench workers 0": ["bench", "fig5", "--workers", "0", "--cache", "{new}"],
+    "bench seeds 0": ["bench", "fig5", "--seeds", "0", "--cache", "{new}"],
+    "bench steps 0": ["bench", "fig5", "--steps", "0", "--cache", "{new}"],
+    "bench episodes 0": ["bench", "fig5", "--episodes", "0", "--cache", "{new}"],
+    "bench collect-steps 0": ["bench", "fig5", "--collect-steps", "0", "--cache", "{new}"],
+    "bench scale": ["bench", "fig5", "--scale", "huge", "--cache", "{new}"],
+    "bench backend": ["bench", "fig5", "--backend", "mpi", "--cache", "{new}"],
+    "bench device": ["bench", "fig5", "--device", "tpu", "--cache", "{new}"],
+    "bench unknown task": ["bench", "fig5", "--task", "NoSuchTask", "--cache", "{new}"],
+    "bench cache is a file": ["bench", "fig5", "--cache", "{data}"],
+    "bench gpus-per-job -1": ["bench", "fig5", "--gpus-per-job=-1", "--cache", "{new}"],
+}
+
+
+def _tree(root: Path) -> dict[str, tuple[int, float]]:
+    """Every entry under ``root`` (hidden temp files included) with its size and mtime."""
+    out = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in dirnames + filenames:
+            p = Path(dirpath, name)
+            st = p.lstat()
+            out[str(p.relative_to(root))] = (st.st_size if p.is_file() else -1, st.st_mtime)
+    return out
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("bad")
+    ds = make_ball_dataset(n_episodes=12)
+    save_dataset(d / "data.h5", ds)
+    save_weights(d / "w.h5", np.ones(Trajectories.from_dataset(ds).n), ds, {"method": "vanilla"})
+    (d / "garbage.bin").write_bytes(b"\x89HDF\r\n not really a file" * 10)
+    (d / "folder").mkdir()
+    res = CliRunner().invoke(app, ["train", "--algo", "bc", "--data", str(d / "data.h5"), "--steps", "2",
+                                   "--eval-freq", "-1", "--checkpoint-freq", "-1", "--no-progress",
+                                   "--log-dir", str(d / "logs"), "--out", str(d / "model.zip")])
+    assert res.exit_code == 0, res.output
+    return {"dir": d, "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
+            "garbage": d / "garbage.bin", "folder": d / "folder", "new": d / "not_there_yet"}
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_input_is_one_line_and_writes_nothing(case, files):
+    args = [a.format(**{k: str(v) for k, v in files.items()}) for a in CASES[case]]
+    before = _tree(files["dir"])
+    data_bytes = files["data"].read_bytes()
+    result = CliRunner().invoke(app, args)
+    stderr = result.stderr
+    assert "Traceback" not in result.output + stderr, f"{case}: traceback\n{result.output}{stderr}"
+    assert result.exception is None or isinstance(result.exception, SystemExit), (
+        f"{case}: {type(result.exception).__name__}: {result.exception}"
+    )
+    assert result.exit_code == 1, f"{case}: exit {result.exit_code}\n{result.output}{stderr}"
+    errors = [line for line in stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, f"{case}: expected one error line, got\n{stderr}"
+    assert _tree(files["dir"]) == before, f"{case}: the refused command changed the folder"
+    assert files["data"].read_bytes() == data_bytes, f"{case}: the input dataset was modified"
