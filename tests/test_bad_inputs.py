@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from diam.cli.app import app
 from diam.datasets import Trajectories, save_dataset, save_weights
-from tests.conftest import make_ball_dataset
+from tests.helpers import make_ball_dataset
 
 # A folder nobody can create entries in, root included (tests may run as root, where permission
 # bits do not stop writes).
