@@ -181,12 +181,13 @@ def load_dataset(path: str | os.PathLike) -> OfflineDataset:
             present = set(f.keys())
         except _READ_ERRORS as exc:
             raise DiamError(f"cannot list the arrays in {path}: file is truncated or corrupt ({exc})") from None
-        missing = [k for k in REQUIRED_KEYS if k not in present]
+        # d4rl-style files may leave out next_observations: they are derived below.
+        missing = [k for k in REQUIRED_KEYS if k not in present and k != "next_observations"]
         if missing:
             raise DiamError(f"{path} is missing dataset keys: {', '.join(missing)}")
         attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
         n_attr = attrs.pop("n_complete", None)
-        keys = [*REQUIRED_KEYS, *(["cost_vectors"] if "cost_vectors" in present else [])]
+        keys = [k for k in REQUIRED_KEYS if k in present] + (["cost_vectors"] if "cost_vectors" in present else [])
         dsets = {k: _dataset(f, k, path) for k in keys}
         # Check row counts before reading anything large.
         rows = {k: d.shape[0] for k, d in dsets.items()}
@@ -201,7 +202,7 @@ def load_dataset(path: str | os.PathLike) -> OfflineDataset:
             for k, r in rows.items():
                 if r != n:
                     raise DiamError(f"'{k}' in {path} has {r} rows but 'rewards' has {n}")
-        float_keys = [k for k in FLOAT_KEYS if not (k == "costs" and "cost_vectors" in dsets)]
+        float_keys = [k for k in FLOAT_KEYS if k in dsets and not (k == "costs" and "cost_vectors" in dsets)]
         arrays = {k: _read_array(dsets[k], n, np.float32, path) for k in float_keys}
         for k in ("terminals", "timeouts"):
             arrays[k] = _read_array(dsets[k], n, bool, path)
@@ -217,7 +218,26 @@ def load_dataset(path: str | os.PathLike) -> OfflineDataset:
         arrays[k] = arrays[k].reshape(-1) if arrays[k].ndim == 2 and arrays[k].shape[1] == 1 else arrays[k]
         if arrays[k].ndim != 1:
             raise DiamError(f"'{k}' in {path} must be 1-D, got shape {arrays[k].shape}")
+    if "next_observations" not in arrays:
+        arrays["next_observations"] = derive_next_observations(arrays["observations"], arrays["terminals"] | arrays["timeouts"])
+        attrs["next_observations_derived"] = True
     return OfflineDataset(**arrays, cost_names=cost_names, attrs=attrs, path=str(path))
+
+
+def derive_next_observations(observations: np.ndarray, episode_ends: np.ndarray) -> np.ndarray:
+    """Next observations of a d4rl-style file that stores only ``observations``.
+
+    Inside an episode the next observation is the following row. The last step of an episode has
+    no following row in such files, so it gets its own observation: harmless after a terminal
+    (the learners mask the bootstrap with ``terminals``), a one-step approximation after a time-out.
+    """
+    nxt = np.empty_like(observations)
+    nxt[:-1] = observations[1:]
+    ends = np.asarray(episode_ends, dtype=bool).copy()
+    if len(ends):
+        ends[-1] = True
+    nxt[ends] = observations[ends]
+    return nxt
 
 
 def _decode_attr(value: Any) -> Any:
