@@ -86,8 +86,8 @@ def test_no_worse_than_brute_force(seed):
     c = np.round(rng.uniform(0, 30, size=(5, 2)))
     limits = np.array([20.0, 20.0])
     safe = (c <= limits).all(axis=1)
-    if not safe.any():
-        pytest.skip("no safe trajectory in this draw")
+    # Fixed seeds: seed 1 draws 2 safe trajectories, seed 3 draws 3, so the reference always exists.
+    assert safe.sum() >= 2
     for support, beta in (("safe", 0.05), ("all", 0.3)):
         res = solve_diam(r, c, limits, beta, support=support)
         best = _brute_force(r, c, limits, beta, res.reference_ratios, safe if support == "safe" else np.ones(5, bool))

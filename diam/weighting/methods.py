@@ -16,7 +16,6 @@ and a step uniformly inside it, see ``diam.datasets.WeightedTransitionSampler``)
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -24,76 +23,12 @@ import numpy as np
 from diam.datasets.filters import check_cost_limits, safe_mask, safe_top_mask, top_fraction_mask
 from diam.datasets.trajectories import Trajectories
 from diam.errors import DiamError
-from diam.weighting.solver import DiamResult, normalize_returns, solve_diam
+from diam.weighting.result import Weighting
+from diam.weighting.solver import normalize_returns, solve_diam
 from diam.weighting.stats import effective_sample_size, safety_ratio, weighted_moments
 
 METHODS = ("diam", "vanilla", "safe", "top10", "safe-top10", "softmax")
 NEEDS_LIMITS = ("diam", "safe", "safe-top10")
-
-
-@dataclass
-class Weighting:
-    """Weights of one method on one dataset, with the numbers the report prints."""
-
-    method: str
-    params: dict[str, Any]
-    weights: np.ndarray
-    cost_names: tuple[str, ...]
-    cost_limits: np.ndarray | None
-    ess: float
-    mean_return: float
-    mean_normalized_return: float
-    mean_costs: np.ndarray
-    std_costs: np.ndarray
-    ratios: np.ndarray | None
-    reference_ratios: np.ndarray | None
-    n_trajectories: int
-    n_carrying: int
-    solve_time: float
-    status: str = "ok"
-    message: str = ""
-    objective: float | None = None
-    iterations: int | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def meta(self) -> dict[str, Any]:
-        """JSON-able metadata for the weights file."""
-
-        def arr(x):
-            # +inf (std 0 below the limit) is stored as the string "inf" to stay valid JSON.
-            return None if x is None else [_json_num(v) for v in np.asarray(x)]
-
-        return {
-            "method": self.method,
-            "params": self.params,
-            "cost_names": list(self.cost_names),
-            "cost_limits": None if self.cost_limits is None else [float(v) for v in self.cost_limits],
-            "report": {
-                "ess": self.ess,
-                "n_trajectories": self.n_trajectories,
-                "n_carrying": self.n_carrying,
-                "mean_return": self.mean_return,
-                "mean_normalized_return": self.mean_normalized_return,
-                "mean_costs": arr(self.mean_costs),
-                "std_costs": arr(self.std_costs),
-                "ratios": arr(self.ratios),
-                "reference_ratios": arr(self.reference_ratios),
-                "solve_time_s": self.solve_time,
-                "status": self.status,
-                "message": self.message,
-                "objective": self.objective,
-                "iterations": self.iterations,
-            },
-        }
-
-
-def _json_num(v: float) -> float | str:
-    v = float(v)
-    if np.isposinf(v):
-        return "inf"
-    if np.isneginf(v):
-        return "-inf"
-    return v
 
 
 def _uniform(mask: np.ndarray) -> np.ndarray:
@@ -116,18 +51,16 @@ def weigh(
     limits = None if cost_limits is None else check_cost_limits(cost_limits, traj.n_costs)
     if method in NEEDS_LIMITS and limits is None:
         raise DiamError(f"method {method} needs --cost-limit (one value, or one per constraint: {', '.join(traj.cost_names)})")
-    t0 = time.perf_counter()
-    params: dict[str, Any] = {}
-    extra: dict[str, Any] = {}
-    status, message, objective, iterations = "ok", "", None, None
     if method == "diam":
-        params = {"beta": float(beta), "support": support, "solver": solver}
-        res: DiamResult = solve_diam(traj.returns, traj.cost_returns, limits, beta, support=support, solver=solver)
+        # The solver's result already holds every report number.
+        res = solve_diam(traj.returns, traj.cost_returns, limits, beta, support=support, solver=solver,
+                         cost_names=traj.cost_names)
         if not res.ok:
             raise DiamError(f"DIAM found no feasible weights: {res.message}")
-        w = res.weights
-        status, message, objective, iterations = res.status, res.message, res.objective, res.iterations
-    elif method == "vanilla":
+        return res
+    t0 = time.perf_counter()
+    params: dict[str, Any] = {}
+    if method == "vanilla":
         w = np.full(traj.n, 1.0 / traj.n)
     elif method == "safe":
         mask = safe_mask(traj, limits)
@@ -147,8 +80,7 @@ def weigh(
         z = normalize_returns(traj.returns) / temperature
         w = np.exp(z - z.max())
         w /= w.sum()
-    elapsed = time.perf_counter() - t0
-    return summarize(traj, method, params, w, limits, elapsed, status, message, objective, iterations, extra)
+    return summarize(traj, method, params, w, limits, time.perf_counter() - t0)
 
 
 def summarize(
@@ -166,7 +98,7 @@ def summarize(
 ) -> Weighting:
     """The report numbers of any weighting: ESS, weighted return and cost, ratio vs the safe reference."""
     mean, std = weighted_moments(w, traj.cost_returns)
-    ratios = ref = None
+    ratios = ref = rm = None
     if limits is not None:
         ratios = safety_ratio(mean, std, limits)
         safe = safe_mask(traj, limits)
@@ -186,6 +118,7 @@ def summarize(
         std_costs=std,
         ratios=ratios,
         reference_ratios=ref,
+        reference_mean_costs=rm,
         n_trajectories=traj.n,
         n_carrying=int((w > 0).sum()),
         solve_time=solve_time,
