@@ -8,7 +8,9 @@ cluster must be on storage every node sees (NFS or similar).
 
 from __future__ import annotations
 
+import logging
 import os
+from pathlib import Path
 from typing import Callable, Iterable
 
 from diam.bench.jobs import JobSpec, run_job
@@ -99,6 +101,27 @@ class ProcessExecutor(Executor):
             self._pool = None
 
 
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail in seconds on a cluster address nobody answers at (Ray itself retries for minutes).
+
+    ``auto`` is looked up by Ray from this machine's session files, so only ``host:port`` and
+    ``ray://host:port`` are probed, by opening a TCP connection.
+    """
+    import socket
+
+    target = address.removeprefix("ray://")
+    if address == "auto" or ":" not in target:
+        return
+    host, _, port = target.rpartition(":")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout):
+            pass
+    except ValueError:
+        raise DiamError(f"--address {address}: expected host:port or ray://host:port") from None
+    except OSError as exc:
+        raise DiamError(f"cannot reach the Ray cluster at {address}: {exc.strerror or exc}") from None
+
+
 def _ray_job(spec: JobSpec, cache: str) -> dict:
     _worker_init()
     return run_job(spec, cache)
@@ -109,6 +132,10 @@ class RayExecutor(Executor):
     Ray instance with ``num_cpus`` CPUs; ``"auto"`` or ``"ray://host:10001"`` joins a cluster."""
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None, gpus_per_job: float = 0.0) -> None:
+        # Ray asks a cluster's GCS for its id 20 times a second apart before giving up; a few
+        # tries are enough to tell a live cluster from a dead address.
+        os.environ.setdefault("RAY_NUM_REDIS_GET_RETRIES", "4")
+        os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "error")  # its C++ retry warnings, one per second
         try:
             import ray
         except ImportError:
@@ -116,12 +143,19 @@ class RayExecutor(Executor):
         self._ray = ray
         self._started = False
         if not ray.is_initialized():
-            kwargs = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+            kwargs = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
+                          logging_level=logging.WARNING)
             try:
                 if address:
+                    _check_reachable(address)
+                    # Cluster workers get this checkout of diam shipped to them (they need only
+                    # the third-party packages installed), so a cluster runs the same code.
+                    kwargs["runtime_env"] = {"py_modules": [str(Path(__file__).resolve().parents[1])]}
                     ray.init(address=address, **kwargs)
                 else:
                     ray.init(num_cpus=num_cpus, **kwargs)
+            except DiamError:
+                raise
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 raise DiamError(f"cannot start or join Ray at {address or 'a local instance'}: {exc}") from None
             except Exception as exc:  # Ray raises a bare Exception when its node times out starting
