@@ -23,11 +23,13 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Conve
 from stable_baselines3.common.type_aliases import MaybeCallback
 
 from diam.algos.common.progress import RichProgressCallback
+from diam.algos.common.serialization import load_model, save_model
 from diam.datasets import (
     OfflineDataset,
     Trajectories,
     WeightedTransitionSampler,
     check_cost_limits,
+    dataset_fingerprint,
     discounted_to_go,
     load_dataset,
     load_weights,
@@ -145,6 +147,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.cost_names: list[str] = ["cost"]
         self.env_id: str | None = None
         self.dataset_path: str | None = None
+        self.dataset_fingerprint: str | None = None
         self.dataset_reward_range: tuple[float, float] | None = None
         self.max_episode_steps: int | None = None
         self._sampler: WeightedTransitionSampler | None = None
@@ -172,8 +175,10 @@ class OfflineAlgorithm(BaseAlgorithm):
             weights = np.asarray(weights, dtype=np.float64)
         self.dataset = ds
         self.env_id = ds.env_id
-        # Kept in the saved model so `diam eval` can normalize without the dataset at hand.
+        # Kept in the saved model so `diam eval` can normalize without the dataset at hand; the
+        # path is recorded as given and the fingerprint recognises the dataset once it has moved.
         self.dataset_path = ds.path
+        self.dataset_fingerprint = dataset_fingerprint(ds)
         self.dataset_reward_range = (float(traj.returns.min()), float(traj.returns.max()))
         self.max_episode_steps = _episode_length(ds.env_id, traj)
         self.cost_names = list(ds.cost_names)
@@ -230,8 +235,29 @@ class OfflineAlgorithm(BaseAlgorithm):
         raise NotImplementedError
 
     def _excluded_save_params(self) -> list[str]:
-        # The dataset stays on disk; its path and env id are kept for `diam eval`.
+        # The dataset stays on disk; its path, fingerprint and env id are kept for `diam eval`.
         return [*super()._excluded_save_params(), "dataset", "_sampler", "_tensors", "_trajectory_weights"]
+
+    def save(self, path, exclude=None, include=None) -> None:
+        """SB3's ``save``, plus the plain-JSON metadata that :meth:`load` reads instead of pickles."""
+        from diam.algos.registry import class_to_name
+
+        learner = getattr(self, "algo_name", None)
+        if not learner:
+            try:
+                learner = class_to_name(type(self))
+            except DiamError:  # a user's own subclass: loadable through its class only
+                learner = type(self).__name__
+        save_model(self, path, learner, exclude=exclude, include=include)
+
+    @classmethod
+    def load(cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs):
+        """SB3's ``load`` (same arguments; ``print_system_info`` is ignored) without unpickling anything.
+
+        Only files written by diam's ``save`` load; anything else is refused with a ``DiamError``.
+        """
+        return load_model(cls, path, env=env, device=device, custom_objects=custom_objects,
+                          force_reset=force_reset, **kwargs)
 
     # ---------------------------------------------------------------- learn
     def _init_offline_callback(self, callback: MaybeCallback, progress_bar: bool, total: int) -> BaseCallback:

@@ -156,7 +156,8 @@ class COptiDICE(OfflineAlgorithm):
         self._obs_stats = (ds.observations.mean(axis=0), ds.observations.std(axis=0))
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_init_obs", "_init_obs_np", "_obs_stats"]
+        # The f-divergence functions are rebuilt from `f_divergence` when the model is set up.
+        return [*super()._excluded_save_params(), "_init_obs", "_init_obs_np", "_obs_stats", "_f", "_f_prime_inv"]
 
     # ---------------------------------------------------------------- model
     def _setup_networks(self) -> None:
