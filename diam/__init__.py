@@ -1,1 +1,15 @@
+"""diam: offline safe RL with DIAM trajectory reweighting.
+
+The learners are importable from the top, as SB3's are (``from diam import BCQLag``); they load
+on first use, so ``import diam`` stays light.
+"""
+
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    from diam import algos
+
+    if name in algos.__all__:
+        return getattr(algos, name)
+    raise AttributeError(f"module 'diam' has no attribute '{name}'")
