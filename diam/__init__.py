@@ -8,8 +8,9 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name: str):
-    from diam import algos
+    import importlib
 
+    algos = importlib.import_module("diam.algos")  # not `from diam import algos`: that calls back here
     if name in algos.__all__:
         return getattr(algos, name)
     raise AttributeError(f"module 'diam' has no attribute '{name}'")
