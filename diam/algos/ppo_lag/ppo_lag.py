@@ -592,6 +592,22 @@ class PPOLag(PPO):
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_rollout_ep_costs", "_ep_cost_acc", "ep_cost_buffer"]
 
+    def save(self, path, exclude=None, include=None) -> None:
+        """SB3's ``save``, plus the plain-JSON metadata that :meth:`load` reads instead of pickles."""
+        from diam.algos.common.serialization import save_model
+
+        save_model(self, path, "ppo-lag", exclude=exclude, include=include)
+
+    @classmethod
+    def load(cls, path, env=None, device="auto", custom_objects=None, print_system_info=False, force_reset=True, **kwargs):
+        """SB3's ``load`` (``print_system_info`` is ignored) that never unpickles: a file not written
+        by diam's ``save``, or a damaged one, is refused with a ``DiamError``."""
+        from diam.algos.common.serialization import load_model
+
+        return load_model(cls, path, env=env, device=device, custom_objects=custom_objects,
+                          force_reset=force_reset, **kwargs)
+
+
 
 def _flat_callbacks(callback: BaseCallback) -> list[BaseCallback]:
     from stable_baselines3.common.callbacks import CallbackList
