@@ -261,6 +261,78 @@ def test_fast_update_matches_autograd(kwargs):
         assert fast_log[key] == pytest.approx(ref_log[key], rel=1e-4, abs=1e-6), key
 
 
+def _minibatch_loss_and_grads(kwargs, perturb=None, seed=0):
+    """One minibatch's loss and gradients, hand-written (FlatMlpUpdate) and autograd's, on the
+    same random data; ``perturb`` wrongs the hand-written side to show the check catches it."""
+    from diam.algos.ppo_lag import fast_update
+    from diam.algos.ppo_lag.fast_update import FlatMlpUpdate
+
+    model = PPOLag("MlpPolicy", DummyVecEnv([two_cost_env]), cost_limit=[5.0, 50.0], device="cpu", seed=seed, **kwargs)
+    policy = model.policy
+    with torch.no_grad():
+        policy.log_std.fill_(-0.4)
+    rng = np.random.default_rng(seed)
+    b, k = 48, model.n_costs
+    tensor = lambda *shape: torch.as_tensor(rng.normal(size=shape), dtype=torch.float32)  # noqa: E731
+    obs, actions, adv, returns, old_values = tensor(b, 8), tensor(b, 2), tensor(b), tensor(b, 1 + k), tensor(b, 1 + k)
+    with torch.no_grad():
+        old_log_prob = policy.evaluate_actions_with_costs(obs, actions)[2] + 0.2 * tensor(b)  # ratios near 1, some clipped
+    clip, clip_vf, vf_coef, cost_vf_coef, ent_coef = 0.2, kwargs.get("clip_range_vf"), 0.5, 0.7, 0.01
+
+    flat = FlatMlpUpdate.build(policy, policy.optimizer)
+    assert flat is not None
+    flat.begin(clip, clip_vf, vf_coef, cost_vf_coef, ent_coef, max_grad_norm=1e9)
+    if perturb == "tanh-backward":  # a slightly wrong derivative of tanh
+        wrong = lambda g, h: g * (1 - 0.999 * h * h)  # noqa: E731
+        original, fast_update._BACKWARD["tanh"] = fast_update._BACKWARD["tanh"], wrong
+    try:
+        sums, entropy = flat.minibatch(obs, actions, old_log_prob, adv, returns, old_values)
+    finally:
+        if perturb == "tanh-backward":
+            fast_update._BACKWARD["tanh"] = original
+    if perturb == "entry":  # one gradient entry off by 0.01%
+        flat.g.trunk[0].weight[1, 3, 2] *= 1.0001
+    pg, vl, cvl, ent = flat.loss_stats(sums[None], entropy[None], torch.tensor([float(b)]))[0, :4]
+    flat_loss = float(pg + ent_coef * ent + vf_coef * vl + cost_vf_coef * cvl)
+    flat_grads = [g.clone() for _, g in flat.gradients()]
+
+    values, cost_values, log_prob, entropy = policy.evaluate_actions_with_costs(obs, actions)
+    ratio = torch.exp(log_prob - old_log_prob)
+    policy_loss = -torch.min(adv * ratio, adv * torch.clamp(ratio, 1 - clip, 1 + clip)).mean()
+    pred = torch.cat([values, cost_values], dim=1)
+    if clip_vf is not None:
+        pred = old_values + torch.clamp(pred - old_values, -clip_vf, clip_vf)
+    loss = (policy_loss - ent_coef * entropy.mean() + vf_coef * ((pred[:, 0] - returns[:, 0]) ** 2).mean()
+            + cost_vf_coef * ((pred[:, 1:] - returns[:, 1:]) ** 2).mean())
+    policy.zero_grad()
+    loss.backward()
+    return flat_loss, loss.item(), flat_grads, [p.grad.clone() for p, _ in flat.gradients()]
+
+
+def _assert_same_loss_and_grads(out):
+    flat_loss, loss, flat_grads, grads = out
+    assert flat_loss == pytest.approx(loss, rel=1e-5)
+    for g_flat, g in zip(flat_grads, grads):
+        torch.testing.assert_close(g_flat, g, rtol=1e-5, atol=1e-7)
+
+
+MINIBATCH_CASES = [{}, {"clip_range_vf": 0.1, "policy_kwargs": {"net_arch": [32, 16], "activation_fn": torch.nn.ReLU}}]
+
+
+@pytest.mark.parametrize("kwargs", MINIBATCH_CASES, ids=["tanh", "relu-vf-clip"])
+def test_fast_update_minibatch_loss_and_gradients_are_autograds(kwargs):
+    """One minibatch: the hand-written loss and every parameter's gradient equal autograd's to
+    rtol 1e-5."""
+    _assert_same_loss_and_grads(_minibatch_loss_and_grads(kwargs))
+
+
+@pytest.mark.parametrize("perturb", ["entry", "tanh-backward"])
+def test_fast_update_gradient_check_fails_on_a_wrong_gradient(perturb):
+    """The check above is sharp: one entry off by 0.01%, or tanh's derivative off by 0.1%, fails it."""
+    with pytest.raises(AssertionError):
+        _assert_same_loss_and_grads(_minibatch_loss_and_grads({}, perturb=perturb))
+
+
 def test_fast_update_falls_back_for_other_networks():
     """Trunks of different shapes (or other optimizers) take the autograd loop."""
     from diam.algos.ppo_lag.fast_update import FlatMlpUpdate

@@ -11,11 +11,14 @@ about 0.28 ms, with no autograd graph:
   side: the first layers of both trunks run as one matmul, later layers as one batched matmul
   (``bmm``) of two, the value and cost heads as one, and every gradient is written in place
   into its slice of the flat gradient;
-* gradient clipping is one norm of the flat gradient, and Adam is one call of the kernel that
-  ``torch.optim.Adam(fused=True)`` runs (or its formula in six elementwise ops) on the flat
-  buffers;
+* gradient clipping is one norm of the flat gradient, and Adam is one ``torch.optim.Adam`` step
+  on the flat buffer (same options as the policy's optimizer, so the same kernel);
 * the logged losses are per-sample sums written into one buffer, averaged at the end; constants
   are 0-d tensors (a Python number costs a conversion per op); nothing syncs inside the loop.
+
+The layers come from the policy's :class:`~diam.algos.ppo_lag.mlp_view.MlpView` and are
+addressed by name in the flat buffers (:class:`FlatMlp`); the forward is the view's
+:func:`~diam.algos.ppo_lag.mlp_view.forward` on the stacked trunks.
 
 The numbers match the autograd loop to float32 rounding (summation order differs);
 ``tests/test_ppo_lag.py`` checks weights, Adam's state and the logs after two updates against
@@ -41,106 +44,127 @@ Gradients, for a minibatch of B samples with Lagrangian advantage ``adv`` (const
 
 from __future__ import annotations
 
-import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch as th
-from torch import nn
+from torch.nn import functional as F
 
-from diam.algos.ppo_lag.policies import is_plain_gaussian_mlp
+from diam.algos.ppo_lag.mlp_view import TORCH_STACKED, Layer, MlpView, forward, gaussian_entropy, gaussian_log_prob
 
-_LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+def _tanh_backward(grad: th.Tensor, out: th.Tensor) -> th.Tensor:
+    return grad * (1 - out * out)
 
 
 def _relu_backward(grad: th.Tensor, out: th.Tensor) -> th.Tensor:
-    return th.ops.aten.threshold_backward(grad, out, 0)
+    return grad * (out > 0)
 
 
-# activation: (forward, backward from the gradient and the activation's output)
-_ACTS = {nn.Tanh: (th.tanh, th.ops.aten.tanh_backward), nn.ReLU: (th.relu, _relu_backward)}
+# The gradient through each activation, from the gradient of its output and the output itself.
+_BACKWARD = {"tanh": _tanh_backward, "relu": _relu_backward}
+
+
+@dataclass(frozen=True)
+class FlatMlp:
+    """Named views into one flat buffer: both trunks stacked layer by layer (weight (2, out, in),
+    policy then value), the action head, the critic (the value and cost heads as one (1 + K, H)
+    layer, value row first) and log_std."""
+
+    trunk: tuple[Layer, ...]
+    action: Layer
+    critic: Layer
+    log_std: th.Tensor
+
+
+def _layout(view: MlpView) -> list[tuple[str, tuple[int, ...], list]]:
+    """(name, shape in the flat buffer, [(policy parameter, its index in that slice or None)])."""
+    entries: list[tuple[str, tuple[int, ...], list]] = []
+    for i, (pl, vl) in enumerate(zip(view.pi, view.vf)):
+        for part in ("weight", "bias"):
+            a, b = getattr(pl, part), getattr(vl, part)
+            entries.append((f"trunk.{i}.{part}", (2, *a.shape), [(a, 0), (b, 1)]))
+    for part in ("weight", "bias"):
+        action = getattr(view.action, part)
+        entries.append((f"action.{part}", tuple(action.shape), [(action, None)]))
+    rows = 1 + view.cost.weight.shape[0]
+    for part in ("weight", "bias"):
+        value, cost = getattr(view.value, part), getattr(view.cost, part)
+        entries.append((f"critic.{part}", (rows, *value.shape[1:]), [(value, slice(0, 1)), (cost, slice(1, None))]))
+    entries.append(("log_std", tuple(view.log_std.shape), [(view.log_std, None)]))
+    return entries
 
 
 class FlatMlpUpdate:
     """The flat buffers and the fused minibatch step for one :class:`PPOLagPolicy`."""
 
-    def __init__(self, policy, trunks, heads, acts) -> None:
-        self.policy = policy
-        dev = policy.log_std.device
-        pi_layers, vf_layers = trunks
-        self.acts = acts
-        action_net, value_net, cost_net, log_std = heads
-        self.n_layers = len(pi_layers)
-        self.hidden = [lin.out_features for lin, _ in pi_layers]
-        self.in_dim = pi_layers[0][0].in_features
-        self.act_dim = action_net.out_features
-        self.n_costs = cost_net.out_features
-        # (flat slice shape, [(module parameter, index into the slice or None)])
-        layout: list[tuple[tuple[int, ...], list]] = []
-        for l in range(self.n_layers):
-            (pl, _), (vl, _) = pi_layers[l], vf_layers[l]
-            layout.append(((2, *pl.weight.shape), [(pl.weight, 0), (vl.weight, 1)]))
-            layout.append(((2, pl.out_features), [(pl.bias, 0), (vl.bias, 1)]))
-        layout.append((tuple(action_net.weight.shape), [(action_net.weight, None)]))
-        layout.append((tuple(action_net.bias.shape), [(action_net.bias, None)]))
-        h = self.hidden[-1]
-        layout.append(((1 + self.n_costs, h), [(value_net.weight, slice(0, 1)), (cost_net.weight, slice(1, None))]))
-        layout.append(((1 + self.n_costs,), [(value_net.bias, slice(0, 1)), (cost_net.bias, slice(1, None))]))
-        layout.append((tuple(log_std.shape), [(log_std, None)]))
-        sizes = [int(np.prod(s)) for s, _ in layout]
-        total = sum(sizes)
+    def __init__(self, view: MlpView, optimizer: th.optim.Adam) -> None:
+        self.optimizer = optimizer
+        dev = view.log_std.device
+        self.layout = _layout(view)
+        sizes = [int(np.prod(shape)) for _, shape, _ in self.layout]
+        offsets = np.cumsum([0, *sizes])
+        total = int(offsets[-1])
         self.flat = th.zeros(total, device=dev)
         self.grad = th.zeros(total, device=dev)
         self.exp_avg = th.zeros(total, device=dev)
         self.exp_avg_sq = th.zeros(total, device=dev)
-        offsets = np.cumsum([0, *sizes])
 
-        def views(buf: th.Tensor) -> list[th.Tensor]:
-            return [buf[offsets[i] : offsets[i + 1]].view(s) for i, (s, _) in enumerate(layout)]
+        def named(buf: th.Tensor) -> dict[str, th.Tensor]:
+            return {name: buf[offsets[i] : offsets[i + 1]].view(shape) for i, (name, shape, _) in enumerate(self.layout)}
 
-        self.layout = layout
-        self.views = views
-        self.p, self.g = views(self.flat), views(self.grad)
-        self.m, self.v = views(self.exp_avg), views(self.exp_avg_sq)
-        self.step = 0
+        self._named = {key: named(getattr(self, key)) for key in ("flat", "grad", "exp_avg", "exp_avg_sq")}
+
+        def flat_mlp(d: dict[str, th.Tensor]) -> FlatMlp:
+            trunk = tuple(
+                Layer(f"trunk.{i}", d[f"trunk.{i}.weight"], d[f"trunk.{i}.bias"], layer.activation) for i, layer in enumerate(view.pi)
+            )
+            return FlatMlp(
+                trunk,
+                Layer("action", d["action.weight"], d["action.bias"], None),
+                Layer("critic", d["critic.weight"], d["critic.bias"], None),
+                d["log_std"],
+            )
+
+        self.p, self.g = flat_mlp(self._named["flat"]), flat_mlp(self._named["grad"])
+        self.act_dim = int(view.log_std.shape[-1])
+        self.n_costs = int(view.cost.weight.shape[0])
+        self.hidden = int(view.pi[-1].weight.shape[0])
+        # Adam on the flat buffer with the policy optimizer's options: the same update, one call.
+        group = optimizer.param_groups[0]
+        on_device = bool(group.get("fused")) or bool(group.get("capturable"))
+        self.flat.grad = self.grad
+        self._adam = th.optim.Adam(
+            [self.flat], lr=group["lr"], betas=group["betas"], eps=group["eps"], foreach=group.get("foreach"),
+            fused=group.get("fused"), capturable=bool(group.get("capturable")),
+        )  # fmt: skip
+        self._adam.state[self.flat] = {
+            "step": th.zeros((), dtype=th.float32, device=dev if on_device else "cpu"),
+            "exp_avg": self.exp_avg,
+            "exp_avg_sq": self.exp_avg_sq,
+        }
 
     # -- construction and copies ----------------------------------------------------------
     @classmethod
     def build(cls, policy, optimizer) -> "FlatMlpUpdate | None":
         """The fused update for ``policy`` and its ``optimizer``, or None where it does not apply."""
-        if not (
-            is_plain_gaussian_mlp(policy)
-            and isinstance(optimizer, th.optim.Adam)
-            and len(optimizer.param_groups) == 1
-        ):
+        view = policy.mlp_view()
+        if view is None or not (isinstance(optimizer, th.optim.Adam) and len(optimizer.param_groups) == 1):
             return None
         group = optimizer.param_groups[0]
         if group.get("weight_decay", 0) != 0 or group.get("amsgrad") or group.get("maximize") or group.get("differentiable"):
             return None
         if th.is_tensor(group["lr"]) or any(th.is_tensor(b) for b in group["betas"]):
             return None
-        trunks = []
-        for net in (policy.mlp_extractor.policy_net, policy.mlp_extractor.value_net):
-            mods = list(net) if isinstance(net, nn.Sequential) else None
-            if not mods or len(mods) % 2:
-                return None
-            pairs = list(zip(mods[::2], mods[1::2]))
-            if not all(isinstance(lin, nn.Linear) and lin.bias is not None and type(act) in _ACTS for lin, act in pairs):
-                return None
-            trunks.append([(lin, type(act)) for lin, act in pairs])
-        pi, vf = trunks
-        if len(pi) != len(vf) or any(
-            a.weight.shape != b.weight.shape or ta is not tb for (a, ta), (b, tb) in zip(pi, vf)
+        if len(view.pi) != len(view.vf) or any(
+            a.weight.shape != b.weight.shape or a.activation != b.activation for a, b in zip(view.pi, view.vf)
         ):
             return None  # the trunks are stacked layer by layer: they must have the same shapes
-        heads = (policy.action_net, policy.value_net, policy.cost_value_net, policy.log_std)
-        if not all(isinstance(m, nn.Linear) and m.bias is not None for m in heads[:3]):
-            return None
-        params = [p for lin, _ in pi + vf for p in (lin.weight, lin.bias)]
-        params += [p for m in heads[:3] for p in (m.weight, m.bias)] + [policy.log_std]
+        params = [param for _, _, members in _layout(view) for param, _ in members]
         group_params = group["params"]
         if {id(p) for p in params} != {id(p) for p in group_params} or len(params) != len(group_params):
             return None
-        if not all(p.dtype == th.float32 and p.device == policy.log_std.device for p in params):
+        if not all(p.dtype == th.float32 and p.device == view.log_std.device for p in params):
             return None
         state = [optimizer.state.get(p, {}) for p in params]
         started = [len(s) > 0 for s in state]
@@ -148,49 +172,59 @@ class FlatMlpUpdate:
             return None
         if all(started) and len({float(s["step"]) for s in state}) != 1:
             return None
-        self = cls(policy, (pi, vf), heads, [_ACTS[t] for _, t in pi])
-        self.optimizer = optimizer
+        self = cls(view, optimizer)
         self.load()
         return self
 
-    def _pairs(self):
-        for i, (_, members) in enumerate(self.layout):
+    def _slots(self):
+        """(flat entry name, policy parameter, index into the entry or None) for every parameter."""
+        for name, _, members in self.layout:
             for param, index in members:
-                yield i, param, index
+                yield name, param, index
+
+    def _slice(self, buffer: str, name: str, index):
+        view = self._named[buffer][name]
+        return view if index is None else view[index]
+
+    def gradients(self) -> list[tuple[th.Tensor, th.Tensor]]:
+        """(policy parameter, its gradient from the last :meth:`minibatch`, shaped like it)."""
+        return [(param, self._slice("grad", name, index).view_as(param)) for name, param, index in self._slots()]
+
+    @property
+    def step(self) -> int:
+        return int(float(self._adam.state[self.flat]["step"]))
 
     def load(self) -> None:
         """Parameters and Adam's state into the flat buffers."""
         state = self.optimizer.state
         with th.no_grad():
-            for i, param, index in self._pairs():
-                dst = (lambda b: b[i] if index is None else b[i][index])
-                dst(self.p).copy_(param)
+            for name, param, index in self._slots():
+                self._slice("flat", name, index).copy_(param)
                 s = state.get(param)
                 if s:
-                    dst(self.m).copy_(s["exp_avg"])
-                    dst(self.v).copy_(s["exp_avg_sq"])
-                    self.step = int(float(s["step"]))
+                    self._slice("exp_avg", name, index).copy_(s["exp_avg"])
+                    self._slice("exp_avg_sq", name, index).copy_(s["exp_avg_sq"])
+                    self._adam.state[self.flat]["step"].fill_(float(s["step"]))
 
     def store(self) -> None:
         """The flat buffers back into the parameters and Adam's state."""
         opt = self.optimizer
-        fused = bool(opt.param_groups[0].get("fused"))
-        capturable = bool(opt.param_groups[0].get("capturable"))
+        group = opt.param_groups[0]
+        on_device = bool(group.get("fused")) or bool(group.get("capturable"))
+        step = self.step
         with th.no_grad():
-            for i, param, index in self._pairs():
-                src = (lambda b: b[i] if index is None else b[i][index])
-                param.copy_(src(self.p).view_as(param))
-                if self.step == 0:
+            for name, param, index in self._slots():
+                param.copy_(self._slice("flat", name, index).view_as(param))
+                if step == 0:
                     continue
                 s = opt.state[param]
                 if not s:
-                    on_device = fused or capturable
                     s["step"] = th.zeros((), dtype=th.float32, device=param.device if on_device else "cpu")
                     s["exp_avg"] = th.zeros_like(param)
                     s["exp_avg_sq"] = th.zeros_like(param)
-                s["step"].fill_(float(self.step))
-                s["exp_avg"].copy_(src(self.m).view_as(param))
-                s["exp_avg_sq"].copy_(src(self.v).view_as(param))
+                s["step"].fill_(float(step))
+                s["exp_avg"].copy_(self._slice("exp_avg", name, index).view_as(param))
+                s["exp_avg_sq"].copy_(self._slice("exp_avg_sq", name, index).view_as(param))
 
     # -- the update -------------------------------------------------------------------------
     def begin(
@@ -208,9 +242,7 @@ class FlatMlpUpdate:
         self._max_norm, self._norm_eps = t(max_grad_norm), t(1e-6)
         self._ent = t(ent_coef)
         self._per_size: dict[int, tuple] = {}
-        group = self.optimizer.param_groups[0]
-        self._fused = bool(group.get("fused")) and hasattr(th, "_fused_adam_")
-        self._step_t = th.tensor(float(self.step), dtype=th.float32, device=dev)
+        self._adam.param_groups[0]["lr"] = self.optimizer.param_groups[0]["lr"]  # SB3's schedule sets it per update
 
     def _buffers(self, b: int) -> tuple:
         """Per-minibatch-size constants and scratch buffers."""
@@ -221,44 +253,30 @@ class FlatMlpUpdate:
                 coefs,
                 th.tensor(-1.0 / b, device=dev),
                 th.empty((b, 4 + k), device=dev),  # per-sample log terms
-                th.empty((2, b, self.hidden[-1]), device=dev),  # gradient of the last hidden layers
+                th.empty((2, b, self.hidden), device=dev),  # gradient of the last hidden layers
             )
         return self._per_size[b]
 
-    def neg_log_prob_offset(self, old_log_prob: th.Tensor) -> th.Tensor:
-        """``-(old_log_prob + A log sqrt(2 pi))``: the rollout's part of ``-log_ratio``,
-        computed once per update (:meth:`minibatch` takes it instead of the log-probabilities)."""
-        return -(old_log_prob + self.act_dim * _LOG_SQRT_2PI)
-
-    def minibatch(self, obs, actions, neg_old, adv, returns, old_values):
+    def minibatch(self, obs, actions, old_log_prob, adv, returns, old_values):
         """Loss statistics and the gradient (into ``self.grad``) of one minibatch.
 
-        ``neg_old`` (B,) from :meth:`neg_log_prob_offset`; ``adv`` (B,) the Lagrangian
-        advantage; ``returns`` / ``old_values`` (B, 1 + K) reward then cost columns. Returns
-        sums over the minibatch of ``min(adv r, adv clip(r))``, ``r - 1 - log r``,
-        ``|r - 1| > clip_range`` and the squared errors of the 1 + K critics, (4 + K,), and
-        ``sum(log_std)`` (see :meth:`loss_stats`).
+        ``old_log_prob`` (B,) from the rollout; ``adv`` (B,) the Lagrangian advantage;
+        ``returns`` / ``old_values`` (B, 1 + K) reward then cost columns. Returns sums over the
+        minibatch of ``min(adv r, adv clip(r))``, ``r - 1 - log r``, ``|r - 1| > clip_range`` and
+        the squared errors of the 1 + K critics, (4 + K,), and the policy's entropy (see
+        :meth:`loss_stats`).
         """
         p, g = self.p, self.g
-        n_layers, B = self.n_layers, obs.shape[0]
-        coefs, neg_inv_b, terms, g_h = self._buffers(B)
-        # Forward: both trunks' first layers as one (B, 2H) matmul, later layers as a bmm of two.
-        w0 = p[0].view(-1, p[0].shape[-1])
-        h = self.acts[0][0](th.addmm(p[1].view(-1), obs, w0.t())).view(B, 2, -1).transpose(0, 1)
-        hs = [h]
-        for l in range(1, n_layers):
-            h = self.acts[l][0](th.baddbmm(p[2 * l + 1].unsqueeze(1), h, p[2 * l].mT))
-            hs.append(h)
-        k = 2 * n_layers
-        w_a, b_a, w_vc, b_vc, log_std = p[k], p[k + 1], p[k + 2], p[k + 3], p[k + 4]
-        mean = th.addmm(b_a, h[0], w_a.t())
-        vc = th.addmm(b_vc, h[1], w_vc.t())
-        inv_std = th.exp(-log_std)
+        coefs, neg_inv_b, terms, g_h = self._buffers(obs.shape[0])
+        # Forward: both trunks read the observation; each layer of the two is one batched matmul.
+        x = obs.expand(2, *obs.shape)
+        hs = forward(p.trunk, x, TORCH_STACKED)
+        h_pi, h_vf = hs[-1]
+        mean = F.linear(h_pi, p.action.weight, p.action.bias)
+        vc = F.linear(h_vf, p.critic.weight, p.critic.bias)
+        inv_std = th.exp(-p.log_std)
         z = (actions - mean) * inv_std
-        z2 = z * z
-        log_std_sum = log_std.sum()
-        # log r = -0.5 sum z^2 - sum log_std - A log sqrt(2 pi) - old log-prob
-        log_ratio = th.add(neg_old, z2.sum(dim=1), alpha=-0.5).sub_(log_std_sum)
+        log_ratio = gaussian_log_prob(z, p.log_std).sub_(old_log_prob)
         ratio = th.exp(log_ratio)
         p1 = adv * ratio
         p2 = adv * th.clamp(ratio, 1 - self.clip_range, 1 + self.clip_range)
@@ -276,41 +294,39 @@ class FlatMlpUpdate:
         th.mul(diff, diff, out=terms[:, 3:])
         stats = terms.sum(dim=0)
 
-        # Backward.
+        # Backward (the module docstring derives each line).
         g_log_prob = p1.masked_fill_(p1 > p2, 0.0).mul_(neg_inv_b)
         g_mean = (g_log_prob.unsqueeze(1) * z).mul_(inv_std)
-        th.mv(z2.t(), g_log_prob, out=g[k + 4])
-        g[k + 4].sub_(g_log_prob.sum().add_(self._ent))
+        th.mv((z * z).t(), g_log_prob, out=g.log_std)  # d logp / d log_std = z^2 - 1, entropy adds -ent_coef
+        g.log_std.sub_(g_log_prob.sum().add_(self._ent))
         g_vc = diff.mul_(coefs)
         if clip_vf is not None:
             g_vc.mul_((dv >= -clip_vf) & (dv <= clip_vf))
-        th.mm(g_mean.t(), h[0], out=g[k])
-        th.sum(g_mean, dim=0, out=g[k + 1])
-        th.mm(g_vc.t(), h[1], out=g[k + 2])
-        th.sum(g_vc, dim=0, out=g[k + 3])
-        th.mm(g_mean, w_a, out=g_h[0])
-        th.mm(g_vc, w_vc, out=g_h[1])
-        for l in range(n_layers - 1, -1, -1):
-            g_z = self.acts[l][1](g_h, hs[l])
-            if l > 0:
-                th.bmm(g_z.mT, hs[l - 1], out=g[2 * l])
-                th.sum(g_z, dim=1, out=g[2 * l + 1])
-                g_h = th.bmm(g_z, p[2 * l])
-            else:
-                th.bmm(g_z.mT, obs.expand(2, *obs.shape), out=g[0])
-                th.sum(g_z, dim=1, out=g[1])
-        return stats, log_std_sum
+        th.mm(g_mean.t(), h_pi, out=g.action.weight)
+        th.sum(g_mean, dim=0, out=g.action.bias)
+        th.mm(g_vc.t(), h_vf, out=g.critic.weight)
+        th.sum(g_vc, dim=0, out=g.critic.bias)
+        th.mm(g_mean, p.action.weight, out=g_h[0])
+        th.mm(g_vc, p.critic.weight, out=g_h[1])
+        for i in range(len(p.trunk) - 1, -1, -1):
+            layer, grad = p.trunk[i], g.trunk[i]
+            g_z = _BACKWARD[layer.activation](g_h, hs[i])
+            th.bmm(g_z.mT, hs[i - 1] if i > 0 else x, out=grad.weight)
+            th.sum(g_z, dim=1, out=grad.bias)
+            if i > 0:
+                g_h = th.bmm(g_z, layer.weight)
+        return stats, gaussian_entropy(p.log_std)
 
-    def loss_stats(self, stats: th.Tensor, log_std_sums: th.Tensor, sizes: th.Tensor) -> th.Tensor:
+    def loss_stats(self, stats: th.Tensor, entropies: th.Tensor, sizes: th.Tensor) -> th.Tensor:
         """Per-minibatch (policy loss, value loss, cost value loss, entropy loss, clip fraction,
-        approx KL), (M, 6), from :meth:`minibatch`'s (M, 3 + 1 + K) sums, (M,) log-std sums and
-        (M,) minibatch sizes."""
+        approx KL), (M, 6), from :meth:`minibatch`'s (M, 3 + 1 + K) sums, (M,) entropies and (M,)
+        minibatch sizes."""
         return th.stack(
             [
                 -stats[:, 0] / sizes,
                 stats[:, 3] / sizes,
                 stats[:, 4:].sum(dim=1) / (sizes * self.n_costs),
-                -(log_std_sums + self.act_dim * (0.5 + _LOG_SQRT_2PI)),
+                -entropies,
                 stats[:, 2] / sizes,
                 stats[:, 1] / sizes,
             ],
@@ -322,19 +338,4 @@ class FlatMlpUpdate:
         grad = self.grad
         norm = th.linalg.vector_norm(grad).add_(self._norm_eps)
         grad.mul_(th.div(self._max_norm, norm).clamp_(max=1.0))
-        group = self.optimizer.param_groups[0]
-        lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
-        self.step += 1
-        if self._fused:  # the kernel torch.optim.Adam(fused=True) runs, on one tensor
-            self._step_t.add_(self._one)
-            th._fused_adam_(
-                [self.flat], [grad], [self.exp_avg], [self.exp_avg_sq], [], [self._step_t],
-                lr=lr, beta1=beta1, beta2=beta2, weight_decay=0.0, eps=eps, amsgrad=False, maximize=False,
-            )  # fmt: skip
-            return
-        self.exp_avg.lerp_(grad, 1 - beta1)
-        self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-        bias_correction1 = 1 - beta1**self.step
-        bias_correction2 = 1 - beta2**self.step
-        denom = (self.exp_avg_sq.sqrt() / math.sqrt(bias_correction2)).add_(eps)
-        self.flat.addcdiv_(self.exp_avg, denom, value=-lr / bias_correction1)
+        self._adam.step()

@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import math
 from functools import partial
 
 import numpy as np
 import torch as th
-from gymnasium import spaces as gym_spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
-from torch.nn import functional as F
 
-_LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+from diam.algos.ppo_lag.mlp_view import NUMPY, TORCH, MlpView, apply, forward, gaussian_entropy, gaussian_log_prob, mlp_view
 
 
 class PPOLagPolicy(ActorCriticPolicy):
@@ -47,36 +44,24 @@ class PPOLagPolicy(ActorCriticPolicy):
         return self.mlp_extractor.latent_dim_vf
 
     # -- fused passes -------------------------------------------------------------------
-    def _plain_mlp(self):
-        """(policy layers, value layers) as (Linear, activation) pairs when both trunks are
-        plain Linear/Tanh/ReLU stacks, else None. Calling the functions directly skips the
-        nn.Module call machinery (about 5% of a PPO minibatch here); same ops, same numbers."""
-        if not hasattr(self, "_plain_layers"):
-            acts = {nn.Tanh: th.tanh, nn.ReLU: th.relu}
-            out = []
-            for net in (self.mlp_extractor.policy_net, self.mlp_extractor.value_net):
-                mods = list(net) if isinstance(net, nn.Sequential) else None
-                if mods is None or len(mods) % 2 or not all(
-                    isinstance(lin, nn.Linear) and type(act) in acts for lin, act in zip(mods[::2], mods[1::2])
-                ):
-                    out = None
-                    break
-                out.append([(lin, acts[type(act)]) for lin, act in zip(mods[::2], mods[1::2])])
-            self._plain_layers = tuple(out) if out is not None else None
-        return self._plain_layers
+    def mlp_view(self) -> MlpView | None:
+        """The policy's layers (:func:`~diam.algos.ppo_lag.mlp_view.mlp_view`), or None when it is
+        not a plain MLP. Read once per set of parameters: its entries are the parameters
+        themselves, which SB3's ``load_state_dict`` and ``to`` update in place."""
+        cached = self.__dict__.get("_mlp_view", False)
+        if cached is False or (cached is not None and cached.log_std is not self.log_std):
+            cached = self.__dict__["_mlp_view"] = mlp_view(self)
+        return cached
 
     def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)
+        view = self.mlp_view()
+        if view is not None:
+            # The layers as functions: skips the nn.Module call machinery (about 5% of a PPO
+            # minibatch here); same ops, same numbers.
+            return forward(view.pi, features, TORCH)[-1], forward(view.vf, features, TORCH)[-1]
         if self.share_features_extractor:
-            plain = self._plain_mlp()
-            if plain is None:
-                return self.mlp_extractor(features)
-            h = v = features
-            for lin, act in plain[0]:
-                h = act(F.linear(h, lin.weight, lin.bias))
-            for lin, act in plain[1]:
-                v = act(F.linear(v, lin.weight, lin.bias))
-            return h, v
+            return self.mlp_extractor(features)
         pi_features, vf_features = features
         return self.mlp_extractor.forward_actor(pi_features), self.mlp_extractor.forward_critic(vf_features)
 
@@ -91,13 +76,9 @@ class PPOLagPolicy(ActorCriticPolicy):
         if self._gaussian():
             mean = self.action_net(latent_pi)
             log_std = self.log_std.expand_as(mean)
-            if deterministic:
-                actions = mean
-                log_prob = (-log_std - _LOG_SQRT_2PI).sum(dim=1)
-            else:
-                noise = th.randn_like(mean)
-                actions = mean + log_std.exp() * noise
-                log_prob = (-0.5 * noise.pow(2) - log_std - _LOG_SQRT_2PI).sum(dim=1)
+            noise = th.zeros_like(mean) if deterministic else th.randn_like(mean)
+            actions = mean + log_std.exp() * noise
+            log_prob = gaussian_log_prob(noise, log_std)
         else:
             distribution = self._get_action_dist_from_latent(latent_pi)
             actions = distribution.get_actions(deterministic=deterministic)
@@ -113,9 +94,8 @@ class PPOLagPolicy(ActorCriticPolicy):
         if self._gaussian():
             mean = self.action_net(latent_pi)
             log_std = self.log_std.expand_as(mean)
-            z = (actions - mean) * th.exp(-log_std)
-            log_prob = (-0.5 * z.pow(2) - log_std - _LOG_SQRT_2PI).sum(dim=1)
-            entropy = (0.5 + _LOG_SQRT_2PI + log_std).sum(dim=1)
+            log_prob = gaussian_log_prob((actions - mean) * th.exp(-log_std), log_std)
+            entropy = gaussian_entropy(log_std)
         else:
             distribution = self._get_action_dist_from_latent(latent_pi)
             log_prob = distribution.log_prob(actions)
@@ -134,24 +114,6 @@ class PPOLagPolicy(ActorCriticPolicy):
 MlpPolicy = PPOLagPolicy
 
 
-def _relu(x: np.ndarray) -> np.ndarray:
-    return np.maximum(x, 0.0)
-
-
-def is_plain_gaussian_mlp(policy) -> bool:
-    """A diagonal-Gaussian policy on flat observations with no gSDE or squashing: what the numpy
-    actor and the hand-written update (fast_update.py) both handle."""
-    from stable_baselines3.common.torch_layers import FlattenExtractor
-
-    return (
-        isinstance(policy.action_dist, DiagGaussianDistribution)
-        and not policy.use_sde
-        and not policy.squash_output
-        and policy.share_features_extractor
-        and isinstance(policy.features_extractor, FlattenExtractor)
-    )
-
-
 class NumpyMlpActor:
     """A numpy copy of a plain MLP :class:`PPOLagPolicy` for acting during rollouts.
 
@@ -160,47 +122,18 @@ class NumpyMlpActor:
     It is rebuilt from the torch weights before every rollout (they only change in ``train``),
     so the maths and the weights are the policy's; only the sampling noise comes from numpy's
     global generator (seeded by SB3's ``set_random_seed``). :meth:`from_policy` returns None
-    for anything but flattened Box observations, MLP extractors and diagonal-Gaussian actions.
+    unless the policy is a plain MLP (:meth:`PPOLagPolicy.mlp_view`). It pickles (segment
+    workers get one per rollout): the layers are numpy arrays and activation names.
     """
 
-    _ACTS = {nn.Tanh: np.tanh, nn.ReLU: _relu}  # module-level functions: the actor pickles
-
-    def __init__(self, pi_layers, vf_layers, action, value, cost, log_std) -> None:
-        self.pi_layers, self.vf_layers = pi_layers, vf_layers
-        self.action_w, self.action_b = action
-        self.value_w, self.value_b = value
-        self.cost_w, self.cost_b = cost
-        self.log_std = log_std
-        self.std = np.exp(log_std)
-        self.log_prob_const = float(-(log_std.sum() + log_std.size * _LOG_SQRT_2PI))
+    def __init__(self, view: MlpView) -> None:
+        self.view = view
+        self.std = np.exp(view.log_std)
 
     @classmethod
     def from_policy(cls, policy: "PPOLagPolicy") -> "NumpyMlpActor | None":
-        if not (
-            is_plain_gaussian_mlp(policy)
-            and policy.normalize_images is not None
-            and isinstance(policy.observation_space, gym_spaces.Box)
-            and len(policy.observation_space.shape) == 1  # images would need SB3's /255 scaling
-        ):
-            return None
-        layers = []
-        for net in (policy.mlp_extractor.policy_net, policy.mlp_extractor.value_net):
-            out = []
-            mods = list(net)
-            i = 0
-            while i < len(mods):
-                lin = mods[i]
-                act = mods[i + 1] if i + 1 < len(mods) else None
-                if not isinstance(lin, nn.Linear) or type(act) not in cls._ACTS:
-                    return None
-                out.append((_np(lin.weight).T.copy(), _np(lin.bias), cls._ACTS[type(act)]))
-                i += 2
-            layers.append(out)
-
-        def lin(m):
-            return _np(m.weight).T.copy(), _np(m.bias)
-
-        return cls(layers[0], layers[1], lin(policy.action_net), lin(policy.value_net), lin(policy.cost_value_net), _np(policy.log_std))
+        view = policy.mlp_view()
+        return None if view is None else cls(view.map(_np))
 
     def __call__(self, obs: np.ndarray, noise: np.ndarray | None = None):
         """Sampled actions (N, A), values (N,), cost values (N, K), log-probabilities (N,).
@@ -208,21 +141,16 @@ class NumpyMlpActor:
         ``noise`` (N, A) float32 standard-normal draws; by default drawn from numpy's global
         generator (a segment worker gets its share of the main process's draws instead).
         """
+        view = self.view
         x = np.asarray(obs, dtype=np.float32).reshape(len(obs), -1)
-        h = x
-        for w, b, act in self.pi_layers:
-            h = act(h @ w + b)
-        mean = h @ self.action_w + self.action_b
-        v = x
-        for w, b, act in self.vf_layers:
-            v = act(v @ w + b)
-        values = (v @ self.value_w + self.value_b).reshape(-1)
-        cost_values = v @ self.cost_w + self.cost_b
+        mean = apply(view.action, forward(view.pi, x, NUMPY)[-1], NUMPY)
+        latent_vf = forward(view.vf, x, NUMPY)[-1]
+        values = apply(view.value, latent_vf, NUMPY).reshape(-1)
+        cost_values = apply(view.cost, latent_vf, NUMPY)
         if noise is None:
             noise = np.random.standard_normal(mean.shape).astype(np.float32)
         actions = mean + self.std * noise
-        log_prob = self.log_prob_const - 0.5 * np.square(noise).sum(axis=1)
-        return actions, values, cost_values, log_prob
+        return actions, values, cost_values, gaussian_log_prob(noise, view.log_std)
 
 
 def _np(t: th.Tensor) -> np.ndarray:

@@ -412,25 +412,24 @@ class PPOLag(PPO):
         }
         n = data["advantages"].shape[0]
         batch_size = self.batch_size or n
-        data["log_probs"] = flat.neg_log_prob_offset(data["log_probs"])
         flat.begin(clip_range, clip_range_vf, self.vf_coef, cost_vf_coef, self.ent_coef, self.max_grad_norm)
         eps = th.tensor(1e-8, device=self.device)
-        stats, log_std_sums, sizes = [], [], []
+        stats, entropies, sizes = [], [], []
         continue_training = True
         for epoch in range(self.n_epochs):
             order = th.as_tensor(np.random.permutation(n), device=self.device)
             shuffled = [value[order] for value in data.values()]
             for start in range(0, n, batch_size):
-                obs, actions, neg_old, adv, returns, old_values = (v[start : start + batch_size] for v in shuffled)
+                obs, actions, old_log_prob, adv, returns, old_values = (v[start : start + batch_size] for v in shuffled)
                 b = obs.shape[0]
                 if self.normalize_advantage and b > 1:
                     std, mean = th.std_mean(adv, dim=0)
                     adv = (adv - mean).div_(std.add_(eps)) @ weights
                 else:
                     adv = adv @ weights
-                sums, log_std_sum = flat.minibatch(obs, actions, neg_old, adv, returns, old_values)
+                sums, entropy = flat.minibatch(obs, actions, old_log_prob, adv, returns, old_values)
                 stats.append(sums)
-                log_std_sums.append(log_std_sum)
+                entropies.append(entropy)
                 sizes.append(b)
                 if self.target_kl is not None:
                     kl = float(sums[1]) / b
@@ -446,7 +445,7 @@ class PPOLag(PPO):
         flat.store()
         if not stats:
             return th.zeros(6, device=self.device), 0, th.zeros((), device=self.device)
-        per_batch = flat.loss_stats(th.stack(stats), th.stack(log_std_sums), th.tensor(sizes, dtype=th.float32, device=self.device))
+        per_batch = flat.loss_stats(th.stack(stats), th.stack(entropies), th.tensor(sizes, dtype=th.float32, device=self.device))
         pg, vl, cvl, ent = per_batch[-1, :4]
         loss = pg + self.ent_coef * ent + self.vf_coef * vl + cost_vf_coef * cvl
         return per_batch.sum(dim=0), len(stats), loss
