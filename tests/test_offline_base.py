@@ -65,3 +65,28 @@ def test_mismatched_task_sizes_refused(ball_dataset):
     ball_dataset.attrs["env_id"] = "diam/DroneCircle-v0"
     with pytest.raises(DiamError, match="do not match"):
         BC("MlpPolicy", dataset=ball_dataset)
+
+
+@pytest.mark.parametrize("hidden,squash", [((32, 16), False), ((8,), True), ((), False)])
+def test_mlp_is_linear_relu_layers_with_torch_default_init(hidden, squash):
+    # The layout and the seeded initialization of a hand-built stack: saved models and seeded runs
+    # keep their numbers whichever builder makes the layers.
+    import torch as th
+    from torch import nn
+
+    from diam.algos.common.networks import mlp
+
+    th.manual_seed(7)
+    net = mlp(5, 3, hidden, squash_output=squash)
+    th.manual_seed(7)
+    dims = (5, *hidden, 3)
+    layers = []
+    for i, o in zip(dims[:-1], dims[1:]):
+        layers += [nn.Linear(i, o), nn.ReLU()]
+    ref = nn.Sequential(*layers[:-1], *([nn.Tanh()] if squash else []))
+    assert [type(m) for m in net] == [type(m) for m in ref]
+    assert net.state_dict().keys() == ref.state_dict().keys()
+    for key, value in ref.state_dict().items():
+        assert th.equal(net.state_dict()[key], value), key
+    x = th.randn(4, 5)
+    assert th.equal(net(x), ref(x))

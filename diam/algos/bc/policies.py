@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from torch import nn
 
 from diam.algos.common.networks import ActionScaler, mlp
 
@@ -15,7 +14,7 @@ class BCPolicy(BasePolicy):
         self.net_arch = tuple(net_arch)
         obs_dim = observation_space.shape[0]
         act_dim = action_space.shape[0]
-        self.actor = mlp(obs_dim, act_dim, self.net_arch, output_activation=nn.Tanh)
+        self.actor = mlp(obs_dim, act_dim, self.net_arch, squash_output=True)
         self.scaler = ActionScaler(action_space.low, action_space.high)
         self.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 

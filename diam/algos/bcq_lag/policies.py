@@ -21,7 +21,7 @@ class PerturbationActor(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], phi: float) -> None:
         super().__init__()
         self.phi = float(phi)
-        self.net = mlp(obs_dim + act_dim, act_dim, hidden, output_activation=nn.Tanh)
+        self.net = mlp(obs_dim + act_dim, act_dim, hidden, squash_output=True)
 
     def forward(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
         nudge = self.phi * self.net(th.cat([obs, unit_actions], dim=-1))

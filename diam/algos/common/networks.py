@@ -2,24 +2,19 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 
-def mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...] = (256, 256), activation: type[nn.Module] = nn.ReLU,
-        output_activation: type[nn.Module] | None = None) -> nn.Sequential:
-    """in -> hidden... -> out, with ``activation`` between layers."""
-    layers: list[nn.Module] = []
-    last = in_dim
-    for h in hidden:
-        # In place: a Linear's fresh output is safe to overwrite, and it saves one allocation per layer.
-        act = activation(inplace=True) if activation in (nn.ReLU, nn.ELU, nn.LeakyReLU) else activation()
-        layers += [nn.Linear(last, h), act]
-        last = h
-    layers.append(nn.Linear(last, out_dim))
-    if output_activation is not None:
-        layers.append(output_activation())
-    return nn.Sequential(*layers)
+def mlp(in_dim: int, out_dim: int, hidden: tuple[int, ...] = (256, 256), squash_output: bool = False) -> nn.Sequential:
+    """SB3's ``create_mlp`` as one module: in -> hidden... -> out, ReLU between layers, tanh on
+    the output when ``squash_output``."""
+    # In place: a Linear's fresh output is safe to overwrite, and it saves one allocation per layer.
+    relu = partial(nn.ReLU, inplace=True)
+    return nn.Sequential(*create_mlp(in_dim, out_dim, list(hidden), relu, squash_output=squash_output))
 
 
 class ActionScaler(nn.Module):
@@ -88,7 +83,7 @@ class VAE(nn.Module):
         self.latent_dim = latent_dim or 2 * act_dim
         self.max_latent = max_latent
         self.encoder = mlp(obs_dim + act_dim, 2 * self.latent_dim, hidden)
-        self.decoder = mlp(obs_dim + self.latent_dim, act_dim, hidden, output_activation=nn.Tanh)
+        self.decoder = mlp(obs_dim + self.latent_dim, act_dim, hidden, squash_output=True)
 
     def forward(self, obs: th.Tensor, unit_actions: th.Tensor):
         """Return (reconstruction, mean, std) for actions already scaled to [-1, 1]."""
