@@ -87,46 +87,6 @@ def load_weights(path: str | os.PathLike, ds: OfflineDataset) -> tuple[np.ndarra
     if weights.dtype.kind not in "biuf":
         raise DiamError(f"weights {path} must be numbers, got dtype {weights.dtype}")
     if weights.shape != (n_traj,):
-        raise DiamError(f"got {weights.shape} weights for {n_traj} trajectories")
-    path = Path(path)
-    if path.suffix == ".npy":
-        with atomic_path(path, force) as tmp:
-            with open(tmp, "wb") as fh:
-                np.save(fh, weights)
-        return path
-    with atomic_path(path, force) as tmp:
-        with h5py.File(tmp, "w") as f:
-            f["weights"] = weights
-            f.attrs["dataset_fingerprint"] = dataset_fingerprint(ds)
-            f.attrs["n_trajectories"] = n_traj
-            f.attrs["n_transitions"] = ds.n_transitions
-            f.attrs["meta"] = json.dumps(meta)
-    return path
-
-
-def load_weights(path: str | os.PathLike, ds: OfflineDataset) -> tuple[np.ndarray, dict[str, Any]]:
-    """Load weights and refuse them when they were made for another dataset."""
-    path = Path(path)
-    if not path.exists():
-        raise DiamError(f"weights file {path} does not exist")
-    n_traj = Trajectories.from_dataset(ds).n
-    if path.suffix == ".npy":
-        try:
-            weights = np.load(path)
-        except (OSError, ValueError) as exc:
-            raise DiamError(f"cannot read weights {path}: {exc}") from None
-        meta: dict[str, Any] = {}
-    else:
-        try:
-            with h5py.File(path, "r") as f:
-                weights = np.asarray(f["weights"][()], dtype=np.float64)
-                fp = f.attrs.get("dataset_fingerprint")
-                meta = json.loads(f.attrs.get("meta", "{}"))
-        except (OSError, KeyError) as exc:
-            raise DiamError(f"cannot read weights {path}: not a diam weights file ({exc})") from None
-        if fp is not None and fp != dataset_fingerprint(ds):
-            raise DiamError(f"weights {path} were made for another dataset (fingerprint {fp} != {dataset_fingerprint(ds)})")
-    if weights.shape != (n_traj,):
         raise DiamError(f"weights {path} have shape {weights.shape}, the dataset has {n_traj} trajectories")
     if not np.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:
         raise DiamError(f"weights {path} must be finite, >= 0 and not all 0")
