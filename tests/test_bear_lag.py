@@ -6,7 +6,9 @@ import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from diam.algos.bear_lag import BEARLag
-from diam.algos.bear_lag.bear_lag import max_episode_length, mmd_squared, q_threshold
+from diam.algos.bear_lag.bear_lag import mmd_squared
+from diam.algos.common.targets import episode_length, q_threshold
+from diam.datasets import Trajectories
 from diam.wrappers import make_env
 from tests.helpers import make_bandit_dataset, make_random_dataset
 
@@ -21,12 +23,15 @@ def bandit_dataset(seed=0):
 
 
 def test_threshold_transform_and_episode_length():
-    assert max_episode_length("diam/BallCircle-v0") == 200
+    assert episode_length("diam/BallCircle-v0") == 200
     # kappa = 20 over 200 steps at gamma 0.99: 20 * (1 - 0.99^200) / 0.01 / 200.
     np.testing.assert_allclose(q_threshold([20.0], 0.99, 200), [20 * (1 - 0.99**200) / 0.01 / 200])
     ds = make_random_dataset(n_episodes=5, max_len=12)
     ds.attrs["env_id"] = None
-    assert max_episode_length(None, ds) == int(np.diff(np.concatenate([[-1], np.flatnonzero(ds.timeouts)])).max())
+    assert episode_length(None, Trajectories.from_dataset(ds)) == int(np.diff(np.concatenate([[-1], np.flatnonzero(ds.timeouts)])).max())
+    assert episode_length(None) == 1000  # neither a task nor data: the default
+    # Undiscounted, the threshold is the episode limit itself.
+    np.testing.assert_array_equal(q_threshold([20.0, 5.0], 1.0, 200), [20.0, 5.0])
 
 
 @pytest.mark.parametrize("kernel", ["laplacian", "gaussian"])

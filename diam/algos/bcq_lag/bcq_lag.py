@@ -24,10 +24,12 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.utils import polyak_update
 
 from diam.algos.bcq_lag.policies import BCQLagPolicy
 from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
+from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 from diam.errors import DiamError
 
 
@@ -124,10 +126,7 @@ class BCQLag(OfflineAlgorithm):
     @property
     def qc_thresholds(self) -> np.ndarray:
         """Per-step discounted cost threshold for each constraint (OSRL's qc_thres), cost-scaled."""
-        length = int(self.max_episode_steps or 1000)
-        g = self.gamma
-        factor = (1 - g**length) / (1 - g) / length if g < 1 else 1.0
-        return np.asarray(self.cost_limits, dtype=np.float64) * factor * self.cost_scale
+        return q_threshold(self.cost_limits, self.gamma, self.max_episode_steps or DEFAULT_EPISODE_LENGTH) * self.cost_scale
 
     def _setup_networks(self) -> None:
         kwargs = {"phi": self.phi, **self.policy_kwargs, "n_costs": self.n_costs}
@@ -247,8 +246,7 @@ class BCQLag(OfflineAlgorithm):
             p.requires_grad_(True)
 
         # 5) targets and multipliers
-        with th.no_grad():
-            th._foreach_lerp_(self._target_pairs[0], self._target_pairs[1], self.tau)
+        polyak_update(self._target_pairs[1], self._target_pairs[0], self.tau)
         q_c_np = q_c.detach().cpu().numpy()
         if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
             lam_new = self.lagrangian.update(q_c_np)

@@ -37,34 +37,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch as th
 
-from diam.algos.bear_lag.policies import BEARLagPolicy, soft_update
+from stable_baselines3.common.utils import polyak_update
+
+from diam.algos.bear_lag.policies import BEARLagPolicy
 from diam.algos.common import OfflineAlgorithm, OfflineBatch, PIDLagrangian
+from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 from diam.errors import DiamError
-
-
-def max_episode_length(env_id: str | None, dataset=None, default: int = 1000) -> int:
-    """L for the threshold transform: the task's time limit, else the dataset's longest episode."""
-    if env_id:
-        try:
-            from diam.wrappers import resolve_task
-
-            return int(resolve_task(env_id).max_episode_steps)
-        except Exception:  # unknown task: fall back to the data
-            pass
-    if dataset is not None:
-        ends = np.flatnonzero(np.asarray(dataset.terminals) | np.asarray(dataset.timeouts))
-        if ends.size:
-            return int(np.diff(np.concatenate([[-1], ends])).max())
-    return default
-
-
-def q_threshold(cost_limits: np.ndarray, gamma: float, episode_len: int) -> np.ndarray:
-    """Episode cost limit kappa -> threshold on the discounted cost Q (OSRL's transform)."""
-    kappa = np.asarray(cost_limits, dtype=np.float64)
-    return kappa * (1 - gamma**episode_len) / (1 - gamma) / episode_len
 
 
 def mmd_squared(x: th.Tensor, y: th.Tensor, kernel: str = "laplacian", sigma: float = 0.5) -> th.Tensor:
@@ -165,7 +145,7 @@ class BEARLag(OfflineAlgorithm):
 
     def _setup_networks(self) -> None:
         if self.episode_len is None:
-            self.episode_len = max_episode_length(self.env_id, self.dataset)
+            self.episode_len = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
         self.qc_thresholds = q_threshold(self.cost_limits, self.gamma, self.episode_len)
         if self.lagrangian is None:  # a loaded model brings its own controller state
             self.lagrangian = PIDLagrangian(self.qc_thresholds, kp=self.pid_kp, ki=self.pid_ki, kd=self.pid_kd,
@@ -246,8 +226,8 @@ class BEARLag(OfflineAlgorithm):
 
         cost_estimate = vc_pi.mean(1).detach().cpu().numpy()
         self.lagrangian.update(cost_estimate)
-        soft_update(p.critic_target, p.critic, self.tau)
-        soft_update(p.actor_target, p.actor, self.tau)
+        polyak_update(p.critic.parameters(), p.critic_target.parameters(), self.tau)
+        polyak_update(p.actor.parameters(), p.actor_target.parameters(), self.tau)
 
         logs = {
             "critic_loss": reward_loss.item(),

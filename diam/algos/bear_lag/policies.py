@@ -56,13 +56,6 @@ class TanhGaussianActor(nn.Module):
         return action, log_prob
 
 
-def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """Polyak averaging, target <- (1 - tau) target + tau source, in place."""
-    with th.no_grad():
-        for t, s in zip(target.parameters(), source.parameters()):
-            t.lerp_(s, tau)
-
-
 class TanhGaussianActorPolicy(BasePolicy):
     """Acts with ``self.actor`` (a TanhGaussianActor) scaled by ``self.scaler``: the tanh mean when
     deterministic, a sample otherwise. Shared by BEAR-Lag and CPQ."""

@@ -38,6 +38,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from diam.algos.cdt.policies import CDTPolicy
 from diam.algos.common.offline import OfflineAlgorithm
+from diam.algos.common.targets import longest_episode
 from diam.datasets import OfflineDataset, Trajectories
 from diam.errors import DiamError
 
@@ -194,10 +195,10 @@ class CDT(OfflineAlgorithm):
             self.cost_scales = tuple(
                 float(max(traj.cost_returns[:, i].max(), self.cost_limits[i], 1.0)) for i in range(self.n_costs)
             )
-            self.max_episode_len = int(lengths.max())
+            self.max_episode_len = longest_episode(traj)
             self._obs_stats = (ds.observations.mean(axis=0), ds.observations.std(axis=0))
         if self.episode_len is None:
-            self.episode_len = int(lengths.max())
+            self.episode_len = longest_episode(traj)
         safe = (traj.cost_returns <= self.cost_limits[None, :]).all(axis=1)
         if safe.any():
             self.default_target_return = float(traj.returns[safe].max())

@@ -24,6 +24,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
+from diam.algos.common.targets import episode_length
 from diam.datasets import (
     OfflineDataset,
     Trajectories,
@@ -76,18 +77,6 @@ def spaces_for_dataset(ds: OfflineDataset) -> tuple[spaces.Box, spaces.Box]:
     low = np.minimum(ds.actions.min(axis=0), -1.0)
     high = np.maximum(ds.actions.max(axis=0), 1.0)
     return obs_space, spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-
-
-def _episode_length(env_id: str | None, traj: Trajectories) -> int:
-    """The task's time limit when diam knows the task, else the longest episode in the data."""
-    if env_id:
-        from diam.wrappers import resolve_task
-
-        try:
-            return int(resolve_task(env_id).max_episode_steps)
-        except DiamError:
-            pass
-    return int(traj.lengths.max())
 
 
 class OfflineAlgorithm(BaseAlgorithm):
@@ -180,7 +169,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.dataset_path = ds.path
         self.dataset_fingerprint = dataset_fingerprint(ds)
         self.dataset_reward_range = (float(traj.returns.min()), float(traj.returns.max()))
-        self.max_episode_steps = _episode_length(ds.env_id, traj)
+        self.max_episode_steps = episode_length(ds.env_id, traj)
         self.cost_names = list(ds.cost_names)
         self.cost_limits = check_cost_limits(self.cost_limit, ds.n_costs)
         self.n_costs = ds.n_costs

@@ -41,6 +41,7 @@ import torch as th
 import torch.nn.functional as F
 
 from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
+from diam.algos.common.targets import longest_episode
 from diam.algos.coptidice.policies import COptiDICEPolicy
 from diam.datasets import OfflineDataset, Trajectories
 from diam.errors import DiamError
@@ -151,7 +152,7 @@ class COptiDICE(OfflineAlgorithm):
             else:
                 self._reward_scale_value = float(self.reward_scale)
         if self.episode_len is None:
-            self.episode_len = int(traj.lengths.max())
+            self.episode_len = longest_episode(traj)
         self.cost_hat = self.cost_limits / float(self.episode_len)
         self._obs_stats = (ds.observations.mean(axis=0), ds.observations.std(axis=0))
 

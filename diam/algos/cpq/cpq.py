@@ -27,9 +27,10 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from diam.algos.bear_lag.bear_lag import max_episode_length, q_threshold
-from diam.algos.bear_lag.policies import soft_update
+from stable_baselines3.common.utils import polyak_update
+
 from diam.algos.common import OfflineAlgorithm, OfflineBatch
+from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 from diam.algos.cpq.policies import CPQPolicy
 from diam.errors import DiamError
 
@@ -103,7 +104,7 @@ class CPQ(OfflineAlgorithm):
 
     def _setup_networks(self) -> None:
         if self.episode_len is None:
-            self.episode_len = max_episode_length(self.env_id, self.dataset)
+            self.episode_len = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
         self.qc_thresholds = q_threshold(self.cost_limits, self.gamma, self.episode_len)
         if self.target_entropy == "auto":
             self.target_entropy = -float(np.prod(self.action_space.shape))
@@ -193,7 +194,7 @@ class CPQ(OfflineAlgorithm):
             ent_loss.backward()
             p.ent_optimizer.step()
 
-        soft_update(p.critic_target, p.critic, self.tau)
+        polyak_update(p.critic.parameters(), p.critic_target.parameters(), self.tau)
         logs = {
             "critic_loss": reward_loss.item(),
             "cost_critic_loss": cost_bellman.sum().item(),

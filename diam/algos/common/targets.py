@@ -1,0 +1,39 @@
+"""What the offline learners' critic targets share: the episode length L and the cost-Q threshold
+that turns an episode cost limit into a per-step one. Target networks follow their critics with
+SB3's ``polyak_update``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from diam.datasets import Trajectories
+from diam.errors import DiamError
+
+# L when neither a task nor a dataset says (a model set up before it has data).
+DEFAULT_EPISODE_LENGTH = 1000
+
+
+def longest_episode(traj: Trajectories) -> int:
+    return int(traj.lengths.max())
+
+
+def episode_length(env_id: str | None, traj: Trajectories | None = None, default: int = DEFAULT_EPISODE_LENGTH) -> int:
+    """The task's time limit when diam knows the task, else the longest episode in the data, else ``default``."""
+    if env_id:
+        from diam.wrappers import resolve_task
+
+        try:
+            return int(resolve_task(env_id).max_episode_steps)
+        except DiamError:  # a task diam does not know: fall back to the data
+            pass
+    return default if traj is None else longest_episode(traj)
+
+
+def q_threshold(cost_limits, gamma: float, episode_len: int) -> np.ndarray:
+    """Episode cost limit kappa -> threshold on the discounted cost Q (OSRL's qc_thres):
+    kappa (1 - gamma^L) / (1 - gamma) / L, the per-step share of kappa summed with discount."""
+    kappa = np.asarray(cost_limits, dtype=np.float64)
+    if gamma >= 1:
+        return kappa.copy()
+    return kappa * (1 - gamma**episode_len) / (1 - gamma) / episode_len
+
