@@ -15,32 +15,27 @@ from diam.evaluation.rollout import make_eval_env, run_episodes
 
 
 def load_model(path: str | os.PathLike):
-    """Load a diam model file of any registered learner (the class is read from the file)."""
-    import zipfile
+    """Load a diam model file of any registered learner (the class is read from its metadata).
 
-    from stable_baselines3.common.save_util import load_from_zip_file
-
+    Nothing in the file is unpickled (see :mod:`diam.algos.common.serialization`); a file that is
+    not a diam model, or is damaged, gives a ``DiamError``.
+    """
+    from diam.algos.common.serialization import read_model_file
     from diam.algos.registry import ALGORITHMS, algorithm_class
 
-    path = str(path)
-    if not os.path.exists(path):
-        raise DiamError(f"model file {path} does not exist")
-    try:
-        data, _, _ = load_from_zip_file(path, load_data=True, device="cpu", print_system_info=False)
-    except (zipfile.BadZipFile, ValueError, KeyError, OSError) as exc:
-        raise DiamError(f"cannot read {path} as a model file: {exc}") from None
-    data = data or {}
-    name = data.get("algo_name")
-    if not name:  # files saved outside `diam train`: find the learner by its policy's package
-        module = getattr(data.get("policy_class"), "__module__", "") or ""
-        name = next((k for k, v in ALGORITHMS.items() if module.startswith(v.split(":")[0] + ".")), None)
-    if not name or name not in ALGORITHMS:
-        raise DiamError(f"{path} is not a diam model file (no known algorithm in it)")
-    cls = algorithm_class(name)
-    try:
-        return cls.load(path, device="cpu")
-    except (ValueError, KeyError, RuntimeError) as exc:
-        raise DiamError(f"cannot load {path}: {exc}") from None
+    learner = read_model_file(path).learner
+    if learner not in ALGORITHMS:
+        raise DiamError(f"{path} holds a '{learner}' model, not one of diam's offline learners ({', '.join(ALGORITHMS)})")
+    return algorithm_class(learner).load(path, device="cpu")
+
+
+def _check_fits(model, env, task: str, model_path: str | None) -> None:
+    """Refuse a model whose spaces differ from its task's (a model from elsewhere, a renamed task)."""
+    for kind in ("observation", "action"):
+        want = getattr(getattr(model, f"{kind}_space", None), "shape", None)
+        got = getattr(getattr(env, f"{kind}_space", None), "shape", None)
+        if want is not None and got is not None and want != got:
+            raise DiamError(f"{model_path or 'the model'} takes {kind}s of shape {want}, task {task} has {got}")
 
 
 def model_task(model) -> str:
@@ -65,8 +60,9 @@ def evaluate_model(
     """Roll out ``model`` on ``env`` (default: its own task) and normalize the result."""
     norm = normalization or normalization_for_model(model)
     task = model_task(model) if env is None or not isinstance(env, str) else env
-    if env is None:
+    if env is None or isinstance(env, str):
         env = make_eval_env(task, n_envs)
+    _check_fits(model, env, task, model_path)
     episodes = run_episodes(model, env, n_episodes, seed=seed, deterministic=deterministic,
                             n_costs=len(norm.cost_names))
     if algo is None:
