@@ -6,17 +6,32 @@ Importing this package registers every diam task with gymnasium (cheap: nothing 
 SubprocVecEnv worker) without any import.
 """
 
+from diam.wrappers.bullet import register_multivel_tasks
 from diam.wrappers.cost_vector import CostVectorWrapper
+from diam.wrappers.highway import register_highway_tasks
 from diam.wrappers.tasks import (
     PAPER_TASKS,
     TaskInfo,
     all_tasks,
-    ensure_registered,
     make_env,
+    register_paper_tasks,
     register_task,
     resolve_task,
     task_families,
 )
+
+_registered = False
+
+
+def ensure_registered() -> None:
+    """Register every task family once (cheap: nothing is built; bullet and highway load lazily)."""
+    global _registered
+    if not _registered:
+        _registered = True
+        register_paper_tasks()
+        register_multivel_tasks()
+        register_highway_tasks()
+
 
 ensure_registered()
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from diam.errors import DiamError
 from diam.wrappers.cost_vector import CostVectorWrapper
+from diam.wrappers.tasks import PAPER_TASKS, TaskInfo, bullet_dims, bullet_reference, make_env, register_task
 
 MULTIVEL_COST_NAMES = ("cost", "high_vel", "low_vel")
 
@@ -151,9 +152,7 @@ def _agent_of(name: str) -> str:
 
 def register_multivel_tasks() -> None:
     """Register ``diam/<Agent><Task>-MultiVel-v0`` for the six paper tasks."""
-    from diam.wrappers.tasks import PAPER_TASKS, TaskInfo, _bullet_reference, bullet_dims, register_task
-
-    ref = _bullet_reference()
+    ref = bullet_reference()
     for name in PAPER_TASKS:
         r = ref[name]
         high, low = DEFAULT_VELOCITY_LIMITS[_agent_of(name)]
@@ -225,8 +224,6 @@ def _policies(agent: str, task: str):
 
 def measure_speeds(episodes: int = 3, seed: int = 0) -> list[dict[str, Any]]:
     """Roll out each policy on each paper task and report planar speed percentiles."""
-    from diam.wrappers.tasks import PAPER_TASKS, make_env
-
     rows = []
     for name in PAPER_TASKS:
         agent = _agent_of(name)

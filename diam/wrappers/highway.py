@@ -25,6 +25,7 @@ import numpy as np
 
 from diam.errors import DiamError
 from diam.wrappers.cost_vector import CostVectorWrapper
+from diam.wrappers.tasks import TaskInfo, register_task
 
 HIGHWAY_COST_NAMES = ("collision", "over_speed", "under_speed")
 
@@ -330,8 +331,6 @@ HIGHWAY_TASKS: dict[str, dict[str, Any]] = {
 
 
 def register_highway_tasks() -> None:
-    from diam.wrappers.tasks import TaskInfo, register_task
-
     steps = int(round(HIGHWAY_DEFAULTS["duration"] * HIGHWAY_DEFAULTS["policy_frequency"]))
     for name, limits in HIGHWAY_TASKS.items():
         band = f"speed > {limits['high_velocity']:g} m/s" + (

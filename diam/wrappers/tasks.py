@@ -1,8 +1,10 @@
 """Task registry: every task diam knows, with its cost names and reference ranges.
 
 The six paper tasks (Bullet-Safety-Gym) are registered as ``diam/<Agent><Task>-v0`` and are also
-accepted under their own ids ``Safety<Agent><Task>-v0``. Other modules add their variants with
-:func:`register_task`.
+accepted under their own ids ``Safety<Agent><Task>-v0``. The families built elsewhere
+(``bullet.py``: multi-velocity variants, ``highway.py``) import this module and add their tasks
+with :func:`register_task`; this module imports neither. ``diam/wrappers/__init__.py`` runs every
+registration once, on import.
 """
 
 from __future__ import annotations
@@ -61,16 +63,10 @@ def register_task(info: TaskInfo, entry_point: Callable[..., gym.Env] | str, tim
         _ALIASES[alias] = info.task_id
 
 
-def _bullet_reference() -> dict[str, Any]:
+def bullet_reference() -> dict[str, Any]:
+    """DSRL's figures per paper task (episode length, reward range), from bullet_tasks.json."""
     text = resources.files("diam.wrappers").joinpath("bullet_tasks.json").read_text()
     return json.loads(text)["tasks"]
-
-
-def _make_bullet(env_id: str, **kwargs) -> gym.Env:
-    """Kept for callers of the old name; the registered entry point is the string below."""
-    from diam.wrappers.bullet import make_bullet_env
-
-    return make_bullet_env(env_id, **kwargs)
 
 
 # Bullet-Safety-Gym sizes: agent observation + 1 (distance to the circle) for Circle tasks.
@@ -84,8 +80,8 @@ def bullet_dims(name: str) -> tuple[int, int]:
     return obs + (1 if name.endswith("Circle") else 0), act
 
 
-def _register_paper_tasks() -> None:
-    ref = _bullet_reference()
+def register_paper_tasks() -> None:
+    ref = bullet_reference()
     for name in PAPER_TASKS:
         r = ref[name]
         obs_dim, act_dim = bullet_dims(name)
@@ -109,7 +105,6 @@ def _register_paper_tasks() -> None:
 
 def resolve_task(task: str) -> TaskInfo:
     """Map any accepted name of a task to its info, or fail with the list of known tasks."""
-    ensure_registered()
     if isinstance(task, str) and ":" in task:  # gymnasium's "module:EnvId" form
         task = task.split(":", 1)[1]
     if task not in _ALIASES:
@@ -120,12 +115,10 @@ def resolve_task(task: str) -> TaskInfo:
 
 def all_tasks(family: str | None = None) -> list[TaskInfo]:
     """Every registered task, optionally only one family ("bullet", "bullet-multivel", "highway")."""
-    ensure_registered()
     return [t for t in _TASKS.values() if family is None or t.family == family]
 
 
 def task_families() -> list[str]:
-    ensure_registered()
     return sorted({t.family for t in _TASKS.values()})
 
 
@@ -133,36 +126,3 @@ def make_env(task: str, **overrides) -> gym.Env:
     """Build a task by any of its names; the env reports ``info["costs"]`` and has ``cost_names``."""
     info = resolve_task(task)
     return gym.make(info.task_id, **overrides)
-
-
-_registered = False
-_hooks_done: set[int] = set()
-
-
-def ensure_registered() -> None:
-    """Register all tasks once (cheap: nothing is built). Hooks appended later run on the next call."""
-    global _registered
-    if not _registered:
-        _registered = True
-        _register_paper_tasks()
-    for hook in list(_EXTRA_REGISTRATIONS):
-        if id(hook) not in _hooks_done:
-            _hooks_done.add(id(hook))
-            hook()
-
-
-def _register_multivel() -> None:
-    from diam.wrappers.bullet import register_multivel_tasks
-
-    register_multivel_tasks()
-
-
-def _register_highway() -> None:
-    from diam.wrappers.highway import register_highway_tasks
-
-    register_highway_tasks()
-
-
-# Modules with more task families append their registration functions here (before the first
-# ensure_registered call; importing diam.wrappers runs it).
-_EXTRA_REGISTRATIONS: list[Callable[[], None]] = [_register_multivel, _register_highway]
