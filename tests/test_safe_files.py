@@ -146,7 +146,9 @@ def test_eval_refuses_a_plain_sb3_zip_without_running_it(tmp_path):
     [
         (lambda a: a.update(policy_class={"__diam__": "class", "name": "subprocess:Popen"}), "may name"),
         (lambda a: a.update(policy_class={"__diam__": "class", "name": "os:system"}), "may name"),
+        (lambda a: a.update(policy_class={"__diam__": "class", "name": "torch.fx.graph_module:GraphModule"}), "may name"),
         (lambda a: a.update(lagrangian={"__diam__": "object", "class": "subprocess:Popen", "state": {}}), "may hold"),
+        (lambda a: a.update(_setup_model={"__diam__": "class", "name": "torch.nn.modules.linear:Linear"}), "replace a method"),
         (lambda a: a.update(cost_limits={"__diam__": "ndarray", "dtype": "|O", "shape": [1], "data": [1]}), "not numeric"),
         (lambda a: a.pop("observation_space"), "no observation/action space"),
         (lambda a: a.update(policy_kwargs={"net_arch": [16, 16], "no_such_arg": 1}), "does not build"),
@@ -157,6 +159,16 @@ def test_damaged_metadata_is_one_line(files, tmp_path, edit, message):
     with pytest.raises(DiamError, match=message) as exc:
         BC.load(bad)
     assert "\n" not in str(exc.value)
+
+
+def test_classes_in_policy_kwargs_round_trip(tmp_path):
+    import torch as th
+
+    model = BC("MlpPolicy", dataset=make_ball_dataset(n_episodes=2), seed=0,
+               policy_kwargs={"net_arch": [8], "optimizer_class": th.optim.SGD, "optimizer_kwargs": {"momentum": 0.9}})
+    model.save(tmp_path / "sgd.zip")
+    loaded = BC.load(tmp_path / "sgd.zip")
+    assert isinstance(loaded.policy.optimizer, th.optim.SGD) and loaded.policy_kwargs["optimizer_kwargs"] == {"momentum": 0.9}
 
 
 def test_foreign_learner_and_non_json_metadata_refused(files, tmp_path):

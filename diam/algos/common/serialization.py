@@ -20,6 +20,7 @@ import os
 import re
 import sys
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,9 +35,9 @@ META_ENTRY = "diam.json"
 FORMAT = "diam-model"
 VERSION = 1
 _TAG = "__diam__"
-# Classes a file may name: only ones already imported from these packages, and only networks,
-# optimizers and buffers (what SB3 keeps class references to), so a file cannot pick a callable.
-_CLASS_PACKAGES = ("diam.", "torch.", "stable_baselines3.")
+# Classes a file may name: only ones already imported, and only the kinds SB3 keeps references to
+# (policies and their layers, optimizers, buffers), so a file cannot pick an arbitrary callable.
+_TORCH_LAYERS, _TORCH_OPTIMIZERS = "torch.nn.modules.", "torch.optim."
 
 
 def _qualified(cls: type) -> str:
@@ -54,8 +55,16 @@ def _plain_state_classes() -> dict[str, type]:
 
 def _class_allowed(cls: type) -> bool:
     from stable_baselines3.common.buffers import BaseBuffer
+    from stable_baselines3.common.policies import BasePolicy
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-    return cls.__module__.startswith(_CLASS_PACKAGES) and issubclass(cls, (th.nn.Module, th.optim.Optimizer, BaseBuffer))
+    module = cls.__module__
+    if module.startswith("diam."):
+        return issubclass(cls, (th.nn.Module, th.optim.Optimizer, BaseBuffer))
+    if module.startswith("stable_baselines3."):
+        return issubclass(cls, (BasePolicy, BaseFeaturesExtractor, BaseBuffer))
+    return (module.startswith(_TORCH_LAYERS) and issubclass(cls, th.nn.Module)) or (
+        module.startswith(_TORCH_OPTIMIZERS) and issubclass(cls, th.optim.Optimizer))
 
 
 def _one_line(exc: BaseException) -> str:
@@ -236,7 +245,8 @@ def read_model_file(path) -> ModelFile:
                                 "an older diam; retrain it)")
             meta = json.loads(zf.read(META_ENTRY))
             entries = {n: zf.read(n) for n in names if n.endswith(".pth")}
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError) as exc:
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, OSError, EOFError, ValueError, NotImplementedError,
+            RuntimeError) as exc:  # (RuntimeError: an encrypted entry, or JSON nested too deep)
         raise DiamError(f"cannot read {name} as a model file: {_one_line(exc)}") from None
     ok = (isinstance(meta, dict) and meta.get("format") == FORMAT and isinstance(meta.get("version"), int)
           and isinstance(meta.get("learner"), str) and isinstance(meta.get("class"), str)
@@ -283,8 +293,12 @@ def load_model(cls, path, env=None, device="auto", custom_objects=None, force_re
         raise DiamError(f"{f.name} holds a {f.learner} model ({f.meta['class']}), not a {cls.__name__}")
     try:
         attrs = {k: decode(v) for k, v in f.meta["attributes"].items()}
-    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+    except (ValueError, TypeError, KeyError, AttributeError, AssertionError, RecursionError) as exc:
         raise DiamError(f"{f.name} has damaged diam metadata ({_one_line(exc)})") from None
+    # An attribute must not shadow a method (load calls _setup_model on the instance).
+    shadowing = [k for k in attrs if k.startswith("__") or callable(getattr(cls, k, None))]
+    if shadowing:
+        raise DiamError(f"{f.name} has damaged diam metadata (attribute '{shadowing[0]}' would replace a method)")
     attrs.update(custom_objects or {})
     obs_space, act_space = attrs.get("observation_space"), attrs.get("action_space")
     if not isinstance(obs_space, spaces.Space) or not isinstance(act_space, spaces.Space) or "policy_class" not in attrs:
