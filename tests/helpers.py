@@ -60,3 +60,33 @@ def make_bandit_dataset(draw_actions=None, n=2000, obs_dim=8, reward_dim=0, cost
     ds.rewards[:] = chosen
     ds.costs[:] = (chosen[:, None] > cost_above).astype(np.float32)
     return ds
+
+
+def rollout_return(model, env_id, seed=0):
+    """Undiscounted return of one deterministic episode of ``model``, stepped by hand."""
+    from diam.wrappers import make_env
+
+    env = make_env(env_id)
+    obs, _ = env.reset(seed=seed)
+    total, done = 0.0, False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += float(reward)
+        done = terminated or truncated
+    env.close()
+    return total
+
+
+def sb3_episode_return(model, env_id, seed=0):
+    """The same episode scored by SB3's ``evaluate_policy`` (one episode, env reset with ``seed``)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from diam.wrappers import make_env
+
+    env = DummyVecEnv([lambda: make_env(env_id)])
+    env.seed(seed)
+    mean, _ = evaluate_policy(model, env, n_eval_episodes=1, deterministic=True, warn=False)
+    env.close()
+    return mean

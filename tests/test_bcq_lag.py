@@ -4,11 +4,10 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.callbacks import EvalCallback
-from stable_baselines3.common.evaluation import evaluate_policy
 
 from diam.algos.bcq_lag import BCQLag
 from diam.wrappers import make_env
-from tests.helpers import make_bandit_dataset, make_random_dataset
+from tests.helpers import make_bandit_dataset, make_random_dataset, rollout_return, sb3_episode_return
 
 SMALL = {"net_arch": (32, 32), "critic_arch": (32, 32), "vae_arch": (32, 32)}
 
@@ -74,8 +73,9 @@ def test_save_load_same_actions_and_sb3_evaluation(tmp_path):
     # A loaded model keeps training (optimizer states came back too).
     loaded.set_dataset(ds)
     loaded.learn(3)
-    mean, _ = evaluate_policy(loaded, make_env("diam/BallCircle-v0"), n_eval_episodes=1)
-    assert np.isfinite(mean)
+    # SB3's evaluate_policy on the loaded model scores the episode it earns stepped by hand.
+    assert sb3_episode_return(loaded, "diam/BallCircle-v0", seed=3) == pytest.approx(
+        rollout_return(loaded, "diam/BallCircle-v0", seed=3), rel=1e-6)
 
 
 def test_critic_warmup_fits_monte_carlo_returns_then_hands_over_to_td():

@@ -3,14 +3,12 @@
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3.common.evaluation import evaluate_policy
 
 from diam.algos.bear_lag import BEARLag
 from diam.algos.bear_lag.bear_lag import mmd_squared
 from diam.algos.common.targets import episode_length, q_threshold
 from diam.datasets import Trajectories
-from diam.wrappers import make_env
-from tests.helpers import make_bandit_dataset, make_random_dataset
+from tests.helpers import make_bandit_dataset, make_random_dataset, rollout_return, sb3_episode_return
 
 SMALL = {"net_arch": (64, 64), "critic_arch": (64, 64), "vae_arch": (64, 64)}
 
@@ -83,8 +81,9 @@ def test_save_load_same_actions_and_evaluate_policy(tmp_path, ball_dataset):
     assert loaded.policy.log_alpha.item() == model.policy.log_alpha.item()
     for a, b in zip(loaded.policy.critic_target.parameters(), model.policy.critic_target.parameters()):
         assert th.equal(a, b)
-    mean, _ = evaluate_policy(loaded, make_env("diam/BallCircle-v0"), n_eval_episodes=1)
-    assert np.isfinite(mean)
+    # SB3's evaluate_policy on the loaded model scores the episode the original model earns stepped by hand.
+    assert sb3_episode_return(loaded, "diam/BallCircle-v0", seed=3) == pytest.approx(
+        rollout_return(model, "diam/BallCircle-v0", seed=3), rel=1e-6)
 
 
 def test_multi_cost_gets_cost_critics_and_multiplier_per_constraint():

@@ -3,12 +3,11 @@
 import numpy as np
 import pytest
 from stable_baselines3.common.callbacks import EvalCallback
-from stable_baselines3.common.evaluation import evaluate_policy
 
 from diam.algos.bc import BC
 from diam.errors import DiamError
 from diam.wrappers import make_env
-from tests.helpers import make_ball_dataset, make_random_dataset
+from tests.helpers import make_ball_dataset, make_random_dataset, rollout_return, sb3_episode_return
 
 
 @pytest.fixture
@@ -31,8 +30,9 @@ def test_bc_learns_save_load_and_evaluate(tmp_path, ball_dataset):
     loaded = BC.load(tmp_path / "bc.zip")
     np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
     assert loaded.env_id == "diam/BallCircle-v0"
-    mean, _ = evaluate_policy(loaded, make_env("diam/BallCircle-v0"), n_eval_episodes=1)
-    assert np.isfinite(mean)
+    # SB3's evaluate_policy on the loaded model scores the episode the original model earns stepped by hand.
+    assert sb3_episode_return(loaded, "diam/BallCircle-v0", seed=3) == pytest.approx(
+        rollout_return(model, "diam/BallCircle-v0", seed=3), rel=1e-6)
 
 
 def test_callbacks_and_early_stop(tmp_path, ball_dataset):
