@@ -181,6 +181,14 @@ def test_foreign_learner_and_non_json_metadata_refused(files, tmp_path):
     with pytest.raises(DiamError, match="cannot read"):
         BC.load(_rewrite(files / "bc.zip", tmp_path / "g.zip", garbage))
 
+    def unknown(entries):
+        meta = json.loads(entries["diam.json"])
+        meta["learner"] = "dqn"
+        entries["diam.json"] = json.dumps(meta).encode()
+
+    res = _run("eval", _rewrite(files / "bc.zip", tmp_path / "dqn.zip", unknown), "--out", tmp_path / "r.json")
+    assert res.exit_code == 1 and "holds a 'dqn' model" in _one_error_line(res.output)
+
 
 def test_truncated_or_mismatched_weights_are_one_line(files, tmp_path):
     def truncate(entries):
