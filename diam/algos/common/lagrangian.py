@@ -4,7 +4,7 @@ Stooke, Achiam and Abbeel, "Responsive Safety in Reinforcement Learning by PID L
 Methods", ICML 2020 (Algorithm 2). The classic Lagrangian update is the integral term alone;
 the proportional term reacts to the current violation and the derivative term to a rising
 cost, which damps the overshoot-and-oscillate pattern of plain gradient ascent on lambda.
-State is plain numpy so it pickles with the model.
+State is plain numbers and numpy arrays, so a model file stores it as JSON.
 """
 
 from __future__ import annotations
