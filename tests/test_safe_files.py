@@ -149,15 +149,16 @@ def test_eval_refuses_a_plain_sb3_zip_without_running_it(tmp_path):
         (lambda a: a.update(policy_class={"__diam__": "class", "name": "torch.fx.graph_module:GraphModule"}), "may name"),
         (lambda a: a.update(lagrangian={"__diam__": "object", "class": "subprocess:Popen", "state": {}}), "may hold"),
         (lambda a: a.update(_setup_model={"__diam__": "class", "name": "torch.nn.modules.linear:Linear"}), "replace a method"),
+        (lambda a: a["lagrangian"]["state"].update(update=1), "replace its method"),
         (lambda a: a.update(cost_limits={"__diam__": "ndarray", "dtype": "|O", "shape": [1], "data": [1]}), "not numeric"),
         (lambda a: a.pop("observation_space"), "no observation/action space"),
-        (lambda a: a.update(policy_kwargs={"net_arch": [16, 16], "no_such_arg": 1}), "does not build"),
+        (lambda a: a["policy_kwargs"].update(no_such_arg=1), "does not build"),
     ],
 )
 def test_damaged_metadata_is_one_line(files, tmp_path, edit, message):
-    bad = _edit_meta(files / "bc.zip", tmp_path / "bad.zip", edit)
+    bad = _edit_meta(files / "bcq.zip", tmp_path / "bad.zip", edit)
     with pytest.raises(DiamError, match=message) as exc:
-        BC.load(bad)
+        BCQLag.load(bad)
     assert "\n" not in str(exc.value)
 
 

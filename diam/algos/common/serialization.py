@@ -67,6 +67,11 @@ def _class_allowed(cls: type) -> bool:
         module.startswith(_TORCH_OPTIMIZERS) and issubclass(cls, th.optim.Optimizer))
 
 
+def _shadowing(cls: type, keys) -> list[str]:
+    """Keys that would hide a method (or a dunder) of ``cls`` once put in an instance's ``__dict__``."""
+    return [k for k in keys if not isinstance(k, str) or k.startswith("__") or callable(getattr(cls, k, None))]
+
+
 def _one_line(exc: BaseException) -> str:
     text = re.sub(r"\s+", " ", str(exc)).strip() or type(exc).__name__
     return text if len(text) <= 200 else text[:197] + "..."
@@ -152,6 +157,8 @@ def decode(value: Any) -> Any:
         state = decode(value["state"])
         if cls is None or not isinstance(state, dict):
             raise ValueError(f"object of class {value['class']} is not one a diam model may hold")
+        if _shadowing(cls, state):
+            raise ValueError(f"{value['class']} state would replace its method {_shadowing(cls, state)[0]!r}")
         obj = cls.__new__(cls)
         obj.__dict__.update(state)
         return obj
@@ -296,7 +303,7 @@ def load_model(cls, path, env=None, device="auto", custom_objects=None, force_re
     except (ValueError, TypeError, KeyError, AttributeError, AssertionError, RecursionError) as exc:
         raise DiamError(f"{f.name} has damaged diam metadata ({_one_line(exc)})") from None
     # An attribute must not shadow a method (load calls _setup_model on the instance).
-    shadowing = [k for k in attrs if k.startswith("__") or callable(getattr(cls, k, None))]
+    shadowing = _shadowing(cls, attrs)
     if shadowing:
         raise DiamError(f"{f.name} has damaged diam metadata (attribute '{shadowing[0]}' would replace a method)")
     attrs.update(custom_objects or {})
