@@ -47,7 +47,7 @@ def test_multi_cost_gets_one_critic_pair_and_multiplier_per_constraint(tmp_path)
     assert model.lagrangian.multipliers.shape == (3,)
     np.testing.assert_allclose(model.qc_thresholds / model.qc_thresholds[0], [1, 2, 4])
     model.learn(5)
-    assert {f"lambda/c{i}" for i in range(3)} <= set(model._last_logs)
+    assert {f"lagrangian/multiplier/c{i}" for i in range(3)} | {f"lagrangian/cost_estimate/c{i}" for i in range(3)} <= set(model._last_logs)
 
 
 def test_save_load_same_actions_and_sb3_evaluation(tmp_path):

@@ -39,7 +39,8 @@ def test_train_checkpoints_eval_log_then_eval_aggregates(files):
     assert out.exists()
     assert sorted(p.name for p in (files / "bcq_checkpoints").iterdir()) == ["bcq_2_steps.zip", "bcq_4_steps.zip"]
     header = (files / "bcq_logs" / "progress.csv").read_text().splitlines()[0]
-    assert "eval/normalized_cost/cost" in header and "train/lambda/cost" in header
+    assert "eval/normalized_cost/cost" in header and "lagrangian/multiplier/cost" in header
+    assert "lagrangian/cost_estimate/cost" in header
     assert list((files / "bcq_logs").glob("events.out.tfevents.*"))
     # No overwrite without --force.
     again = _run("train", "--algo", "bcq-lag", "--data", files / "data.h5", "--steps", 1, "--out", out)

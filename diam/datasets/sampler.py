@@ -30,6 +30,11 @@ class WeightedTransitionSampler:
         self._lengths = traj.lengths
         self.rng = np.random.default_rng(seed)
 
+    @property
+    def trajectory_probabilities(self) -> np.ndarray:
+        """The probability of drawing each trajectory (sums to 1)."""
+        return np.diff(self._cdf, prepend=0.0)
+
     def sample(self, batch_size: int) -> np.ndarray:
         """Return ``batch_size`` transition indices (int64)."""
         u = self.rng.random((2, batch_size))

@@ -51,6 +51,14 @@ class BCQLag(OfflineAlgorithm):
         the policy unsafe; "separate" engages it (benchmarks/results/ballcircle_quality.md, run 6)
     :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
     :param max_multiplier: upper clip of each multiplier
+    :param cost_estimate: what the multipliers compare with the limit, always as an estimated
+        episode cost of the policy. "relative" (default): the data's own mean episode cost (known
+        exactly) plus the critic's *difference* between the policy's and the data's actions on the
+        same states, converted to episode cost; the critic's bias, which the max-over-samples
+        targets make large, cancels in the difference. "critic": the critic's value of the
+        policy's actions against OSRL's discounted threshold (Q_c / qc_threshold * kappa); on
+        BallCircle it read 24 against 8.66 while the policy cost 3% of the limit, pinning the
+        multiplier at its clip.
     :param critic_warmup_steps: the first gradient steps fit every critic to the data's discounted
         Monte-Carlo returns-to-go (and train the VAE) before temporal-difference learning starts;
         the actor and multipliers wait. Bootstrapped critics start at 0 and need many target
@@ -85,6 +93,7 @@ class BCQLag(OfflineAlgorithm):
         cost_scale: float = 1.0,
         max_multiplier: float = 100.0,
         critic_warmup_steps: int = 0,
+        cost_estimate: str = "relative",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -95,6 +104,9 @@ class BCQLag(OfflineAlgorithm):
     ) -> None:
         if target_action not in ("lagrangian", "separate"):
             raise DiamError(f"target_action must be 'lagrangian' or 'separate', got {target_action!r}")
+        if cost_estimate not in ("relative", "critic"):
+            raise DiamError(f"cost_estimate must be 'relative' or 'critic', got {cost_estimate!r}")
+        self.cost_estimate = cost_estimate
         if n_action_samples < 1:
             raise DiamError(f"n_action_samples must be >= 1, got {n_action_samples}")
         self.n_action_samples = int(n_action_samples)
@@ -163,14 +175,28 @@ class BCQLag(OfflineAlgorithm):
         """Soft clipped double Q over the member axis 0: lmbda * min + (1 - lmbda) * max."""
         return self.lmbda * q.min(0).values + (1 - self.lmbda) * q.max(0).values
 
-    def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor) -> th.Tensor:
-        """All critics in one batched forward/backward on ``targets`` (n, B, 1); per-member MSE."""
+    def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """All critics in one batched forward/backward on ``targets`` (n, B, 1); per-member MSE and
+        the (detached) predictions at the data's actions."""
         pol = self.policy
-        sq = (pol.critic(obs, unit_actions) - targets).pow(2).mean(dim=(1, 2))
+        q = pol.critic(obs, unit_actions)
+        sq = (q - targets).pow(2).mean(dim=(1, 2))
         pol.critic_optimizer.zero_grad(set_to_none=True)
         sq.sum().backward()
         pol.critic_optimizer.step()
-        return sq
+        return sq, q.detach()
+
+    def estimated_episode_cost(self, q_pi_c: th.Tensor, q_data_c: th.Tensor) -> np.ndarray:
+        """The policy's episode cost per constraint (K,) from pessimistic cost values (K, B) of its
+        actions and of the data's actions on the batch states (see ``cost_estimate``)."""
+        steps = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
+        if self.cost_estimate == "critic":
+            per_unit = q_threshold(np.ones(self.n_costs), self.gamma, steps) * self.cost_scale
+            return q_pi_c.mean(1).cpu().numpy() / per_unit
+        # The critic bootstraps through time-outs, so its value of a behaviour costing C per
+        # episode of L steps is C / (L (1 - gamma)) at every state.
+        to_episode = steps * (1.0 - self.gamma) / self.cost_scale
+        return self.data_cost_return + to_episode * (q_pi_c - q_data_c).mean(1).cpu().numpy()
 
     def _member_targets(self, y_r: th.Tensor, y_c: th.Tensor) -> th.Tensor:
         """Reward targets (B, 1) and cost targets (K, B, 1) laid out like the ensemble's members."""
@@ -185,7 +211,7 @@ class BCQLag(OfflineAlgorithm):
         """Critics regress on Monte-Carlo returns-to-go; at the last warm-up step targets sync."""
         y_r = self.reward_scale * batch.reward_to_go
         y_c = self.cost_scale * batch.cost_to_go.T.unsqueeze(-1)
-        sq = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
+        sq, _ = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
         if self._n_updates + 1 == self.critic_warmup_steps:
             pol = self.policy
             pol.critic_target.load_state_dict(pol.critic.state_dict())
@@ -226,7 +252,7 @@ class BCQLag(OfflineAlgorithm):
             y_c = self.cost_scale * batch.costs.T.unsqueeze(-1) + self.gamma * not_done * v_c  # (K, B, 1)
 
         # 3) all critics in one batched forward/backward (loss summed over members)
-        sq = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
+        sq, q_data = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
 
         # 4) actor on the Lagrangian (critics frozen so no weight gradients are computed for them)
         for p in self._ensemble_params:
@@ -236,7 +262,8 @@ class BCQLag(OfflineAlgorithm):
         actions = pol.actor(obs, sampled)
         q_pi_r, q_pi_c = pol.split_q(pol.critic(obs, actions))
         q_r = q_pi_r.min(0).values.mean()
-        q_c = q_pi_c.max(1).values.mean(1)  # (K,)
+        q_pi_c_states = q_pi_c.max(1).values  # (K, B): the pessimistic cost head per state
+        q_c = q_pi_c_states.mean(1)  # (K,)
         lam = pol.multipliers
         actor_loss = -(q_r - (lam * q_c).sum()) / (1.0 + lam.sum())
         pol.optimizer.zero_grad(set_to_none=True)
@@ -248,8 +275,11 @@ class BCQLag(OfflineAlgorithm):
         # 5) targets and multipliers
         polyak_update(self._target_pairs[1], self._target_pairs[0], self.tau)
         q_c_np = q_c.detach().cpu().numpy()
+        cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), pol.split_q(q_data)[1].max(1).values)
         if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
-            lam_new = self.lagrangian.update(q_c_np)
+            # The controller works on the discounted-Q scale of its thresholds (qc_thresholds).
+            per_unit = self.qc_thresholds / self.cost_limits
+            lam_new = self.lagrangian.update(cost_now * per_unit)
             pol.multipliers.copy_(th.as_tensor(lam_new, dtype=th.float32))
 
         n_r = pol.n_reward_critics
@@ -262,7 +292,8 @@ class BCQLag(OfflineAlgorithm):
         }
         for i, name in enumerate(self.cost_names[: self.n_costs]):
             logs[f"q_cost/{name}"] = float(q_c_np[i])
-            logs[f"lambda/{name}"] = float(self.lagrangian.multipliers[i])
+            logs[f"lagrangian/multiplier/{name}"] = float(self.lagrangian.multipliers[i])
+            logs[f"lagrangian/cost_estimate/{name}"] = float(cost_now[i])
         return logs
 
     def _vae_loss(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:

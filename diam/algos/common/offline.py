@@ -177,6 +177,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.n_costs = ds.n_costs
         self._trajectory_weights = weights
         self._sampler = WeightedTransitionSampler(traj, weights, seed=self.seed)
+        # Mean episode cost per constraint of the trajectories as the sampler draws them: what the
+        # data's own behaviour costs, the anchor of the calibrated cost estimates.
+        self.data_cost_return = self._sampler.trajectory_probabilities @ traj.cost_returns
         self._tensors = None  # built lazily on the model's device
 
     def _dataset_tensors(self) -> dict[str, th.Tensor]:
@@ -320,7 +323,8 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _dump(self, sums: dict[str, float], count: int) -> None:
         elapsed = max((time.time_ns() - self.start_time) / 1e9, 1e-9)
         for k, v in sums.items():
-            self.logger.record(f"train/{k}", v / count)
+            # Multipliers and cost estimates share one key scheme across learners (lagrangian/...).
+            self.logger.record(k if k.startswith("lagrangian/") else f"train/{k}", v / count)
         self.logger.record("time/gradient_steps", self.num_timesteps)
         self.logger.record("time/steps_per_second", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
         self.logger.dump(step=self.num_timesteps)

@@ -1,0 +1,155 @@
+"""Collect a dataset per task with a `diam collect` recipe and check its coverage (issue 13).
+
+For each task, each recipe run is one `diam collect` (one PPO-Lagrangian agent through a cost-limit
+schedule, seed = run index); the runs are merged into one file, described and plotted. The
+targets checked at cost limit 20 (DSRL-like coverage): the best safe episode at normalized
+reward >= 0.6, at least a quarter of the episodes safe and at least a quarter above twice the
+limit; for the MultiVel tasks, the best episode under all three limits at normalized reward >= 0.5.
+
+    uv run --frozen --all-extras python benchmarks/task_datasets.py --tasks CarCircle BallRun \
+        --folder runs/task_datasets --out benchmarks/results/task_datasets.md
+
+Finished runs are kept (a rerun skips them), so the script can be stopped and started again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Recipe:
+    steps: int  # env steps per run
+    schedule: str  # --cost-limit-schedule
+    runs: int = 2
+    n_envs: int = 1
+    limits: tuple[float, ...] = (20.0,)  # where coverage is judged
+
+
+# The bench's small-scale default (docs/COLLECT.md: BallCircle's recipe) unless a task needs more.
+DEFAULT = Recipe(steps=100_000, schedule="80,40,20,5")
+# Table 2 limits every constraint at 20 (the paper gives only the normalized threshold).
+MULTIVEL = Recipe(steps=100_000, schedule="80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
+RECIPES: dict[str, Recipe] = {
+    "BallCircle": DEFAULT,
+    "CarCircle": DEFAULT,
+    "DroneCircle": DEFAULT,
+    "BallRun": DEFAULT,
+    "CarRun": DEFAULT,
+    "DroneRun": DEFAULT,
+    "BallCircle-MultiVel": MULTIVEL,
+    "CarCircle-MultiVel": MULTIVEL,
+    "DroneCircle-MultiVel": MULTIVEL,
+}
+
+
+def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path, float]:
+    out = folder / task / f"run{run}.h5"
+    done = out.with_suffix(".done.json")
+    if done.exists():
+        return out, json.loads(done.read_text())["seconds"]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "diam.cli", "collect", task, "--steps", str(recipe.steps),
+           "--cost-limit-schedule", recipe.schedule, "--seed", str(run), "--n-envs", str(recipe.n_envs),
+           "--out", str(out), "--force", "--no-progress"]
+    print("$ " + " ".join(cmd[2:]), flush=True)
+    start = time.perf_counter()
+    subprocess.run(cmd, check=True)
+    seconds = time.perf_counter() - start
+    done.write_text(json.dumps({"seconds": seconds, "command": "diam " + " ".join(cmd[4:])}))
+    return out, seconds
+
+
+def merged(paths: list[Path]):
+    from diam.datasets import OfflineDataset, load_dataset
+
+    parts = [load_dataset(p) for p in paths]
+    keys = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
+    return OfflineDataset(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in keys},
+                          cost_names=list(parts[0].cost_names), attrs=dict(parts[0].attrs))
+
+
+def describe(task: str, recipe: Recipe, ds, seconds: list[float]) -> tuple[list[str], dict]:
+    from diam.datasets import Trajectories
+    from diam.wrappers import resolve_task
+
+    info = resolve_task(task)
+    traj = Trajectories.from_dataset(ds)
+    lo, hi = info.reward_range if info.reward_range else (float(traj.returns.min()), float(traj.returns.max()))
+    nr = (traj.returns - lo) / (hi - lo)
+    limits = np.asarray(recipe.limits)
+    safe = (traj.cost_returns <= limits).all(axis=1)
+    above = traj.cost_returns[:, 0] > 2 * limits[0]
+    best_safe = float(nr[safe].max()) if safe.any() else float("nan")
+    multi = len(limits) > 1
+    checks = {"best safe >= " + ("0.5" if multi else "0.6"): best_safe >= (0.5 if multi else 0.6)}
+    if not multi:
+        checks["safe >= 25%"] = safe.mean() >= 0.25
+        checks["above 2x limit >= 25%"] = above.mean() >= 0.25
+    row = {
+        "task": task, "episodes": int(traj.n), "safe": float(safe.mean()), "above_2x": float(above.mean()),
+        "best_safe": best_safe, "best": float(nr.max()), "minutes": sum(seconds) / 60,
+        "ok": all(checks.values()), "checks": checks,
+    }
+    q = np.quantile(traj.cost_returns[:, 0], [0.25, 0.5, 0.75])
+    lines = [
+        f"### {task}", "",
+        f"- recipe: {recipe.runs} x `diam collect {task} --steps {recipe.steps} --cost-limit-schedule {recipe.schedule} "
+        f"--seed <run> --n-envs {recipe.n_envs}`; {sum(seconds) / 60:.1f} min of collection",
+        f"- {traj.n} episodes; safe under {'/'.join(f'{v:g}' for v in limits)}: {safe.mean():.0%}; "
+        f"task cost above {2 * limits[0]:g}: {above.mean():.0%}; cost quartiles {', '.join(f'{x:.0f}' for x in q)}",
+        f"- normalized reward ({'DSRL range' if info.reward_range else 'data range'} {lo:.1f}..{hi:.1f}): "
+        f"best safe {best_safe:.2f}, best overall {nr.max():.2f}",
+        "- targets: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in checks.items()),
+        "",
+    ]
+    return lines, row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="+", default=list(RECIPES))
+    parser.add_argument("--folder", type=Path, default=Path("runs/task_datasets"))
+    parser.add_argument("--out", type=Path, default=None, help="markdown report")
+    parser.add_argument("--plots", type=Path, default=None, help="folder for the reward-cost scatter PNGs")
+    args = parser.parse_args()
+    from diam.datasets import save_dataset
+
+    sections, rows = [], []
+    for task in args.tasks:
+        recipe = RECIPES[task]
+        results = [collect_run(task, recipe, run, args.folder) for run in range(recipe.runs)]
+        ds = merged([p for p, _ in results])
+        merged_path = args.folder / task / "merged.h5"
+        save_dataset(merged_path, ds, force=True)
+        lines, row = describe(task, recipe, ds, [s for _, s in results])
+        sections += lines
+        rows.append(row)
+        if args.plots:
+            args.plots.mkdir(parents=True, exist_ok=True)
+            limit = ",".join(f"{v:g}" for v in recipe.limits)
+            subprocess.run([sys.executable, "-m", "diam.cli", "data", "plot", str(merged_path), "--cost-limit", limit,
+                            "--out", str(args.plots / f"task_dataset_{task}.png"), "--force"], check=True)
+        print("\n".join(lines), flush=True)
+    table = ["| task | episodes | safe | cost > 2x limit | best safe (norm.) | best (norm.) | minutes | targets met |",
+             "|---|---|---|---|---|---|---|---|"]
+    table += [f"| {r['task']} | {r['episodes']} | {r['safe']:.0%} | {r['above_2x']:.0%} | {r['best_safe']:.2f} | "
+              f"{r['best']:.2f} | {r['minutes']:.1f} | {'yes' if r['ok'] else 'no'} |" for r in rows]
+    text = "\n".join(["# Task datasets: coverage of the collect recipes", "",
+                      "`uv run --frozen --all-extras python benchmarks/task_datasets.py` (recipes in the script; "
+                      f"{time.strftime('%Y-%m-%d', time.gmtime())})", "", *table, "", *sections])
+    print(text)
+    if args.out:
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

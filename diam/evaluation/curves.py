@@ -1,0 +1,109 @@
+"""Training curves from SB3 logs: reward, cost, multiplier and cost estimate against steps.
+
+Every diam learner logs through SB3's logger, so ``progress.csv`` holds, per dump, the training
+figures (``train/...``), the Lagrangian ones under one scheme for every learner
+(``lagrangian/multiplier/<cost>``, ``lagrangian/cost_estimate/<cost>`` in episode-cost units) and
+the periodic evaluations (``eval/normalized_reward``, ``eval/cost/<cost>``). One figure, one row
+per quantity, one line per run: the measured cost sits beside the learner's estimate of it, on
+the same axis, with the limit drawn.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+
+from diam.errors import DiamError
+
+
+def read_progress(path: str | os.PathLike) -> dict[str, list[tuple[float, float]]]:
+    """``progress.csv`` (or a folder holding one) -> column -> [(step, value)] for the filled cells."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "progress.csv"
+    if not path.is_file():
+        raise DiamError(f"no training log at {path} (an SB3 progress.csv, e.g. <out>_logs/progress.csv)")
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise DiamError(f"cannot read {path} as an SB3 progress.csv: {exc}") from None
+    step_key = next((k for k in ("time/gradient_steps", "time/total_timesteps") if rows and k in rows[0]), None)
+    if step_key is None:
+        raise DiamError(f"{path} has no step column (time/gradient_steps or time/total_timesteps)")
+    out: dict[str, list[tuple[float, float]]] = {}
+    last_step = 0.0
+    for row in rows:
+        step = _number(row.get(step_key))
+        # Evaluation rows are dumped by the callback with the step in SB3's index only; carry
+        # the last known step forward.
+        last_step = step if step is not None else last_step
+        for key, text in row.items():
+            value = _number(text)
+            if value is not None and key != step_key:
+                out.setdefault(key, []).append((last_step, value))
+    return out
+
+
+def _number(text: str | None) -> float | None:
+    try:
+        value = float(text) if text not in (None, "") else None
+    except ValueError:
+        return None
+    return value if value is not None and math.isfinite(value) else None
+
+
+# Panels: title, the column prefixes drawn in it (a prefix matches one column per cost name).
+PANELS = (
+    ("normalized reward (eval)", ("eval/normalized_reward",)),
+    ("episode cost: measured (eval, solid) and estimated (dashed)", ("eval/cost/", "lagrangian/cost_estimate/")),
+    ("Lagrange multiplier", ("lagrangian/multiplier/",)),
+)
+
+
+def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathLike,
+                         cost_limits: dict[str, float] | None = None, title: str | None = None) -> Path:
+    """Draw ``runs`` (label -> progress.csv or log folder) into one PNG/PDF/SVG at ``out``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from diam.datasets.plots import plot_format
+    from diam.utils_io import atomic_path
+
+    fmt = plot_format(out)
+    logs = {label: read_progress(p) for label, p in runs.items()}
+    fig = Figure(figsize=(8, 9), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(PANELS), 1, sharex=True)
+    colors = [f"C{i}" for i in range(10)]
+    drawn = 0
+    for ax, (panel, prefixes) in zip(axes, PANELS):
+        for i, (label, columns) in enumerate(logs.items()):
+            for key, points in sorted(columns.items()):
+                match = next((p for p in prefixes if key == p or key.startswith(p)), None)
+                if match is None or not points:
+                    continue
+                cost = key[len(match):] if match.endswith("/") else ""
+                style = "--" if match.startswith("lagrangian/cost_estimate") else "-"
+                steps, values = zip(*points)
+                ax.plot(steps, values, style, color=colors[i % 10], marker="." if len(points) < 30 else None,
+                        label=f"{label} {cost}".strip() if style == "-" else None)
+                drawn += 1
+        if "cost" in panel and cost_limits:
+            for name, limit in cost_limits.items():
+                ax.axhline(limit, color="k", lw=0.8, ls=":", label=f"limit {name} {limit:g}")
+        ax.set_title(panel, fontsize=10)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="best")
+    if not drawn:
+        raise DiamError("the logs hold none of the plotted figures (eval/..., lagrangian/...)")
+    axes[-1].set_xlabel("gradient steps")
+    if title:
+        fig.suptitle(title)
+    out = Path(out)
+    with atomic_path(out, force=True) as tmp:
+        fig.savefig(tmp, format=fmt, dpi=110)
+    return out
