@@ -277,5 +277,5 @@ def test_collect_resume_with_a_crafted_agent_runs_nothing(tmp_path):
         entries["policy.pth"] = entries["policy.pth"][:100]
 
     _rewrite(agent, agent, truncate)
-    res = _collect(out, 2048, "--resume")
+    res = _collect(out, 4096, "--resume")  # (more than the 2048 steps so far, so there is something to resume)
     assert res.returncode == 1 and "policy.pth is truncated or corrupt" in _one_error_line(res.stderr)
