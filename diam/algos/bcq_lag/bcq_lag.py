@@ -29,7 +29,8 @@ from stable_baselines3.common.utils import polyak_update
 from diam.algos.bcq_lag.policies import BCQLagPolicy
 from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
-from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
+from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold, value_per_episode_cost
+from diam.datasets import Trajectories
 from diam.errors import DiamError
 
 
@@ -156,6 +157,9 @@ class BCQLag(OfflineAlgorithm):
 
     def set_dataset(self, dataset, weights=None) -> None:
         super().set_dataset(dataset, weights)
+        traj = Trajectories.from_dataset(self.dataset)
+        timed_out = self.dataset.timeouts[traj.starts + traj.lengths - 1]
+        self._value_per_cost = value_per_episode_cost(traj, self._sampler.trajectory_probabilities, self.gamma, timed_out)
         if self.lagrangian is not None:  # a new dataset may mean a new episode length
             self.lagrangian.set_cost_limits(self.qc_thresholds)
 
@@ -193,10 +197,7 @@ class BCQLag(OfflineAlgorithm):
         if self.cost_estimate == "critic":
             per_unit = q_threshold(np.ones(self.n_costs), self.gamma, steps) * self.cost_scale
             return q_pi_c.mean(1).cpu().numpy() / per_unit
-        # The critic bootstraps through time-outs, so its value of a behaviour costing C per
-        # episode of L steps is C / (L (1 - gamma)) at every state.
-        to_episode = steps * (1.0 - self.gamma) / self.cost_scale
-        return self.data_cost_return + to_episode * (q_pi_c - q_data_c).mean(1).cpu().numpy()
+        return self.data_cost_return + (q_pi_c - q_data_c).mean(1).cpu().numpy() / (self.cost_scale * self._value_per_cost)
 
     def _member_targets(self, y_r: th.Tensor, y_c: th.Tensor) -> th.Tensor:
         """Reward targets (B, 1) and cost targets (K, B, 1) laid out like the ensemble's members."""

@@ -37,3 +37,20 @@ def q_threshold(cost_limits, gamma: float, episode_len: int) -> np.ndarray:
         return kappa.copy()
     return kappa * (1 - gamma**episode_len) / (1 - gamma) / episode_len
 
+
+
+def value_per_episode_cost(traj: Trajectories, probabilities: np.ndarray, gamma: float, timed_out: np.ndarray) -> float:
+    """How much a critic's discounted cost value rises per unit of episode cost, on the states the
+    sampler draws (trajectory k with probability p_k, a step uniformly inside it).
+
+    A cost of one per episode, spread evenly over its L_k steps, has at each step the discounted
+    to-go value a bootstrapped critic converges to (through time-outs, as the critics here do);
+    the answer is its mean over sampled states. For L-step episodes cut by time-outs it is
+    1 / (L (1 - gamma)) at every state; for one-step episodes that terminate, exactly 1.
+    """
+    from diam.datasets import discounted_to_go
+
+    per_step = np.repeat(1.0 / traj.lengths, traj.lengths)
+    to_go = discounted_to_go(per_step, traj, gamma, timed_out)
+    per_trajectory = np.add.reduceat(to_go, traj.starts) / traj.lengths
+    return float(np.asarray(probabilities) @ per_trajectory)
