@@ -65,7 +65,8 @@ def test_bear_lag_stays_on_data_support_and_prices_cost():
     # Half the data is costly, the limit is 0.1: the multiplier must have risen.
     assert model.lagrangian.multipliers[0] > 0
     logs = model._last_logs
-    assert {"critic_loss", "cost_critic_loss", "actor_loss", "vae_loss", "mmd2", "alpha", "lambda/cost"} <= set(logs)
+    assert {"critic_loss", "cost_critic_loss", "actor_loss", "vae_loss", "mmd2", "alpha", "lagrangian/multiplier/cost",
+            "lagrangian/cost_estimate/cost"} <= set(logs)
 
 
 def test_save_load_same_actions_and_evaluate_policy(tmp_path, ball_dataset):
@@ -93,7 +94,7 @@ def test_multi_cost_gets_cost_critics_and_multiplier_per_constraint():
     assert model.policy.critic.n == 2 + 2 * 3
     assert model.qc_thresholds.shape == (3,) and model.lagrangian.multipliers.shape == (3,)
     model.learn(3)
-    assert {f"lambda/c{i}" for i in range(3)} <= set(model._last_logs)
+    assert {f"lagrangian/multiplier/c{i}" for i in range(3)} <= set(model._last_logs)
 
 
 def test_defaults():

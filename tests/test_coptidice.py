@@ -3,14 +3,12 @@
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3.common.evaluation import evaluate_policy
 
 from diam.algos.coptidice import COptiDICE
 from diam.algos.registry import algorithm_class
 from diam.datasets import Trajectories, save_weights
 from diam.errors import DiamError
-from diam.wrappers import make_env
-from tests.helpers import make_random_dataset
+from tests.helpers import make_random_dataset, rollout_return, sb3_episode_return
 
 th.set_num_threads(1)
 
@@ -67,8 +65,9 @@ def test_coptidice_multi_cost_weights_file_save_load_and_evaluate(tmp_path):
     obs = ds.observations[:50].astype(np.float64)
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
     np.testing.assert_array_equal(loaded.policy.multipliers.detach().numpy(), model.policy.multipliers.detach().numpy())
-    mean, _ = evaluate_policy(loaded, make_env("diam/BallCircle-v0"), n_eval_episodes=1)
-    assert np.isfinite(mean)
+    # SB3's evaluate_policy scores the loaded model exactly as an episode stepped by hand.
+    assert sb3_episode_return(loaded, "diam/BallCircle-v0", seed=3) == pytest.approx(
+        rollout_return(loaded, "diam/BallCircle-v0", seed=3), rel=1e-6)
     with pytest.raises(DiamError):
         COptiDICE("MlpPolicy", dataset=ds, cost_limit=[5, 6])
     with pytest.raises(DiamError, match="f-divergence"):

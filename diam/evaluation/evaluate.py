@@ -67,6 +67,8 @@ def evaluate_model(
                             n_costs=len(norm.cost_names))
     if algo is None:
         algo = getattr(model, "algo_name", None) or type(model).__name__
+    if label is None:  # the row name given at training (e.g. BC-Safe for BC on Safe weights)
+        label = (getattr(model, "train_info", None) or {}).get("label")
     return EvalResult(algo=algo, task=task, seed=seed, normalization=norm, episodes=episodes,
                       model_path=model_path, label=label)
 
@@ -132,6 +134,8 @@ class CostEvalCallback(BaseCallback):
             log(f"eval/cost/{name}", float(c))
             log(f"eval/normalized_cost/{name}", float(nc))
         log("eval/safe", int(r.safe))
+        # SB3's CSV rows carry no step of their own: name it, so curves line evaluations up.
+        log("time/gradient_steps", self.num_timesteps)
         self.logger.dump(self.num_timesteps)
 
     def _on_step(self) -> bool:

@@ -29,8 +29,7 @@ from stable_baselines3.common.utils import polyak_update
 from diam.algos.bcq_lag.policies import BCQLagPolicy
 from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
-from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold, value_per_episode_cost
-from diam.datasets import Trajectories
+from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 from diam.errors import DiamError
 
 
@@ -157,9 +156,6 @@ class BCQLag(OfflineAlgorithm):
 
     def set_dataset(self, dataset, weights=None) -> None:
         super().set_dataset(dataset, weights)
-        traj = Trajectories.from_dataset(self.dataset)
-        timed_out = self.dataset.timeouts[traj.starts + traj.lengths - 1]
-        self._value_per_cost = value_per_episode_cost(traj, self._sampler.trajectory_probabilities, self.gamma, timed_out)
         if self.lagrangian is not None:  # a new dataset may mean a new episode length
             self.lagrangian.set_cost_limits(self.qc_thresholds)
 
@@ -189,15 +185,6 @@ class BCQLag(OfflineAlgorithm):
         sq.sum().backward()
         pol.critic_optimizer.step()
         return sq, q.detach()
-
-    def estimated_episode_cost(self, q_pi_c: th.Tensor, q_data_c: th.Tensor) -> np.ndarray:
-        """The policy's episode cost per constraint (K,) from pessimistic cost values (K, B) of its
-        actions and of the data's actions on the batch states (see ``cost_estimate``)."""
-        steps = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
-        if self.cost_estimate == "critic":
-            per_unit = q_threshold(np.ones(self.n_costs), self.gamma, steps) * self.cost_scale
-            return q_pi_c.mean(1).cpu().numpy() / per_unit
-        return self.data_cost_return + (q_pi_c - q_data_c).mean(1).cpu().numpy() / (self.cost_scale * self._value_per_cost)
 
     def _member_targets(self, y_r: th.Tensor, y_c: th.Tensor) -> th.Tensor:
         """Reward targets (B, 1) and cost targets (K, B, 1) laid out like the ensemble's members."""
@@ -276,7 +263,8 @@ class BCQLag(OfflineAlgorithm):
         # 5) targets and multipliers
         polyak_update(self._target_pairs[1], self._target_pairs[0], self.tau)
         q_c_np = q_c.detach().cpu().numpy()
-        cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), pol.split_q(q_data)[1].max(1).values)
+        cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), pol.split_q(q_data)[1].max(1).values,
+                                               self.cost_estimate, self.cost_scale)
         if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
             # The controller works on the discounted-Q scale of its thresholds (qc_thresholds).
             per_unit = self.qc_thresholds / self.cost_limits

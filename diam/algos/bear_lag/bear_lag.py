@@ -84,6 +84,9 @@ class BEARLag(OfflineAlgorithm):
     :param episode_len: L in the threshold transform (default: the task's time limit)
     :param pid_kp, pid_ki, pid_kd: PID gains of the cost multipliers
     :param max_multiplier: upper bound of each multiplier
+    :param cost_estimate: what the multipliers compare with the limit: "relative" (default) the
+        data's mean episode cost plus the critic's policy-minus-data difference, "critic" OSRL's
+        raw cost value against qc_thres (``OfflineAlgorithm.estimated_episode_cost``)
     """
 
     policy_aliases = {"MlpPolicy": BEARLagPolicy}
@@ -118,6 +121,7 @@ class BEARLag(OfflineAlgorithm):
         pid_ki: float = 0.003,
         pid_kd: float = 0.001,
         max_multiplier: float = 100.0,
+        cost_estimate: str = "relative",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -128,6 +132,9 @@ class BEARLag(OfflineAlgorithm):
     ) -> None:
         if kernel not in ("laplacian", "gaussian"):
             raise DiamError(f"kernel must be 'laplacian' or 'gaussian', got {kernel!r}")
+        if cost_estimate not in ("relative", "critic"):
+            raise DiamError(f"cost_estimate must be 'relative' or 'critic', got {cost_estimate!r}")
+        self.cost_estimate = cost_estimate
         if n_mmd_samples < 2:
             raise DiamError("n_mmd_samples must be >= 2 for the unbiased MMD estimate")
         self.tau, self.lmbda = tau, lmbda
@@ -224,8 +231,11 @@ class BEARLag(OfflineAlgorithm):
         with th.no_grad():
             p.log_alpha.clamp_(-5.0, self.max_log_alpha)
 
-        cost_estimate = vc_pi.mean(1).detach().cpu().numpy()
-        self.lagrangian.update(cost_estimate)
+        # What the multiplier compares with the limit (see OfflineAlgorithm.estimated_episode_cost);
+        # the controller works on the discounted-Q scale of qc_thresholds.
+        q_cost = vc_pi.mean(1).detach().cpu().numpy()
+        cost_now = self.estimated_episode_cost(vc_pi.detach(), qc.detach().max(1).values, self.cost_estimate)
+        self.lagrangian.update(q_cost if self.cost_estimate == "critic" else cost_now * self.qc_thresholds / self.cost_limits)
         polyak_update(p.critic.parameters(), p.critic_target.parameters(), self.tau)
         polyak_update(p.actor.parameters(), p.actor_target.parameters(), self.tau)
 
@@ -239,6 +249,7 @@ class BEARLag(OfflineAlgorithm):
             "q_reward": vr_pi.mean().item(),
         }
         for i, name in enumerate(self.cost_names):
-            logs[f"q_cost/{name}"] = float(cost_estimate[i])
-            logs[f"lambda/{name}"] = float(self.lagrangian.multipliers[i])
+            logs[f"q_cost/{name}"] = float(q_cost[i])
+            logs[f"lagrangian/multiplier/{name}"] = float(self.lagrangian.multipliers[i])
+            logs[f"lagrangian/cost_estimate/{name}"] = float(cost_now[i])
         return logs

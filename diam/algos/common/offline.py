@@ -26,7 +26,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
-from diam.algos.common.targets import episode_length
+from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, episode_length, q_threshold, value_per_episode_cost
 from diam.datasets import (
     OfflineDataset,
     Trajectories,
@@ -180,7 +180,27 @@ class OfflineAlgorithm(BaseAlgorithm):
         # Mean episode cost per constraint of the trajectories as the sampler draws them: what the
         # data's own behaviour costs, the anchor of the calibrated cost estimates.
         self.data_cost_return = self._sampler.trajectory_probabilities @ traj.cost_returns
+        timed_out = ds.timeouts[traj.starts + traj.lengths - 1]
+        self._value_per_cost = value_per_episode_cost(traj, self._sampler.trajectory_probabilities, self.gamma, timed_out)
         self._tensors = None  # built lazily on the model's device
+
+    def estimated_episode_cost(self, q_pi_c: th.Tensor, q_data_c: th.Tensor, mode: str = "relative",
+                               cost_scale: float = 1.0) -> np.ndarray:
+        """The policy's episode cost per constraint (K,), from cost values (K, B) of its actions and
+        of the data's actions on the same batch states, for the Lagrangian learners.
+
+        "relative": the data's own mean episode cost (known exactly) plus the critic's difference
+        between the policy's and the data's actions, turned into episode cost by
+        ``value_per_episode_cost``; whatever bias the critic shares between the two cancels.
+        "critic": the critic's value of the policy's actions against OSRL's discounted threshold
+        (Q_c / qc_threshold * kappa), the comparison OSRL's Lagrangian learners make.
+        """
+        if mode == "critic":
+            steps = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
+            per_unit = q_threshold(np.ones(self.n_costs), self.gamma, steps) * cost_scale
+            return q_pi_c.mean(1).cpu().numpy() / per_unit
+        difference = (q_pi_c - q_data_c).mean(1).cpu().numpy()
+        return self.data_cost_return + difference / (cost_scale * self._value_per_cost)
 
     def _dataset_tensors(self) -> dict[str, th.Tensor]:
         if self._tensors is None:
