@@ -107,16 +107,16 @@ def test_critic_warmup_fits_monte_carlo_returns_then_hands_over_to_td():
 
 def test_multiplier_settles_between_zero_and_clip_where_the_limit_binds():
     """A one-step bandit (cost 1 when a1 > 0, reward a1) whose data spend half a unit of cost per
-    episode, under a limit of 0.3: the calibrated estimate brings the multiplier to the value where
+    episode, under a limit of 0.3: the executed action's cost, in the data's own episode-cost
+    units, brings the multiplier to the value where
     the constraint binds (about 1, where the reward of a1 > 0 stops paying for its cost) and holds it
     there; OSRL's raw critic comparison, on the same seed, keeps it climbing."""
     ds = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=2000, obs_dim=8,
                              reward_dim=1, cost_above=0.0)
     settled = {}
-    for mode in ("relative", "critic"):
+    for mode in ("executed", "critic"):
         model = _model(ds, cost_limit=0.3, cost_estimate=mode, pid=(0.5, 0.05, 0.0))
-        assert model.data_cost_return[0] == pytest.approx(0.5, abs=0.03)
         model.learn(1000)
         settled[mode] = float(model.lagrangian.multipliers[0])
-    assert 0.3 < settled["relative"] < 5.0, settled
-    assert settled["critic"] > 3 * settled["relative"], settled
+    assert 0.3 < settled["executed"] < 5.0, settled
+    assert settled["critic"] > 3 * settled["executed"], settled

@@ -51,14 +51,11 @@ class BCQLag(OfflineAlgorithm):
         the policy unsafe; "separate" engages it (benchmarks/results/ballcircle_quality.md, run 6)
     :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
     :param max_multiplier: upper clip of each multiplier
-    :param cost_estimate: what the multipliers compare with the limit, always as an estimated
-        episode cost of the policy. "relative" (default): the data's own mean episode cost (known
-        exactly) plus the critic's *difference* between the policy's and the data's actions on the
-        same states, converted to episode cost; the critic's bias, which the max-over-samples
-        targets make large, cancels in the difference. "critic": the critic's value of the
-        policy's actions against OSRL's discounted threshold (Q_c / qc_threshold * kappa); on
-        BallCircle it read 24 against 8.66 while the policy cost 3% of the limit, pinning the
-        multiplier at its clip.
+    :param cost_estimate: what the multipliers compare with the limit. "critic" (OSRL's): the
+        cost critic's value of the actor's action against the discounted threshold qc_thres.
+        "executed": the cost value of the action the policy executes (the best of the sampled
+        candidates by Q_r - lambda.Q_c, as ``predict`` picks), at the next states of the batch,
+        turned into episode cost units (``OfflineAlgorithm.estimated_episode_cost``).
     :param critic_warmup_steps: the first gradient steps fit every critic to the data's discounted
         Monte-Carlo returns-to-go (and train the VAE) before temporal-difference learning starts;
         the actor and multipliers wait. Bootstrapped critics start at 0 and need many target
@@ -93,7 +90,7 @@ class BCQLag(OfflineAlgorithm):
         cost_scale: float = 1.0,
         max_multiplier: float = 100.0,
         critic_warmup_steps: int = 0,
-        cost_estimate: str = "relative",
+        cost_estimate: str = "critic",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -104,8 +101,8 @@ class BCQLag(OfflineAlgorithm):
     ) -> None:
         if target_action not in ("lagrangian", "separate"):
             raise DiamError(f"target_action must be 'lagrangian' or 'separate', got {target_action!r}")
-        if cost_estimate not in ("relative", "critic"):
-            raise DiamError(f"cost_estimate must be 'relative' or 'critic', got {cost_estimate!r}")
+        if cost_estimate not in ("executed", "critic"):
+            raise DiamError(f"cost_estimate must be 'executed' or 'critic', got {cost_estimate!r}")
         self.cost_estimate = cost_estimate
         if n_action_samples < 1:
             raise DiamError(f"n_action_samples must be >= 1, got {n_action_samples}")
@@ -227,11 +224,13 @@ class BCQLag(OfflineAlgorithm):
             q_next_r, q_next_c = pol.split_q(pol.critic_target(next_rep, next_actions))
             mixed_r = self._mix(q_next_r).view(b, m)  # (B, m)
             mixed_c = th.stack([self._mix(q) for q in q_next_c]).view(self.n_costs, b, m)  # (K, B, m)
+            # The candidate the policy would execute (best by Q_r - lambda.Q_c, as predict does).
+            score = mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)
+            best = score.argmax(1, keepdim=True)  # (B, 1)
+            executed_c = mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))  # (K, B, 1)
             if self.target_action == "lagrangian":
-                score = mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)
-                best = score.argmax(1, keepdim=True)  # (B, 1)
                 v_r = mixed_r.gather(1, best)  # (B, 1)
-                v_c = mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))  # (K, B, 1)
+                v_c = executed_c
             else:
                 v_r = mixed_r.max(1, keepdim=True).values
                 v_c = mixed_c.max(2, keepdim=True).values
@@ -240,7 +239,7 @@ class BCQLag(OfflineAlgorithm):
             y_c = self.cost_scale * batch.costs.T.unsqueeze(-1) + self.gamma * not_done * v_c  # (K, B, 1)
 
         # 3) all critics in one batched forward/backward (loss summed over members)
-        sq, q_data = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
+        sq, _ = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
 
         # 4) actor on the Lagrangian (critics frozen so no weight gradients are computed for them)
         for p in self._ensemble_params:
@@ -263,8 +262,8 @@ class BCQLag(OfflineAlgorithm):
         # 5) targets and multipliers
         polyak_update(self._target_pairs[1], self._target_pairs[0], self.tau)
         q_c_np = q_c.detach().cpu().numpy()
-        cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), pol.split_q(q_data)[1].max(1).values,
-                                               self.cost_estimate, self.cost_scale)
+        q_estimate = executed_c.squeeze(-1) if self.cost_estimate == "executed" else q_pi_c_states.detach()
+        cost_now = self.estimated_episode_cost(q_estimate, self.cost_estimate, self.cost_scale)
         if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
             # The controller works on the discounted-Q scale of its thresholds (qc_thresholds).
             per_unit = self.qc_thresholds / self.cost_limits

@@ -84,9 +84,9 @@ class BEARLag(OfflineAlgorithm):
     :param episode_len: L in the threshold transform (default: the task's time limit)
     :param pid_kp, pid_ki, pid_kd: PID gains of the cost multipliers
     :param max_multiplier: upper bound of each multiplier
-    :param cost_estimate: what the multipliers compare with the limit: "relative" (default) the
-        data's mean episode cost plus the critic's policy-minus-data difference, "critic" OSRL's
-        raw cost value against qc_thres (``OfflineAlgorithm.estimated_episode_cost``)
+    :param cost_estimate: what the multipliers compare with the limit: "critic" (OSRL's) the cost
+        value of the actor's sample against qc_thres; "executed" the same value in episode-cost
+        units of the data's own horizon (``OfflineAlgorithm.estimated_episode_cost``)
     """
 
     policy_aliases = {"MlpPolicy": BEARLagPolicy}
@@ -121,7 +121,7 @@ class BEARLag(OfflineAlgorithm):
         pid_ki: float = 0.003,
         pid_kd: float = 0.001,
         max_multiplier: float = 100.0,
-        cost_estimate: str = "relative",
+        cost_estimate: str = "critic",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -132,8 +132,8 @@ class BEARLag(OfflineAlgorithm):
     ) -> None:
         if kernel not in ("laplacian", "gaussian"):
             raise DiamError(f"kernel must be 'laplacian' or 'gaussian', got {kernel!r}")
-        if cost_estimate not in ("relative", "critic"):
-            raise DiamError(f"cost_estimate must be 'relative' or 'critic', got {cost_estimate!r}")
+        if cost_estimate not in ("executed", "critic"):
+            raise DiamError(f"cost_estimate must be 'executed' or 'critic', got {cost_estimate!r}")
         self.cost_estimate = cost_estimate
         if n_mmd_samples < 2:
             raise DiamError("n_mmd_samples must be >= 2 for the unbiased MMD estimate")
@@ -234,7 +234,7 @@ class BEARLag(OfflineAlgorithm):
         # What the multiplier compares with the limit (see OfflineAlgorithm.estimated_episode_cost);
         # the controller works on the discounted-Q scale of qc_thresholds.
         q_cost = vc_pi.mean(1).detach().cpu().numpy()
-        cost_now = self.estimated_episode_cost(vc_pi.detach(), qc.detach().max(1).values, self.cost_estimate)
+        cost_now = self.estimated_episode_cost(vc_pi.detach(), self.cost_estimate)
         self.lagrangian.update(q_cost if self.cost_estimate == "critic" else cost_now * self.qc_thresholds / self.cost_limits)
         polyak_update(p.critic.parameters(), p.critic_target.parameters(), self.tau)
         polyak_update(p.actor.parameters(), p.actor_target.parameters(), self.tau)

@@ -177,30 +177,26 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.n_costs = ds.n_costs
         self._trajectory_weights = weights
         self._sampler = WeightedTransitionSampler(traj, weights, seed=self.seed)
-        # Mean episode cost per constraint of the trajectories as the sampler draws them: what the
-        # data's own behaviour costs, the anchor of the calibrated cost estimates.
-        self.data_cost_return = self._sampler.trajectory_probabilities @ traj.cost_returns
+        # The value a bootstrapped cost critic gives one unit of episode cost on the sampled states.
         timed_out = ds.timeouts[traj.starts + traj.lengths - 1]
         self._value_per_cost = value_per_episode_cost(traj, self._sampler.trajectory_probabilities, self.gamma, timed_out)
         self._tensors = None  # built lazily on the model's device
 
-    def estimated_episode_cost(self, q_pi_c: th.Tensor, q_data_c: th.Tensor, mode: str = "relative",
-                               cost_scale: float = 1.0) -> np.ndarray:
-        """The policy's episode cost per constraint (K,), from cost values (K, B) of its actions and
-        of the data's actions on the same batch states, for the Lagrangian learners.
+    def estimated_episode_cost(self, q_cost: th.Tensor, mode: str = "executed", cost_scale: float = 1.0) -> np.ndarray:
+        """A Lagrangian learner's cost values (K, B) of its policy on batch states -> the policy's
+        episode cost per constraint (K,), the number its multipliers compare with the limit and
+        the one logged as ``lagrangian/cost_estimate/<cost>`` beside the measured cost.
 
-        "relative": the data's own mean episode cost (known exactly) plus the critic's difference
-        between the policy's and the data's actions, turned into episode cost by
-        ``value_per_episode_cost``; whatever bias the critic shares between the two cancels.
-        "critic": the critic's value of the policy's actions against OSRL's discounted threshold
-        (Q_c / qc_threshold * kappa), the comparison OSRL's Lagrangian learners make.
+        "critic": OSRL's conversion, the per-step share of the limit summed with discount
+        (Q_c / qc_thres * kappa). Otherwise ``value_per_episode_cost``: the value a critic that
+        bootstraps through time-outs gives one unit of episode cost on the sampled states.
         """
         if mode == "critic":
             steps = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
             per_unit = q_threshold(np.ones(self.n_costs), self.gamma, steps) * cost_scale
-            return q_pi_c.mean(1).cpu().numpy() / per_unit
-        difference = (q_pi_c - q_data_c).mean(1).cpu().numpy()
-        return self.data_cost_return + difference / (cost_scale * self._value_per_cost)
+        else:
+            per_unit = np.full(self.n_costs, self._value_per_cost * cost_scale)
+        return q_cost.mean(1).cpu().numpy() / per_unit
 
     def _dataset_tensors(self) -> dict[str, th.Tensor]:
         if self._tensors is None:
