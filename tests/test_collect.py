@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import signal
 import subprocess
@@ -13,6 +14,7 @@ import h5py
 import numpy as np
 import pytest
 
+from diam.collection.progress import read_progress
 from diam.datasets.format import load_dataset
 
 PY = sys.executable
@@ -134,9 +136,12 @@ def test_ctrl_c_keeps_episodes_saves_agent_and_resume_appends(tmp_path):
     assert ds.n_transitions >= seen and ds.n_transitions % 200 == 0 and ds.episode_ends.sum() == ds.n_transitions // 200
     agent = out.with_name("data.agent.zip")
     assert agent.exists()
+    assert ds.attrs["runs"][0]["end"] == "interrupted" and ds.attrs["runs"][0]["episodes"] == ds.episode_ends.sum()
 
+    # --steps counts the whole collection: ask for 512 more than the saved agent has trained.
+    done = read_progress(agent).steps_done
     proc = subprocess.run(
-        [PY, "-m", "diam.cli", "collect", "BallCircle", "--cost-limit", "20", "--steps", "512", "--out", str(out),
+        [PY, "-m", "diam.cli", "collect", "BallCircle", "--cost-limit", "20", "--steps", str(done + 512), "--out", str(out),
          "--no-progress", "--rollout-steps", "512", "--resume"],
         env=ENV, capture_output=True, text=True, timeout=300,
     )
@@ -144,7 +149,9 @@ def test_ctrl_c_keeps_episodes_saves_agent_and_resume_appends(tmp_path):
     resumed = load_dataset(out)
     assert resumed.n_transitions > ds.n_transitions
     np.testing.assert_array_equal(resumed.observations[: ds.n_transitions], ds.observations)
-    assert len(resumed.attrs["runs"]) == 2
+    runs = resumed.attrs["runs"]
+    assert len(runs) == 2 and runs[1]["end"] == "finished" and runs[1]["trained_steps"] == runs[1]["env_steps"] == 512
+    assert read_progress(agent).steps_done == done + 512
 
 
 def test_kill_9_keeps_every_finished_episode(tmp_path):
@@ -182,3 +189,113 @@ def test_two_envs_end_to_end_through_the_cli_and_reproducible(tmp_path):
     assert not np.array_equal(ds.observations[0], ds.observations[200])
     for key in ("observations", "next_observations", "actions", "rewards", "costs", "timeouts"):
         np.testing.assert_array_equal(getattr(ds, key), getattr(again, key))
+
+
+# -- resume after kill -9 ------------------------------------------------------------------
+def _rows(path: Path) -> int:
+    with h5py.File(path, "r", locking=False) as f:
+        return int(f.attrs.get("n_complete", -1))
+
+
+def _episodes(ds):
+    """(start, stop) row ranges of the episodes."""
+    ends = np.flatnonzero(ds.episode_ends) + 1
+    return list(zip(np.r_[0, ends[:-1]], ends))
+
+
+def test_kill_9_at_random_moments_then_resume_never_repeats_an_episode(tmp_path):
+    """A real collect is SIGKILLed at random moments (fixed RNG) and resumed each time: no two
+    episodes are equal, the file's rows are exactly its episodes, every run's entry in ``runs``
+    adds up, the agent trained the steps asked, and no SB3 log folder is left in the temp dir."""
+    rng = np.random.default_rng(20261215)
+    out, steps, rollout = tmp_path / "data.h5", 6144, 256
+    agent = out.with_name("data.agent.zip")
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**ENV, "TMPDIR": str(tmp)}
+    cmd = [PY, "-m", "diam.cli", "collect", "SafetyBallCircle-v0", "--cost-limit", "20", "--steps", str(steps),
+           "--rollout-steps", str(rollout), "--epochs", "2", "--no-progress", "--out", str(out), "--resume"]
+    log = []
+    for attempt in range(4):
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        t0 = time.time()
+        if attempt == 0:
+            delay = float(rng.uniform(0.5, 3.0))  # during start-up: imports, env and file creation
+        else:
+            # A random moment once this run is collecting (its first agent save: the first rollout
+            # starts): episodes being written, rollouts, updates, saves.
+            saved = agent.stat().st_mtime_ns if agent.exists() else None
+            while proc.poll() is None and time.time() - t0 < 120:
+                if agent.exists() and agent.stat().st_mtime_ns != saved:
+                    break
+                time.sleep(0.05)
+            delay = time.time() - t0 + float(rng.uniform(0.0, 2.5))
+        try:
+            _, err = proc.communicate(timeout=max(delay - (time.time() - t0), 0.01))
+            log.append(f"run {attempt}: finished before the kill at {delay:.2f} s (rc {proc.returncode})")
+            assert proc.returncode == 0, err
+            break
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+        log.append(f"run {attempt}: SIGKILL at {delay:.2f} s, file rows {_rows(out) if out.exists() else None}")
+    else:
+        t0 = time.time()
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+        log.append(f"final run: rc {proc.returncode} in {time.time() - t0:.1f} s")
+        assert proc.returncode == 0, proc.stderr
+    print("\n".join(log))
+
+    ds = load_dataset(out)
+    spans = _episodes(ds)
+    assert spans and spans[-1][1] == ds.n_transitions  # rows == the sum of episode lengths
+    hashes = {hashlib.sha256(ds.observations[a:b].tobytes() + ds.actions[a:b].tobytes()).hexdigest() for a, b in spans}
+    assert len(hashes) == len(spans), f"{len(spans) - len(hashes)} repeated episodes; {log}"
+
+    runs = [r for r in ds.attrs["runs"] if "first_row" in r]  # (a run killed before it wrote its entry has none)
+    print([(r["run"], r["end"], r["episodes"], r["transitions"], r["env_steps"], r["trained_steps"]) for r in runs])
+    assert sum(r["transitions"] for r in runs) == ds.n_transitions
+    assert sum(r["episodes"] for r in runs) == len(spans)
+    for before, after in zip(runs, runs[1:]):
+        assert after["first_row"] == before["first_row"] + before["transitions"]
+        assert after["first_step"] == before["first_step"] + before["trained_steps"]
+        assert before["end"] == "killed" and len(set(before["seeds"]) & set(after["seeds"])) == 0
+    for r in runs:
+        assert r["env_steps"] >= max(r["transitions"], r["trained_steps"])
+    assert runs[-1]["end"] == "finished" and runs[-1]["env_steps"] == runs[-1]["trained_steps"]
+    done = read_progress(out.with_name("data.agent.zip")).steps_done
+    assert done == runs[-1]["first_step"] + runs[-1]["trained_steps"] and steps <= done < steps + rollout
+    assert not list(tmp.glob("SB3-*"))
+
+
+def _seven_key_file(path: Path, n: int = 400) -> None:
+    """A DSRL-layout file: the seven arrays, none of diam's attributes."""
+    rng = np.random.default_rng(0)
+    with h5py.File(path, "w") as f:
+        for key, shape in [("observations", (n, 8)), ("next_observations", (n, 8)), ("actions", (n, 2)),
+                           ("rewards", (n,)), ("costs", (n,))]:
+            f[key] = rng.normal(size=shape).astype(np.float32)
+        f["terminals"] = np.zeros(n, dtype=bool)
+        f["timeouts"] = (np.arange(n) % 200) == 199
+
+
+def test_resume_refuses_a_dsrl_file_and_a_corrupt_agent_in_one_line(tmp_path, capsys, monkeypatch):
+    dsrl = tmp_path / "dsrl.h5"
+    _seven_key_file(dsrl)
+    before = dsrl.read_bytes()
+    args = ["collect", "BallCircle", "--cost-limit", "20", "--steps", "512", "--rollout-steps", "256", "--epochs", "1",
+            "--no-progress", "--resume"]
+    code, err = run_cli([*args, "--out", str(dsrl)], capsys, monkeypatch)
+    assert code == 1 and len(err.strip().splitlines()) == 1 and "not written by diam collect" in err, err
+    assert dsrl.read_bytes() == before and not dsrl.with_name("dsrl.agent.zip").exists()
+
+    out = tmp_path / "data.h5"
+    code, _ = run_cli([*args, "--out", str(out)], capsys, monkeypatch)  # a fresh file (nothing to resume yet)
+    assert code == 0
+    agent = out.with_name("data.agent.zip")
+    before = out.read_bytes()
+    for damage in (b"not a zip at all", agent.read_bytes()[:300]):
+        agent.write_bytes(damage)
+        code, err = run_cli([*args[:5], "1024", *args[6:], "--out", str(out)], capsys, monkeypatch)
+        assert code == 1 and len(err.strip().splitlines()) == 1 and err.startswith("error: "), err
+        assert out.read_bytes() == before

@@ -16,7 +16,7 @@ def _sigterm_to_interrupt(signum, frame):  # noqa: ARG001
 
 def collect_command(
     task: str = typer.Argument(..., help="Task id or alias, e.g. BallCircle, SafetyBallCircle-v0 or diam/BallCircle-v0 (see `diam tasks`)."),
-    steps: int = typer.Option(..., "--steps", help="Env steps to train for (over all envs and all schedule stages)."),
+    steps: int = typer.Option(..., "--steps", help="Env steps to train for (over all envs and all schedule stages; with --resume, earlier runs included)."),
     out: Path = typer.Option(..., "--out", help="Dataset file to write (.h5). The agent is saved beside it as <name>.agent.zip."),
     cost_limit: Optional[str] = typer.Option(
         None, "--cost-limit", help="Episode-cost limit per constraint, comma-separated in the task's cost order, e.g. 20 or 20,5,5. Each > 0."
@@ -33,7 +33,7 @@ def collect_command(
     ),
     n_envs: int = typer.Option(1, "--n-envs", help="Parallel envs; more than 1 runs each in a worker process that steps a whole rollout segment at a time, to use more cores (see docs/COLLECT.md)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the agent and the envs (stage i of a restart schedule uses seed + i)."),
-    resume: bool = typer.Option(False, "--resume", help="Append to an existing --out file and continue training its saved agent (if present)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted or killed collect into the same --out file: its saved agent trains the steps still owed, with new seeds (no episode repeats)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file and agent."),
     rollout_steps: int = typer.Option(2048, "--rollout-steps", help="Env steps per PPO update, over all envs (n_steps = rollout_steps / n_envs)."),
     batch_size: int = typer.Option(64, "--batch-size", help="PPO minibatch size."),

@@ -2,35 +2,36 @@
 
 from __future__ import annotations
 
-import os
 import time
-from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 
-def save_agent(model, path: Path) -> None:
-    """Save atomically: a kill mid-save leaves the previous agent in place."""
-    tmp = path.with_name(f".{path.stem}.tmp.zip")
-    model.save(tmp)
-    os.replace(tmp, path)
-
-
 class Checkpoint(BaseCallback):
-    """Save the agent every ``every`` env steps, so a killed run can resume near where it was."""
+    """Call ``save(model)`` after every PPO update that ends ``every`` env steps or more after the
+    last save (``every=1``: each update; 0: never).
 
-    def __init__(self, path: Path, every: int) -> None:
+    It runs at the start of each rollout: the update has just finished and the weights stay
+    fixed until the next one, so the episodes finished before the next save are the saved
+    policy's (see :mod:`diam.collection.progress`). The last update of a ``learn`` call is
+    saved by its caller.
+    """
+
+    def __init__(self, save: Callable[[Any], None], every: int) -> None:
         super().__init__()
-        self.path, self.every, self._next = path, every, every
+        self.save, self.every, self._next = save, every, 0
+
+    def _on_training_start(self) -> None:
+        self._next = self.num_timesteps  # each learn() call saves at its first rollout too
 
     def _on_step(self) -> bool:
         return True
 
-    def _on_rollout_end(self) -> None:
+    def _on_rollout_start(self) -> None:
         if self.every > 0 and self.num_timesteps >= self._next:
-            save_agent(self.model, self.path)
+            self.save(self.model)
             self._next = self.num_timesteps + self.every
 
 

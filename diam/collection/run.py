@@ -135,7 +135,7 @@ class CollectConfig:
     pid: tuple[float, float, float] = (0.05, 0.01, 0.05)
     torch_threads: int = 1
     device: str = "cpu"
-    checkpoint_every: int = 50_000
+    checkpoint_every: int = 1  # env steps between agent saves: 1 saves after every PPO update (what --resume needs), 0 never
     ppo_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def stages(self) -> list[list[float]]:
@@ -161,10 +161,107 @@ class CollectResult:
     interrupted: bool
     multipliers: list[float]
     cost_names: list[str]
+    save_seconds: float = 0.0  # of ``seconds``, spent saving the agent (after every update)
+    n_saves: int = 0
 
     @property
     def steps_per_second(self) -> float:
         return self.env_steps / max(self.seconds, 1e-9)
+
+
+class _Run:
+    """One run's bookkeeping: the record saved with the agent and the file's ``runs`` entry."""
+
+    def __init__(self, plan, writer, recorder, agent_path: Path, attrs: dict, model) -> None:
+        from diam.collection.progress import close_killed_runs
+
+        self.plan, self.writer, self.recorder, self.agent_path = plan, writer, recorder, agent_path
+        self.index = plan.run
+        self.stage, self.stage_t0 = plan.stage, model.num_timesteps if model is not None else 0
+        self.seed = 0
+        self.trained_before = 0  # steps this run trained in its earlier stages
+        self.trained_saved = 0  # steps this run trained up to the last save
+        self.save_seconds, self.saves = 0.0, 0
+        self.entry = {**attrs, "run": self.index, "first_row": writer.n, "first_episode": plan.n_episodes,
+                      "first_step": plan.steps_done, "seeds": [],
+                      "episodes": 0, "transitions": 0, "env_steps": 0, "trained_steps": 0, "end": "running"}
+        earlier = writer.attr("runs", [])[:-1]  # the writer appended ``attrs`` for this run
+        self.earlier = close_killed_runs(earlier, plan)
+        self._write_entry()
+
+    def start_stage(self, stage: int, seed: int, model) -> None:
+        self.stage, self.seed, self.stage_t0 = stage, seed, model.num_timesteps
+        self.entry["seeds"].append(seed)
+
+    def _trained(self, model) -> int:
+        return self.trained_before + model.num_timesteps - self.stage_t0
+
+    def steps_done(self, model) -> int:
+        """Env steps of the schedule trained, this run and the earlier ones."""
+        return self.plan.steps_done + self._trained(model)
+
+    def save(self, model) -> None:
+        """Save the agent with where the run stands, and update the run's entry in the file."""
+        from diam.collection.progress import Progress, save_agent
+
+        t0 = time.perf_counter()
+        progress = Progress(
+            run=self.index,
+            seed=self.seed,
+            stage=self.stage,
+            steps_done=self.steps_done(model),
+            dataset_episodes=self.plan.n_episodes + self.recorder.n_episodes,
+            dataset_transitions=self.writer.n,
+        )
+        save_agent(model, self.agent_path, progress)
+        self.trained_saved = self._trained(model)
+        self._write_entry()
+        self.saves += 1
+        self.save_seconds += time.perf_counter() - t0
+
+    def end_stage(self, model) -> None:
+        """The stage's last update is saved too (the checkpoint callback saves before rollouts)."""
+        self.trained_before = self._trained(model)
+        self.stage_t0 = model.num_timesteps
+        self.save(model)
+
+    def _write_entry(self, end: str = "running") -> None:
+        rec = self.recorder
+        self.entry.update(
+            episodes=rec.n_episodes,
+            transitions=rec.n_transitions,
+            # Segment workers report their steps once per segment: an interrupted one left its
+            # finished episodes but not its step count.
+            env_steps=max(rec.n_steps_seen, rec.n_transitions),
+            trained_steps=self.trained_saved,
+            save_seconds=round(self.save_seconds, 3),
+            end=end,
+        )
+        self.writer.set_attr("runs", [*self.earlier, self.entry])
+
+    def finish(self, end: str) -> None:
+        self._write_entry(end)
+
+
+def _quiet_logger(model) -> None:
+    """SB3 makes a ``tempdir/SB3-<time>`` folder for its default logger even when it writes
+    nothing there; give it one without a folder (stdout only when ``verbose``)."""
+    import sys
+
+    from stable_baselines3.common.logger import HumanOutputFormat, Logger
+
+    if model.tensorboard_log is None:
+        model.set_logger(Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if model.verbose >= 1 else []))
+
+
+def _load_agent(path: Path, venv, device: str, n_costs: int):
+    from diam.algos.ppo_lag.ppo_lag import PPOLag
+
+    model = PPOLag.load(path, env=venv, device=device)  # a damaged file: one-line DiamError
+    if model.n_costs != n_costs:
+        raise DiamError(f"cannot resume with {path}: it has {model.n_costs} costs, the task {n_costs}")
+    model._last_obs = None  # a fresh env: learn() must reset it
+    return model
 
 
 def validate(cfg: CollectConfig):
@@ -199,20 +296,30 @@ def validate(cfg: CollectConfig):
     return info
 
 
-def run_collect(cfg: CollectConfig, progress: bool = False, extra_callbacks: Sequence[Any] = ()) -> CollectResult:
-    """Train PPOLag on ``cfg.task`` and append every finished episode to ``cfg.out``."""
+def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()) -> CollectResult:
+    """Train PPOLag on ``cfg.task`` and append every finished episode to ``cfg.out``.
+
+    With ``cfg.resume`` the run continues the file and its agent where they stand (see
+    :mod:`diam.collection.progress`): ``cfg.steps`` counts the whole collection, earlier runs
+    included, and only the steps still owed are trained, with seeds no earlier run used.
+    """
+    from diam.collection.progress import fresh_plan, plan_resume, run_seed
+
     info = validate(cfg)
+    stages, stage_steps = cfg.stages(), cfg.stage_steps()
+    out, agent_path = Path(cfg.out), agent_path_for(cfg.out)
+    # Read and check what a resume continues before anything is built or written.
+    plan = plan_resume(out, agent_path, info.task_id, stage_steps) if cfg.resume and out.exists() else fresh_plan()
     import torch
 
-    from diam.collection.callbacks import Checkpoint, RichProgress, save_agent
     from diam.algos.ppo_lag.ppo_lag import PPOLag
+    from diam.collection.callbacks import Checkpoint, RichProgress
     from diam.collection.recorder import EpisodeRecorder
+    from diam.collection.signals import signals_ignored
     from diam.datasets.format import DatasetWriter
 
     torch.set_num_threads(cfg.torch_threads)
     cost_names = list(info.cost_names)
-    stages, stage_steps = cfg.stages(), cfg.stage_steps()
-    out, agent_path = Path(cfg.out), agent_path_for(cfg.out)
     n_steps = cfg.rollout_steps // cfg.n_envs
     ppo_kwargs = dict(
         n_steps=n_steps,
@@ -239,63 +346,73 @@ def run_collect(cfg: CollectConfig, progress: bool = False, extra_callbacks: Seq
         "ppo": {k: v for k, v in ppo_kwargs.items() if k != "device"},
         "collected_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
+    # Stage i covers schedule steps [bounds[i], bounds[i + 1]); a resume trains what is owed.
+    bounds = np.cumsum([0, *stage_steps])
 
     venv = make_vec_env(info.task_id, cfg.n_envs)
     obs_dim = int(np.prod(venv.observation_space.shape))
     act_dim = int(np.prod(venv.action_space.shape))
-    writer = None
-    model = None
-    interrupted = False
+    writer = recorder = run = model = None
+    end = "failed"
     t0 = time.perf_counter()
     seconds = 0.0
-    recorder = None
     try:
+        loaded = None
+        if plan.agent is not None:
+            loaded = _load_agent(plan.agent, venv, cfg.device, len(cost_names))
         writer = DatasetWriter(out, obs_dim, act_dim, cost_names, attrs=attrs, resume=cfg.resume, force=cfg.force)
         recorder = EpisodeRecorder(writer, len(cost_names))
-        callbacks: list[Any] = [recorder, Checkpoint(agent_path, cfg.checkpoint_every)]
-        bar = RichProgress(sum(stage_steps), recorder, cost_names) if progress else None
+        run = _Run(plan, writer, recorder, agent_path, attrs, loaded)
+        callbacks: list[Any] = [recorder, Checkpoint(run.save, cfg.checkpoint_every)]
+        bar = RichProgress(cfg.steps - plan.steps_done, recorder, cost_names) if progress else None
         if bar is not None:
             callbacks.append(bar)
         callbacks.extend(extra_callbacks)
-        resumed = False
-        if cfg.resume and agent_path.exists():
-            model = PPOLag.load(agent_path, env=venv, device=cfg.device)
-            if model.n_costs != len(cost_names):
-                raise DiamError(f"cannot resume with {agent_path}: it has {model.n_costs} costs, the task {len(cost_names)}")
-            model._last_obs = None  # a fresh env: learn() must reset it
-            resumed = True
+        model = loaded
+        model_stage = plan.stage if loaded is not None else None  # restart mode: a fresh agent per stage
+        reseeded = False
         t0 = time.perf_counter()
         if bar is not None:
             bar.start()
         try:
-            for i, (limits, n) in enumerate(zip(stages, stage_steps)):
-                if model is None or (cfg.schedule_mode == "restart" and i > 0):
-                    model = PPOLag(
-                        "MlpPolicy", venv, cost_limit=limits, cost_names=cost_names, seed=cfg.seed + i, **ppo_kwargs
-                    )
+            for i, limits in enumerate(stages):
+                todo = int(bounds[i + 1] - max(bounds[i], plan.steps_done + run.trained_before))
+                if todo <= 0:
+                    continue
+                seed = run_seed(cfg.seed, run.index, i)
+                if model is None or (cfg.schedule_mode == "restart" and i != model_stage):
+                    model = PPOLag("MlpPolicy", venv, cost_limit=limits, cost_names=cost_names, seed=seed, **ppo_kwargs)
                     reset = True
                 else:
                     model.set_cost_limit(limits)
-                    reset = i == 0 and not resumed
+                    reset = False
+                    if model is loaded and not reseeded:
+                        # The saved agent: its envs, sampling noise and minibatches from this
+                        # run's seed (load restored the seed of the run that saved it).
+                        model.seed, reseeded = seed, True
+                        model.set_random_seed(seed)
+                model_stage = i
+                _quiet_logger(model)
+                run.start_stage(i, seed, model)
                 if bar is not None:
                     bar.set_stage(i, len(stages), limits)
-                model.learn(n, callback=list(callbacks), reset_num_timesteps=reset)
-                if len(stages) > 1:
-                    save_agent(model, agent_path)
+                model.learn(todo, callback=list(callbacks), reset_num_timesteps=reset)
+                run.end_stage(model)
+            end = "finished"
         finally:
             if bar is not None:
                 bar.stop()
     except KeyboardInterrupt:
-        interrupted = True
+        end = "interrupted"
     finally:
-        from diam.collection.signals import signals_ignored
-
         with signals_ignored():
             seconds = time.perf_counter() - t0
+            if run is not None:
+                if model is not None and end != "finished" and (run.saves == 0 or cfg.checkpoint_every <= 0):
+                    run.save(model)  # otherwise the save after the last update stands
+                run.finish(end)
             if writer is not None:
                 writer.close()
-            if model is not None:
-                save_agent(model, agent_path)
             venv.close()
     return CollectResult(
         out=out,
@@ -304,9 +421,11 @@ def run_collect(cfg: CollectConfig, progress: bool = False, extra_callbacks: Seq
         n_transitions=recorder.n_transitions if recorder else 0,
         env_steps=recorder.n_steps_seen if recorder else 0,
         seconds=seconds,
-        interrupted=interrupted,
+        interrupted=end == "interrupted",
         multipliers=model.multipliers.tolist() if model is not None else [],
         cost_names=cost_names,
+        save_seconds=run.save_seconds if run else 0.0,
+        n_saves=run.saves if run else 0,
     )
 
 

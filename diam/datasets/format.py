@@ -368,6 +368,15 @@ class DatasetWriter:
         if list(names) != self.cost_names:
             raise DiamError(f"cannot resume {self.path}: its costs are {names}, the task's are {self.cost_names}")
 
+    def attr(self, key: str, default: Any = None) -> Any:
+        """One attribute of the file, decoded."""
+        return _decode_attr(self._f.attrs[key]) if key in self._f.attrs else default
+
+    def set_attr(self, key: str, value: Any) -> None:
+        """Set one attribute (e.g. ``runs`` as a collect run goes) and flush it to disk."""
+        self._f.attrs[key] = _encode_attr(value)
+        self._f.flush()
+
     def append_episode(
         self,
         observations: np.ndarray,
