@@ -10,17 +10,31 @@ the episode has received so far. Training is stochastic-policy maximum likelihoo
 regularization (the paper's section 4.2, after the online decision transformer), on
 subsequences sampled from the dataset's trajectories.
 
-Choices made here (docs/BASELINES.md):
-- Subsequences: trajectory k with probability w_k (its length when no weights are given, which
-  is uniform over start steps), a start step uniformly inside it, then up to ``context_len``
+The paper's three additions to the decision transformer (its sections 4.2-4.3), each an option:
+- Return relabeling (``relabel_fraction``): that share of every batch is relabeled subsequences.
+  An infeasible target pair (rho, kappa) is drawn (kappa uniform over the data's cost-return
+  range, rho between the best return reachable within kappa and the data's largest return),
+  matched with the trajectory that reaches that best return (the Pareto-frontier point at
+  kappa), and that trajectory's returns-to-go are shifted so that they start at (rho, kappa).
+  The model thus learns that a reward target above the frontier is answered by the best
+  behaviour the cost target allows, so the cost target wins when the two conflict.
+- The cost-prediction head (``cost_loss_weight``): an auxiliary head predicts each step's costs
+  from the action token, trained with that weight next to the action likelihood.
+- Cost-aware subsequence sampling (``cost_sampling``): trajectories are drawn with probability
+  inversely proportional to how many trajectories share their cost-return bin, so rare cost
+  levels are seen as often as common ones (OSRL does the same by cost-return histogram).
+
+Other choices (docs/BASELINES.md):
+- Subsequences: trajectory k with probability p_k = w_k / n_bin(k) (w_k: its weight, or its
+  length when no weights are given; n_bin(k): the trajectories in its cost-return bin, or 1
+  without cost-aware sampling), a start step uniformly inside it, then up to ``context_len``
   steps, right-padded and masked where the trajectory ends first. This reuses the toolkit's
-  weighted sampler, so DIAM weights steer CDT as they steer the transition learners.
+  weighted sampler, so DIAM weights still steer CDT: each cost bin's share is its mean weight.
 - The K cost returns-to-go share one token (a linear embedding of the K-vector), so the sequence
   length does not grow with the number of constraints.
-- Left out: the paper's Pareto-frontier data augmentation (return relabeling) and its auxiliary
-  cost-prediction head; both are optional in the paper's ablations.
-- Targets: ``target_return`` and ``target_costs`` (``set_targets``); by default the largest return
-  among the dataset's trajectories under every cost limit, and the cost limits. ``predict`` has no
+- Targets: ``target_return`` and ``target_costs`` (``set_targets``); by default the cost limits
+  and the best return among the dataset's trajectories within the cost targets (the Pareto
+  frontier at the targets, kept in the model). ``predict`` has no
   rewards, so wrap the evaluation VecEnv with ``CDTTargetWrapper`` (``model.wrap_eval_env``) to
   lower the targets by the rewards and costs actually received; without it, the targets are
   lowered by target / H per step (H: the dataset's longest episode), the linear schedule of an
@@ -34,17 +48,22 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
+import torch.nn.functional as F
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from diam.algos.cdt.policies import CDTPolicy
 from diam.algos.common.offline import OfflineAlgorithm
 from diam.algos.common.targets import longest_episode
-from diam.datasets import OfflineDataset, Trajectories
+from diam.datasets import OfflineDataset, Trajectories, WeightedTransitionSampler
 from diam.errors import DiamError
 
 @dataclass
 class SequenceBatch:
-    """Subsequences as tensors: (B, L, .) with ``mask`` (B, L) = 1 on real steps."""
+    """Subsequences as tensors: (B, L, .) with ``mask`` (B, L) = 1 on real steps.
+
+    Relabeled subsequences carry shifted ``returns_to_go`` / ``costs_to_go``; ``costs`` are the
+    per-step costs the cost-prediction head learns (never shifted).
+    """
 
     states: th.Tensor
     actions: th.Tensor  # unit actions in [-1, 1]
@@ -52,6 +71,7 @@ class SequenceBatch:
     costs_to_go: th.Tensor  # (B, L, K)
     timesteps: th.Tensor  # (B, L) int64
     mask: th.Tensor  # (B, L)
+    costs: th.Tensor | None = None  # (B, L, K) per-step costs
 
 
 class CDTContext(NamedTuple):
@@ -120,6 +140,15 @@ class CDT(OfflineAlgorithm):
     :param target_costs: cost targets, one per constraint (or one for all); None: the cost limits
     :param episode_len: H for the time embedding and the no-feedback target schedule; None: the
         dataset's longest trajectory
+    :param relabel_fraction: share of each batch that is return-relabeled subsequences (the
+        paper's data augmentation, section 4.3); 0 turns it off. Default 0.2, our choice.
+    :param cost_loss_weight: weight of the cost-prediction head's loss (binary cross-entropy when
+        every per-step cost is in [0, 1], else squared error on costs over their largest value);
+        0 builds no head. Default 0.1, our choice.
+    :param cost_sampling: draw trajectories with probability inversely proportional to the number
+        of trajectories in their cost-return bin, times their weight (default True)
+    :param cost_bins: equal-width bins of the cost return (over its limit, the largest ratio over
+        constraints) for ``cost_sampling`` (default 20)
     ``policy_kwargs``: ``embed_dim``, ``n_layers``, ``n_heads``, ``dropout``. ``batch_size``
     counts subsequences. Other parameters as ``OfflineAlgorithm``.
     """
@@ -128,6 +157,9 @@ class CDT(OfflineAlgorithm):
     # `diam train` without --steps: ~5 min for BallCircle on an idle core, measured under load and
     # scaled by matmul GFLOP/s (benchmarks/results/baselines_speed.md).
     default_train_steps = 10_000
+    # A cost bin holding fewer trajectories counts as this many, so a lone outlier episode is not
+    # drawn ~20x as often as a typical one.
+    cost_bin_floor = 5
 
     def __init__(
         self,
@@ -147,6 +179,10 @@ class CDT(OfflineAlgorithm):
         target_return: float | None = None,
         target_costs: float | list[float] | None = None,
         episode_len: int | None = None,
+        relabel_fraction: float = 0.2,
+        cost_loss_weight: float = 0.1,
+        cost_sampling: bool = True,
+        cost_bins: int = 20,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -158,6 +194,16 @@ class CDT(OfflineAlgorithm):
         if context_len < 1:
             raise DiamError(f"context_len must be >= 1, got {context_len}")
         self.context_len = int(context_len)
+        if not 0.0 <= relabel_fraction < 1.0:
+            raise DiamError(f"relabel_fraction must be in [0, 1), got {relabel_fraction}")
+        if cost_loss_weight < 0:
+            raise DiamError(f"cost_loss_weight must be >= 0, got {cost_loss_weight}")
+        if cost_bins < 1:
+            raise DiamError(f"cost_bins must be >= 1, got {cost_bins}")
+        self.relabel_fraction = float(relabel_fraction)
+        self.cost_loss_weight = float(cost_loss_weight)
+        self.cost_sampling = bool(cost_sampling)
+        self.cost_bins = int(cost_bins)
         self.weight_decay = weight_decay
         self.max_grad_norm = max_grad_norm
         self.warmup_steps = warmup_steps
@@ -199,18 +245,76 @@ class CDT(OfflineAlgorithm):
             self._obs_stats = (ds.observations.mean(axis=0), ds.observations.std(axis=0))
         if self.episode_len is None:
             self.episode_len = longest_episode(traj)
-        safe = (traj.cost_returns <= self.cost_limits[None, :]).all(axis=1)
-        if safe.any():
-            self.default_target_return = float(traj.returns[safe].max())
-        else:
-            # No trajectory is under every limit: aim at the one closest to them.
-            excess = (traj.cost_returns / np.maximum(self.cost_limits, 1e-9)).max(axis=1)
-            self.default_target_return = float(traj.returns[np.argmin(excess)])
+        self._traj = traj
+        probs = self.trajectory_sampling_weights(traj, self._trajectory_weights)
+        self._sampler = WeightedTransitionSampler(traj, probs, seed=self.seed)
+        # Relabeling and the default reward targets use only trajectories the model can be shown.
+        self._pool = np.flatnonzero(probs > 0)
+        front = self._pool[pareto_frontier(traj.returns[self._pool], traj.cost_returns[self._pool])]
+        self.pareto_returns = traj.returns[front].copy()
+        self.pareto_costs = traj.cost_returns[front].copy()
         self.default_target_costs = np.asarray(self.cost_limits, dtype=np.float64).copy()
+        self.default_target_return = self.frontier_return(self.default_target_costs)
+        costs = ds.costs.astype(np.float64)
+        self._cost_binary = bool(((costs >= 0) & (costs <= 1)).all())
+        self._cost_step_scale = np.maximum(np.abs(costs).max(axis=0), 1e-6)
+
+    def trajectory_sampling_weights(self, traj: Trajectories, weights=None) -> np.ndarray:
+        """Unnormalized probability of drawing each trajectory: w_k / n_bin(k) (see the module doc).
+
+        Without cost-aware sampling it is w_k, the weights as given (lengths when None).
+        """
+        base = traj.lengths.astype(np.float64) if weights is None else np.asarray(weights, dtype=np.float64)
+        if not self.cost_sampling:
+            return base
+        score = (traj.cost_returns / np.maximum(self.cost_limits, 1e-9)[None, :]).max(axis=1)
+        edges = np.linspace(score.min(), score.max(), self.cost_bins + 1)
+        bins = np.clip(np.searchsorted(edges, score, side="right") - 1, 0, self.cost_bins - 1)
+        counts = np.bincount(bins, minlength=self.cost_bins)
+        # Counting every trajectory (zero weights included) keeps a weighting's preferences across
+        # bins: each bin's share is the mean weight of its trajectories.
+        return base / np.maximum(counts[bins], self.cost_bin_floor)
+
+    def frontier_return(self, target_costs) -> float:
+        """The best episode return among the training trajectories within ``target_costs``.
+
+        If none is within them, the return of the trajectory that exceeds them least (largest
+        excess over the cost scales; the higher return among ties).
+        """
+        costs = np.asarray(target_costs, dtype=np.float64).reshape(1, -1)
+        front_r = np.asarray(self.pareto_returns, dtype=np.float64)
+        front_c = np.asarray(self.pareto_costs, dtype=np.float64).reshape(front_r.size, -1)
+        within = (front_c <= costs + 1e-9).all(axis=1)
+        if within.any():
+            return float(front_r[within].max())
+        excess = ((front_c - costs) / np.asarray(self.cost_scales)[None, :]).max(axis=1)
+        return float(front_r[np.lexsort((-front_r, excess))[0]])
+
+    def _draw_relabels(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """n infeasible target pairs: (source trajectory, reward shift, cost shifts (n, K))."""
+        rng = self._sampler.rng
+        traj, pool = self._traj, self._pool
+        r, c = traj.returns[pool], traj.cost_returns[pool]
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        # kappa uniform over the data's cost-return box; with K > 1 some corners are reached by no
+        # trajectory, so draw spares and keep the reachable ones.
+        kappa = lo + rng.random((4 * n, c.shape[1])) * (hi - lo)
+        within = (c[None, :, :] <= kappa[:, None, :] + 1e-9).all(axis=2)
+        keep = within.any(axis=1)
+        kappa, within = kappa[keep][:n], within[keep][:n]
+        if len(kappa) < n:  # rare: budgets just above a random trajectory's costs are reachable
+            j = rng.integers(len(pool), size=n - len(kappa))
+            extra = c[j] + rng.random((len(j), c.shape[1])) * (hi - c[j])
+            kappa = np.concatenate([kappa, extra])
+            within = np.concatenate([within, (c[None, :, :] <= extra[:, None, :] + 1e-9).all(axis=2)])
+        best = np.where(within, r[None, :], -np.inf).argmax(axis=1)  # the frontier point at kappa
+        rho = r[best] + rng.random(n) * (r.max() - r[best])  # at or above the frontier
+        return pool[best], rho - r[best], kappa - c[best]
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_feedback", "_seq_tensors", "_row_end", "_row_step", "_row_rtg",
-                "_row_ctg", "_obs_stats", "_requested_targets"]
+                "_row_ctg", "_obs_stats", "_requested_targets", "_traj", "_pool", "_cost_binary",
+                "_cost_step_scale"]
 
     def _sequence_tensors(self) -> dict[str, th.Tensor]:
         if self._seq_tensors is None:
@@ -224,26 +328,42 @@ class CDT(OfflineAlgorithm):
                 "costs_to_go": as_t(self._row_ctg),
                 "timesteps": as_t(self._row_step, th.int64),
                 "end": as_t(self._row_end, th.int64),
+                "costs": as_t(ds.costs),
             }
         return self._seq_tensors
 
     def sample_batch(self, batch_size: int | None = None) -> SequenceBatch:
-        """Subsequences: trajectory by weight, start uniformly inside it, up to ``context_len`` steps."""
+        """Subsequences: trajectory by weight, start uniformly inside it, up to ``context_len`` steps.
+
+        The last ``round(relabel_fraction * batch)`` of them are return-relabeled (module doc).
+        """
         if self._sampler is None:
             raise DiamError("this model has no dataset: call set_dataset(...) before learn()")
         t = self._sequence_tensors()
-        start = th.as_tensor(self._sampler.sample(batch_size or self.batch_size), device=self.device)
+        size = batch_size or self.batch_size
+        n_relabel = int(round(size * self.relabel_fraction)) if len(self._pool) else 0
+        start = self._sampler.sample(size - n_relabel)
+        shift_r = np.zeros(size)
+        shift_c = np.zeros((size, self.n_costs))
+        if n_relabel:
+            src, shift_r[size - n_relabel:], shift_c[size - n_relabel:] = self._draw_relabels(n_relabel)
+            lengths = self._traj.lengths[src]
+            step = np.minimum((self._sampler.rng.random(n_relabel) * lengths).astype(np.int64), lengths - 1)
+            start = np.concatenate([start, self._traj.starts[src] + step])
+        start = th.as_tensor(start, device=self.device)
         rows = start[:, None] + th.arange(self.context_len, device=self.device)[None, :]
         end = t["end"][start][:, None]
         mask = rows < end
         rows = th.minimum(rows, end - 1)
+        as_t = lambda a: th.as_tensor(a, dtype=th.float32, device=self.device)  # noqa: E731
         return SequenceBatch(
             states=t["states"][rows],
             actions=t["actions"][rows],
-            returns_to_go=t["returns_to_go"][rows],
-            costs_to_go=t["costs_to_go"][rows],
+            returns_to_go=t["returns_to_go"][rows] + as_t(shift_r)[:, None],
+            costs_to_go=t["costs_to_go"][rows] + as_t(shift_c)[:, None, :],
             timesteps=t["timesteps"][rows],
             mask=mask.float(),
+            costs=t["costs"][rows],
         )
 
     # ---------------------------------------------------------------- model
@@ -254,7 +374,8 @@ class CDT(OfflineAlgorithm):
             self.cost_scales = tuple(1.0 for _ in range(self.n_costs))
             self.max_episode_len = int(self.episode_len or 1000)
         kwargs = dict(n_costs=self.n_costs, context_len=self.context_len, max_episode_len=self.max_episode_len,
-                      return_scale=self.return_scale, cost_scales=self.cost_scales)
+                      return_scale=self.return_scale, cost_scales=self.cost_scales,
+                      cost_head=self.cost_loss_weight > 0)
         kwargs.update(self.policy_kwargs)
         kwargs.setdefault("optimizer_class", th.optim.AdamW)
         kwargs.setdefault("optimizer_kwargs", {"weight_decay": self.weight_decay})
@@ -274,7 +395,8 @@ class CDT(OfflineAlgorithm):
         lr = self.lr_schedule(self._current_progress_remaining) * min(1.0, (self._n_updates + 1) / max(self.warmup_steps, 1))
         for group in p.optimizer.param_groups:
             group["lr"] = lr
-        mean, log_std = p(batch.states, batch.actions, batch.returns_to_go, batch.costs_to_go, batch.timesteps)
+        mean, log_std, cost_out = p(batch.states, batch.actions, batch.returns_to_go, batch.costs_to_go,
+                                    batch.timesteps, with_costs=True)
         std = log_std.exp()
         log_prob = (-0.5 * ((batch.actions - mean) / std) ** 2 - log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
         entropy = (log_std + 0.5 * (1.0 + np.log(2 * np.pi))).sum(-1)
@@ -284,6 +406,16 @@ class CDT(OfflineAlgorithm):
         mean_entropy = (entropy * mask).sum() / n
         temperature = p.log_temperature.exp()
         loss = nll - temperature.detach() * mean_entropy
+        logs = {}
+        if cost_out is not None and self.cost_loss_weight > 0 and batch.costs is not None:
+            if self._cost_binary:
+                per_step = F.binary_cross_entropy_with_logits(cost_out, batch.costs, reduction="none")
+            else:
+                scale = th.as_tensor(self._cost_step_scale, dtype=th.float32, device=cost_out.device)
+                per_step = (cost_out - batch.costs / scale) ** 2
+            cost_loss = (per_step.mean(-1) * mask).sum() / n
+            loss = loss + self.cost_loss_weight * cost_loss
+            logs["cost_loss"] = cost_loss.item()
         p.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.max_grad_norm:
@@ -293,7 +425,8 @@ class CDT(OfflineAlgorithm):
         self.temperature_optimizer.zero_grad(set_to_none=True)
         temperature_loss.backward()
         self.temperature_optimizer.step()
-        return {"loss": loss.item(), "nll": nll.item(), "entropy": mean_entropy.item(), "temperature": temperature.item()}
+        return {"loss": loss.item(), "nll": nll.item(), "entropy": mean_entropy.item(), "temperature": temperature.item(),
+                **logs}
 
     def _progress_text(self) -> str:
         logs = getattr(self, "_last_logs", {})
@@ -301,11 +434,12 @@ class CDT(OfflineAlgorithm):
 
     # -------------------------------------------------------------- targets
     def set_targets(self, target_return: float | None = None, target_costs=None) -> None:
-        """Set the reward and cost return targets of evaluation; None restores the dataset's default."""
-        if target_return is None:
-            target_return = getattr(self, "default_target_return", None)
-            if target_return is None:
-                raise DiamError("no target return given and no dataset to derive one from")
+        """Set the reward and cost return targets of evaluation; None restores the dataset's default.
+
+        Default cost targets: the cost limits. Default reward target: the best return among the
+        training trajectories within the cost targets (``frontier_return``), so a cost target
+        alone asks for the best the data shows at that cost.
+        """
         if target_costs is None:
             target_costs = getattr(self, "default_target_costs", self.cost_limits)
         costs = np.asarray(target_costs, dtype=np.float64).reshape(-1)
@@ -313,6 +447,13 @@ class CDT(OfflineAlgorithm):
             costs = np.repeat(costs, self.n_costs)
         if costs.size != self.n_costs:
             raise DiamError(f"got {costs.size} cost targets for {self.n_costs} constraints ({', '.join(self.cost_names)})")
+        if target_return is None:
+            if getattr(self, "pareto_returns", None) is not None and len(self.pareto_returns) and np.isfinite(costs).all():
+                target_return = self.frontier_return(costs)
+            else:  # a model without the frontier (saved before it was kept, or never given data)
+                target_return = getattr(self, "default_target_return", None)
+            if target_return is None:
+                raise DiamError("no target return given and no dataset to derive one from")
         if not np.isfinite(costs).all() or not np.isfinite(target_return):
             raise DiamError("targets must be finite numbers")
         self.target_return = float(target_return)
@@ -404,3 +545,17 @@ class CDT(OfflineAlgorithm):
         ctx.actions[rows, pos] = unit.cpu().numpy()
         action = np.clip(action, self.action_space.low, self.action_space.high)
         return (action if vectorized else action[0]), ctx
+
+
+def pareto_frontier(returns: np.ndarray, cost_returns: np.ndarray) -> np.ndarray:
+    """Indices of the trajectories no other one dominates (at least the return at no more of any
+    cost, better in one); the best return within any cost budget is always among them."""
+    returns = np.asarray(returns, dtype=np.float64)
+    costs = np.asarray(cost_returns, dtype=np.float64).reshape(returns.size, -1)
+    keep = np.ones(returns.size, dtype=bool)
+    for lo in range(0, returns.size, 256):  # chunks keep the (chunk, n, K) comparison small
+        r, c = returns[lo:lo + 256, None], costs[lo:lo + 256, None, :]
+        no_worse = (returns[None, :] >= r) & (costs[None, :, :] <= c).all(axis=2)
+        better = (returns[None, :] > r) | (costs[None, :, :] < c).any(axis=2)
+        keep[lo:lo + 256] = ~(no_worse & better).any(axis=1)
+    return np.flatnonzero(keep)

@@ -52,12 +52,16 @@ class CDTPolicy(BasePolicy):
     The action head is a diagonal Gaussian on unit actions with a tanh-bounded mean; its
     entropy has a closed form for the entropy regularization of the paper. Returns and costs
     are divided by scales fixed from the training dataset; observations are standardized.
+
+    With ``cost_head`` an auxiliary linear head reads the output at a_t's token (which has seen
+    s_t and a_t) and predicts the step's K costs c(s_t, a_t): the paper's cost-prediction head
+    (section 4.2), trained only as an auxiliary loss that shapes the shared representation.
     """
 
     def __init__(self, observation_space, action_space, lr_schedule, n_costs: int = 1, context_len: int = 10,
                  embed_dim: int = 64, n_layers: int = 2, n_heads: int = 4, dropout: float = 0.1,
                  max_episode_len: int = 1000, return_scale: float = 1.0, cost_scales: tuple[float, ...] = (1.0,),
-                 **kwargs) -> None:
+                 cost_head: bool = False, **kwargs) -> None:
         super().__init__(observation_space, action_space, **kwargs)
         self.n_costs = int(n_costs)
         self.context_len = int(context_len)
@@ -66,6 +70,7 @@ class CDTPolicy(BasePolicy):
         self.max_episode_len = int(max_episode_len)
         self.return_scale = float(return_scale)
         self.cost_scales = tuple(float(c) for c in cost_scales)
+        self.has_cost_head = bool(cost_head)
         if len(self.cost_scales) != self.n_costs:
             raise ValueError(f"{len(self.cost_scales)} cost scales for {self.n_costs} constraints")
         obs_dim = observation_space.shape[0]
@@ -81,6 +86,7 @@ class CDTPolicy(BasePolicy):
         self.blocks = nn.ModuleList(CausalBlock(d, self.n_heads, self.dropout) for _ in range(self.n_layers))
         self.out_ln = nn.LayerNorm(d)
         self.action_head = nn.Linear(d, 2 * self.act_dim)
+        self.cost_head = nn.Linear(d, self.n_costs) if self.has_cost_head else None
         self.apply(self._init_weights)
         # Entropy temperature (SAC-style, tuned toward a target entropy); its own optimizer.
         self.log_temperature = nn.Parameter(th.tensor(math.log(0.1)))
@@ -104,8 +110,11 @@ class CDTPolicy(BasePolicy):
         self.obs_std.copy_(th.as_tensor(std, dtype=th.float32).clamp_min(1e-3))
 
     def forward(self, states: th.Tensor, unit_actions: th.Tensor, returns_to_go: th.Tensor, costs_to_go: th.Tensor,
-                timesteps: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """(B, L, obs), (B, L, act), (B, L), (B, L, K), (B, L) int -> action mean and log std (B, L, act)."""
+                timesteps: th.Tensor, with_costs: bool = False):
+        """(B, L, obs), (B, L, act), (B, L), (B, L, K), (B, L) int -> action mean and log std (B, L, act).
+
+        ``with_costs``: also return the cost head's raw outputs (B, L, K) (None without a head).
+        """
         b, length = states.shape[:2]
         time = self.embed_time(timesteps.clamp(0, self.max_episode_len - 1))
         s = (states.float() - self.obs_mean) / self.obs_std
@@ -121,9 +130,13 @@ class CDTPolicy(BasePolicy):
         x = self.embed_drop(self.embed_ln(tokens))
         for block in self.blocks:
             x = block(x)
-        x = self.out_ln(x).reshape(b, length, 4, self.embed_dim)[:, :, 2]  # outputs at the state tokens
-        mean, log_std = self.action_head(x).chunk(2, dim=-1)
-        return th.tanh(mean), log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        x = self.out_ln(x).reshape(b, length, 4, self.embed_dim)
+        mean, log_std = self.action_head(x[:, :, 2]).chunk(2, dim=-1)  # outputs at the state tokens
+        mean, log_std = th.tanh(mean), log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        if not with_costs:
+            return mean, log_std
+        costs = self.cost_head(x[:, :, 3]) if self.cost_head is not None else None  # at the action tokens
+        return mean, log_std, costs
 
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         raise RuntimeError("CDT acts from a context window: call model.predict(obs, state, episode_start)")
@@ -132,5 +145,6 @@ class CDTPolicy(BasePolicy):
         data = super()._get_constructor_parameters()
         data.update(n_costs=self.n_costs, context_len=self.context_len, embed_dim=self.embed_dim,
                     n_layers=self.n_layers, n_heads=self.n_heads, dropout=self.dropout,
-                    max_episode_len=self.max_episode_len, return_scale=self.return_scale, cost_scales=self.cost_scales)
+                    max_episode_len=self.max_episode_len, return_scale=self.return_scale, cost_scales=self.cost_scales,
+                    cost_head=self.has_cost_head)
         return data
