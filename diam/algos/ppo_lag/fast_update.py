@@ -117,7 +117,8 @@ class FlatMlpUpdate:
 
         def flat_mlp(d: dict[str, th.Tensor]) -> FlatMlp:
             trunk = tuple(
-                Layer(f"trunk.{i}", d[f"trunk.{i}.weight"], d[f"trunk.{i}.bias"], layer.activation) for i, layer in enumerate(view.pi)
+                Layer(f"trunk.{i}", d[f"trunk.{i}.weight"], d[f"trunk.{i}.bias"], layer.activation)
+                for i, layer in enumerate(view.pi)
             )
             return FlatMlp(
                 trunk,

@@ -96,9 +96,9 @@ def mlp_view(policy) -> MlpView | None:
             isinstance(lin, nn.Linear) and lin.bias is not None and type(act) in _ACTIVATION_NAMES for lin, act in pairs
         ):
             return None
-        trunks.append(
-            tuple(Layer(f"{prefix}.{i}", lin.weight, lin.bias, _ACTIVATION_NAMES[type(act)]) for i, (lin, act) in enumerate(pairs))
-        )
+        trunks.append(tuple(
+            Layer(f"{prefix}.{i}", lin.weight, lin.bias, _ACTIVATION_NAMES[type(act)]) for i, (lin, act) in enumerate(pairs)
+        ))
     heads = {"action": policy.action_net, "value": policy.value_net, "cost": getattr(policy, "cost_value_net", None)}
     if not all(isinstance(m, nn.Linear) and m.bias is not None for m in heads.values()):
         return None
