@@ -107,12 +107,19 @@ class CostEvalCallback(BaseCallback):
 
     Logs ``eval/reward``, ``eval/normalized_reward``, ``eval/cost/<name>``,
     ``eval/normalized_cost/<name>`` and ``eval/safe`` to the SB3 logger (stdout, CSV, TensorBoard),
-    and keeps every result in ``self.results``. Build the env before any rich display starts.
+    and keeps every result in ``self.results``. With ``best_model_save_path`` it saves the model
+    whenever an evaluation is safe and more rewarding than every safe one before (the cost-aware
+    counterpart of SB3's ``EvalCallback(best_model_save_path=...)``). Build the env before any
+    rich display starts.
     """
 
     def __init__(self, eval_env, eval_freq: int = 1000, n_eval_episodes: int = 5, seed: int | None = 0,
-                 normalization: Normalization | None = None, verbose: int = 0) -> None:
+                 normalization: Normalization | None = None, best_model_save_path: str | os.PathLike | None = None,
+                 verbose: int = 0) -> None:
         super().__init__(verbose)
+        # SB3's EvalCallback keeps the most rewarding model; here only safe ones compete.
+        self.best_model_save_path = best_model_save_path
+        self.best_safe_reward: float | None = None
         self.eval_env = eval_env
         self.eval_freq = int(eval_freq)
         self.n_eval_episodes = int(n_eval_episodes)
@@ -137,6 +144,14 @@ class CostEvalCallback(BaseCallback):
         # SB3's CSV rows carry no step of their own: name it, so curves line evaluations up.
         log("time/gradient_steps", self.num_timesteps)
         self.logger.dump(self.num_timesteps)
+        if r.safe and (self.best_safe_reward is None or r.normalized_reward > self.best_safe_reward):
+            self.best_safe_reward = float(r.normalized_reward)
+            if self.best_model_save_path is not None:
+                from diam.utils_io import atomic_path
+
+                with atomic_path(self.best_model_save_path, force=True) as tmp:
+                    with open(tmp, "wb") as fh:
+                        self.model.save(fh)
 
     def _on_step(self) -> bool:
         if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:

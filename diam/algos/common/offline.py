@@ -269,6 +269,37 @@ class OfflineAlgorithm(BaseAlgorithm):
         return load_model(cls, path, env=env, device=device, custom_objects=custom_objects,
                           force_reset=force_reset, **kwargs)
 
+    def get_env(self):
+        """SB3's ``get_env``; without an env given, the dataset's task, built on first use (so SB3's
+        own callbacks, ``EvalCallback`` included, work on a model made from a dataset alone)."""
+        if self.env is None and self.env_id:
+            from stable_baselines3.common.monitor import Monitor
+
+            from diam.wrappers import make_env
+
+            try:
+                env = make_env(self.env_id)
+            except DiamError:  # a task this install does not know: no env, as before
+                return None
+            self.env = self._wrap_env(Monitor(env), self.verbose)
+            self.n_envs = self.env.num_envs
+        return self.env
+
+    def _attach_recorded_dataset(self) -> None:
+        """A loaded model learns on: reattach the dataset it recorded when the file is still
+        where it was and is the same data (fingerprint), else say what to do."""
+        path, fingerprint = self.dataset_path, getattr(self, "dataset_fingerprint", None)
+        hint = "call set_dataset(...) before learn()"
+        if not path:
+            raise DiamError(f"this model has no dataset: {hint}")
+        ds = load_dataset(path)  # a missing or damaged file is one line already
+        if fingerprint and dataset_fingerprint(ds) != fingerprint:
+            raise DiamError(f"{path} is not the dataset this model was trained on (fingerprint differs): {hint}")
+        # `diam train` records the weights file it used; a model built in Python records none and
+        # continues on uniform sampling unless set_dataset(dataset, weights) is called.
+        weights = (getattr(self, "train_info", None) or {}).get("weights")
+        self.set_dataset(ds, weights)
+
     # ---------------------------------------------------------------- learn
     def _init_offline_callback(self, callback: MaybeCallback, progress_bar: bool, total: int) -> BaseCallback:
         if isinstance(callback, list):
@@ -302,7 +333,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     ):
         """Run ``total_timesteps`` gradient steps (SB3's timestep counter counts gradient steps here)."""
         if self._sampler is None:
-            raise DiamError("this model has no dataset: call set_dataset(...) before learn()")
+            self._attach_recorded_dataset()
         self.start_time = time.time_ns()
         if reset_num_timesteps:
             self.num_timesteps = 0
