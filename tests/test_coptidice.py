@@ -58,7 +58,7 @@ def test_coptidice_multi_cost_weights_file_save_load_and_evaluate(tmp_path):
     assert algorithm_class("coptidice") is COptiDICE
     model.learn(20)
     assert model.policy.multipliers.shape == (3,)
-    assert {"lambda_c0", "lambda_c2", "cost_estimate_c1"} <= set(model._last_logs)
+    assert {"lagrangian/multiplier/c0", "lagrangian/multiplier/c2", "lagrangian/cost_estimate/c1"} <= set(model._last_logs)
     np.testing.assert_allclose(model.cost_hat, np.array([5, 6, 7]) / traj.lengths.max())
     model.save(tmp_path / "m.zip")
     loaded = COptiDICE.load(tmp_path / "m.zip")

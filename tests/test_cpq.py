@@ -41,7 +41,8 @@ def test_cpq_cost_critic_is_pessimistic_off_data_and_actor_stays_safe():
     after = model.predict(obs)[0][:, 0]
     assert score(after) > max(before, score(ds.actions[:, 0])) + 0.25
     assert (after > 0.2).mean() < 0.3 and after.max() < 0.6
-    assert {"critic_loss", "cost_critic_loss", "actor_loss", "alpha/cost", "q_cost_ood/cost"} <= set(model._last_logs)
+    assert {"critic_loss", "cost_critic_loss", "actor_loss", "lagrangian/multiplier/cost",
+            "lagrangian/cost_estimate/cost", "q_cost_ood/cost"} <= set(model._last_logs)
 
 
 def test_save_load_same_actions_and_evaluate_policy(tmp_path, ball_dataset):
@@ -67,7 +68,7 @@ def test_multi_cost_gets_one_conservative_cost_critic_per_constraint():
     assert model.policy.critic.n == 2 + 3
     assert model.policy.log_alpha.shape == (3,) and model.qc_thresholds.shape == (3,)
     model.learn(3)
-    assert {f"alpha/c{i}" for i in range(3)} <= set(model._last_logs)
+    assert {f"lagrangian/multiplier/c{i}" for i in range(3)} <= set(model._last_logs)
 
 
 def test_defaults():

@@ -121,7 +121,7 @@ def test_api_two_costs_save_load_predict_logger_evaluate(tmp_path):
     assert len(calls) == 512 and calls[0] == (1, 2)
     keys = set().union(*capture.rows)
     for name in ("cost", "fast"):
-        assert f"lagrangian/multiplier_{name}" in keys
+        assert f"lagrangian/multiplier/{name}" in keys and f"lagrangian/cost_estimate/{name}" in keys
         assert f"rollout/ep_cost_mean_{name}" in keys
     assert "train/cost_value_loss" in keys
     assert model.multipliers.shape == (2,) and model.multipliers[0] > 0  # random BallCircle is well over 20

@@ -30,6 +30,8 @@ def read_progress(path: str | os.PathLike) -> dict[str, list[tuple[float, float]
             rows = list(csv.DictReader(fh))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise DiamError(f"cannot read {path} as an SB3 progress.csv: {exc}") from None
+    if not rows:
+        return {}  # a run that has not logged yet
     step_key = next((k for k in ("time/gradient_steps", "time/total_timesteps") if rows and k in rows[0]), None)
     if step_key is None:
         raise DiamError(f"{path} has no step column (time/gradient_steps or time/total_timesteps)")

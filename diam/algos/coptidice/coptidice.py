@@ -258,9 +258,11 @@ class COptiDICE(OfflineAlgorithm):
         }
         lam_np = lam.detach().cpu().numpy()
         est_np = cost_estimate.cpu().numpy()
+        # The per-step cost estimate, in episode-cost units (cost_hat is the limit's per-step share).
+        episode_cost = est_np * self.cost_limits / self.cost_hat
         for i, name in enumerate(self.cost_names):
-            logs[f"lambda_{name}"] = float(lam_np[i])
-            logs[f"cost_estimate_{name}"] = float(est_np[i])
+            logs[f"lagrangian/multiplier/{name}"] = float(lam_np[i])
+            logs[f"lagrangian/cost_estimate/{name}"] = float(episode_cost[i])
         if self.cost_ub_epsilon > 0:
             logs["kl"] = float(kl.mean().item())
         return logs
@@ -269,5 +271,5 @@ class COptiDICE(OfflineAlgorithm):
         logs = getattr(self, "_last_logs", {})
         if not logs:
             return ""
-        lam = ",".join(f"{logs[f'lambda_{n}']:.2f}" for n in self.cost_names)
+        lam = ",".join(f"{logs[f'lagrangian/multiplier/{n}']:.2f}" for n in self.cost_names)
         return f"nu_loss={logs['nu_loss']:.3g} actor_loss={logs['actor_loss']:.3g} lambda={lam}"

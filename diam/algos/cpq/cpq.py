@@ -205,8 +205,12 @@ class CPQ(OfflineAlgorithm):
             "q_reward": qr_pi.min(0).values.mean().item(),
         }
         qc_data = qc.detach().mean(-1)
+        # The policy's cost value in episode-cost units, by the threshold CPQ compares it with.
+        cost_now = self.estimated_episode_cost(qc_pi.detach(), "critic")
         for i, name in enumerate(self.cost_names):
             logs[f"q_cost_data/{name}"] = qc_data[i].item()
             logs[f"q_cost_ood/{name}"] = ood_mean[i].item()
-            logs[f"alpha/{name}"] = alpha[i].item()
+            # CPQ's dual variable: the weight of the cost penalty on out-of-distribution actions.
+            logs[f"lagrangian/multiplier/{name}"] = alpha[i].item()
+            logs[f"lagrangian/cost_estimate/{name}"] = float(cost_now[i])
         return logs

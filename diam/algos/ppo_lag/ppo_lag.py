@@ -564,10 +564,13 @@ class PPOLag(PPO):
     def dump_logs(self, iteration: int = 0) -> None:
         assert self.cost_names is not None
         for i, name in enumerate(self.cost_names):
-            self.logger.record(f"lagrangian/multiplier_{name}", float(self.lagrangian.multipliers[i]))
-            self.logger.record(f"lagrangian/cost_limit_{name}", float(self.cost_limit[i]))
+            # The same keys as the offline learners; the cost the PID sees is the episodes' mean.
+            self.logger.record(f"lagrangian/multiplier/{name}", float(self.lagrangian.multipliers[i]))
+            self.logger.record(f"lagrangian/cost_limit/{name}", float(self.cost_limit[i]))
             if len(self.ep_cost_buffer) > 0:
-                self.logger.record(f"rollout/ep_cost_mean_{name}", safe_mean([c[i] for c in self.ep_cost_buffer]))
+                mean_cost = safe_mean([c[i] for c in self.ep_cost_buffer])
+                self.logger.record(f"rollout/ep_cost_mean_{name}", mean_cost)
+                self.logger.record(f"lagrangian/cost_estimate/{name}", mean_cost)
         super().dump_logs(iteration)
 
     def learn(  # type: ignore[override]
@@ -605,7 +608,6 @@ class PPOLag(PPO):
 
         return load_model(cls, path, env=env, device=device, custom_objects=custom_objects,
                           force_reset=force_reset, **kwargs)
-
 
 
 def _flat_callbacks(callback: BaseCallback) -> list[BaseCallback]:
