@@ -219,3 +219,24 @@ def test_baselines():
         weigh(traj, "softmax", temperature=0)
     meta = d.meta()
     assert meta["method"] == "diam" and meta["params"]["beta"] == 0.2 and len(meta["report"]["ratios"]) == 2
+
+
+def test_diverged_subproblem_is_never_taken_for_the_optimum():
+    """An SCA extrapolation whose tangent constraint no trajectory meets made the Gibbs dual run
+    off to infinity; the overflowed point (objective ~1e284, std 0) was kept as the best iterate on
+    this instance. Now such a subproblem is refused at once and the optimum is a real one."""
+    rng = np.random.default_rng(2)
+    n = 1000
+    skill = rng.uniform(size=n)
+    traj = Trajectories(starts=np.arange(n) * 2, lengths=np.full(n, 2),
+                        returns=2 * skill + 0.1 * rng.normal(size=n) * np.sqrt(2),
+                        cost_returns=rng.poisson(40 * skill).astype(float)[:, None], cost_names=("cost",))
+    beta = 0.4
+    result = weigh(traj, "diam", [10.0], beta=beta)
+    # r is normalized to [0, 1], so r.w + beta H(w) <= 1 + beta log n.
+    assert np.isfinite(result.objective) and result.objective <= 1 + beta * np.log(n)
+    w = result.weights
+    mean = w @ traj.cost_returns[:, 0]
+    std = np.sqrt(w @ (traj.cost_returns[:, 0] - mean) ** 2)
+    assert std > 0 and mean < 10.0
+    assert (10.0 - mean) / std >= result.reference_ratios[0] - 1e-6

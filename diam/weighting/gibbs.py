@@ -74,10 +74,22 @@ def solve_gibbs_dual(
 
 def _solve(r, G, beta, mu0, tol, max_iter) -> DualSolution:
     K = G.shape[0]
+    n = G.shape[1]
+    if K and n:
+        # A constraint that no trajectory meets strictly leaves no interior point: the dual would
+        # run off to infinity for max_iter iterations (seen: 1.4 s of a 3 s weigh at 100k).
+        lowest = G.min(axis=1)
+        if (lowest >= 0).any():
+            return DualSolution(w=np.full(n, np.nan), mu=np.zeros(K), converged=False, iterations=0,
+                                max_violation=float(lowest.max()))
     dual = _Dual(np.asarray(r, dtype=np.float64) / beta, G)
     mu = np.zeros(K) if mu0 is None else np.maximum(np.asarray(mu0, dtype=np.float64), 0.0)
     tol = np.broadcast_to(np.asarray(tol, dtype=np.float64), (K,))
     f, w = dual.value(mu)
+    if not np.isfinite(f) and mu.any():
+        # A warm start from a diverged solve overflows the dual: start from the unconstrained point.
+        mu = np.zeros(K)
+        f, w = dual.value(mu)
     converged = False
     it = 0
     GW = np.empty_like(G)

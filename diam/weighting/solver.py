@@ -278,7 +278,8 @@ def _sequential_convex_loop(
             note = "a subproblem could not be solved to a feasible point; kept the best feasible iterate"
             break
         mu = sol.mu
-        ent = sol.entropy if np.isfinite(sol.entropy) else entropy(w)
+        # The dual's entropy is exact only at its optimum; an unconverged solve gets H(w) itself.
+        ent = sol.entropy if sol.converged and np.isfinite(sol.entropy) else entropy(w)
         f = float(w @ r) + beta * ent
         if f >= best_f:
             best_w, best_f = w, f
