@@ -33,16 +33,17 @@ def _job(spec: dict) -> dict:
     import torch as th
 
     th.set_num_threads(1)
-    from diam.cli.train import build_model
-    from diam.evaluation import evaluate_model
+    from diam.pipeline import TrainSettings, evaluate_model, train
 
     t_cpu, t_wall = time.process_time(), time.time()
-    model = build_model(spec["algo"], spec["data"], spec["weights"], [spec["cost_limit"]], spec["seed"], dict(spec["params"]))
-    model.learn(spec["steps"], log_interval=0)
-    train_cpu = time.process_time() - t_cpu
     path = Path(spec["model_dir"]) / f"{spec['label'].replace(' ', '_')}_s{spec['seed']}.zip"
-    model.save(path)
-    r = evaluate_model(model, spec["episodes"], seed=1000 + spec["seed"], model_path=str(path), label=spec["label"])
+    s = TrainSettings(algo=spec["algo"], data=spec["data"], weights=spec["weights"], cost_limits=spec["cost_limit"],
+                      steps=spec["steps"], seed=spec["seed"], params=spec["params"], log_interval=0, out=path,
+                      label=spec["label"], force=True)
+    model = train(s).model
+    train_cpu = time.process_time() - t_cpu
+    r = evaluate_model(model, spec["episodes"], seed=1000 + spec["seed"])
+    r.model_path = str(path)
     d = r.to_dict()
     d.update(train_seed=spec["seed"], train_cpu_s=train_cpu, total_cpu_s=time.process_time() - t_cpu, wall_s=time.time() - t_wall,
              steps=spec["steps"], params=spec["params"], weights=spec["weights"])
@@ -73,10 +74,10 @@ def main() -> None:
     args = ap.parse_args()
     os.makedirs(args.model_dir, exist_ok=True)
 
-    from diam.algos.registry import algorithm_class
-    from diam.cli.train import parse_params
+    from diam.pipeline import learner_params
+    from diam.pipeline.settings import parse_params
 
-    bcq_params = parse_params(args.bcq_param, algorithm_class("bcq-lag"), "bcq-lag")
+    bcq_params = learner_params("bcq-lag", parse_params(args.bcq_param))
     common = {"data": args.data, "cost_limit": args.cost_limit, "episodes": args.episodes, "model_dir": args.model_dir}
     configs = [
         ("BC (all)", "bc", None, args.bc_steps, {}),

@@ -66,13 +66,13 @@ def plain_ppo(task: str, steps: int, seed: int, threads: int) -> dict:
 
 
 def diam_collect(task: str, steps: int, seed: int, n_envs: int, threads: int, folder: str) -> dict:
-    from diam.collection.run import CollectConfig, run_collect
+    from diam.pipeline import CollectSettings, collect
 
     out = Path(folder) / f"bench_{n_envs}_{time.time_ns()}.h5"
-    cfg = CollectConfig(task=task, steps=steps, out=str(out), cost_limit=[20.0], n_envs=n_envs, seed=seed,
-                        torch_threads=threads, checkpoint_every=0)
+    cfg = CollectSettings(task=task, steps=steps, out=out, cost_limits=[20.0], n_envs=n_envs, seed=seed,
+                          torch_threads=threads, checkpoint_every=0)
     before = _cpu()
-    res = run_collect(cfg)
+    res = collect(cfg)
     main_cpu, worker_cpu = _cpu_delta(before)
     n = res.env_steps
     return {"wall": res.steps_per_second, "main_cpu": main_cpu / n, "worker_cpu": worker_cpu / n, "n_envs": n_envs}

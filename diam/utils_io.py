@@ -1,4 +1,9 @@
-"""Atomic file output: write to a temporary sibling, then rename over the target."""
+"""Atomic file output: write to a temporary sibling, then rename over the target.
+
+The temporary file is ``.<name>.<pid>.<random>.tmp`` beside the target. A run killed before the
+rename leaves one behind; the next write to the same target removes those whose process is gone
+(a live writer's file is left alone).
+"""
 
 from __future__ import annotations
 
@@ -8,30 +13,50 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-from diam.errors import DiamError
+from diam.checks import output_path as check_output_path  # noqa: F401  (the one check, re-exported)
 
 
-def check_output_path(path: str | os.PathLike, force: bool) -> Path:
-    """Refuse to overwrite without ``force`` and fail early when the folder is not writable."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise DiamError(f"{path} already exists; pass --force to overwrite it")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.exists():
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise DiamError(f"cannot create folder {parent}: {exc.strerror}") from None
-    if not os.access(parent, os.W_OK):
-        raise DiamError(f"cannot write to {parent}: permission denied")
-    return path
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_temps(path: Path) -> list[Path]:
+    """Delete temporary files of ``path`` left by writers that no longer run; return them."""
+    removed = []
+    prefix = f".{path.name}."
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        pid = tmp.name[len(prefix):].split(".", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+                removed.append(tmp)
+    return removed
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, force: bool = False) -> Iterator[Path]:
-    """Yield a temporary path in the target folder; move it onto ``path`` only on success."""
+    """Yield a temporary path in the target folder; move it onto ``path`` only on success.
+
+    The file gets the permissions a plain ``open()`` would give (0o666 less the umask), not
+    mkstemp's 0o600.
+    """
     path = check_output_path(path, force)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temps(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
+    os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     tmp_path = Path(tmp)
     try:

@@ -36,11 +36,11 @@ def run_cli(args, capsys, monkeypatch):
         (["NoSuchTask", "--cost-limit", "20"], "unknown task 'NoSuchTask'"),
         (["BallCircle", "--cost-limit", "0"], "must be a finite number > 0"),
         (["BallCircle", "--cost-limit", "-5"], "must be a finite number > 0"),
-        (["BallCircle", "--cost-limit", "20,5"], "has 2 value(s) but the task has 1 cost(s) (cost)"),
-        (["BallCircle", "--cost-limit", "abc"], "not a comma-separated list of numbers"),
+        (["BallCircle", "--cost-limit", "20,5"], "got 2 cost limits for 1 constraints (cost)"),
+        (["BallCircle", "--cost-limit", "abc"], "cost limit 'abc' is not a number"),
         (["BallCircle", "--cost-limit-schedule", "80,0"], "must be a finite number > 0"),
-        (["BallCircle"], "give --cost-limit or --cost-limit-schedule"),
-        (["BallCircle", "--cost-limit", "20", "--n-envs", "0"], "--n-envs must be >= 1"),
+        (["BallCircle"], "give a cost limit or a cost-limit schedule"),
+        (["BallCircle", "--cost-limit", "20", "--n-envs", "0"], "n envs must be >= 1"),
     ],
 )
 def test_bad_input_one_line_nonzero(args, message, tmp_path, capsys, monkeypatch):
@@ -66,14 +66,13 @@ def test_unwritable_and_existing_output(tmp_path, capsys, monkeypatch):
 
 def test_recorded_episode_replays_on_the_simulator(tmp_path):
     """Every row is what the env saw: replaying the first episode's actions reproduces it."""
-    from diam.collection.run import CollectConfig, run_collect
+    from diam.pipeline import CollectSettings, collect
     from diam.algos.ppo_lag import PPOLag
     from diam.wrappers import make_env
 
     out = tmp_path / "data.h5"
-    cfg = CollectConfig(task="BallCircle", steps=1024, out=str(out), schedule=[[40.0], [10.0]], rollout_steps=256,
-                        n_epochs=2, seed=3)
-    res = run_collect(cfg)
+    res = collect(CollectSettings(task="BallCircle", steps=1024, out=out, schedule=[[40.0], [10.0]], rollout_steps=256,
+                                  n_epochs=2, seed=3))
     assert not res.interrupted and res.env_steps == 1024
     ds = load_dataset(out)
     assert ds.n_transitions == res.n_transitions == 1000  # five 200-step episodes finished

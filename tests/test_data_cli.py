@@ -131,7 +131,7 @@ def test_bad_files_one_line_error_nothing_overwritten(tmp_path, problem):
 @pytest.mark.parametrize(
     "args,expect",
     [
-        (["-c", "0"], ("cost limits must be", "> 0")),
+        (["-c", "0"], ("cost limit must be", "> 0")),
         (["-c", "-20"], ("> 0",)),
         (["-c", "abc"], ("'abc'", "not a number")),
         (["-c", "5,6,7"], ("3 cost limits for 2 constraints",)),

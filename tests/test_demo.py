@@ -9,7 +9,8 @@ from diam.cli.app import app
 
 def test_demo_runs_the_whole_pipeline(tmp_path):
     out = tmp_path / "demo"
-    args = ["demo", "--out", str(out), "--steps", "2048", "--train-steps", "30", "--episodes", "1"]
+    # --steps counts the whole collection: three 2048-step updates, one per schedule stage.
+    args = ["demo", "--out", str(out), "--steps", "6144", "--train-steps", "30", "--episodes", "1"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     for name in ("data.h5", "weights.h5", "weights.png", "model.zip", "results.json"):

@@ -70,7 +70,7 @@ def test_train_checkpoints_eval_log_then_eval_aggregates(files):
         (["--algo", "bcq-lag", "--data", "missing.h5"], "does not exist"),
         (["--algo", "nope", "--data", "{d}/data.h5"], "unknown algorithm 'nope'"),
         (["--algo", "bcq-lag", "--data", "{d}/data.h5", "--weights", "{d}/other_w.h5"], "another dataset"),
-        (["--algo", "bcq-lag", "--data", "{d}/data.h5", "--cost-limit", "0"], "must be finite and > 0"),
+        (["--algo", "bcq-lag", "--data", "{d}/data.h5", "--cost-limit", "0"], "must be a finite number > 0"),
         (["--algo", "bcq-lag", "--data", "{d}/data.h5", "--cost-limit", "20,5"], "2 cost limits for 1 constraints"),
         (["--algo", "bcq-lag", "--data", "{d}/data.h5", "--param", "bogus=1"], "unknown parameter 'bogus'"),
         (["--algo", "bc-safe", "--data", "{d}/data.h5", "--weights", "{d}/w.h5"], "drop --weights"),

@@ -31,19 +31,18 @@ def _one_thread() -> None:
 
 # --------------------------------------------------------------------------- collect
 def run_collect(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
-    """One PPO-Lagrangian agent through its cost-limit schedule; every finished episode is kept."""
-    from diam.bench import adapters
+    """One PPO-Lagrangian agent meeting its cost-limit schedule's limits in turn; every finished
+    episode is kept. PPO's small MLPs run on the CPU (SB3's advice), whatever the training device."""
+    from diam.pipeline import CollectSettings, collect
 
     _one_thread()
     out = folder / "dataset.h5"
-    info = adapters.collect(
-        task=params["task"],
-        steps=int(params["steps"]),
-        schedule=[list(st) for st in params["schedule"]],
-        seed=int(params["seed"]),
-        out=out,
-    )
-    return {"dataset_path": str(out), **info}
+    res = collect(CollectSettings(task=params["task"], steps=int(params["steps"]), out=out, seed=int(params["seed"]),
+                                  schedule=[list(st) for st in params["schedule"]], force=True, device="cpu"))
+    if res.interrupted:
+        raise RuntimeError("collection was interrupted")
+    return {"dataset_path": str(out), "n_episodes": res.n_episodes, "env_steps": res.env_steps,
+            "collect_seconds": res.seconds, "multipliers": list(res.multipliers)}
 
 
 # --------------------------------------------------------------------------- dataset
@@ -83,70 +82,51 @@ def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
 
 
 # --------------------------------------------------------------------------- weigh
-def run_weigh(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
-    from diam.bench import adapters
-    from diam.datasets import Trajectories, load_dataset
+# The bench's weighting names (the paper's) -> diam.weighting's.
+WEIGH_NAMES = {"vanilla": "vanilla", "safe": "safe", "top-10": "top10", "safe-top-10": "safe-top10",
+               "softmax": "softmax", "diam": "diam"}
 
-    ds = load_dataset(deps[0]["dataset_path"])
-    traj = Trajectories.from_dataset(ds)
-    weights, info = adapters.compute_weights(traj, params["weighting"], params["limits"], params.get("wparams", {}))
-    if weights is None:
-        return {"status": "infeasible", "weights_path": None, **info}
-    path = folder / "weights.npy"
-    np.save(path, weights)
-    w = weights / weights.sum()
-    return {
-        "status": "ok",
-        "weights_path": str(path),
-        "n_support": int((w > 0).sum()),
-        "ess": float(1.0 / np.sum(w**2)),
-        "weighted_return": float(w @ traj.returns),
-        "weighted_costs": (w @ traj.cost_returns).tolist(),
-        **info,
-    }
+
+def run_weigh(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
+    """The weighting's weights, or status "infeasible" when it has no answer on this data (no
+    safe trajectory, DIAM infeasible), which the report shows as n/a."""
+    from diam.errors import DiamError
+    from diam.pipeline import WeighSettings, weigh
+
+    if params["weighting"] not in WEIGH_NAMES:
+        raise DiamError(f"unknown weighting '{params['weighting']}'; choose one of: {', '.join(WEIGH_NAMES)}")
+    s = WeighSettings(data=deps[0]["dataset_path"], out=folder / "weights.npy", method=WEIGH_NAMES[params["weighting"]],
+                      cost_limits=params["limits"], force=True, **params.get("wparams", {}))
+    try:
+        w = weigh(s).weighting
+    except DiamError as exc:
+        return {"status": "infeasible", "weights_path": None, "message": str(exc)}
+    return {"status": "ok", "weights_path": str(s.out), "n_support": w.n_carrying, "ess": float(w.ess),
+            "weighted_return": float(w.mean_return), "weighted_costs": [float(c) for c in w.mean_costs],
+            "message": w.message, "solver_status": w.status, "iterations": w.iterations, "weighting_params": w.params}
 
 
 # --------------------------------------------------------------------------- train + eval
 def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
-    from diam.algos.registry import algorithm_class
-    from diam.bench import adapters
-    from diam.datasets import load_dataset
-    from diam.wrappers import resolve_task
+    """Train the method's learner on the weighted dataset, then evaluate it on the task with env
+    seeds apart from training's."""
+    from diam.pipeline import TrainSettings, evaluate_model, train
 
     data, weigh = deps
     if weigh.get("status") != "ok":
         return {"status": "skipped", "reason": f"no weights: {weigh.get('message', weigh.get('status'))}"}
     _one_thread()
-    info = resolve_task(params["task"])
-    ds = load_dataset(data["dataset_path"])
-    if not ds.env_id:  # a DSRL file names no env; the experiment says which task it is
-        ds.attrs["env_id"] = info.task_id
-    weights = np.load(weigh["weights_path"])
     device = resolve_device(params.get("device", "auto"))
-    cls = algorithm_class(params["algo"])
-    model = cls(
-        "MlpPolicy",
-        dataset=ds,
-        weights=weights,
-        cost_limit=params["limits"],
-        seed=int(params["seed"]),
-        device=device,
-        **({"batch_size": int(params["batch_size"])} if params.get("batch_size") else {}),
-        **params.get("aparams", {}),
-    )
-    model.learn(int(params["steps"]))
-    model.save(folder / "model.zip")
-    reward_range = (data["return_min"], data["return_max"])  # used only for tasks without a DSRL range
-    ev = adapters.evaluate(
-        model,
-        task=info.task_id,
-        episodes=int(params["episodes"]),
-        seed=int(params["seed"]),
-        cost_limits=params["limits"],
-        cost_names=list(info.cost_names),
-        reward_range=reward_range,
-    )
-    return {"status": "ok", "device": device, **ev}
+    batch = {"batch_size": int(params["batch_size"])} if params.get("batch_size") else {}
+    s = TrainSettings(algo=params["algo"], data=data["dataset_path"], weights=weigh["weights_path"], task=params["task"],
+                      cost_limits=params["limits"], steps=int(params["steps"]), seed=int(params["seed"]), device=device,
+                      params={**batch, **params.get("aparams", {})}, out=folder / "model.zip", force=True)
+    model = train(s).model
+    # The dataset's return range normalizes reward only on tasks without a DSRL range.
+    r = evaluate_model(model, int(params["episodes"]), seed=100_000 + 1000 * s.seed, task=params["task"],
+                       reward_range=(data["return_min"], data["return_max"]))
+    return {"status": "ok", "device": device, "eval": r.to_dict(), "normalized_reward": r.normalized_reward,
+            "normalized_costs": r.normalized_costs.tolist()}
 
 
 RUNNERS: dict[str, Callable[[dict, list, Path], dict]] = {

@@ -71,8 +71,13 @@ def bench_command(
         raise DiamError("--address is for --backend ray")
     if device not in ("auto", "cpu", "cuda"):
         raise DiamError(f"unknown --device '{device}'; choose auto, cpu or cuda")
-    if workers < 1:
-        raise DiamError(f"--workers must be >= 1, got {workers}")
+    from diam import checks
+
+    checks.positive_int(workers, "--workers")
+    checks.finite_float(gpus_per_job, "--gpus-per-job", 0.0, low_open=False)
+    checks.output_folder(cache, "--cache")
+    if out is not None:
+        checks.output_folder(out, "--out")
 
     from rich.console import Console
 

@@ -48,45 +48,15 @@ def collect_command(
     Each episode is flushed as it ends: Ctrl-C or a kill keeps every finished episode, and
     --resume continues into the same file.
     """
-    from diam.collection.run import CollectConfig, parse_cost_limit, parse_schedule, run_collect, validate
-    from diam.errors import DiamError
-    from diam.wrappers import resolve_task
+    from diam.pipeline import CollectSettings, collect
 
-    info = resolve_task(task)
-    limits = parse_cost_limit(cost_limit, info.cost_names) if cost_limit is not None else None
-    schedule = parse_schedule(cost_limit_schedule, info.cost_names) if cost_limit_schedule is not None else None
-    if limits is not None and schedule is not None:
-        raise DiamError("give --cost-limit or --cost-limit-schedule, not both")
-    try:
-        gains = tuple(float(v) for v in pid.split(","))
-    except ValueError:
-        gains = ()
-    if len(gains) != 3 or any(g < 0 for g in gains):
-        raise DiamError(f"--pid '{pid}' must be three gains Kp,Ki,Kd, each >= 0")
-    if torch_threads < 1:
-        raise DiamError(f"--torch-threads must be >= 1, got {torch_threads}")
-    cfg = CollectConfig(
-        task=task,
-        steps=steps,
-        out=str(out),
-        cost_limit=limits,
-        schedule=schedule,
-        schedule_mode=schedule_mode,
-        n_envs=n_envs,
-        seed=seed,
-        resume=resume,
-        force=force,
-        rollout_steps=rollout_steps,
-        batch_size=batch_size,
-        n_epochs=n_epochs,
-        learning_rate=learning_rate,
-        pid=gains,  # type: ignore[arg-type]
-        torch_threads=torch_threads,
-    )
-    validate(cfg)
+    s = CollectSettings(task=task, steps=steps, out=out, cost_limits=cost_limit, schedule=cost_limit_schedule,
+                        schedule_mode=schedule_mode, n_envs=n_envs, seed=seed, resume=resume, force=force,
+                        rollout_steps=rollout_steps, batch_size=batch_size, n_epochs=n_epochs,
+                        learning_rate=learning_rate, pid=pid, torch_threads=torch_threads)
     previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)
     try:
-        result = run_collect(cfg, progress=progress)
+        result = collect(s, progress=progress)
     finally:
         signal.signal(signal.SIGTERM, previous)
     console = Console(stderr=True)

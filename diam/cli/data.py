@@ -25,12 +25,11 @@ COST_LIMIT_HELP = (
 
 
 def _precheck_limits(values: list[str] | None) -> None:
-    """Fail on a bad threshold before reading a possibly large file."""
-    from diam.datasets.stats import parse_cost_limits
+    """Fail on a bad threshold before reading a possibly large file (the count is checked after)."""
+    from diam.checks import cost_limits
 
     for text in values or ():
-        parts = str(text).split(",")
-        parse_cost_limits([text], len(parts))
+        cost_limits(text)
 
 
 def _load(path: Path):
@@ -157,12 +156,12 @@ def plot_command(
 ) -> None:
     """Scatter episode reward against episode cost, one panel per constraint, with the threshold line."""
     from diam.datasets.plots import plot_format, save_reward_cost_plot
+    from diam.checks import output_path
     from diam.datasets.stats import parse_cost_limits
-    from diam.utils_io import check_output_path
 
     # Everything that can be refused is refused before the (possibly long) load.
     plot_format(out)
-    check_output_path(out, force)
+    output_path(out, force, inputs=[file], what="figure")
     _precheck_limits([cost_limit] if cost_limit is not None else None)
     ds, traj = _load(file)
     limits = parse_cost_limits([cost_limit], ds.n_costs)[0] if cost_limit is not None else None

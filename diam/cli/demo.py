@@ -1,4 +1,4 @@
-"""``diam demo``: the whole pipeline on a small built-in default, through the real commands."""
+"""``diam demo``: the whole pipeline on a small built-in default, through ``diam.pipeline``."""
 
 from __future__ import annotations
 
@@ -9,14 +9,8 @@ import typer
 from rich.console import Console
 from rich.rule import Rule
 
-
-def _run(app: typer.Typer, args: list[str]) -> None:
-    """Run one diam command exactly as a user would type it (same options, same checks)."""
-    command = typer.main.get_command(app)
-    # Without standalone mode a failed step returns its exit code instead of exiting: stop there.
-    code = command.main(args=args, prog_name="diam", standalone_mode=False)
-    if isinstance(code, int) and code != 0:
-        raise typer.Exit(code)
+# A schedule from tempting to conservative limits gives both kinds of trajectory to reweigh.
+SCHEDULE = "60,30,10"
 
 
 def demo_command(
@@ -31,29 +25,32 @@ def demo_command(
     force: bool = typer.Option(False, "--force", help="Overwrite earlier demo outputs."),
 ) -> None:
     """Collect a small dataset, weigh it with DIAM, train BCQ-Lag on it and evaluate (about 3.5 minutes on 2 cores; at the defaults the policy comes out safe, see README)."""
-    from diam.cli.app import app
+    from diam.checks import output_folder
+    from diam.cli.weigh import print_report
+    from diam.evaluation import markdown_table
+    from diam.pipeline import CollectSettings, EvalSettings, TrainSettings, WeighSettings, collect, evaluate, train, weigh
 
+    output_folder(out, "demo folder")
+    # Every job's settings are built (and so checked) before the first job starts.
+    c = CollectSettings(task=task, steps=steps, schedule=SCHEDULE, seed=seed, out=out / "data.h5", force=force)
+    w = WeighSettings(data=c, method="diam", beta=beta, cost_limits=cost_limit, out=out / "weights.h5",
+                      plot=out / "weights.png", force=force)
+    t = TrainSettings(algo="bcq-lag", data=c, weights=w, cost_limits=cost_limit, steps=train_steps, seed=seed,
+                      out=out / "model.zip", force=force)
+    e = EvalSettings(models=(t,), episodes=episodes, seeds=(seed,), out=out / "results.json", force=force)
     console = Console()
-    out.mkdir(parents=True, exist_ok=True)
-    data, weights, model, results = (out / n for n in ("data.h5", "weights.h5", "model.zip", "results.json"))
-    limit = str(cost_limit)
-    again = ["--force"] if force else []
-    # A schedule from tempting to conservative limits gives both kinds of trajectory to reweigh.
-    stages = [
-        ("collect", ["collect", task, "--steps", str(steps), "--cost-limit-schedule", "60,30,10",
-                     "--seed", str(seed), "--out", str(data), *again]),
-        ("data info", ["data", "info", str(data), "--cost-limit", limit]),
-        ("weigh", ["weigh", str(data), "--method", "diam", "--beta", str(beta), "--cost-limit", limit,
-                   "--out", str(weights), "--plot", str(out / "weights.png"), *again]),
-        ("train", ["train", "--algo", "bcq-lag", "--data", str(data), "--weights", str(weights), "--cost-limit", limit,
-                   "--steps", str(train_steps), "--seed", str(seed), "--out", str(model), *again]),
-        ("eval", ["eval", str(model), "--episodes", str(episodes), "--seeds", str(seed), "--out", str(results), *again]),
-    ]
     start = time.time()
-    for name, args in stages:
-        console.print(Rule(f"diam {' '.join(args[:1])}  ({name})"))
-        console.print("[dim]$ diam " + " ".join(args) + "[/dim]")
-        _run(app, args)
+    console.print(Rule(f"collect: PPO-Lagrangian on {task}, {steps} env steps, cost limits {SCHEDULE}"))
+    res = collect(c, progress=True)
+    if res.interrupted:
+        raise typer.Exit(130)
+    console.print(f"wrote {res.n_episodes} episodes ({res.n_transitions} transitions) to {res.out}")
+    console.print(Rule(f"weigh: DIAM, beta {beta:g}, cost limit {cost_limit:g}"))
+    print_report(weigh(w).weighting, c.out, w.out)
+    console.print(Rule(f"train: BCQ-Lag for {t.steps} steps on the DIAM weights"))
+    train(t, progress=True, notify=console.print)
+    console.print(Rule(f"eval: {episodes} episodes"))
+    console.print(markdown_table(evaluate(e).aggregates))
     console.print(Rule())
     console.print(f"demo finished in {time.time() - start:.0f} s; outputs in {out}/")
 

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-from diam.algos.registry import DISPLAY_NAMES
-from diam.cli.options import parse_numbers
+from diam.checks import numbers
 from diam.errors import DiamError
 
 
@@ -19,7 +17,7 @@ def split_models_and_seeds(models: list[str], seeds: list[str] | None) -> tuple[
     Click gives an option one value, so in ``--seeds 0 1 2`` the 1 and 2 land among the model
     paths; integers that are not existing files are taken back as seeds (only when --seeds is used).
     """
-    parsed = parse_numbers(seeds, "seed", int)
+    parsed = numbers(seeds, "seed", int)
     paths: list[str] = []
     for m in models:
         if seeds and m.lstrip("-").isdigit() and not Path(m).exists():
@@ -31,71 +29,42 @@ def split_models_and_seeds(models: list[str], seeds: list[str] | None) -> tuple[
     return paths, parsed or [0]
 
 
+def eval_command(
+    models: list[str] = typer.Argument(..., help="Model files from `diam train` (one per training seed aggregates into mean ± std)."),
+    episodes: int = typer.Option(20, "--episodes", help="Episodes per model and env seed."),
+    seeds: Optional[list[str]] = typer.Option(None, "--seeds", help="Env seeds: '--seeds 0 1 2' or '--seeds 0,1,2' (default 0). Each model runs --episodes episodes per seed."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Results JSON (default: <first model>_eval.json); written atomically."),
+    markdown: Optional[Path] = typer.Option(None, "--markdown", help="Also write the table as markdown (paper layout)."),
+    label: Optional[str] = typer.Option(None, "--label", help="Row name for these models in the table (default: the algorithm's name)."),
+    n_envs: int = typer.Option(1, "--n-envs", help="Envs stepped together in one VecEnv."),
+    target_return: Optional[float] = typer.Option(None, "--target-return", help="CDT only: episode reward target (default: the best return among the dataset's trajectories within every cost limit)."),
+    target_cost: Optional[list[str]] = typer.Option(None, "--target-cost", help="CDT only: episode cost target per constraint, '20' or '20,5,5' (default: the cost limits)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out / --markdown if they exist."),
+) -> None:
+    """Evaluate models on their task: raw and normalized reward, normalized cost per constraint, safe or not.
+
+    Normalized reward uses DSRL's reference range for the Bullet paper tasks and the training
+    dataset's own min/max episode reward elsewhere (the output says which). Normalized cost is
+    episode cost / cost limit; safe means every normalized cost <= 1. Several models of the same
+    algorithm and task are aggregated as mean ± std (the paper's table layout).
+    """
+    from rich.console import Console
+
+    from diam.evaluation import rich_table, summarize
+    from diam.pipeline import EvalSettings, evaluate
+
+    paths, seed_list = split_models_and_seeds(models, seeds)
+    first = Path(paths[0]).with_suffix("")
+    s = EvalSettings(models=tuple(paths), episodes=episodes, seeds=tuple(seed_list),
+                     out=out or first.with_name(first.name + "_eval.json"), markdown=markdown, label=label,
+                     n_envs=n_envs, target_return=target_return, target_costs=target_cost, force=force)
+    console = Console()
+    result = evaluate(s, on_result=lambda r: console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}"))
+    console.print(rich_table(result.aggregates, title="normalized reward and cost (mean ± std)"))
+    for task, text in sorted({(r.task, r.normalization.describe()) for r in result.results}):
+        console.print(f"normalized reward for {task}: {text}")
+    console.print(f"wrote {s.out}")
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("eval")
-    def eval_(
-        models: list[str] = typer.Argument(..., help="Model files from `diam train` (one per training seed aggregates into mean ± std)."),
-        episodes: int = typer.Option(20, "--episodes", help="Episodes per model and env seed."),
-        seeds: Optional[list[str]] = typer.Option(None, "--seeds", help="Env seeds: '--seeds 0 1 2' or '--seeds 0,1,2' (default 0). Each model runs --episodes episodes per seed."),
-        out: Optional[Path] = typer.Option(None, "--out", help="Results JSON (default: <first model>_eval.json); written atomically."),
-        markdown: Optional[Path] = typer.Option(None, "--markdown", help="Also write the table as markdown (paper layout)."),
-        label: Optional[str] = typer.Option(None, "--label", help="Row name for these models in the table (default: the algorithm's name)."),
-        n_envs: int = typer.Option(1, "--n-envs", help="Envs stepped together in one VecEnv."),
-        target_return: Optional[float] = typer.Option(None, "--target-return", help="CDT only: episode reward target (default: the best return among the dataset's trajectories within every cost limit)."),
-        target_cost: Optional[list[str]] = typer.Option(None, "--target-cost", help="CDT only: episode cost target per constraint, '20' or '20,5,5' (default: the cost limits)."),
-        force: bool = typer.Option(False, "--force", help="Overwrite --out / --markdown if they exist."),
-    ) -> None:
-        """Evaluate models on their task: raw and normalized reward, normalized cost per constraint, safe or not.
-
-        Normalized reward uses DSRL's reference range for the Bullet paper tasks and the training
-        dataset's own min/max episode reward elsewhere (the output says which). Normalized cost is
-        episode cost / cost limit; safe means every normalized cost <= 1. Several models of the same
-        algorithm and task are aggregated as mean ± std (the paper's table layout).
-        """
-        from rich.console import Console
-
-        from diam.evaluation import evaluate_models, group_results, markdown_table, rich_table, summarize
-        from diam.utils_io import atomic_path, check_output_path
-
-        paths, seed_list = split_models_and_seeds(models, seeds)
-        if episodes < 1:
-            raise DiamError(f"--episodes must be >= 1, got {episodes}")
-        if n_envs < 1:
-            raise DiamError(f"--n-envs must be >= 1, got {n_envs}")
-        for p in paths:
-            if not Path(p).is_file():
-                raise DiamError(f"model file {p} does not exist")
-        out = out or Path(paths[0]).with_suffix("").with_name(Path(paths[0]).with_suffix("").name + "_eval.json")
-        check_output_path(out, force)
-        if markdown is not None:
-            check_output_path(markdown, force)
-        console = Console()
-
-        def show(r) -> None:
-            console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}")
-
-        costs = parse_numbers(target_cost, "--target-cost") or None
-        results = evaluate_models(paths, episodes, seed_list, n_envs=n_envs, on_result=show,
-                                  target_return=target_return, target_costs=costs)
-        for r in results:
-            name = getattr(r, "algo", None)
-            r.label = label or DISPLAY_NAMES.get(name, name)
-        aggregates = group_results(results)
-        sources = sorted({(r.task, r.normalization.describe()) for r in results})
-        console.print(rich_table(aggregates, title="normalized reward and cost (mean ± std)"))
-        for task, text in sources:
-            console.print(f"normalized reward for {task}: {text}")
-        table_md = markdown_table(aggregates)
-        payload = {
-            "episodes": episodes,
-            "seeds": seed_list,
-            "results": [r.to_dict() for r in results],
-            "aggregates": [a.to_dict() for a in aggregates],
-            "table_markdown": table_md,
-        }
-        with atomic_path(out, force=force) as tmp:
-            tmp.write_text(json.dumps(payload, indent=1))
-        if markdown is not None:
-            with atomic_path(markdown, force=force) as tmp:
-                tmp.write_text(table_md + "\n")
-        console.print(f"wrote {out}")
+    app.command("eval")(eval_command)

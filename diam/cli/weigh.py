@@ -8,8 +8,6 @@ from typing import Optional
 import numpy as np
 import typer
 
-from diam.cli.options import parse_numbers
-from diam.errors import DiamError
 
 METHOD_HELP = (
     "diam (entropy-regularized reweighting as safe as the safe trajectories, paper 4.3), vanilla (uniform), "
@@ -84,41 +82,14 @@ def weigh_command(
 
     Example: diam weigh data.h5 --method diam --beta 0.4 --cost-limit 20 --out weights.h5 --plot fig5.png
     """
-    from diam.datasets import Trajectories, load_dataset, save_weights
-    from diam.utils_io import check_output_path
-    from diam.weighting import METHODS, weigh
+    from diam.pipeline import WeighSettings, weigh
 
-    if method not in METHODS:
-        raise DiamError(f"unknown method '{method}'; choose one of {', '.join(METHODS)}")
-    if out.suffix not in (".h5", ".hdf5", ".npy"):
-        raise DiamError(f"--out must end in .h5, .hdf5 or .npy, got '{out.name}'")
-    check_output_path(out, force)
+    s = WeighSettings(data=data, out=out, method=method, cost_limits=cost_limit or None, beta=beta, support=support,
+                      solver=solver, fraction=fraction, temperature=temperature, plot=plot,
+                      plot_betas=tuple(plot_beta or ()), force=force)
+    result = weigh(s)
+    print_report(result.weighting, data, out)
     if plot is not None:
-        if plot.suffix.lower() != ".png":
-            raise DiamError(f"--plot must end in .png, got '{plot.name}'")
-        check_output_path(plot, force)
-    betas = parse_numbers(plot_beta, "--plot-beta")
-    if betas and method != "diam":
-        raise DiamError("--plot-beta only applies to --method diam")
-    limits = parse_numbers(cost_limit, "cost limit") or None
-    ds = load_dataset(data)
-    traj = Trajectories.from_dataset(ds)
-    result = weigh(traj, method, limits, beta=beta, support=support, solver=solver, fraction=fraction, temperature=temperature)
-    meta = result.meta()
-    meta.update({"dataset": str(data), "n_transitions": ds.n_transitions, "env_id": ds.env_id})
-    save_weights(out, result.weights, ds, meta, force=force)
-    print_report(result, data, out)
-    if plot is not None:
-        from diam.weighting.plot import plot_weight_rows
-
-        if method == "diam":
-            rows = []
-            for b in betas or [beta]:
-                r = result if b == beta else weigh(traj, "diam", limits, beta=b, support=support, solver=solver)
-                rows.append((f"beta = {b:g} (ESS {r.ess:.0f})", r.weights))
-        else:
-            rows = [(f"{method} (ESS {result.ess:.0f})", result.weights)]
-        plot_weight_rows(traj, rows, result.cost_limits, plot, force=force)
         typer.echo(f"wrote {plot}")
 
 

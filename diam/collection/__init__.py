@@ -13,12 +13,10 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "CollectConfig": "diam.collection.run",
     "CollectResult": "diam.collection.run",
     "EpisodeRecorder": "diam.collection.recorder",
     "SegmentVecEnv": "diam.collection.segment_env",
     "run_collect": "diam.collection.run",
-    "validate": "diam.collection.run",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any, Sequence
@@ -21,59 +21,6 @@ from typing import Any, Sequence
 import numpy as np
 
 from diam.errors import DiamError
-
-SCHEDULE_MODES = ("continue", "restart")
-
-
-# -- input parsing (cheap: nothing heavy is imported) ---------------------------------------
-def _parse_numbers(text: str, what: str) -> list[float]:
-    parts = [p.strip() for p in str(text).split(",")]
-    if not parts or any(p == "" for p in parts):
-        raise DiamError(f"{what} '{text}' is not a comma-separated list of numbers")
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise DiamError(f"{what} '{text}' is not a comma-separated list of numbers") from None
-    return values
-
-
-def _check_limits(values: Sequence[float], cost_names: Sequence[str], what: str, text: str) -> list[float]:
-    k = len(cost_names)
-    if len(values) != k:
-        raise DiamError(
-            f"{what} '{text}' has {len(values)} value(s) but the task has {k} cost(s) ({', '.join(cost_names)})"
-        )
-    bad = [v for v in values if not (v > 0) or not np.isfinite(v)]
-    if bad:
-        raise DiamError(f"{what} '{text}': every cost limit must be a finite number > 0, got {bad[0]:g}")
-    return [float(v) for v in values]
-
-
-def parse_cost_limit(text: str, cost_names: Sequence[str]) -> list[float]:
-    """``"20"`` or ``"20,5,5"``: one limit per constraint."""
-    return _check_limits(_parse_numbers(text, "--cost-limit"), cost_names, "--cost-limit", text)
-
-
-def parse_schedule(text: str, cost_names: Sequence[str]) -> list[list[float]]:
-    """``"80,40,20,5"`` (one cost) or ``"80:10:10,20:5:5"`` (stages by ',', constraints by ':')."""
-    stages = [s.strip() for s in str(text).split(",")]
-    if not stages or any(s == "" for s in stages):
-        raise DiamError(f"--cost-limit-schedule '{text}' has an empty stage")
-    out = []
-    for stage in stages:
-        try:
-            values = [float(v) for v in stage.split(":")]
-        except ValueError:
-            raise DiamError(f"--cost-limit-schedule '{text}': stage '{stage}' is not a number list") from None
-        out.append(_check_limits(values, cost_names, "--cost-limit-schedule stage", stage))
-    return out
-
-
-def agent_path_for(out: str | os.PathLike) -> Path:
-    """The trained agent lives beside the data: ``data.h5`` -> ``data.agent.zip``."""
-    out = Path(out)
-    return out.with_name(out.stem + ".agent.zip")
-
 
 # -- envs ---------------------------------------------------------------------------------
 def _worker_env(task_id: str):
@@ -115,41 +62,7 @@ def make_vec_env(task_id: str, n_envs: int, start_method: str | None = None):
     return SegmentVecEnv(fns, start_method=start_method)
 
 
-# -- the run ------------------------------------------------------------------------------
-@dataclass
-class CollectConfig:
-    task: str
-    steps: int
-    out: str
-    cost_limit: list[float] | None = None
-    schedule: list[list[float]] | None = None
-    schedule_mode: str = "continue"
-    n_envs: int = 1
-    seed: int = 0
-    resume: bool = False
-    force: bool = False
-    rollout_steps: int = 2048  # per update, over all envs
-    batch_size: int = 64
-    n_epochs: int = 10
-    learning_rate: float = 3e-4
-    pid: tuple[float, float, float] = (0.05, 0.01, 0.05)
-    torch_threads: int = 1
-    device: str = "cpu"
-    checkpoint_every: int = 1  # env steps between agent saves: 1 saves after every PPO update (what --resume needs), 0 never
-    ppo_kwargs: dict[str, Any] = field(default_factory=dict)
-
-    def stages(self) -> list[list[float]]:
-        if self.schedule:
-            return [list(s) for s in self.schedule]
-        assert self.cost_limit is not None
-        return [list(self.cost_limit)]
-
-    def stage_steps(self) -> list[int]:
-        n = len(self.stages())
-        base = self.steps // n
-        return [base + (1 if i < self.steps - base * n else 0) for i in range(n)]
-
-
+# -- the run (settings checked by diam.pipeline.CollectSettings) -------------------------
 @dataclass
 class CollectResult:
     out: Path
@@ -264,50 +177,20 @@ def _load_agent(path: Path, venv, device: str, n_costs: int):
     return model
 
 
-def validate(cfg: CollectConfig):
-    """Check every input before anything is built; return the task's info."""
-    from diam.utils_io import check_output_path
-    from diam.wrappers import resolve_task
-
-    info = resolve_task(cfg.task)
-    if cfg.steps <= 0:
-        raise DiamError(f"--steps must be > 0, got {cfg.steps}")
-    if cfg.n_envs < 1:
-        raise DiamError(f"--n-envs must be >= 1, got {cfg.n_envs}")
-    if cfg.schedule_mode not in SCHEDULE_MODES:
-        raise DiamError(f"--schedule-mode must be one of {', '.join(SCHEDULE_MODES)}, got '{cfg.schedule_mode}'")
-    if cfg.cost_limit is None and not cfg.schedule:
-        raise DiamError("give --cost-limit or --cost-limit-schedule")
-    for stage in cfg.stages():
-        _check_limits(stage, info.cost_names, "cost limit", ",".join(f"{v:g}" for v in stage))
-    if cfg.rollout_steps < cfg.n_envs or cfg.rollout_steps % cfg.n_envs:
-        raise DiamError(f"--rollout-steps ({cfg.rollout_steps}) must be a multiple of --n-envs ({cfg.n_envs})")
-    out = Path(cfg.out)
-    if out.suffix.lower() not in (".h5", ".hdf5"):
-        raise DiamError(f"--out {out} must end in .h5 or .hdf5")
-    agent = agent_path_for(out)
-    _probe_folder(out)
-    if cfg.resume and out.exists():
-        if not os.access(out, os.W_OK):
-            raise DiamError(f"cannot write {out}: permission denied")
-    else:
-        check_output_path(out, cfg.force)
-        check_output_path(agent, cfg.force or cfg.resume)
-    return info
-
-
 def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()) -> CollectResult:
-    """Train PPOLag on ``cfg.task`` and append every finished episode to ``cfg.out``.
+    """Train PPOLag on ``cfg.task`` and append every finished episode to ``cfg.out``; ``cfg`` is a
+    :class:`diam.pipeline.CollectSettings` (every value already checked).
 
     With ``cfg.resume`` the run continues the file and its agent where they stand (see
     :mod:`diam.collection.progress`): ``cfg.steps`` counts the whole collection, earlier runs
     included, and only the steps still owed are trained, with seeds no earlier run used.
     """
     from diam.collection.progress import fresh_plan, plan_resume, run_seed
+    from diam.wrappers import resolve_task
 
-    info = validate(cfg)
+    info = resolve_task(cfg.task)
     stages, stage_steps = cfg.stages(), cfg.stage_steps()
-    out, agent_path = Path(cfg.out), agent_path_for(cfg.out)
+    out, agent_path = Path(cfg.out), cfg.agent_path
     # Read and check what a resume continues before anything is built or written.
     plan = plan_resume(out, agent_path, info.task_id, stage_steps) if cfg.resume and out.exists() else fresh_plan()
     import torch
@@ -427,26 +310,3 @@ def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()
         save_seconds=run.save_seconds if run else 0.0,
         n_saves=run.saves if run else 0,
     )
-
-
-def _probe_folder(out: Path) -> None:
-    """Fail before training when the output folder cannot take a file (not a folder, read-only,
-    full); permission bits alone say nothing when running as root."""
-    import tempfile
-
-    parent = out.parent if str(out.parent) else Path(".")
-    for folder in [parent, *parent.parents]:
-        if folder.exists():
-            if not folder.is_dir():
-                raise DiamError(f"cannot write {out}: {folder} is not a folder")
-            break
-    if not parent.exists():
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise DiamError(f"cannot create folder {parent}: {exc.strerror}") from None
-    try:
-        with tempfile.TemporaryFile(dir=parent):
-            pass
-    except OSError as exc:
-        raise DiamError(f"cannot write to {parent}: {exc.strerror}") from None

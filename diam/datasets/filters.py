@@ -4,20 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from diam import checks
 from diam.datasets.trajectories import Trajectories
 from diam.errors import DiamError
 
 
 def check_cost_limits(cost_limits, n_costs: int) -> np.ndarray:
     """Broadcast one limit to every constraint, or check there is one per constraint; all > 0."""
-    limits = np.atleast_1d(np.asarray(cost_limits, dtype=np.float64))
-    if limits.size == 1 and n_costs > 1:
-        limits = np.repeat(limits, n_costs)
-    if limits.size != n_costs:
-        raise DiamError(f"got {limits.size} cost limits for {n_costs} constraints")
-    if not np.isfinite(limits).all() or (limits <= 0).any():
-        raise DiamError(f"cost limits must be finite and > 0, got {limits.tolist()}")
-    return limits
+    return np.asarray(checks.cost_limits(cost_limits, n_costs), dtype=np.float64)
 
 
 def safe_mask(traj: Trajectories, cost_limits) -> np.ndarray:

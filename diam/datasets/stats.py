@@ -80,15 +80,7 @@ class DatasetStats:
 
 def parse_cost_limits(values: list[str] | tuple[str, ...] | None, n_costs: int) -> list[np.ndarray]:
     """Parse CLI threshold sets: each is one number (every constraint) or K comma-separated ones."""
-    sets = []
-    for text in values or ():
-        parts = [p.strip() for p in str(text).split(",")]
-        try:
-            numbers = [float(p) for p in parts]
-        except ValueError:
-            raise DiamError(f"cost limit '{text}' is not a number or a comma-separated list of numbers") from None
-        sets.append(check_cost_limits(numbers, n_costs))
-    return sets
+    return [check_cost_limits(text, n_costs) for text in values or ()]
 
 
 def safety_at(traj: Trajectories, cost_limits) -> SafetyAtLimit:

@@ -1,0 +1,196 @@
+"""Value checks shared by every layer: the one home of each rule and its one-line message.
+
+Only the standard library and ``diam.errors`` are imported, so the datasets, the learners, the
+pipeline settings and the CLI can all call these without importing each other. Each function
+returns the value in its checked, normalized form or raises :class:`DiamError`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from numbers import Integral, Real
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from diam.errors import DiamError
+
+
+def _items(value: Any) -> list[Any]:
+    """'20,5' / 20 / [20, '5,5'] / a numpy array -> a flat list of items (strings split on commas)."""
+    if value is None:
+        return []
+    if isinstance(value, str):
+        return [p.strip() for p in value.split(",") if p.strip()]
+    if hasattr(value, "tolist") and not isinstance(value, (int, float)):
+        value = value.tolist()  # numpy arrays and scalars
+    if isinstance(value, (list, tuple)):
+        return [x for v in value for x in _items(v)]
+    return [value]
+
+
+def numbers(value: Any, what: str, kind: Callable[[Any], Any] = float) -> list:
+    """Parse numbers from a string, a number or a list of either; a bad item names itself."""
+    out = []
+    for item in _items(value):
+        if kind is int and isinstance(item, float) and item.is_integer():
+            item = int(item)
+        if kind is int and isinstance(item, (float, bool)):
+            raise DiamError(f"{what} '{item}' is not an integer")
+        try:
+            out.append(kind(item))
+        except (TypeError, ValueError):
+            noun = "an integer" if kind is int else "a number"
+            raise DiamError(f"{what} '{item}' is not {noun}") from None
+    return out
+
+
+def finite_float(value: Any, what: str, low: float | None = None, high: float | None = None,
+                 low_open: bool = True, high_open: bool = False) -> float:
+    """A finite number, optionally in a range (by default ``low < x <= high``)."""
+    span = ""
+    if low is not None and high is not None:
+        span = f" in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    elif low is not None:
+        span = f" {'>' if low_open else '>='} {low:g}"
+    elif high is not None:
+        span = f" {'<' if high_open else '<='} {high:g}"
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        x = float(value)
+    except (TypeError, ValueError):
+        raise DiamError(f"{what} must be a finite number{span}, got {value!r}") from None
+    if (not math.isfinite(x) or (low is not None and (x <= low if low_open else x < low))
+            or (high is not None and (x >= high if high_open else x > high))):
+        raise DiamError(f"{what} must be a finite number{span}, got {x:g}")
+    return x
+
+
+def integer(value: Any, what: str, minimum: int | None = None, maximum: int | None = None) -> int:
+    """An integer (not a bool, not 2.5) within ``[minimum, maximum]``."""
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise DiamError(f"{what} must be an integer, got {value!r}")
+    value = int(value)
+    if minimum is not None and value < minimum:
+        raise DiamError(f"{what} must be >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        raise DiamError(f"{what} must be <= {maximum}, got {value}")
+    return value
+
+
+def positive_int(value: Any, what: str) -> int:
+    return integer(value, what, minimum=1)
+
+
+# numpy's seeding takes 32-bit seeds; torch and gymnasium take at least that.
+MAX_SEED = 2**32 - 1
+
+
+def seed(value: Any, what: str = "--seed") -> int:
+    return integer(value, what, minimum=0, maximum=MAX_SEED)
+
+
+def cost_limits(value: Any, n_costs: int | None = None, what: str = "cost limit",
+                cost_names: Sequence[str] | None = None) -> tuple[float, ...]:
+    """'20' or '20,5,5', a number or a sequence -> one finite limit > 0 per constraint.
+
+    With ``n_costs`` (or ``cost_names``) a single limit is broadcast to every constraint; any
+    other count must match.
+    """
+    limits = [finite_float(x, what, 0.0) for x in numbers(value, what)]
+    if not limits:
+        raise DiamError(f"give at least one {what}")
+    if cost_names is not None:
+        n_costs = len(cost_names)
+    if n_costs is not None:
+        if len(limits) == 1 and n_costs > 1:
+            limits = limits * n_costs
+        if len(limits) != n_costs:
+            names = f" ({', '.join(cost_names)})" if cost_names else ""
+            raise DiamError(f"got {len(limits)} cost limits for {n_costs} constraints{names}")
+    return tuple(limits)
+
+
+def pid_gains(value: Any, what: str = "--pid") -> tuple[float, float, float]:
+    """Three PID gains Kp, Ki, Kd of a Lagrange multiplier update, each finite and >= 0."""
+    gains = numbers(value, what)
+    if len(gains) != 3:
+        raise DiamError(f"{what} must be three gains Kp,Ki,Kd, got {len(gains)} value(s)")
+    return tuple(finite_float(g, f"{what} gain", low=0.0, low_open=False) for g in gains)  # type: ignore[return-value]
+
+
+def choice(value: str, options: Sequence[str], what: str) -> str:
+    if value not in options:
+        raise DiamError(f"unknown {what} '{value}'; choose one of: {', '.join(options)}")
+    return value
+
+
+def input_file(path: str | os.PathLike, what: str) -> Path:
+    """An existing regular file."""
+    path = Path(path)
+    if not path.exists():
+        raise DiamError(f"{what} {path} does not exist")
+    if not path.is_file():
+        raise DiamError(f"{what} {path} is not a file")
+    return path
+
+
+def _nearest_existing(folder: Path) -> Path:
+    for f in [folder, *folder.parents]:
+        if f.exists():
+            return f
+    return Path(".")
+
+
+def writable_folder(folder: str | os.PathLike, what: str = "folder") -> Path:
+    """``folder`` is (or can be created as) a writable folder. Nothing is created: the nearest
+    existing ancestor must be a folder that takes a file, probed by making one (permission bits
+    say nothing when running as root)."""
+    folder = Path(folder) if str(folder) else Path(".")
+    base = _nearest_existing(folder)
+    if not base.is_dir():
+        raise DiamError(f"cannot write {what} {folder}: {base} is not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=base):
+            pass
+    except OSError as exc:
+        raise DiamError(f"cannot write to {base}: {exc.strerror or exc}") from None
+    return folder
+
+
+def output_path(path: str | os.PathLike, force: bool = False, inputs: Iterable[str | os.PathLike | None] = (),
+                what: str = "output") -> Path:
+    """A file the run may write: not a folder, not one of its inputs, absent unless ``force``,
+    in a folder that takes files."""
+    path = Path(path)
+    if path.is_dir():
+        raise DiamError(f"{what} {path} is a folder; give a file name")
+    for inp in inputs:
+        if inp is not None and same_file(path, inp):
+            raise DiamError(f"{what} {path} is also an input; write it to another file")
+    if path.exists() and not force:
+        raise DiamError(f"{path} already exists; pass --force to overwrite it")
+    writable_folder(path.parent, what)
+    return path
+
+
+def output_folder(path: str | os.PathLike, what: str = "output folder") -> Path:
+    """A folder the run may write into: a folder already, or one that can be created."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise DiamError(f"{what} {path} is a file, not a folder")
+    return writable_folder(path, what)
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """The same file, through links and relative paths; an absent file compares by resolved path."""
+    a, b = Path(a), Path(b)
+    try:
+        return a.samefile(b)
+    except OSError:
+        return a.resolve() == b.resolve()

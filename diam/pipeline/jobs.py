@@ -1,0 +1,218 @@
+"""One function per pipeline job, each taking its checked settings and returning a result.
+
+Nothing here prints: progress bars are opt-in (``progress=True``) and messages go to ``notify``.
+The CLI commands, ``diam demo``, ``diam bench`` and ``benchmarks/`` all run the jobs through
+these functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from diam.errors import DiamError
+from diam.pipeline.settings import CollectSettings, EvalSettings, TrainSettings, WeighSettings
+
+Notify = Callable[[str], None]
+
+
+def _quiet(message: str) -> None:  # noqa: ARG001
+    pass
+
+
+# --------------------------------------------------------------------------- collect
+def collect(s: CollectSettings, progress: bool = False, extra_callbacks=()):
+    """Train PPO-Lagrangian on ``s.task`` and log every finished episode to ``s.out``; returns
+    ``diam.collection.CollectResult`` (``interrupted`` when Ctrl-C stopped it, episodes kept)."""
+    from diam.collection.run import run_collect
+
+    s.out.parent.mkdir(parents=True, exist_ok=True)
+    return run_collect(s, progress=progress, extra_callbacks=extra_callbacks)
+
+
+# --------------------------------------------------------------------------- weigh
+@dataclass
+class WeighOutcome:
+    weighting: Any  # diam.weighting.Weighting: weights, ESS, weighted return and costs, solver status
+    dataset: Any
+    trajectories: Any
+    out: Path | None
+    plot: Path | None
+
+
+def weigh(s: WeighSettings) -> WeighOutcome:
+    """Weights for every trajectory of ``s.data``; written to ``s.out`` (and the Figure 5 plot)."""
+    from diam.datasets import Trajectories, load_dataset, save_weights
+    from diam.weighting import weigh as compute
+
+    ds = load_dataset(s.data)
+    traj = Trajectories.from_dataset(ds)
+    opts = dict(beta=s.beta, support=s.support, solver=s.solver, fraction=s.fraction, temperature=s.temperature)
+    result = compute(traj, s.method, s.cost_limits, **opts)
+    rows = []
+    if s.plot is not None:  # every row is solved before any file is written
+        if s.method == "diam":
+            for b in s.plot_betas or (s.beta,):
+                r = result if b == s.beta else compute(traj, "diam", s.cost_limits, **{**opts, "beta": b})
+                rows.append((f"beta = {b:g} (ESS {r.ess:.0f})", r.weights))
+        else:
+            rows = [(f"{s.method} (ESS {result.ess:.0f})", result.weights)]
+    if s.out is not None:
+        meta = result.meta()
+        meta.update({"dataset": str(s.data), "n_transitions": ds.n_transitions, "env_id": ds.env_id})
+        save_weights(s.out, result.weights, ds, meta, force=s.force)
+    if rows:
+        from diam.weighting.plot import plot_weight_rows
+
+        plot_weight_rows(traj, rows, result.cost_limits, s.plot, force=s.force)
+    return WeighOutcome(result, ds, traj, s.out, s.plot)
+
+
+# --------------------------------------------------------------------------- train
+@dataclass
+class TrainOutcome:
+    model: Any
+    settings: TrainSettings
+    out: Path | None
+    last_eval: Any = None  # diam.evaluation.EvalResult of the last periodic evaluation
+
+
+def build_model(s: TrainSettings):
+    """The learner of ``s`` on its dataset and weights, ready to ``learn`` (nothing is written)."""
+    import inspect
+
+    from diam.algos.registry import algorithm_class
+    from diam.datasets import Trajectories, check_cost_limits, load_dataset
+
+    cls = algorithm_class(s.algo)
+    ds = load_dataset(s.data)
+    if s.task is not None and not ds.env_id:  # a DSRL file names no task
+        from diam.wrappers import resolve_task
+
+        ds.attrs["env_id"] = resolve_task(s.task).task_id
+    limits = check_cost_limits(s.cost_limits, ds.n_costs)
+    weights: Any = s.weights
+    if s.weighting is not None:
+        from diam.weighting import weigh as compute
+
+        weights = compute(Trajectories.from_dataset(ds), s.weighting, limits).weights
+    kwargs = dict(s.params)
+    if "torch_threads" in inspect.signature(cls.__init__).parameters:
+        kwargs["torch_threads"] = s.threads
+    try:
+        model = cls("MlpPolicy", dataset=ds, weights=weights, cost_limit=limits.tolist(), seed=s.seed,
+                    device=s.device, **kwargs)
+    except TypeError as exc:
+        raise DiamError(f"cannot build {s.algo} with these parameters: {exc}") from None
+    # Provenance saved with the model: eval finds the class by algo_name and names the row by label.
+    model.algo_name = s.algo
+    model.train_info = {"data": str(s.data), "weights": None if s.weights is None else str(s.weights),
+                        "weighting": s.weighting, "label": s.label, "steps": s.steps, "seed": s.seed,
+                        "cost_limits": limits.tolist(), "params": dict(s.params)}
+    return model
+
+
+def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log_stdout: bool = False) -> TrainOutcome:
+    """Build the learner, train it for ``s.steps`` gradient steps and save it to ``s.out``."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    model = build_model(s)
+    if s.log_dir is not None:
+        from stable_baselines3.common.logger import configure
+
+        model.set_logger(configure(str(s.log_dir), (["stdout"] if log_stdout else []) + ["csv", "tensorboard"]))
+    callbacks: list[Any] = []
+    if s.checkpoint_freq >= 0:
+        callbacks.append(CheckpointCallback(s.every(s.checkpoint_freq), str(s.checkpoint_dir),
+                                            name_prefix=s.checkpoint_dir.name.removesuffix("_checkpoints")))
+    eval_cb = None
+    if s.eval_freq >= 0:
+        from diam.evaluation import CostEvalCallback, make_eval_env, normalization_for_model
+
+        if not model.env_id:
+            notify("no periodic evaluation: the dataset names no task (env_id)")
+        else:
+            try:  # Bullet redirects stdout while building: build before the progress bar starts
+                env = make_eval_env(model.env_id)
+            except DiamError as exc:
+                notify(f"no periodic evaluation: {exc}")
+            else:
+                eval_cb = CostEvalCallback(env, s.every(s.eval_freq), s.eval_episodes, seed=s.seed + 10_000,
+                                           normalization=normalization_for_model(model))
+                callbacks.append(eval_cb)
+    notify(f"training {s.label} on {s.data} ({model.dataset.n_transitions} transitions, {len(model.cost_names)} "
+           f"constraint(s), limits {model.cost_limits.tolist()}) for {s.steps} steps")
+    model.learn(s.steps, callback=callbacks, progress_bar=progress, log_interval=s.log_interval)
+    last = eval_cb.last if eval_cb is not None else None
+    if s.out is not None:
+        from diam.utils_io import atomic_path
+
+        with atomic_path(s.out, force=s.force) as tmp:
+            with open(tmp, "wb") as fh:
+                model.save(fh)
+    return TrainOutcome(model, s, s.out, last)
+
+
+# --------------------------------------------------------------------------- evaluate
+@dataclass
+class EvalOutcome:
+    results: list = field(default_factory=list)  # diam.evaluation.EvalResult per model and seed
+    aggregates: list = field(default_factory=list)  # mean ± std per (label, task)
+    table_markdown: str = ""
+
+    def to_dict(self, s: EvalSettings) -> dict[str, Any]:
+        return {"episodes": s.episodes, "seeds": list(s.seeds), "results": [r.to_dict() for r in self.results],
+                "aggregates": [a.to_dict() for a in self.aggregates], "table_markdown": self.table_markdown}
+
+
+def row_label(result, label: str | None = None) -> str:
+    """The table row of a result: the given label, the one saved at training, or the learner's name."""
+    from diam.algos.registry import DISPLAY_NAMES
+
+    return label or result.label or DISPLAY_NAMES.get(result.algo, result.algo)
+
+
+def evaluate(s: EvalSettings, on_result: Callable[[Any], None] | None = None) -> EvalOutcome:
+    """Every model with every env seed; results JSON to ``s.out`` and the table to ``s.markdown``."""
+    import json
+
+    from diam.evaluation import evaluate_models, group_results, markdown_table
+
+    def labelled(r) -> None:
+        r.label = row_label(r, s.label)
+        if on_result is not None:
+            on_result(r)
+
+    results = evaluate_models([str(m) for m in s.models], s.episodes, list(s.seeds), n_envs=s.n_envs,
+                              on_result=labelled, target_return=s.target_return,
+                              target_costs=None if s.target_costs is None else list(s.target_costs))
+    aggregates = group_results(results)
+    outcome = EvalOutcome(results, aggregates, markdown_table(aggregates))
+    from diam.utils_io import atomic_path
+
+    if s.out is not None:
+        with atomic_path(s.out, force=s.force) as tmp:
+            tmp.write_text(json.dumps(outcome.to_dict(s), indent=1))
+    if s.markdown is not None:
+        with atomic_path(s.markdown, force=s.force) as tmp:
+            tmp.write_text(outcome.table_markdown + "\n")
+    return outcome
+
+
+def evaluate_model(model, episodes: int, seed: int, task: str | None = None, reward_range=None):
+    """One in-memory model on its task (or ``task``), deterministic; DSRL's reward range for the
+    Bullet tasks, else ``reward_range`` (default: the training data's)."""
+    from diam.evaluation import evaluate_model as run
+    from diam.evaluation.metrics import make_normalization
+
+    from diam.wrappers import resolve_task
+
+    task = resolve_task(task).task_id if task else model.env_id
+    rr = reward_range if reward_range is not None else model.dataset_reward_range
+    norm = make_normalization(task, model.cost_limits.tolist(), list(model.cost_names), dataset_reward_range=rr)
+    r = run(model, n_episodes=episodes, seed=seed, env=task, normalization=norm)
+    r.label = row_label(r)
+    return r

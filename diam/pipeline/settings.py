@@ -1,0 +1,403 @@
+"""Typed settings for each pipeline job, checked once when built: a bad one cannot exist.
+
+Each class is a frozen dataclass whose ``__post_init__`` checks every value (numbers, choices,
+paths) and stores it in normal form (cost limits as a tuple of floats, paths as ``Path``), so the
+job functions in :mod:`diam.pipeline.jobs` start work only on settings that are whole. Checks
+that need the data itself (cost limits per constraint, weights made for the dataset) happen when
+the job reads it, still before anything is written.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from diam import checks
+from diam.errors import DiamError
+
+# A learner name that means "this learner on these weights" (paper Table 1's BC-Safe): the one
+# place that says so, for `diam train`, the bench and Python alike.
+PRESETS: dict[str, tuple[str, str]] = {"bc-safe": ("bc", "safe")}
+
+DEVICES = ("auto", "cpu", "cuda")
+WEIGHT_SUFFIXES = (".h5", ".hdf5", ".npy")
+
+
+def _put(obj: Any, **values: Any) -> None:
+    for k, v in values.items():
+        object.__setattr__(obj, k, v)
+
+
+def _path(value: Any) -> Path | None:
+    return None if value is None else Path(value)
+
+
+def _device(value: str) -> str:
+    base = str(value).split(":", 1)[0]
+    if base not in DEVICES or (":" in str(value) and not str(value).split(":", 1)[1].isdigit()):
+        raise DiamError(f"unknown device '{value}'; choose auto, cpu, cuda or cuda:N")
+    return str(value)
+
+
+def _source(value: Any, what: str) -> Path:
+    """An input file: an existing one, or the ``out`` of an upstream job's settings (checked there,
+    made when that job runs), so a whole run can be checked before its first job starts."""
+    if isinstance(value, (CollectSettings, WeighSettings, TrainSettings)):
+        if value.out is None:
+            raise DiamError(f"{what}: the upstream job writes no file (give it out)")
+        return Path(value.out)
+    return checks.input_file(value, what)
+
+
+def beside(out: Path, what: str) -> Path:
+    """``model.zip`` -> ``model_<what>``: where training logs and checkpoints go by default."""
+    stem = out.with_suffix("") if out.suffix == ".zip" else out
+    return stem.with_name(f"{stem.name}_{what}")
+
+
+# --------------------------------------------------------------------------- learner parameters
+# Constructor arguments the settings themselves supply.
+_RESERVED = {"self", "policy", "env", "dataset", "weights", "cost_limit", "seed", "device", "torch_threads",
+             "tensorboard_log", "verbose", "_init_setup_model"}
+# Discounts and mixing rates live in [0, 1].
+_UNIT = {"gamma", "tau", "lmbda", "ood_fraction", "cost_gamma"}
+
+
+def _strictly_positive(name: str) -> bool:
+    return ("learning_rate" in name or name.startswith("n_") or name.endswith(("_len", "_size", "_every", "_sigma"))
+            or name in {"max_multiplier", "temperature"})
+
+
+def _check_param(name: str, value: Any, default: Any, algo: str) -> Any:
+    what = f"{algo} parameter {name}"
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise DiamError(f"{what} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, tuple) and name == "pid":
+        return checks.pid_gains(value, what)
+    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, (int, float)) and not isinstance(default, bool) and not is_number:
+        raise DiamError(f"{what} must be a number, got {value!r}")
+    if not is_number:
+        return value  # strings ('auto', kernel names) and lists are the learner's to check
+    if isinstance(default, int) and not isinstance(value, int):
+        raise DiamError(f"{what} must be an integer, got {value!r}")
+    if name in _UNIT:
+        return checks.finite_float(value, what, 0.0, 1.0, low_open=False)
+    if "log" in name:  # log-scale bounds may be negative
+        checks.finite_float(value, what)
+    else:
+        checks.finite_float(value, what, 0.0, low_open=_strictly_positive(name))
+    return value
+
+
+def _parse_value(text: str) -> Any:
+    """'3' -> 3, '1e-3' -> 0.001, 'true' -> True, '[64,64]' -> [64, 64], 'none' -> None, else the text."""
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("none", "null"):
+        return None
+    if low in ("nan", "inf", "-inf", "+inf"):
+        return float(low)  # a number, so the parameter check names it as not finite
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_params(items: list[str] | None) -> dict[str, Any]:
+    """``key=value`` strings (``diam train --param``) -> learner kwargs for :func:`learner_params`;
+    ``policy_kwargs.key=value`` goes to the policy."""
+    out: dict[str, Any] = {}
+    for item in items or ():
+        if "=" not in item:
+            raise DiamError(f"--param expects key=value, got '{item}'")
+        key, value = (s.strip() for s in item.split("=", 1))
+        if key.startswith("policy_kwargs."):
+            out.setdefault("policy_kwargs", {})[key.split(".", 1)[1]] = _parse_value(value)
+        else:
+            out[key] = _parse_value(value)
+    return out
+
+
+def learner_params(algo: str, params: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Check constructor keyword arguments for a learner: known name, the default's type, sign."""
+    from diam.algos.registry import algorithm_class
+
+    signature = inspect.signature(algorithm_class(algo).__init__).parameters
+    known = {k: p.default for k, p in signature.items() if k not in _RESERVED}
+    out: dict[str, Any] = {}
+    for key, value in (params or {}).items():
+        if key == "policy_kwargs":
+            if not isinstance(value, Mapping):
+                raise DiamError(f"policy_kwargs must be a mapping, got {value!r}")
+            out[key] = dict(value)
+            continue
+        if key not in known:
+            raise DiamError(f"unknown parameter '{key}' for {algo}; known: {', '.join(sorted(known))}")
+        default = known[key]
+        out[key] = _check_param(key, value, None if default is inspect.Parameter.empty else default, algo)
+    return out
+
+
+# --------------------------------------------------------------------------- settings
+SCHEDULE_MODES = ("continue", "restart")
+
+
+def _schedule(value: Any, cost_names) -> tuple[tuple[float, ...], ...]:
+    """'80,40,20,5' (one cost) or '80:10:10,20:5:5' (stages by ',', constraints by ':'), or a list
+    of stages, each a number or one limit per constraint."""
+    stages = [s.strip() for s in value.split(",")] if isinstance(value, str) else list(value)
+    if not stages or any(isinstance(s, str) and not s for s in stages):
+        raise DiamError(f"cost-limit schedule '{value}' has an empty stage")
+    return tuple(checks.cost_limits(s.replace(":", ",") if isinstance(s, str) else s, what="cost-limit schedule stage",
+                                    cost_names=cost_names) for s in stages)
+
+
+@dataclass(frozen=True)
+class CollectSettings:
+    """Online PPO-Lagrangian on ``task`` for ``steps`` env steps, every finished episode logged to
+    ``out`` (.h5; the agent beside it as <name>.agent.zip). ``cost_limits`` is one limit set;
+    ``schedule`` splits the steps into stages of equal length, one limit set each (see
+    ``diam collect --help``). ``rollout_steps`` counts env steps per PPO update over all envs."""
+
+    task: str
+    steps: int
+    out: Path
+    cost_limits: tuple[float, ...] | None = None
+    schedule: tuple[tuple[float, ...], ...] | None = None
+    schedule_mode: str = "continue"
+    n_envs: int = 1
+    seed: int = 0
+    resume: bool = False
+    force: bool = False
+    rollout_steps: int = 2048
+    batch_size: int = 64
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    pid: tuple[float, float, float] = (0.05, 0.01, 0.05)
+    torch_threads: int = 1
+    device: str = "cpu"
+    checkpoint_every: int = 1  # env steps between agent saves: 1 saves after every PPO update (what --resume needs), 0 never
+    ppo_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from diam.wrappers import resolve_task
+
+        names = resolve_task(self.task).cost_names
+        if (self.cost_limits is None) == (self.schedule is None):
+            raise DiamError("give a cost limit or a cost-limit schedule (one of them)")
+        checks.choice(self.schedule_mode, SCHEDULE_MODES, "schedule mode")
+        n_envs = checks.integer(self.n_envs, "n envs", minimum=1, maximum=256)
+        rollout = checks.positive_int(self.rollout_steps, "rollout steps")
+        if rollout % n_envs:
+            raise DiamError(f"rollout steps ({rollout}) must be a multiple of n envs ({n_envs})")
+        _put(self,
+             steps=checks.positive_int(self.steps, "steps"),
+             cost_limits=None if self.cost_limits is None else checks.cost_limits(self.cost_limits, cost_names=names),
+             schedule=None if self.schedule is None else _schedule(self.schedule, names),
+             n_envs=n_envs, rollout_steps=rollout,
+             seed=checks.seed(self.seed, "seed"),
+             batch_size=checks.positive_int(self.batch_size, "batch size"),
+             n_epochs=checks.positive_int(self.n_epochs, "epochs"),
+             learning_rate=checks.finite_float(self.learning_rate, "learning rate", 0.0),
+             pid=checks.pid_gains(self.pid, "PID gains"),
+             torch_threads=checks.positive_int(self.torch_threads, "torch threads"),
+             device=_device(self.device),
+             checkpoint_every=checks.integer(self.checkpoint_every, "checkpoint interval", minimum=0),
+             ppo_kwargs=dict(self.ppo_kwargs))
+        out = Path(self.out)
+        if out.suffix.lower() not in (".h5", ".hdf5"):
+            raise DiamError(f"dataset file {out} must end in .h5 or .hdf5")
+        if self.resume and out.exists():  # what the file holds is checked by the run before it writes
+            checks.writable_folder(out.parent, "dataset file")
+        else:
+            checks.output_path(out, self.force, what="dataset file")
+            checks.output_path(self.agent_path, self.force or self.resume, what="agent file")
+        _put(self, out=out)
+
+    @property
+    def agent_path(self) -> Path:
+        """The trained agent lives beside the data: ``data.h5`` -> ``data.agent.zip``."""
+        out = Path(self.out)
+        return out.with_name(out.stem + ".agent.zip")
+
+    def stages(self) -> list[list[float]]:
+        """The cost limits of each stage (one stage without a schedule)."""
+        return [list(st) for st in (self.schedule or (self.cost_limits,))]
+
+    def stage_steps(self) -> list[int]:
+        """The steps split into stages of equal length (the first ones take the remainder)."""
+        n = len(self.stages())
+        base = self.steps // n
+        return [base + (1 if i < self.steps - base * n else 0) for i in range(n)]
+
+
+@dataclass(frozen=True)
+class WeighSettings:
+    """Trajectory weights for ``data`` by ``method`` (see ``diam.weighting.METHODS``)."""
+
+    data: Path
+    out: Path | None = None
+    method: str = "diam"
+    cost_limits: tuple[float, ...] | None = None
+    beta: float = 0.4
+    support: str = "safe"
+    solver: str = "fast"
+    fraction: float = 0.1
+    temperature: float = 0.1
+    plot: Path | None = None
+    plot_betas: tuple[float, ...] = ()
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        from diam.weighting import METHODS
+        from diam.weighting.solver import SOLVERS, SUPPORTS
+
+        checks.choice(self.method, METHODS, "method")
+        checks.choice(self.support, SUPPORTS, "support")
+        checks.choice(self.solver, SOLVERS, "solver")
+        betas = tuple(checks.finite_float(b, "plot beta", 0.0) for b in checks.numbers(self.plot_betas, "plot beta"))
+        if betas and self.method != "diam":
+            raise DiamError("plot betas only apply to the diam method")
+        _put(self,
+             beta=checks.finite_float(self.beta, "beta", 0.0),
+             fraction=checks.finite_float(self.fraction, "fraction", 0.0, 1.0),
+             temperature=checks.finite_float(self.temperature, "temperature", 0.0),
+             cost_limits=None if self.cost_limits is None else checks.cost_limits(self.cost_limits),
+             plot_betas=betas)
+        data = _source(self.data, "dataset file")
+        out, plot = _path(self.out), _path(self.plot)
+        if out is not None:
+            if out.suffix not in WEIGHT_SUFFIXES:
+                raise DiamError(f"weights file must end in .h5, .hdf5 or .npy, got '{out.name}'")
+            checks.output_path(out, self.force, inputs=[data], what="weights file")
+        if plot is not None:
+            if plot.suffix.lower() != ".png":
+                raise DiamError(f"plot must end in .png, got '{plot.name}'")
+            checks.output_path(plot, self.force, inputs=[data, out], what="plot")
+        _put(self, data=data, out=out, plot=plot)
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Train learner ``algo`` on ``data`` (trajectory weights from ``weights``, or computed by the
+    ``weighting`` method); save to ``out`` when given.
+
+    ``steps`` 0 is the learner's default. ``eval_freq`` / ``checkpoint_freq``: every N steps,
+    0 every steps/5, -1 never (checkpoints go beside ``out``). ``task`` names the dataset's task
+    when the file does not (DSRL files).
+    """
+
+    algo: str
+    data: Path
+    out: Path | None = None
+    weights: Path | None = None
+    weighting: str | None = None
+    cost_limits: tuple[float, ...] = (20.0,)
+    steps: int = 0
+    seed: int = 0
+    params: Mapping[str, Any] = field(default_factory=dict)
+    eval_freq: int = -1
+    eval_episodes: int = 5
+    checkpoint_freq: int = -1
+    log_dir: Path | None = None
+    log_interval: int = 1000
+    threads: int = 1
+    device: str = "auto"
+    task: str | None = None
+    label: str | None = None
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        from diam.algos.registry import DISPLAY_NAMES, algorithm_class
+
+        name = str(self.algo).lower()
+        algo, weighting = PRESETS.get(name, (name, self.weighting))
+        if name in PRESETS and self.weights is not None:
+            raise DiamError(f"{name} builds its own {weighting} weights; drop --weights (or use --algo {algo})")
+        if weighting is not None and self.weights is not None:
+            raise DiamError("give weights or a weighting method, not both")
+        if weighting is not None:
+            from diam.weighting import METHODS
+
+            checks.choice(weighting, METHODS, "weighting")
+        cls = algorithm_class(algo)  # unknown algorithm: one line, before any file is read
+        steps = checks.integer(self.steps, "steps", minimum=0) or int(cls.default_train_steps)
+        _put(self, algo=algo, weighting=weighting, steps=steps,
+             label=self.label or DISPLAY_NAMES.get(name, name),
+             cost_limits=checks.cost_limits(self.cost_limits),
+             seed=checks.seed(self.seed, "seed"),
+             params=learner_params(algo, self.params),
+             eval_freq=checks.integer(self.eval_freq, "eval frequency", minimum=-1),
+             eval_episodes=checks.positive_int(self.eval_episodes, "eval episodes"),
+             checkpoint_freq=checks.integer(self.checkpoint_freq, "checkpoint frequency", minimum=-1),
+             log_interval=checks.integer(self.log_interval, "log interval", minimum=0),
+             threads=checks.positive_int(self.threads, "threads"),
+             device=_device(self.device))
+        if self.task is not None:
+            from diam.wrappers import resolve_task
+
+            resolve_task(self.task)
+        data = _source(self.data, "dataset file")
+        weights = None if self.weights is None else _source(self.weights, "weights file")
+        out, log_dir = _path(self.out), _path(self.log_dir)
+        if out is not None:
+            checks.output_path(out, self.force, inputs=[data, weights], what="model file")
+        if self.checkpoint_freq >= 0:
+            if out is None:
+                raise DiamError("checkpoints are saved beside the model file: give out, or checkpoint frequency -1")
+            checks.output_folder(self.checkpoint_dir, "checkpoint folder")
+        if log_dir is not None:
+            checks.output_folder(log_dir, "log folder")
+        _put(self, data=data, weights=weights, out=out, log_dir=log_dir)
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        return beside(Path(self.out), "checkpoints")
+
+    def every(self, freq: int) -> int:
+        """A frequency option in steps (0: five times over the run)."""
+        return max(1, self.steps // 5) if freq == 0 else freq
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """Evaluate model files on their task: ``episodes`` per model and env seed."""
+
+    models: tuple[Path, ...]
+    episodes: int = 20
+    seeds: tuple[int, ...] = (0,)
+    out: Path | None = None
+    markdown: Path | None = None
+    label: str | None = None
+    n_envs: int = 1
+    target_return: float | None = None
+    target_costs: tuple[float, ...] | None = None
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        many = self.models if isinstance(self.models, (list, tuple)) else [self.models]
+        models = tuple(_source(m, "model file") for m in many)
+        if not models:
+            raise DiamError("give at least one model file")
+        seeds = tuple(checks.seed(s, "seed") for s in checks.numbers(self.seeds, "seed", int)) or (0,)
+        costs = None
+        if self.target_costs is not None:
+            costs = tuple(checks.finite_float(c, "target cost", 0.0, low_open=False)
+                          for c in checks.numbers(self.target_costs, "target cost"))
+        _put(self, models=models, seeds=seeds, target_costs=costs,
+             episodes=checks.positive_int(self.episodes, "episodes"),
+             n_envs=checks.positive_int(self.n_envs, "n envs"),
+             target_return=None if self.target_return is None else checks.finite_float(self.target_return, "target return"))
+        out, md = _path(self.out), _path(self.markdown)
+        if out is not None:
+            checks.output_path(out, self.force, inputs=models, what="results file")
+        if md is not None:
+            checks.output_path(md, self.force, inputs=[*models, out], what="markdown file")
+        _put(self, out=out, markdown=md)
