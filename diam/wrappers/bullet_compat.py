@@ -14,7 +14,11 @@ import ctypes
 import os
 import sys
 
+from diam.errors import DiamError
+
 _patched = False
+# The second step of a pip install (README): the package's own pins cannot resolve beside highway-env.
+BULLET_INSTALL = "pip install --no-deps bullet-safety-gym==1.4.0"
 
 
 def import_bullet_safety_gym():
@@ -26,6 +30,11 @@ def import_bullet_safety_gym():
         try:
             import bullet_safety_gym  # noqa: F401  (registers the Safety*-v0 ids)
             from bullet_safety_gym.envs import builder
+        except ImportError as exc:
+            if exc.name is None or not exc.name.startswith("bullet_safety_gym"):
+                raise
+            raise DiamError(f"the Bullet tasks need Bullet-Safety-Gym, which is not installed: {BULLET_INSTALL} "
+                            "(--no-deps: its gymnasium~=0.28 pin is stricter than it needs; README, 'Install with pip')") from None
         finally:
             sys.stderr = saved
         libc = ctypes.CDLL(None)
