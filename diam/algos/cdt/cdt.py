@@ -10,7 +10,7 @@ the episode has received so far. Training is stochastic-policy maximum likelihoo
 regularization (the paper's section 4.2, after the online decision transformer), on
 subsequences sampled from the dataset's trajectories.
 
-The paper's three additions to the decision transformer (its sections 4.2-4.3), each an option:
+The paper's three additions to the decision transformer (its section 4), each an option:
 - Return relabeling (``relabel_fraction``): that share of every batch is relabeled subsequences.
   An infeasible target pair (rho, kappa) is drawn (kappa uniform over the data's cost-return
   range, rho between the best return reachable within kappa and the data's largest return),
@@ -141,7 +141,7 @@ class CDT(OfflineAlgorithm):
     :param episode_len: H for the time embedding and the no-feedback target schedule; None: the
         dataset's longest trajectory
     :param relabel_fraction: share of each batch that is return-relabeled subsequences (the
-        paper's data augmentation, section 4.3); 0 turns it off. Default 0.2, our choice.
+        paper's data augmentation, its section 4); 0 turns it off. Default 0.2, our choice.
     :param cost_loss_weight: weight of the cost-prediction head's loss (binary cross-entropy when
         every per-step cost is in [0, 1], else squared error on costs over their largest value);
         0 builds no head. Default 0.1, our choice.

@@ -55,7 +55,7 @@ class CDTPolicy(BasePolicy):
 
     With ``cost_head`` an auxiliary linear head reads the output at a_t's token (which has seen
     s_t and a_t) and predicts the step's K costs c(s_t, a_t): the paper's cost-prediction head
-    (section 4.2), trained only as an auxiliary loss that shapes the shared representation.
+    (its section 4), trained only as an auxiliary loss that shapes the shared representation.
     """
 
     def __init__(self, observation_space, action_space, lr_schedule, n_costs: int = 1, context_len: int = 10,
