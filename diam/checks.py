@@ -96,11 +96,11 @@ def seed(value: Any, what: str = "--seed") -> int:
 
 
 def cost_limits(value: Any, n_costs: int | None = None, what: str = "cost limit",
-                cost_names: Sequence[str] | None = None) -> tuple[float, ...]:
+                cost_names: Sequence[str] | None = None, broadcast: bool = True) -> tuple[float, ...]:
     """'20' or '20,5,5', a number or a sequence -> one finite limit > 0 per constraint.
 
-    With ``n_costs`` (or ``cost_names``) a single limit is broadcast to every constraint; any
-    other count must match.
+    With ``n_costs`` (or ``cost_names``) a single limit is broadcast to every constraint (unless
+    ``broadcast`` is False); any other count must match.
     """
     limits = [finite_float(x, what, 0.0) for x in numbers(value, what)]
     if not limits:
@@ -108,7 +108,7 @@ def cost_limits(value: Any, n_costs: int | None = None, what: str = "cost limit"
     if cost_names is not None:
         n_costs = len(cost_names)
     if n_costs is not None:
-        if len(limits) == 1 and n_costs > 1:
+        if broadcast and len(limits) == 1 and n_costs > 1:
             limits = limits * n_costs
         if len(limits) != n_costs:
             names = f" ({', '.join(cost_names)})" if cost_names else ""
@@ -121,7 +121,8 @@ def pid_gains(value: Any, what: str = "--pid") -> tuple[float, float, float]:
     gains = numbers(value, what)
     if len(gains) != 3:
         raise DiamError(f"{what} must be three gains Kp,Ki,Kd, got {len(gains)} value(s)")
-    return tuple(finite_float(g, f"{what} gain", low=0.0, low_open=False) for g in gains)  # type: ignore[return-value]
+    return tuple(finite_float(g, f"{what} {name}", low=0.0, low_open=False)  # type: ignore[return-value]
+                 for g, name in zip(gains, ("Kp", "Ki", "Kd")))
 
 
 def choice(value: str, options: Sequence[str], what: str) -> str:
@@ -147,19 +148,20 @@ def _nearest_existing(folder: Path) -> Path:
     return Path(".")
 
 
-def writable_folder(folder: str | os.PathLike, what: str = "folder") -> Path:
+def writable_folder(folder: str | os.PathLike, what: str = "folder", target: Path | None = None) -> Path:
     """``folder`` is (or can be created as) a writable folder. Nothing is created: the nearest
     existing ancestor must be a folder that takes a file, probed by making one (permission bits
-    say nothing when running as root)."""
+    say nothing when running as root). Messages name ``target`` (a file in it) when given."""
     folder = Path(folder) if str(folder) else Path(".")
     base = _nearest_existing(folder)
+    name = f"{what} {target or folder}"
     if not base.is_dir():
-        raise DiamError(f"cannot write {what} {folder}: {base} is not a folder")
+        raise DiamError(f"cannot write {name}: {base} is not a folder")
     try:
         with tempfile.TemporaryFile(dir=base):
             pass
     except OSError as exc:
-        raise DiamError(f"cannot write to {base}: {exc.strerror or exc}") from None
+        raise DiamError(f"cannot write {name}: {base}: {exc.strerror or exc}") from None
     return folder
 
 
@@ -175,7 +177,7 @@ def output_path(path: str | os.PathLike, force: bool = False, inputs: Iterable[s
             raise DiamError(f"{what} {path} is also an input; write it to another file")
     if path.exists() and not force:
         raise DiamError(f"{path} already exists; pass --force to overwrite it")
-    writable_folder(path.parent, what)
+    writable_folder(path.parent, what, target=path)
     return path
 
 

@@ -18,6 +18,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa:
 
 from diam.algos.ppo_lag import CostRolloutBuffer, PIDLagrangian, PPOLag  # noqa: E402
 from diam.wrappers import make_env  # noqa: E402
+from diam.errors import DiamError  # noqa: E402
 
 
 class TwoCosts(gym.Wrapper):
@@ -87,7 +88,7 @@ def test_pid_multiplier_rises_over_limit_and_relaxes_under_it():
     assert last[0] < high and last[0] >= 0.0
     pid.set_cost_limits([20.0, 5.0])
     assert pid.cost_limits.tolist() == [20.0, 5.0]
-    with pytest.raises(ValueError):
+    with pytest.raises(DiamError, match="got 1 cost limits for 2 constraints"):
         pid.set_cost_limits([1.0])
 
 
@@ -104,7 +105,7 @@ class _Capture(KVWriter):
 
 def test_api_two_costs_save_load_predict_logger_evaluate(tmp_path):
     env = DummyVecEnv([two_cost_env])
-    with pytest.raises(ValueError, match="> 0"):
+    with pytest.raises(DiamError, match="> 0"):
         PPOLag("MlpPolicy", env, cost_limit=[0.0, 1.0])
     model = PPOLag("MlpPolicy", env, cost_limit=[20.0, 50.0], n_steps=256, batch_size=64, n_epochs=2, seed=1, device="cpu")
     assert model.cost_names == ["cost", "fast"] and model.n_costs == 2

@@ -23,6 +23,7 @@ def train_command(
     log_dir: Optional[Path] = typer.Option(None, "--log-dir", help="Folder for the SB3 logger's CSV and TensorBoard files (default: <out>_logs/)."),
     log_interval: int = typer.Option(1000, "--log-interval", help="Steps between training-log rows."),
     threads: int = typer.Option(1, "--threads", help="Torch CPU threads. 1 is robust when anything else runs; on an otherwise idle 2-core machine 2 was 1.5x faster for BCQ-Lag (benchmarks/results/bcq_lag_speed.md)."),
+    device: str = typer.Option("auto", "--device", help="Torch device: auto (the GPU when present), cpu, cuda or cuda:N."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the rich progress bar."),
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
 ) -> None:
@@ -36,10 +37,10 @@ def train_command(
     from diam.pipeline.settings import beside, parse_params
 
     console = Console(stderr=True)
-    s = TrainSettings(algo=algo, data=data, out=out, weights=weights, cost_limits=cost_limit, steps=steps, seed=seed,
+    s = TrainSettings(algo=algo, data=data, out=out, weights=weights, cost_limits=cost_limit, steps=steps or None, seed=seed,
                       params=parse_params(param), eval_freq=eval_freq, eval_episodes=eval_episodes,
                       checkpoint_freq=checkpoint_freq, log_dir=log_dir or beside(out, "logs"),
-                      log_interval=log_interval, threads=threads, force=force)
+                      log_interval=log_interval, threads=threads, device=device, force=force)
     result = train(s, progress=progress, notify=console.print, log_stdout=True)
     if result.last_eval is not None:
         from diam.evaluation import summarize

@@ -23,6 +23,8 @@ from diam.errors import DiamError
 PRESETS: dict[str, tuple[str, str]] = {"bc-safe": ("bc", "safe")}
 
 DEVICES = ("auto", "cpu", "cuda")
+# Each env is a process or a simulator instance: more than this is a typo, not a plan.
+MAX_ENVS = 256
 WEIGHT_SUFFIXES = (".h5", ".hdf5", ".npy")
 
 
@@ -88,7 +90,7 @@ def _check_param(name: str, value: Any, default: Any, algo: str) -> Any:
         raise DiamError(f"{what} must be an integer, got {value!r}")
     if name in _UNIT:
         return checks.finite_float(value, what, 0.0, 1.0, low_open=False)
-    if "log" in name:  # log-scale bounds may be negative
+    if "log" in name or name.startswith("target_"):  # log-scale bounds, return and entropy targets: any sign
         checks.finite_float(value, what)
     else:
         checks.finite_float(value, what, 0.0, low_open=_strictly_positive(name))
@@ -193,7 +195,7 @@ class CollectSettings:
         if (self.cost_limits is None) == (self.schedule is None):
             raise DiamError("give a cost limit or a cost-limit schedule (one of them)")
         checks.choice(self.schedule_mode, SCHEDULE_MODES, "schedule mode")
-        n_envs = checks.integer(self.n_envs, "n envs", minimum=1, maximum=256)
+        n_envs = checks.integer(self.n_envs, "n envs", minimum=1, maximum=MAX_ENVS)
         rollout = checks.positive_int(self.rollout_steps, "rollout steps")
         if rollout % n_envs:
             raise DiamError(f"rollout steps ({rollout}) must be a multiple of n envs ({n_envs})")
@@ -289,7 +291,7 @@ class TrainSettings:
     """Train learner ``algo`` on ``data`` (trajectory weights from ``weights``, or computed by the
     ``weighting`` method); save to ``out`` when given.
 
-    ``steps`` 0 is the learner's default. ``eval_freq`` / ``checkpoint_freq``: every N steps,
+    ``steps`` None is the learner's default. ``eval_freq`` / ``checkpoint_freq``: every N steps,
     0 every steps/5, -1 never (checkpoints go beside ``out``). ``task`` names the dataset's task
     when the file does not (DSRL files).
     """
@@ -300,7 +302,7 @@ class TrainSettings:
     weights: Path | None = None
     weighting: str | None = None
     cost_limits: tuple[float, ...] = (20.0,)
-    steps: int = 0
+    steps: int | None = None
     seed: int = 0
     params: Mapping[str, Any] = field(default_factory=dict)
     eval_freq: int = -1
@@ -328,7 +330,7 @@ class TrainSettings:
 
             checks.choice(weighting, METHODS, "weighting")
         cls = algorithm_class(algo)  # unknown algorithm: one line, before any file is read
-        steps = checks.integer(self.steps, "steps", minimum=0) or int(cls.default_train_steps)
+        steps = int(cls.default_train_steps) if self.steps is None else checks.positive_int(self.steps, "steps")
         _put(self, algo=algo, weighting=weighting, steps=steps,
              label=self.label or DISPLAY_NAMES.get(name, name),
              cost_limits=checks.cost_limits(self.cost_limits),
@@ -393,7 +395,7 @@ class EvalSettings:
                           for c in checks.numbers(self.target_costs, "target cost"))
         _put(self, models=models, seeds=seeds, target_costs=costs,
              episodes=checks.positive_int(self.episodes, "episodes"),
-             n_envs=checks.positive_int(self.n_envs, "n envs"),
+             n_envs=checks.integer(self.n_envs, "n envs", minimum=1, maximum=MAX_ENVS),
              target_return=None if self.target_return is None else checks.finite_float(self.target_return, "target return"))
         out, md = _path(self.out), _path(self.markdown)
         if out is not None:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from diam import checks
+
 
 class PIDLagrangian:
     """``lambda_i = clip(Kp * e_i + I_i + Kd * max(0, dJ_i), 0, max)`` with ``e_i = J_i - d_i``.
@@ -32,7 +34,7 @@ class PIDLagrangian:
         init_multiplier: float = 0.0,
         max_multiplier: float = 100.0,
     ) -> None:
-        self.cost_limits = np.asarray(cost_limits, dtype=np.float64).reshape(-1)
+        self.cost_limits = np.asarray(checks.cost_limits(cost_limits), dtype=np.float64)
         self.kp, self.ki, self.kd = float(kp), float(ki), float(kd)
         self.ema_p, self.ema_d = float(ema_p), float(ema_d)
         self.max_multiplier = float(max_multiplier)
@@ -48,10 +50,7 @@ class PIDLagrangian:
         return int(self.cost_limits.size)
 
     def set_cost_limits(self, cost_limits) -> None:
-        limits = np.asarray(cost_limits, dtype=np.float64).reshape(-1)
-        if limits.size != self.n_constraints:
-            raise ValueError(f"expected {self.n_constraints} cost limits, got {limits.size}")
-        self.cost_limits = limits
+        self.cost_limits = np.asarray(checks.cost_limits(cost_limits, self.n_constraints, broadcast=False), dtype=np.float64)
 
     def update(self, episode_costs) -> np.ndarray:
         """Feed the mean episode cost per constraint (K,); returns the new multipliers (K,)."""

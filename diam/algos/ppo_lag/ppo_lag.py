@@ -26,6 +26,7 @@ from stable_baselines3.common.utils import explained_variance, obs_as_tensor, sa
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
+from diam import checks
 from diam.algos.ppo_lag.buffers import CostRolloutBuffer
 from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.ppo_lag.fast_update import FlatMlpUpdate
@@ -78,9 +79,7 @@ class PPOLag(PPO):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        limits = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64)).reshape(-1)
-        if limits.size == 0 or not np.all(limits > 0):
-            raise ValueError(f"every cost limit must be > 0, got {limits.tolist()}")
+        limits = np.asarray(checks.cost_limits(cost_limit), dtype=np.float64)
         self.cost_limit = limits
         self.n_costs = int(limits.size)
         self.pid_kp, self.pid_ki, self.pid_kd = pid_kp, pid_ki, pid_kd
@@ -134,9 +133,7 @@ class PPOLag(PPO):
 
     def set_cost_limit(self, cost_limit: float | Sequence[float]) -> None:
         """Change the limits (e.g. a schedule over training); the multipliers keep their state."""
-        limits = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64)).reshape(-1)
-        if limits.size != self.n_costs or not np.all(limits > 0):
-            raise ValueError(f"expected {self.n_costs} cost limits > 0, got {limits.tolist()}")
+        limits = np.asarray(checks.cost_limits(cost_limit, self.n_costs, broadcast=False), dtype=np.float64)
         self.cost_limit = limits
         self.lagrangian.set_cost_limits(limits)
 
