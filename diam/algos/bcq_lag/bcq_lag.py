@@ -56,6 +56,9 @@ class BCQLag(OfflineAlgorithm):
         "executed": the cost value of the action the policy executes (the best of the sampled
         candidates by Q_r - lambda.Q_c, as ``predict`` picks), at the next states of the batch,
         turned into episode cost units (``OfflineAlgorithm.estimated_episode_cost``).
+    :param pessimistic_cost_mix: the cost critics' soft clipped double Q puts ``lmbda`` on the max
+        of the pair (pessimistic for a cost) instead of the min (BCQ's mix, pessimistic for a
+        reward, optimistic for a cost)
     :param critic_warmup_steps: the first gradient steps fit every critic to the data's discounted
         Monte-Carlo returns-to-go (and train the VAE) before temporal-difference learning starts;
         the actor and multipliers wait. Bootstrapped critics start at 0 and need many target
@@ -91,6 +94,7 @@ class BCQLag(OfflineAlgorithm):
         max_multiplier: float = 100.0,
         critic_warmup_steps: int = 0,
         cost_estimate: str = "critic",
+        pessimistic_cost_mix: bool = False,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -104,6 +108,7 @@ class BCQLag(OfflineAlgorithm):
         if cost_estimate not in ("executed", "critic"):
             raise DiamError(f"cost_estimate must be 'executed' or 'critic', got {cost_estimate!r}")
         self.cost_estimate = cost_estimate
+        self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
         if n_action_samples < 1:
             raise DiamError(f"n_action_samples must be >= 1, got {n_action_samples}")
         self.n_action_samples = int(n_action_samples)
@@ -168,9 +173,13 @@ class BCQLag(OfflineAlgorithm):
         return super().predict(observation, state, episode_start, deterministic)
 
     # ---------------------------------------------------------------- train
-    def _mix(self, q: th.Tensor) -> th.Tensor:
-        """Soft clipped double Q over the member axis 0: lmbda * min + (1 - lmbda) * max."""
-        return self.lmbda * q.min(0).values + (1 - self.lmbda) * q.max(0).values
+    def _mix(self, q: th.Tensor, pessimistic_cost: bool = False) -> th.Tensor:
+        """Soft clipped double Q over the member axis 0: lmbda * min + (1 - lmbda) * max; for a
+        cost, pessimism is the max, so ``pessimistic_cost`` swaps the two weights."""
+        low, high = q.min(0).values, q.max(0).values
+        if pessimistic_cost:
+            low, high = high, low
+        return self.lmbda * low + (1 - self.lmbda) * high
 
     def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """All critics in one batched forward/backward on ``targets`` (n, B, 1); per-member MSE and
@@ -223,7 +232,7 @@ class BCQLag(OfflineAlgorithm):
             next_actions = pol.actor_target(next_rep, pol.vae.decode(next_rep))
             q_next_r, q_next_c = pol.split_q(pol.critic_target(next_rep, next_actions))
             mixed_r = self._mix(q_next_r).view(b, m)  # (B, m)
-            mixed_c = th.stack([self._mix(q) for q in q_next_c]).view(self.n_costs, b, m)  # (K, B, m)
+            mixed_c = th.stack([self._mix(q, self.pessimistic_cost_mix) for q in q_next_c]).view(self.n_costs, b, m)
             # The candidate the policy would execute (best by Q_r - lambda.Q_c, as predict does).
             score = mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)
             best = score.argmax(1, keepdim=True)  # (B, 1)
