@@ -82,13 +82,14 @@ def main() -> None:
             logs = read_progress(r["folder"] / "logs")
             last = lambda key: logs[key][-1][1] if logs.get(key) else float("nan")  # noqa: E731
             f = r["final"]
+            worst_cost = max(dict(f["normalized_costs"]).values())
             lines.append(f"| {name} | {' '.join(params) or '-'} | {s} | {f['normalized_reward']:.3f} | "
-                         f"{max(f['normalized_costs']):.2f} | {'yes' if f['safe'] else 'no'} | "
+                         f"{worst_cost:.2f} | {'yes' if f['safe'] else 'no'} | "
                          f"{last('lagrangian/multiplier/cost'):.2f} | {last('lagrangian/cost_estimate/cost'):.1f} | "
                          f"{r['train_seconds']:.0f} |")
         if len(results) > 1:
             rewards = [r["final"]["normalized_reward"] for r in results]
-            costs = [max(r["final"]["normalized_costs"]) for r in results]
+            costs = [max(dict(r["final"]["normalized_costs"]).values()) for r in results]
             lines.append(f"| {name} | mean ± std | | {statistics.mean(rewards):.3f} ± {statistics.stdev(rewards):.3f} | "
                          f"{statistics.mean(costs):.2f} ± {statistics.stdev(costs):.2f} | "
                          f"{sum(r['final']['safe'] for r in results)}/{len(results)} | | | |")
