@@ -24,6 +24,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
+from diam import checks
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, episode_length, q_threshold, value_per_episode_cost
@@ -133,7 +134,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.batch_size = batch_size
         self.gamma = gamma
         self.torch_threads = torch_threads
-        self.cost_limit = cost_limit
+        # Checked now; one value per constraint once the dataset says how many there are.
+        self.cost_limits = np.asarray(checks.cost_limits(cost_limit), dtype=np.float64)
+        self.n_costs = self.cost_limits.size
         self.dataset: OfflineDataset | None = None
         self.cost_names: list[str] = ["cost"]
         self.env_id: str | None = None
@@ -173,7 +176,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.dataset_reward_range = (float(traj.returns.min()), float(traj.returns.max()))
         self.max_episode_steps = episode_length(ds.env_id, traj)
         self.cost_names = list(ds.cost_names)
-        self.cost_limits = check_cost_limits(self.cost_limit, ds.n_costs)
+        self.cost_limits = check_cost_limits(self.cost_limits, ds.n_costs)
         self.n_costs = ds.n_costs
         self._trajectory_weights = weights
         self._sampler = WeightedTransitionSampler(traj, weights, seed=self.seed)
@@ -232,9 +235,6 @@ class OfflineAlgorithm(BaseAlgorithm):
             th.set_num_threads(self.torch_threads)
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
-        if not hasattr(self, "cost_limits"):
-            self.cost_limits = np.atleast_1d(np.asarray(self.cost_limit, dtype=np.float64))
-            self.n_costs = self.cost_limits.size
         self._setup_networks()
 
     def _setup_networks(self) -> None:
