@@ -47,10 +47,10 @@ def run_collect(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
 
 # --------------------------------------------------------------------------- dataset
 def _dataset_summary(ds, limits: list[float]) -> dict[str, Any]:
-    from diam.datasets import Trajectories
+    from diam.datasets import Trajectories, safe_mask
 
     traj = Trajectories.from_dataset(ds)
-    safe = (traj.cost_returns <= np.asarray(limits)).all(axis=1)
+    safe = safe_mask(traj, limits)
     return {
         "n_trajectories": traj.n,
         "n_transitions": ds.n_transitions,
