@@ -1,0 +1,56 @@
+"""``diam plot``: training curves from the SB3 logs of `diam train` (or any SB3 progress.csv)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+
+def log_folder(path: Path) -> Path:
+    """A log folder, a progress.csv, or a model.zip whose `diam train` logs sit beside it."""
+    if path.suffix == ".zip":
+        return path.with_name(path.stem + "_logs")
+    return path
+
+
+def plot_command(
+    runs: list[Path] = typer.Argument(..., help="Training logs: model.zip files from `diam train` (their <name>_logs/ is read), log folders or progress.csv files."),
+    out: Path = typer.Option(..., "--out", "-o", help="Figure to write (.png, .pdf or .svg); written atomically."),
+    label: Optional[list[str]] = typer.Option(None, "--label", help="Legend name per run, in order (default: the file or folder name)."),
+    cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", help="Draw the limit on the cost panel: one number for every constraint or '20,5,5'."),
+    title: Optional[str] = typer.Option(None, "--title", help="Figure title."),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
+) -> None:
+    """Plot reward, measured and estimated cost, and the Lagrange multiplier against steps.
+
+    Every diam learner logs `lagrangian/multiplier/<cost>` and `lagrangian/cost_estimate/<cost>`
+    (the learner's own estimate of its episode cost), and `diam train`'s periodic evaluations log
+    `eval/normalized_reward` and `eval/cost/<cost>`: the estimate is drawn dashed beside the
+    measured cost, so a multiplier that never settles shows why.
+
+    Example: diam plot bcq.zip bcq_safe.zip --label DIAM --label Safe --cost-limit 20 --out curves.png
+    """
+    from diam import checks
+    from diam.errors import DiamError
+    from diam.evaluation.curves import plot_training_curves
+
+    labels = list(label or [])
+    if labels and len(labels) != len(runs):
+        raise DiamError(f"got {len(labels)} --label for {len(runs)} runs")
+    folders = [log_folder(p) for p in runs]
+    for p in folders:
+        if not p.exists():
+            raise DiamError(f"no training log at {p}")
+    checks.output_path(out, force=force, inputs=folders)
+    limits = checks.cost_limits(cost_limit) if cost_limit else None
+    names = labels or [p.stem if p.suffix == ".zip" else (p.parent.name if p.name == "progress.csv" else p.name) for p in runs]
+    plot_training_curves(dict(zip(names, folders)), out, title=title,
+                         cost_limits=None if limits is None else {"cost": float(limits[0])} if len(limits) == 1
+                         else {f"#{i + 1}": float(v) for i, v in enumerate(limits)})
+    typer.echo(f"wrote {out}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("plot")(plot_command)

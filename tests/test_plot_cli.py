@@ -1,0 +1,36 @@
+"""`diam plot`: training curves from a real training log (multiplier, estimate, measured cost)."""
+
+import numpy as np
+from stable_baselines3.common.logger import configure
+from typer.testing import CliRunner
+
+from diam.algos import BCQLag
+from diam.cli.app import app
+from diam.evaluation import CostEvalCallback, make_eval_env
+from diam.evaluation.curves import read_progress
+from tests.helpers import make_ball_dataset
+
+SMALL = {"net_arch": (32, 32), "critic_arch": (32, 32), "vae_arch": (32, 32)}
+
+
+def test_plot_draws_a_real_training_log(tmp_path):
+    model = BCQLag("MlpPolicy", dataset=make_ball_dataset(n_episodes=12), cost_limit=20, seed=0, batch_size=32,
+                   policy_kwargs=SMALL)
+    logs = tmp_path / "m_logs"
+    model.set_logger(configure(str(logs), ["csv"]))
+    model.learn(6, log_interval=2, callback=CostEvalCallback(make_eval_env("diam/BallCircle-v0"), eval_freq=3,
+                                                              n_eval_episodes=1, seed=0))
+    columns = read_progress(logs)
+    # Evaluations and training rows line up on the gradient-step axis.
+    assert [s for s, _ in columns["eval/cost/cost"]] == [3, 6]
+    assert [s for s, _ in columns["lagrangian/multiplier/cost"]] == [2, 4, 6]
+    assert all(np.isfinite(v) and v >= 0 for _, v in columns["lagrangian/cost_estimate/cost"])
+    model.save(tmp_path / "m.zip")
+    out = tmp_path / "curves.png"
+    res = CliRunner().invoke(app, ["plot", str(tmp_path / "m.zip"), "--cost-limit", "20", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    again = CliRunner().invoke(app, ["plot", str(tmp_path / "m.zip"), "--out", str(out)])
+    assert again.exit_code == 1 and "already exists" in again.stderr
+    missing = CliRunner().invoke(app, ["plot", str(tmp_path / "nothing.zip"), "--out", str(tmp_path / "x.png")])
+    assert missing.exit_code == 1 and missing.stderr.count("error:") == 1
