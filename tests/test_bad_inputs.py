@@ -216,6 +216,11 @@ CASES: dict[str, list[str]] = {
     "bench gpus-per-job nan": ["bench", "fig5", "--gpus-per-job", "nan", "--cache", "{new}"],
     "bench seeds -1": ["bench", "fig5", "--seeds=-1", "--cache", "{new}"],
     "bench out is a file": ["bench", "fig5", "--out", "{data}", "--cache", "{new}"],
+    "plot missing log": ["plot", "{model}", "--out", "{new}.png"],
+    "plot cost limit 0": ["plot", "{dir}/logs", "--cost-limit", "0", "--out", "{new}.png"],
+    "plot out is a folder": ["plot", "{dir}/logs", "--out", "{folder}"],
+    "plot out bad suffix": ["plot", "{dir}/logs", "--out", "{new}.txt"],
+    "plot label count": ["plot", "{dir}/logs", "--label", "a", "--label", "b", "--out", "{new}.png"],
 }
 
 
