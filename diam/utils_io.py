@@ -17,6 +17,12 @@ from diam.checks import output_path as check_output_path  # noqa: F401  (the one
 
 
 def _umask() -> int:
+    """The process umask. Linux reports it in /proc (read-only); elsewhere it is set and restored,
+    which another thread creating a file at that instant could notice."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
     mask = os.umask(0)
     os.umask(mask)
     return mask

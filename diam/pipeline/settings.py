@@ -5,6 +5,9 @@ paths) and stores it in normal form (cost limits as a tuple of floats, paths as 
 job functions in :mod:`diam.pipeline.jobs` start work only on settings that are whole. Checks
 that need the data itself (cost limits per constraint, weights made for the dataset) happen when
 the job reads it, still before anything is written.
+
+An input (``data``, ``weights``, a model) may also be the settings of the job that makes it: its
+``out`` is taken, so a whole run is checked before its first job starts (``diam demo`` does so).
 """
 
 from __future__ import annotations
