@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-from numbers import Integral, Real
+from numbers import Integral
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 

@@ -11,8 +11,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-
 from diam.errors import DiamError
 from diam.pipeline.settings import CollectSettings, EvalSettings, TrainSettings, WeighSettings
 
