@@ -6,10 +6,10 @@ import importlib
 
 from diam.errors import DiamError
 
-# "bc-safe" is BC trained on the Safe weights (paper Table 1); `diam train` builds those weights.
+# Learner classes by name. "bc-safe" is not one: it is BC on the Safe weights (paper Table 1),
+# a preset of diam.pipeline.TrainSettings; its row name stays in DISPLAY_NAMES.
 ALGORITHMS: dict[str, str] = {
     "bc": "diam.algos.bc:BC",
-    "bc-safe": "diam.algos.bc:BC",
     "bcq-lag": "diam.algos.bcq_lag:BCQLag",
     "bear-lag": "diam.algos.bear_lag:BEARLag",
     "cpq": "diam.algos.cpq:CPQ",

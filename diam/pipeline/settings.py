@@ -320,10 +320,12 @@ class TrainSettings:
     force: bool = False
 
     def __post_init__(self) -> None:
-        from diam.algos.registry import DISPLAY_NAMES, algorithm_class
+        from diam.algos.registry import ALGORITHMS, DISPLAY_NAMES, algorithm_class
 
         name = str(self.algo).lower()
         algo, weighting = PRESETS.get(name, (name, self.weighting))
+        if algo not in ALGORITHMS:
+            raise DiamError(f"unknown algorithm '{self.algo}'; choose one of: {', '.join([*ALGORITHMS, *PRESETS])}")
         if name in PRESETS and self.weights is not None:
             raise DiamError(f"{name} builds its own {weighting} weights; drop --weights (or use --algo {algo})")
         if weighting is not None and self.weights is not None:
