@@ -104,7 +104,7 @@ def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathL
         raise DiamError("the logs hold none of the plotted figures (eval/..., lagrangian/...)")
     axes[-1].set_xlabel("gradient steps")
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, fontsize=9)
     out = Path(out)
     with atomic_path(out, force=True) as tmp:
         fig.savefig(tmp, format=fmt, dpi=110)
