@@ -11,7 +11,6 @@ torch.set_num_threads(1)
 import gymnasium as gym  # noqa: E402
 from stable_baselines3.common.buffers import RolloutBuffer  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
-from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
 from stable_baselines3.common.logger import KVWriter, Logger  # noqa: E402
 from stable_baselines3.common.monitor import Monitor  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv  # noqa: E402
@@ -138,9 +137,11 @@ def test_api_two_costs_save_load_predict_logger_evaluate(tmp_path):
     assert loaded.cost_limit.tolist() == [20.0, 50.0]
     loaded.set_cost_limit([10.0, 5.0])
     assert loaded.lagrangian.cost_limits.tolist() == [10.0, 5.0]
+    steps_before = loaded.num_timesteps
+    weights_before = [p.detach().clone() for p in loaded.policy.parameters()]
     loaded.learn(256, reset_num_timesteps=False)  # continues from the saved state
-    mean, _ = evaluate_policy(loaded, env, n_eval_episodes=1)
-    assert np.isfinite(mean)
+    assert loaded.num_timesteps >= steps_before + 256
+    assert any(not torch.equal(a, b) for a, b in zip(weights_before, loaded.policy.parameters()))
 
 
 def test_runs_on_subproc_vec_env():
