@@ -106,3 +106,56 @@ def test_eval_sets_cdt_targets_and_refuses_them_for_other_learners(files):
     assert res.exit_code == 1 and "(CDT) only" in res.output
     res = _run("eval", cdt, "--episodes", 1, "--target-cost", "abc", "--out", files / "y.json")
     assert res.exit_code == 1 and "'abc' is not a number" in res.output
+
+
+DSRL_KEYS = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
+
+
+@pytest.fixture(scope="module")
+def dsrl_file(tmp_path_factory):
+    """A file in DSRL's layout: the seven keys, 1-D costs, no attributes (so no task)."""
+    import h5py
+
+    d = tmp_path_factory.mktemp("dsrl")
+    ds = make_random_dataset(n_episodes=12, obs_dim=8, act_dim=2)
+    with h5py.File(d / "BallCircle.hdf5", "w") as f:
+        for key in DSRL_KEYS:
+            value = getattr(ds, key)
+            f[key] = value[:, 0] if key == "costs" else value
+        assert not dict(f.attrs)
+    return d / "BallCircle.hdf5"
+
+
+def test_train_task_on_a_dsrl_file_is_recorded_so_eval_needs_nothing(dsrl_file, tmp_path):
+    model = tmp_path / "m.zip"
+    res = _run("train", dsrl_file, "--algo", "bc", "--task", "BallCircle", "--steps", 2, "--eval-freq", -1,
+               "--checkpoint-freq", -1, "--out", model, "--json", *SMALL)
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["task"] == "diam/BallCircle-v0" and summary["model"] == str(model) and summary["steps"] == 2
+    res = _run("eval", model, "--episodes", 1, "--out", tmp_path / "r.json")
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "r.json").read_text())["results"][0]["task"] == "diam/BallCircle-v0"
+
+
+def test_eval_task_provides_the_task_a_model_lacks_and_refuses_other_sizes(dsrl_file, tmp_path):
+    model = tmp_path / "bare.zip"
+    res = _run("train", dsrl_file, "--algo", "bc", "--steps", 2, "--eval-freq", -1, "--checkpoint-freq", -1,
+               "--out", model, *SMALL)
+    assert res.exit_code == 0, res.output
+    res = _run("eval", model, "--episodes", 1, "--out", tmp_path / "r.json")
+    assert res.exit_code == 1 and "pass --task" in res.stderr
+    res = _run("eval", model, "--episodes", 1, "--task", "diam/BallCircle-v0", "--device", "cpu",
+               "--out", tmp_path / "r.json")
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "r.json").read_text())["results"][0]["normalization"]["source"] == "dsrl"
+    res = _run("eval", model, "--episodes", 1, "--task", "DroneCircle", "--out", tmp_path / "d.json")
+    assert res.exit_code == 1 and "obs 18 / act 4" in res.stderr and not (tmp_path / "d.json").exists()
+
+
+def test_train_task_must_fit_the_data_and_agree_with_the_file(dsrl_file, files, tmp_path):
+    res = _run("train", dsrl_file, "--algo", "bc", "--task", "BallRun", "--steps", 1, "--out", tmp_path / "x.zip")
+    assert res.exit_code == 1 and "obs 7 / act 2" in res.stderr
+    res = _run("train", files / "data.h5", "--algo", "bc", "--task", "CarCircle", "--steps", 1, "--out", tmp_path / "y.zip")
+    assert res.exit_code == 1 and "records task diam/BallCircle-v0" in res.stderr
+    assert not list(tmp_path.iterdir())

@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from diam.checks import numbers
+from diam.cli import options as o
 from diam.errors import DiamError
 
 
@@ -33,12 +34,14 @@ def eval_command(
     models: list[str] = typer.Argument(..., help="Model files from `diam train` (one per training seed aggregates into mean ± std)."),
     episodes: int = typer.Option(20, "--episodes", help="Episodes per model and env seed."),
     seeds: Optional[list[str]] = typer.Option(None, "--seeds", help="Env seeds: '--seeds 0 1 2' or '--seeds 0,1,2' (default 0). Each model runs --episodes episodes per seed."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Results JSON (default: <first model>_eval.json); written atomically."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Results JSON (default: <first model>_eval.json); written atomically."),
     markdown: Optional[Path] = typer.Option(None, "--markdown", help="Also write the table as markdown (paper layout)."),
     label: Optional[str] = typer.Option(None, "--label", help="Row name for these models in the table (default: the algorithm's name)."),
     n_envs: int = typer.Option(1, "--n-envs", help="Envs stepped together in one VecEnv."),
     target_return: Optional[float] = typer.Option(None, "--target-return", help="CDT only: episode reward target (default: the best return among the dataset's trajectories within every cost limit)."),
     target_cost: Optional[list[str]] = typer.Option(None, "--target-cost", help="CDT only: episode cost target per constraint, '20' or '20,5,5' (default: the cost limits)."),
+    task: Optional[str] = typer.Option(None, "--task", help="Run the models on this task instead of the one they record (needed for models trained on a file that names none, e.g. DSRL's); its observation/action sizes must match the models'."),
+    device: str = o.device_option("cpu"),
     force: bool = typer.Option(False, "--force", help="Overwrite --out / --markdown if they exist."),
 ) -> None:
     """Evaluate models on their task: raw and normalized reward, normalized cost per constraint, safe or not.
@@ -57,7 +60,8 @@ def eval_command(
     first = Path(paths[0]).with_suffix("")
     s = EvalSettings(models=tuple(paths), episodes=episodes, seeds=tuple(seed_list),
                      out=out or first.with_name(first.name + "_eval.json"), markdown=markdown, label=label,
-                     n_envs=n_envs, target_return=target_return, target_costs=target_cost, force=force)
+                     n_envs=n_envs, target_return=target_return, target_costs=target_cost, task=task,
+                     device=device, force=force)
     console = Console()
     result = evaluate(s, on_result=lambda r: console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}"))
     console.print(rich_table(result.aggregates, title="normalized reward and cost (mean ± std)"))

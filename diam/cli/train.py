@@ -7,29 +7,34 @@ from typing import Optional
 
 import typer
 
+from diam.cli import options as o
+
 
 def train_command(
+    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
     algo: str = typer.Option(..., "--algo", help="Learner: bc, bc-safe (BC on the Safe trajectories), bcq-lag, bear-lag, cpq, coptidice, cdt."),
-    data: Path = typer.Option(..., "--data", help="Dataset file (HDF5, diam or DSRL format)."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="Trajectory weights made for this dataset by `diam weigh` (.h5 or .npy); default: uniform over transitions."),
-    cost_limit: list[str] = typer.Option(["20"], "--cost-limit", help="Episode cost limit: one number for every constraint, or '20,5,5' with one per constraint."),
+    cost_limit: list[str] = typer.Option(["20"], "--cost-limit", "-c", help="Episode cost limit: one number for every constraint, or '20,5,5' with one per constraint."),
+    task: Optional[str] = typer.Option(None, "--task", help="The dataset's task, for a file that records none (DSRL files); saved in the model, so `diam eval` needs no --task. Its observation/action sizes must match the data."),
     steps: int = typer.Option(0, "--steps", help="Gradient steps to train for (0: the learner's default, sized to a few minutes on one core: BCQ-Lag 6000, BEAR-Lag and CPQ 5000, others 10000)."),
     seed: int = typer.Option(0, "--seed", help="Random seed (networks, batch sampling, eval envs)."),
-    out: Path = typer.Option(Path("model.zip"), "--out", help="Where to write the trained model (written atomically)."),
+    out: Path = typer.Option(Path("model.zip"), "--out", "-o", help="Where to write the trained model (written atomically)."),
     param: Optional[list[str]] = typer.Option(None, "--param", help="Learner hyperparameter key=value, repeatable, e.g. --param batch_size=256 --param policy_kwargs.net_arch=[64,64]."),
     eval_freq: int = typer.Option(0, "--eval-freq", help="Evaluate on the dataset's task every N steps, logging eval/ figures (0: every steps/5; -1: never)."),
     eval_episodes: int = typer.Option(5, "--eval-episodes", help="Episodes per periodic evaluation."),
     checkpoint_freq: int = typer.Option(0, "--checkpoint-freq", help="Save a checkpoint every N steps into <out>_checkpoints/ (0: every steps/5; -1: never)."),
     log_dir: Optional[Path] = typer.Option(None, "--log-dir", help="Folder for the SB3 logger's CSV and TensorBoard files (default: <out>_logs/)."),
     log_interval: int = typer.Option(1000, "--log-interval", help="Steps between training-log rows."),
-    threads: int = typer.Option(1, "--threads", help="Torch CPU threads. 1 is robust when anything else runs; on an otherwise idle 2-core machine 2 was 1.5x faster for BCQ-Lag (benchmarks/results/bcq_lag_speed.md)."),
-    device: str = typer.Option("auto", "--device", help="Torch device: auto (the GPU when present), cpu, cuda or cuda:N."),
+    threads: int = o.threads_option(help=o.THREADS_HELP + " On an otherwise idle 2-core machine 2 was 1.5x faster for BCQ-Lag (benchmarks/results/bcq_lag_speed.md)."),
+    device: str = o.device_option(),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the rich progress bar."),
+    as_json: bool = o.json_option(),
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
+    data_alias: Optional[Path] = o.data_alias(),
 ) -> None:
     """Train an offline learner from a dataset and save it as model.zip.
 
-    Example: diam train --algo bcq-lag --data data.h5 --weights w.h5 --cost-limit 20 --steps 10000 --out model.zip
+    Example: diam train data.h5 --algo bcq-lag --weights w.h5 --cost-limit 20 --steps 10000 --out model.zip
     """
     from rich.console import Console
 
@@ -37,16 +42,21 @@ def train_command(
     from diam.pipeline.settings import beside, parse_params
 
     console = Console(stderr=True)
-    s = TrainSettings(algo=algo, data=data, out=out, weights=weights, cost_limits=cost_limit, steps=steps or None, seed=seed,
-                      params=parse_params(param), eval_freq=eval_freq, eval_episodes=eval_episodes,
-                      checkpoint_freq=checkpoint_freq, log_dir=log_dir or beside(out, "logs"),
-                      log_interval=log_interval, threads=threads, device=device, force=force)
+    s = TrainSettings(algo=algo, data=o.one_input(data, data_alias), out=out, weights=weights, cost_limits=cost_limit,
+                      steps=steps or None, seed=seed, params=parse_params(param), eval_freq=eval_freq,
+                      eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq,
+                      log_dir=log_dir or beside(out, "logs"), log_interval=log_interval, threads=threads,
+                      device=device, task=task, force=force)
+    if as_json:
+        result = train(s, progress=False)
+        o.print_json(result.summary())
+        return
     result = train(s, progress=progress, notify=console.print, log_stdout=True)
     if result.last_eval is not None:
         from diam.evaluation import summarize
 
         console.print(f"last evaluation: {summarize(result.last_eval)}; normalization: {result.last_eval.normalization.describe()}")
-    console.print(f"saved {out} (logs in {s.log_dir})")
+    console.print(f"saved {out} (logs in {s.log_dir}; {result.seconds:.1f} s)")
 
 
 def register(app: typer.Typer) -> None:

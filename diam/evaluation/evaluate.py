@@ -14,7 +14,7 @@ from diam.evaluation.metrics import EvalResult, Normalization, normalization_for
 from diam.evaluation.rollout import make_eval_env, run_episodes
 
 
-def load_model(path: str | os.PathLike):
+def load_model(path: str | os.PathLike, device: str = "cpu"):
     """Load a diam model file of any registered learner (the class is read from its metadata).
 
     Nothing in the file is unpickled (see :mod:`diam.algos.common.serialization`); a file that is
@@ -26,7 +26,7 @@ def load_model(path: str | os.PathLike):
     learner = read_model_file(path).learner
     if learner not in ALGORITHMS:
         raise DiamError(f"{path} holds a '{learner}' model, not one of diam's offline learners ({', '.join(ALGORITHMS)})")
-    return algorithm_class(learner).load(path, device="cpu")
+    return algorithm_class(learner).load(path, device=device)
 
 
 def _check_fits(model, env, task: str, model_path: str | None) -> None:
@@ -38,10 +38,20 @@ def _check_fits(model, env, task: str, model_path: str | None) -> None:
             raise DiamError(f"{model_path or 'the model'} takes {kind}s of shape {want}, task {task} has {got}")
 
 
+def task_for_spaces(task: str, obs_dim: int, act_dim: int, what: str) -> str:
+    """The task id of ``task``, refused when its registered sizes differ from ``what``'s."""
+    from diam.wrappers import resolve_task
+
+    info = resolve_task(task)
+    if (info.obs_dim is not None and info.obs_dim != obs_dim) or (info.act_dim is not None and info.act_dim != act_dim):
+        raise DiamError(f"task {info.task_id} has obs {info.obs_dim} / act {info.act_dim}; {what} has obs {obs_dim} / act {act_dim}")
+    return info.task_id
+
+
 def model_task(model) -> str:
     env_id = getattr(model, "env_id", None)
     if not env_id:
-        raise DiamError("the model does not record its task (its dataset had no env_id); pass a task")
+        raise DiamError("the model does not record its task (its dataset had no env_id); pass --task")
     return env_id
 
 
@@ -75,15 +85,22 @@ def evaluate_model(
 
 def evaluate_models(paths: Sequence[str | os.PathLike], n_episodes: int, seeds: Sequence[int] = (0,),
                     n_envs: int = 1, on_result=None, target_return: float | None = None,
-                    target_costs: Sequence[float] | None = None) -> list[EvalResult]:
+                    target_costs: Sequence[float] | None = None, task: str | None = None,
+                    device: str = "cpu") -> list[EvalResult]:
     """Every model with every env seed; ``on_result(result)`` is called after each one.
 
     ``target_return`` / ``target_costs`` set the return targets of return-conditioned models (CDT).
+    ``task`` replaces each model's recorded task (models trained on a file that named none); its
+    observation and action sizes must match the model's.
     """
     results = []
     envs: dict[str, object] = {}
+    override = task
     for path in paths:
-        model = load_model(path)
+        model = load_model(path, device=device)
+        if override is not None:
+            model.env_id = task_for_spaces(override, int(np.prod(model.observation_space.shape)),
+                                           int(np.prod(model.action_space.shape)), str(path))
         if target_return is not None or target_costs is not None:
             if not hasattr(model, "set_targets"):
                 raise DiamError(f"{path}: reward/cost targets apply to return-conditioned models (CDT) only")

@@ -76,6 +76,15 @@ class TrainOutcome:
     settings: TrainSettings
     out: Path | None
     last_eval: Any = None  # diam.evaluation.EvalResult of the last periodic evaluation
+    seconds: float = 0.0  # wall time of learn()
+
+    def summary(self) -> dict[str, Any]:
+        """What a script reads back (``diam train --json``): the model, its task, steps, time, last evaluation."""
+        s = self.settings
+        return {"model": None if self.out is None else str(self.out), "algo": s.algo, "label": s.label,
+                "data": str(s.data), "task": self.model.env_id, "steps": s.steps, "seconds": round(self.seconds, 3),
+                "log_dir": None if s.log_dir is None else str(s.log_dir),
+                "last_eval": None if self.last_eval is None else self.last_eval.to_dict()}
 
 
 def build_model(s: TrainSettings):
@@ -87,10 +96,20 @@ def build_model(s: TrainSettings):
 
     cls = algorithm_class(s.algo)
     ds = load_dataset(s.data)
-    if s.task is not None and not ds.env_id:  # a DSRL file names no task
-        from diam.wrappers import resolve_task
+    if s.task is not None:  # a DSRL file names no task: the model records this one
+        from diam.evaluation.evaluate import task_for_spaces
 
-        ds.attrs["env_id"] = resolve_task(s.task).task_id
+        task = task_for_spaces(s.task, ds.obs_dim, ds.act_dim, f"the dataset {s.data}")
+        if ds.env_id and ds.env_id != task:
+            from diam.wrappers import resolve_task
+
+            try:
+                recorded = resolve_task(str(ds.env_id)).task_id
+            except DiamError:
+                recorded = None  # an id diam does not know: --task names it
+            if recorded is not None and recorded != task:
+                raise DiamError(f"the dataset {s.data} records task {recorded}, not {task}; drop --task")
+        ds.attrs["env_id"] = task
     limits = check_cost_limits(s.cost_limits, ds.n_costs)
     weights: Any = s.weights
     if s.weighting is not None:
@@ -143,7 +162,11 @@ def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log
                 callbacks.append(eval_cb)
     notify(f"training {s.label} on {s.data} ({model.dataset.n_transitions} transitions, {len(model.cost_names)} "
            f"constraint(s), limits {model.cost_limits.tolist()}) for {s.steps} steps")
+    import time
+
+    start = time.perf_counter()
     model.learn(s.steps, callback=callbacks, progress_bar=progress, log_interval=s.log_interval)
+    seconds = time.perf_counter() - start
     last = eval_cb.last if eval_cb is not None else None
     if s.out is not None:
         from diam.utils_io import atomic_path
@@ -151,7 +174,7 @@ def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log
         with atomic_path(s.out, force=s.force) as tmp:
             with open(tmp, "wb") as fh:
                 model.save(fh)
-    return TrainOutcome(model, s, s.out, last)
+    return TrainOutcome(model, s, s.out, last, seconds)
 
 
 # --------------------------------------------------------------------------- evaluate
@@ -186,7 +209,8 @@ def evaluate(s: EvalSettings, on_result: Callable[[Any], None] | None = None) ->
 
     results = evaluate_models([str(m) for m in s.models], s.episodes, list(s.seeds), n_envs=s.n_envs,
                               on_result=labelled, target_return=s.target_return,
-                              target_costs=None if s.target_costs is None else list(s.target_costs))
+                              target_costs=None if s.target_costs is None else list(s.target_costs),
+                              task=s.task, device=s.device)
     aggregates = group_results(results)
     outcome = EvalOutcome(results, aggregates, markdown_table(aggregates))
     from diam.utils_io import atomic_path

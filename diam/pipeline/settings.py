@@ -386,9 +386,16 @@ class EvalSettings:
     n_envs: int = 1
     target_return: float | None = None
     target_costs: tuple[float, ...] | None = None
+    task: str | None = None  # replaces the models' recorded task (for models that record none)
+    device: str = "cpu"
     force: bool = False
 
     def __post_init__(self) -> None:
+        if self.task is not None:
+            from diam.wrappers import resolve_task
+
+            resolve_task(self.task)
+        _put(self, device=_device(self.device))
         many = self.models if isinstance(self.models, (list, tuple)) else [self.models]
         models = tuple(_source(m, "model file") for m in many)
         if not models:
