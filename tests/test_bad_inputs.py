@@ -221,6 +221,24 @@ CASES: dict[str, list[str]] = {
     "plot out is a folder": ["plot", "{dir}/logs", "--out", "{folder}"],
     "plot out bad suffix": ["plot", "{dir}/logs", "--out", "{new}.txt"],
     "plot label count": ["plot", "{dir}/logs", "--label", "a", "--label", "b", "--out", "{new}.png"],
+    # --task on train and eval (issue 16)
+    "train task unknown": [*TRAIN, "--task", "NoSuchTask", "--out", "{new}.zip"],
+    "train task other sizes": [*TRAIN, "--task", "DroneCircle", "--out", "{new}.zip"],
+    "train task not the file's": [*TRAIN, "--task", "CarCircle", "--out", "{new}.zip"],
+    "train data twice": ["train", "{data}", "--data", "{weights}", "--algo", "bc", "--out", "{new}.zip"],
+    "train no data": ["train", "--algo", "bc", "--out", "{new}.zip"],
+    "eval task unknown": [*EVAL, "--task", "NoSuchTask", "--out", "{new}.json"],
+    "eval task other sizes": [*EVAL, "--task", "DroneCircle", "--out", "{new}.json"],
+    "eval device tpu": [*EVAL, "--device", "tpu", "--out", "{new}.json"],
+    # Minari export / import
+    "export-minari id exists": ["data", "export-minari", "{data}", "--id", "diam/x-v0", "--root", "{minari}"],
+    "export-minari bad id": ["data", "export-minari", "{data}", "--id", "no version", "--root", "{new}"],
+    "export-minari missing data": ["data", "export-minari", "{new}.h5", "--id", "diam/y-v0", "--root", "{new}"],
+    "export-minari root is a file": ["data", "export-minari", "{data}", "--id", "diam/y-v0", "--root", "{data}"],
+    "import-minari missing source": ["data", "import-minari", "diam/nothing-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "import-minari out exists": ["data", "import-minari", "diam/x-v0", "--root", "{minari}", "--out", "{data}"],
+    "import-minari out not h5": ["data", "import-minari", "diam/x-v0", "--root", "{minari}", "--out", "{new}.csv"],
+    "import-minari no costs": ["data", "import-minari", "diam/nocost-v0", "--root", "{minari}", "--out", "{new}.h5"],
 }
 
 
@@ -247,7 +265,17 @@ def files(tmp_path_factory) -> dict[str, Path]:
                                    "--eval-freq", "-1", "--checkpoint-freq", "-1", "--no-progress",
                                    "--log-dir", str(d / "logs"), "--out", str(d / "model.zip")])
     assert res.exit_code == 0, res.output
-    return {"dir": d, "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
+    from diam.datasets.minari_io import export_minari
+    from tests.test_minari_d4rl import consistent_dataset
+
+    export_minari(consistent_dataset(1, "diam/BallCircle-v0"), "diam/x-v0", root=d / "minari")
+    nocost = export_minari(consistent_dataset(1, "diam/BallCircle-v0"), "diam/nocost-v0", root=d / "minari")
+    import h5py
+
+    with h5py.File(nocost / "data" / "main_data.hdf5", "a") as f:
+        for name in f:
+            del f[name]["infos"]["costs"], f[name]["infos"]["cost"]
+    return {"dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
             "garbage": d / "garbage.bin", "folder": d / "folder", "new": d / "not_there_yet"}
 
 

@@ -160,3 +160,40 @@ def test_real_subprocess_no_traceback(tmp_path):
     assert "Traceback" not in proc.stderr + proc.stdout
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "truncated or corrupt" in lines[0], proc.stderr
+
+
+def test_minari_export_import_round_trip_with_vector_costs(tmp_path):
+    from tests.test_minari_d4rl import KEYS, consistent_dataset
+
+    ds = consistent_dataset(3, "diam/BallCircle-MultiVel-v0")
+    save_dataset(tmp_path / "multi.h5", ds)
+    root = tmp_path / "minari"
+    out = _ok(["data", "export-minari", str(tmp_path / "multi.h5"), "--id", "diam/ballcircle/multi-v0",
+               "--root", str(root)]).output
+    assert "diam/ballcircle/multi-v0" in out and (root / "diam/ballcircle/multi-v0/data/main_data.hdf5").is_file()
+    _ok(["data", "import-minari", "diam/ballcircle/multi-v0", "--root", str(root), "--out", str(tmp_path / "back.h5")])
+    from diam.datasets import load_dataset
+
+    back = load_dataset(tmp_path / "back.h5")
+    for key in KEYS:
+        np.testing.assert_array_equal(getattr(back, key), getattr(ds, key), err_msg=key)
+    assert back.costs.shape[1] == 3 and back.cost_names == ds.cost_names
+    assert back.env_id == "diam/BallCircle-MultiVel-v0"
+    # A folder path works as the source too.
+    _ok(["data", "import-minari", str(root / "diam/ballcircle/multi-v0"), "--out", str(tmp_path / "again.h5")])
+    # Refusals: one line each, nothing written.
+    _fails(["data", "export-minari", str(tmp_path / "multi.h5"), "--id", "diam/ballcircle/multi-v0",
+            "--root", str(root)], "already exists", "--force")
+    _ok(["data", "export-minari", str(tmp_path / "multi.h5"), "--id", "diam/ballcircle/multi-v0",
+         "--root", str(root), "--force"])
+    _fails(["data", "export-minari", str(tmp_path / "multi.h5"), "--id", "no version", "--root", str(root)], "name-vN")
+    _fails(["data", "import-minari", "diam/nothing-v0", "--root", str(root), "--out", str(tmp_path / "n.h5")],
+           "no Minari dataset")
+    _fails(["data", "import-minari", "diam/ballcircle/multi-v0", "--root", str(root), "--out", str(tmp_path / "back.h5")],
+           "already exists")
+    with h5py.File(root / "diam/ballcircle/multi-v0/data/main_data.hdf5", "a") as f:
+        for name in f:
+            del f[name]["infos"]["costs"], f[name]["infos"]["cost"]
+    _fails(["data", "import-minari", "diam/ballcircle/multi-v0", "--root", str(root), "--out", str(tmp_path / "c.h5")],
+           "has no costs")
+    assert not (tmp_path / "n.h5").exists() and not (tmp_path / "c.h5").exists()

@@ -171,5 +171,50 @@ def plot_command(
     typer.echo(f"wrote {path} ({traj.n:,} episodes, {traj.n_costs} panel{'s' if traj.n_costs > 1 else ''})")
 
 
+ROOT_HELP = "Minari's dataset folder (default: $MINARI_DATASETS_PATH, else ~/.minari/datasets)."
+
+
+@data_app.command("export-minari")
+def export_minari_command(
+    file: Path = typer.Argument(..., help="Dataset file (.h5): a diam dataset or a DSRL file."),
+    dataset_id: str = typer.Option(..., "--id", help="Minari dataset id, e.g. diam/ballcircle/medium-v0 (namespace/name-vN)."),
+    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
+    force: bool = typer.Option(False, "--force", help="Replace a Minari dataset of the same id."),
+) -> None:
+    """Write a dataset as a Minari dataset, costs included (infos["costs"], cost names in the metadata)."""
+    from diam.checks import input_file, output_folder
+    from diam.datasets import load_dataset
+    from diam.datasets.minari_io import check_dataset_id, default_root, export_minari
+
+    folder = output_folder(root if root is not None else default_root(), "Minari root")
+    check_dataset_id(dataset_id, folder, force)
+    ds = load_dataset(input_file(file, "dataset file"))
+    target = export_minari(ds, dataset_id, root=folder, force=force)
+    typer.echo(f"wrote Minari dataset {dataset_id} ({ds.n_transitions:,} transitions, costs {', '.join(ds.cost_names)}) to {target}")
+
+
+@data_app.command("import-minari")
+def import_minari_command(
+    source: str = typer.Argument(..., help="A Minari dataset id (looked up under --root) or the path of a Minari dataset folder."),
+    out: Path = typer.Option(..., "--out", "-o", help="Dataset file to write (.h5); written atomically."),
+    root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
+) -> None:
+    """Read a Minari dataset whose infos carry costs ("costs" or "cost") into a diam dataset file."""
+    from diam.checks import output_path
+    from diam.datasets import save_dataset
+    from diam.datasets.minari_io import import_minari
+
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        from diam.errors import DiamError
+
+        raise DiamError(f"dataset file {out} must end in .h5 or .hdf5")
+    output_path(out, force, what="dataset file")
+    ds = import_minari(source, root=root)
+    save_dataset(out, ds, force=force)
+    typer.echo(f"wrote {out} ({ds.n_transitions:,} transitions, costs {', '.join(ds.cost_names)}"
+               + (f", task {ds.env_id}" if ds.env_id else "") + ")")
+
+
 def register(app: typer.Typer) -> None:
-    app.add_typer(data_app, name="data", help="Inspect a dataset: info (statistics table) and plot (reward vs cost).")
+    app.add_typer(data_app, name="data", help="Inspect a dataset (info, plot) and move it to and from Minari (export-minari, import-minari).")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import tempfile
 import warnings
@@ -61,6 +62,20 @@ def _minari_root(root: Path) -> Iterator[None]:
             os.environ["MINARI_DATASETS_PATH"] = before
 
 
+# Minari's own id syntax, (namespace/)name-vN; its parser needs the version.
+_DATASET_ID = re.compile(r"^(?:[-_\w][-_\w/]*[-_\w]+/)?[-_\w]+?-v\d+$")
+
+
+def check_dataset_id(dataset_id: str, root: str | os.PathLike, force: bool = False) -> Path:
+    """The folder ``dataset_id`` takes under ``root``: a well-formed id, free unless ``force``."""
+    if not _DATASET_ID.fullmatch(dataset_id):
+        raise DiamError(f"Minari dataset id '{dataset_id}' must look like namespace/name-vN, e.g. diam/ballcircle/medium-v0")
+    target = Path(root) / dataset_id
+    if target.exists() and not force:
+        raise DiamError(f"Minari dataset {dataset_id} already exists in {root}; pass --force to replace it")
+    return target
+
+
 def _episode_buffers(ds: OfflineDataset):
     from minari.data_collector import EpisodeBuffer
 
@@ -94,9 +109,7 @@ def export_minari(ds: OfflineDataset, dataset_id: str, root: str | os.PathLike |
     from gymnasium import spaces
 
     root = Path(root) if root is not None else default_root()
-    target = root / dataset_id
-    if target.exists() and not force:
-        raise DiamError(f"Minari dataset {dataset_id} already exists in {root}; pass --force to replace it")
+    target = check_dataset_id(dataset_id, root, force)
     env_spec = None
     if ds.env_id:
         import diam.wrappers  # noqa: F401  (registers the diam task ids)
