@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The speed figures the README and the issues quote, rerun together on an otherwise idle machine
+# (check `uptime` first: every figure is a ratio or a time measured in this one run).
+#   bash benchmarks/quiet_rerun.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+run() { echo "== $*"; python3 -m uv run --frozen --all-extras "$@"; }
+echo "load before: $(cut -d' ' -f1-3 /proc/loadavg)"
+run python benchmarks/weighting_speed.py --out benchmarks/results/weighting_speed.md
+run python benchmarks/collect_speed.py --task SafetyBallCircle-v0 --steps 8192 --rounds 3 --threads 1 \
+    --out benchmarks/results/collect_speed_quiet.md
+run python benchmarks/bcq_lag_speed.py --threads 1 2 --rounds 3 --seconds 3.0 --out benchmarks/results/bcq_lag_speed.md
+run python benchmarks/startup_speed.py --rounds 5 --out benchmarks/results/startup_speed.md
+echo "load after: $(cut -d' ' -f1-3 /proc/loadavg)"
