@@ -6,9 +6,9 @@ is imported on first use, so ``import diam.algos`` (and ``diam --help``) stays f
 
 from __future__ import annotations
 
-import importlib
+from diam.lazy import lazy_exports
 
-_CLASSES = {
+_EXPORTS = {
     "PPOLag": "diam.algos.ppo_lag",
     "BC": "diam.algos.bc",
     "BCQLag": "diam.algos.bcq_lag",
@@ -18,14 +18,4 @@ _CLASSES = {
     "CDT": "diam.algos.cdt",
 }
 
-__all__ = list(_CLASSES)
-
-
-def __getattr__(name: str):
-    if name in _CLASSES:
-        return getattr(importlib.import_module(_CLASSES[name]), name)
-    raise AttributeError(f"module 'diam.algos' has no attribute '{name}'")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *__all__])
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)

@@ -10,7 +10,7 @@ Names load lazily so ``diam collect`` can check its input before torch is import
 
 from __future__ import annotations
 
-import importlib
+from diam.lazy import lazy_exports
 
 _EXPORTS = {
     "CollectResult": "diam.collection.run",
@@ -19,10 +19,4 @@ _EXPORTS = {
     "run_collect": "diam.collection.run",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'diam.collection' has no attribute '{name}'")
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)

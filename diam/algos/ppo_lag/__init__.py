@@ -8,7 +8,7 @@ Names load lazily so ``diam collect`` can check its input before torch is import
 
 from __future__ import annotations
 
-import importlib
+from diam.lazy import lazy_exports
 
 _EXPORTS = {
     "CostRolloutBuffer": "diam.algos.ppo_lag.buffers",
@@ -18,10 +18,4 @@ _EXPORTS = {
     "PPOLagPolicy": "diam.algos.ppo_lag.policies",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'diam.algos.ppo_lag' has no attribute '{name}'")
+__getattr__, __all__ = lazy_exports(__name__, _EXPORTS)
