@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -36,38 +35,25 @@ class Checkpoint(BaseCallback):
 
 
 class RichProgress(BaseCallback):
-    """A rich progress bar: steps, steps/s, episodes, mean reward and costs, multipliers."""
+    """diam's progress line for collect: steps, steps/s, episodes, mean reward and costs, multipliers."""
 
     def __init__(self, total: int, recorder, cost_names: Sequence[str], refresh_s: float = 0.25) -> None:
         super().__init__()
         from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-        self.recorder, self.cost_names, self.refresh_s = recorder, list(cost_names), refresh_s
-        self.progress = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]}"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[stats]}"),
-            console=Console(stderr=True),
-            auto_refresh=False,
-        )
-        self.task = self.progress.add_task("collect", total=total, rate="", stats="")
+        from diam.algos.common.progress import ProgressLine
+
+        self.recorder, self.cost_names = recorder, list(cost_names)
+        self.line = ProgressLine(total, "collect", console=Console(stderr=True), refresh_s=refresh_s)
         self.done = 0
-        self._t0 = time.perf_counter()
-        self._next = 0.0
         self._stage = ""
 
     def start(self) -> None:
-        self._t0 = time.perf_counter()
-        self.progress.start()
+        self.line.start()
 
     def stop(self) -> None:
-        self._update(force=True)
-        self.progress.stop()
+        self._update()
+        self.line.stop()
 
     def set_stage(self, i: int, n: int, limits: Sequence[float]) -> None:
         lim = "/".join(f"{v:g}" for v in limits)
@@ -76,30 +62,23 @@ class RichProgress(BaseCallback):
     def _on_step(self) -> bool:
         # Once per env step, or once per segment with its step count (PPOLag's segment path).
         self.done += self.locals.get("n_env_steps") or self.training_env.num_envs
-        self._maybe_update()
+        if self.line.due():
+            self._update()
         return True
 
     def record_episode(self, episode: dict) -> None:  # noqa: ARG002
         """Segment path: refresh as episodes arrive (the step count moves once per segment)."""
-        self._maybe_update()
-
-    def _maybe_update(self) -> None:
-        now = time.perf_counter()
-        if now >= self._next:
-            self._next = now + self.refresh_s
+        if self.line.due():
             self._update()
 
-    def _update(self, force: bool = False) -> None:
+    def _update(self) -> None:
         rec = self.recorder
-        elapsed = max(time.perf_counter() - self._t0, 1e-9)
         stats = f"{self._stage}ep {rec.n_episodes}"
         if rec.episode_returns:
             stats += f" | R {np.mean(rec.episode_returns):.1f}"
             costs = np.mean(np.asarray(rec.episode_costs), axis=0)
             stats += " | C " + "/".join(f"{c:.1f}" for c in costs)
-        model = self.model
+        model = getattr(self, "model", None)  # unset when stopped before training started
         if model is not None and hasattr(model, "lagrangian"):
             stats += " | λ " + "/".join(f"{m:.2f}" for m in model.lagrangian.multipliers)
-        self.progress.update(self.task, completed=min(self.done, self.progress.tasks[0].total or self.done),
-                             rate=f"{self.done / elapsed:,.0f} steps/s", stats=stats)
-        self.progress.refresh()
+        self.line.update(self.done, stats)
