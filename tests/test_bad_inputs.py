@@ -239,6 +239,22 @@ CASES: dict[str, list[str]] = {
     "import-minari out exists": ["data", "import-minari", "diam/x-v0", "--root", "{minari}", "--out", "{data}"],
     "import-minari out not h5": ["data", "import-minari", "diam/x-v0", "--root", "{minari}", "--out", "{new}.csv"],
     "import-minari no costs": ["data", "import-minari", "diam/nocost-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    # one spelling per concept: the new spellings and the kept aliases refuse the same values
+    "collect threads 0": [*COLLECT, "--threads", "0", "--out", "{new}.h5"],
+    "collect device tpu": [*COLLECT, "--device", "tpu", "--out", "{new}.h5"],
+    "collect log-dir is a file": [*COLLECT, "--log-dir", "{garbage}", "--out", "{new}.h5"],
+    "collect log-dir unwritable": [*COLLECT, "--log-dir", UNWRITABLE, "--out", "{new}.h5"],
+    "collect -c 0": ["collect", "BallCircle", "--steps", "2048", "-c", "0", "-o", "{new}.h5"],
+    "train -c nan": [*TRAIN, "-c", "nan", "-o", "{new}.zip"],
+    "train positional missing data": ["train", "{new}.h5", "--algo", "bc", "--out", "{new}.zip"],
+    "weigh data twice": ["weigh", "{data}", "--data", "{weights}", "-c", "20", "--out", "{new}.h5"],
+    "weigh no data": ["weigh", "-c", "20", "--out", "{new}.h5"],
+    "weigh --data missing": ["weigh", "--data", "{new}.h5", "-c", "20", "--out", "{new}.h5"],
+    "data plot two threshold sets": ["data", "plot", "{data}", "-c", "20", "-c", "30", "--out", "{new}.png"],
+    "data info no data": ["data", "info"],
+    "tasks unknown family --json": ["tasks", "--family", "nope", "--json"],
+    "demo device tpu": [*DEMO, "--device", "tpu", "--out", "{new}"],
+    "plot -c nan": ["plot", "{dir}/logs", "-c", "nan", "--out", "{new}.png"],
 }
 
 

@@ -21,7 +21,7 @@ app = typer.Typer(
         "trajectory weights) -> train (offline learner) -> eval (normalized reward and cost)."
     ),
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, PowerShell)
     pretty_exceptions_enable=False,
 )
 

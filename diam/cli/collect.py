@@ -9,6 +9,8 @@ from typing import Optional
 import typer
 from rich.console import Console
 
+from diam.cli import options as o
+
 
 def _sigterm_to_interrupt(signum, frame):  # noqa: ARG001
     raise KeyboardInterrupt
@@ -17,9 +19,9 @@ def _sigterm_to_interrupt(signum, frame):  # noqa: ARG001
 def collect_command(
     task: str = typer.Argument(..., help="Task id or alias, e.g. BallCircle, SafetyBallCircle-v0 or diam/BallCircle-v0 (see `diam tasks`)."),
     steps: int = typer.Option(..., "--steps", help="Env steps to train for (over all envs and all schedule stages; with --resume, earlier runs included)."),
-    out: Path = typer.Option(..., "--out", help="Dataset file to write (.h5). The agent is saved beside it as <name>.agent.zip."),
-    cost_limit: Optional[str] = typer.Option(
-        None, "--cost-limit", help="Episode-cost limit per constraint, comma-separated in the task's cost order, e.g. 20 or 20,5,5. Each > 0."
+    out: Path = typer.Option(..., "--out", "-o", help="Dataset file to write (.h5). The agent is saved beside it as <name>.agent.zip."),
+    cost_limit: Optional[list[str]] = typer.Option(
+        None, "--cost-limit", "-c", help="Episode-cost limit: one number for every constraint, or one per constraint in the task's cost order, e.g. 20 or 20,5,5. Each > 0."
     ),
     cost_limit_schedule: Optional[str] = typer.Option(
         None,
@@ -40,8 +42,11 @@ def collect_command(
     n_epochs: int = typer.Option(10, "--epochs", help="PPO epochs per update."),
     learning_rate: float = typer.Option(3e-4, "--lr", help="Adam learning rate."),
     pid: str = typer.Option("0.05,0.01,0.05", "--pid", help="PID gains Kp,Ki,Kd of the Lagrange multiplier update (Stooke et al. 2020)."),
-    torch_threads: int = typer.Option(1, "--torch-threads", help="Torch threads in the main process (1 is fastest for these small networks)."),
+    threads: int = o.threads_option(help="Torch threads in the main process (1 is fastest for these small networks)."),
+    device: str = typer.Option("cpu", "--device", help=o.DEVICE_HELP + " PPO's small networks step fastest on the CPU."),
+    log_dir: Optional[Path] = typer.Option(None, "--log-dir", help="Folder for the SB3 logger's CSV and TensorBoard files (default: <out stem>_logs/; `diam plot` draws it)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+    torch_threads: Optional[int] = o.torch_threads_alias(),
 ) -> None:
     """Train PPO-Lagrangian on TASK and record every finished episode into a dataset file.
 
@@ -49,11 +54,14 @@ def collect_command(
     --resume continues into the same file.
     """
     from diam.pipeline import CollectSettings, collect
+    from diam.pipeline.settings import beside
 
-    s = CollectSettings(task=task, steps=steps, out=out, cost_limits=cost_limit, schedule=cost_limit_schedule,
+    s = CollectSettings(task=task, steps=steps, out=out, cost_limits=cost_limit or None, schedule=cost_limit_schedule,
                         schedule_mode=schedule_mode, n_envs=n_envs, seed=seed, resume=resume, force=force,
                         rollout_steps=rollout_steps, batch_size=batch_size, n_epochs=n_epochs,
-                        learning_rate=learning_rate, pid=pid, torch_threads=torch_threads)
+                        learning_rate=learning_rate, pid=pid,
+                        torch_threads=threads if torch_threads is None else torch_threads, device=device,
+                        log_dir=log_dir or beside(out, "logs"))
     previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)
     try:
         result = collect(s, progress=progress)
@@ -64,7 +72,7 @@ def collect_command(
     console.print(
         f"{'interrupted: kept' if result.interrupted else 'wrote'} {result.n_episodes} episodes "
         f"({result.n_transitions} transitions) to {result.out}; agent {result.agent_path}; "
-        f"{result.env_steps} env steps in {result.seconds:.1f} s ({result.steps_per_second:,.0f}/s); multipliers {lam}"
+        f"{result.env_steps} env steps in {result.seconds:.1f} s ({result.steps_per_second:,.0f}/s); multipliers {lam}; logs in {s.log_dir}"
     )
     if result.interrupted:
         raise typer.Exit(130)

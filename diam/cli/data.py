@@ -10,6 +10,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from diam.cli import options as o
+from diam.errors import DiamError
+
 
 data_app = typer.Typer(
     help="Inspect offline datasets: sizes, reward/cost quantiles, safe fractions, reward-cost plots.",
@@ -63,15 +66,18 @@ def _task_range(task: str | None, env_id: str | None) -> tuple[str | None, tuple
 
 @data_app.command("info")
 def info_command(
-    file: Path = typer.Argument(..., help="Dataset file (.h5): a diam dataset or a DSRL file."),
+    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
     cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", "-c", help=COST_LIMIT_HELP),
     task: Optional[str] = typer.Option(
         None, "--task", help="Task id whose DSRL reward range normalizes the returns (default: the file's env id, if known)."
     ),
-    as_json: bool = typer.Option(False, "--json", help="Print the statistics as JSON instead of tables."),
+    as_json: bool = o.json_option(),
+    data_alias: Optional[Path] = o.data_alias(),
 ) -> None:
     """Show sizes, env id, cost names, reward / cost-return quantiles, episode lengths and safe fractions."""
     from diam.datasets.stats import dataset_stats, parse_cost_limits
+
+    file = o.one_input(data, data_alias)
 
     _precheck_limits(cost_limit)
     if task is not None:
@@ -146,13 +152,14 @@ def info_command(
 
 @data_app.command("plot")
 def plot_command(
-    file: Path = typer.Argument(..., help="Dataset file (.h5): a diam dataset or a DSRL file."),
+    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
     out: Path = typer.Option(..., "--out", "-o", help="Figure to write (.png, .pdf or .svg); written atomically."),
-    cost_limit: Optional[str] = typer.Option(
-        None, "--cost-limit", "-c", help="Threshold line(s): one number for every constraint or 'k1,k2,...' one per constraint."
+    cost_limit: Optional[list[str]] = typer.Option(
+        None, "--cost-limit", "-c", help="Threshold line(s): one number for every constraint or 'k1,k2,...' one per constraint (one set: the figure draws one)."
     ),
-    title: Optional[str] = typer.Option(None, help="Figure title (default: the file name and env id)."),
+    title: Optional[str] = typer.Option(None, "--title", help="Figure title (default: the file name and env id)."),
     force: bool = typer.Option(False, "--force", help="Overwrite OUT if it exists."),
+    data_alias: Optional[Path] = o.data_alias(),
 ) -> None:
     """Scatter episode reward against episode cost, one panel per constraint, with the threshold line."""
     from diam.datasets.plots import plot_format, save_reward_cost_plot
@@ -160,6 +167,11 @@ def plot_command(
     from diam.datasets.stats import parse_cost_limits
 
     # Everything that can be refused is refused before the (possibly long) load.
+    file = o.one_input(data, data_alias)
+    if cost_limit and len(cost_limit) > 1:
+        raise DiamError(f"data plot draws one threshold set, got {len(cost_limit)} --cost-limit (give 'k1,k2,...' once; "
+                        "`diam data info` takes several)")
+    cost_limit = cost_limit[0] if cost_limit else None
     plot_format(out)
     output_path(out, force, inputs=[file], what="figure")
     _precheck_limits([cost_limit] if cost_limit is not None else None)
@@ -176,16 +188,18 @@ ROOT_HELP = "Minari's dataset folder (default: $MINARI_DATASETS_PATH, else ~/.mi
 
 @data_app.command("export-minari")
 def export_minari_command(
-    file: Path = typer.Argument(..., help="Dataset file (.h5): a diam dataset or a DSRL file."),
+    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
     dataset_id: str = typer.Option(..., "--id", help="Minari dataset id, e.g. diam/ballcircle/medium-v0 (namespace/name-vN)."),
     root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
     force: bool = typer.Option(False, "--force", help="Replace a Minari dataset of the same id."),
+    data_alias: Optional[Path] = o.data_alias(),
 ) -> None:
     """Write a dataset as a Minari dataset, costs included (infos["costs"], cost names in the metadata)."""
     from diam.checks import input_file, output_folder
     from diam.datasets import load_dataset
     from diam.datasets.minari_io import check_dataset_id, default_root, export_minari
 
+    file = o.one_input(data, data_alias)
     folder = output_folder(root if root is not None else default_root(), "Minari root")
     check_dataset_id(dataset_id, folder, force)
     ds = load_dataset(input_file(file, "dataset file"))
@@ -206,8 +220,6 @@ def import_minari_command(
     from diam.datasets.minari_io import import_minari
 
     if out.suffix.lower() not in (".h5", ".hdf5"):
-        from diam.errors import DiamError
-
         raise DiamError(f"dataset file {out} must end in .h5 or .hdf5")
     output_path(out, force, what="dataset file")
     ds = import_minari(source, root=root)

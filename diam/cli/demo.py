@@ -9,19 +9,22 @@ import typer
 from rich.console import Console
 from rich.rule import Rule
 
+from diam.cli import options as o
+
 # A schedule from tempting to conservative limits gives both kinds of trajectory to reweigh.
 SCHEDULE = "60,30,10"
 
 
 def demo_command(
     task: str = typer.Option("BallCircle", help="Task to run the demo on (see `diam tasks`)."),
-    out: Path = typer.Option(Path("demo_out"), help="Folder for the dataset, weights, model and results."),
+    out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Folder for the dataset, weights, model and results."),
     steps: int = typer.Option(40_000, help="Environment steps of online PPO-Lagrangian data collection."),
     train_steps: int = typer.Option(6_000, help="Gradient steps of offline BCQ-Lag training (its `diam train` default)."),
-    cost_limit: float = typer.Option(20.0, help="Episode cost threshold kappa."),
+    cost_limit: float = typer.Option(20.0, "--cost-limit", "-c", help="Episode cost threshold kappa."),
     beta: float = typer.Option(0.4, help="DIAM entropy temperature."),
     episodes: int = typer.Option(5, help="Evaluation episodes."),
     seed: int = typer.Option(0, help="Seed for every step."),
+    device: str = typer.Option("auto", "--device", help=o.DEVICE_HELP + " Used by training and evaluation; collection's PPO stays on the CPU."),
     force: bool = typer.Option(False, "--force", help="Overwrite earlier demo outputs."),
 ) -> None:
     """Collect a small dataset, weigh it with DIAM, train BCQ-Lag on it and evaluate (about 3.5 minutes on 2 cores; at the defaults the policy comes out safe, see README)."""
@@ -36,8 +39,9 @@ def demo_command(
     w = WeighSettings(data=c, method="diam", beta=beta, cost_limits=cost_limit, out=out / "weights.h5",
                       plot=out / "weights.png", force=force)
     t = TrainSettings(algo="bcq-lag", data=c, weights=w, cost_limits=cost_limit, steps=train_steps, seed=seed,
-                      out=out / "model.zip", force=force)
-    e = EvalSettings(models=(t,), episodes=episodes, seeds=(seed,), out=out / "results.json", force=force)
+                      out=out / "model.zip", device=device, force=force)
+    e = EvalSettings(models=(t,), episodes=episodes, seeds=(seed,), out=out / "results.json",
+                     device="cpu" if device == "auto" else device, force=force)
     console = Console()
     start = time.time()
     console.print(Rule(f"collect: PPO-Lagrangian on {task}, {steps} env steps, cost limits {SCHEDULE}"))

@@ -1,4 +1,4 @@
-"""``diam plot``: training curves from the SB3 logs of `diam train` (or any SB3 progress.csv)."""
+"""``diam plot``: training curves from the SB3 logs of `diam train` and `diam collect` (or any SB3 progress.csv)."""
 
 from __future__ import annotations
 
@@ -9,17 +9,19 @@ import typer
 
 
 def log_folder(path: Path) -> Path:
-    """A log folder, a progress.csv, or a model.zip whose `diam train` logs sit beside it."""
-    if path.suffix == ".zip":
-        return path.with_name(path.stem + "_logs")
+    """A log folder, a progress.csv, a model.zip or a dataset .h5 whose logs sit beside it."""
+    from diam.pipeline.settings import beside
+
+    if path.suffix.lower() in (".zip", ".h5", ".hdf5"):
+        return beside(path, "logs")
     return path
 
 
 def plot_command(
-    runs: list[Path] = typer.Argument(..., help="Training logs: model.zip files from `diam train` (their <name>_logs/ is read), log folders or progress.csv files."),
+    runs: list[Path] = typer.Argument(..., help="Logs: model.zip files from `diam train` or data.h5 files from `diam collect` (their <name>_logs/ is read), log folders or progress.csv files."),
     out: Path = typer.Option(..., "--out", "-o", help="Figure to write (.png, .pdf or .svg); written atomically."),
     label: Optional[list[str]] = typer.Option(None, "--label", help="Legend name per run, in order (default: the file or folder name)."),
-    cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", help="Draw the limit on the cost panel: one number for every constraint or '20,5,5'."),
+    cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", "-c", help="Draw the limit on the cost panel: one number for every constraint or '20,5,5'."),
     title: Optional[str] = typer.Option(None, "--title", help="Figure title."),
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
 ) -> None:
@@ -28,7 +30,9 @@ def plot_command(
     Every diam learner logs `lagrangian/multiplier/<cost>` and `lagrangian/cost_estimate/<cost>`
     (the learner's own estimate of its episode cost), and `diam train`'s periodic evaluations log
     `eval/normalized_reward` and `eval/cost/<cost>`: the estimate is drawn dashed beside the
-    measured cost, so a multiplier that never settles shows why.
+    measured cost, so a multiplier that never settles shows why. A `diam collect` log (PPOLag,
+    against env steps) has no evaluations: its rollout means `rollout/ep_rew_mean` and
+    `rollout/ep_cost_mean_<cost>` fill the reward and cost panels.
 
     Example: diam plot bcq.zip bcq_safe.zip --label DIAM --label Safe --cost-limit 20 --out curves.png
     """
@@ -45,7 +49,7 @@ def plot_command(
             raise DiamError(f"no training log at {p}")
     checks.output_path(out, force=force, inputs=folders)
     limits = checks.cost_limits(cost_limit) if cost_limit else None
-    names = labels or [p.stem if p.suffix == ".zip" else (p.parent.name if p.name == "progress.csv" else p.name) for p in runs]
+    names = labels or [p.stem if p.suffix.lower() in (".zip", ".h5", ".hdf5") else (p.parent.name if p.name == "progress.csv" else p.name) for p in runs]
     plot_training_curves(dict(zip(names, folders)), out, title=title,
                          cost_limits=None if limits is None else {"cost": float(limits[0])} if len(limits) == 1
                          else {f"#{i + 1}": float(v) for i, v in enumerate(limits)})

@@ -8,6 +8,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from diam.cli import options as o
+
 
 def tasks_command(
     family: Optional[str] = typer.Option(
@@ -21,6 +23,7 @@ def tasks_command(
     details: bool = typer.Option(
         False, "--details", "-d", help="Add aliases, default gym.make keyword arguments and a description per task."
     ),
+    as_json: bool = o.json_option(),
 ) -> None:
     """List the tasks diam knows: id, family, cost names, episode length, obs/action sizes.
 
@@ -33,6 +36,20 @@ def tasks_command(
     families = task_families()
     if family is not None and family not in families:
         raise DiamError(f"unknown task family '{family}'; known families: {', '.join(families)}")
+    if as_json:  # every field, details included
+        rows = []
+        for info in all_tasks(family):
+            obs, act = info.obs_dim, info.act_dim
+            if build:
+                env = make_env(info.task_id)
+                obs, act = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
+                env.close()
+            rows.append({"task_id": info.task_id, "family": info.family, "cost_names": list(info.cost_names),
+                         "max_episode_steps": info.max_episode_steps, "obs_dim": obs, "act_dim": act,
+                         "reward_range": None if info.reward_range is None else list(info.reward_range),
+                         "aliases": list(info.aliases), "kwargs": dict(info.kwargs), "description": info.description})
+        o.print_json(rows)
+        return
     table = Table(title="diam tasks" + (f" (family {family})" if family else ""))
     columns = ["task id", "family", "costs", "episode steps", "obs", "act", "reward range"]
     if details:

@@ -8,6 +8,8 @@ from typing import Optional
 import numpy as np
 import typer
 
+from diam.cli import options as o
+
 
 METHOD_HELP = (
     "diam (entropy-regularized reweighting as safe as the safe trajectories, paper 4.3), vanilla (uniform), "
@@ -65,10 +67,10 @@ def print_report(result, data: Path, out: Path | None) -> None:
 
 
 def weigh_command(
-    data: Path = typer.Argument(..., help="Dataset file (HDF5, diam or DSRL format)."),
+    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
     method: str = typer.Option("diam", "--method", "-m", help=METHOD_HELP),
     beta: float = typer.Option(0.4, "--beta", help="DIAM entropy weight (> 0) on returns normalized to [0, 1]: small concentrates on the best feasible trajectories, large spreads weight evenly."),
-    cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", help="Episode cost limit kappa: one number for every constraint, or '20,5,5' (or the option repeated) with one per constraint. Needed by diam, safe, safe-top10; other methods use it for the report."),
+    cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", "-c", help="Episode cost limit kappa: one number for every constraint, or '20,5,5' (or the option repeated) with one per constraint. Needed by diam, safe, safe-top10; other methods use it for the report."),
     support: str = typer.Option("safe", "--support", help="DIAM only: which trajectories may carry weight: 'safe' (those under every limit) or 'all' (unsafe ones too, as long as every ratio holds). 'safe' measured a higher weighted return with no weight on unsafe episodes; 'all' only adds entropy (benchmarks/results/weighting_speed.md)."),
     solver: str = typer.Option("fast", "--solver", help="DIAM only: 'fast' (Gibbs dual, numpy) or 'cvxpy' (Clarabel on each convex subproblem; a slow cross-check)."),
     fraction: float = typer.Option(0.1, "--fraction", help="top10 / safe-top10: the share of trajectories kept, in (0, 1]."),
@@ -76,7 +78,9 @@ def weigh_command(
     out: Path = typer.Option(..., "--out", "-o", help="Weights file to write: .h5 (with the dataset fingerprint and metadata, checked at train time) or .npy (bare array)."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Also write the paper's Figure 5 as a PNG: reward-cost scatter of the trajectories with the weights drawn over it, one panel per constraint."),
     plot_beta: Optional[list[str]] = typer.Option(None, "--plot-beta", help="DIAM only: betas for --plot, one row each, e.g. '0.2,0.4,0.6,0.8,1.0' (default: --beta)."),
+    as_json: bool = o.json_option(),
     force: bool = typer.Option(False, "--force", help="Overwrite --out / --plot if they exist."),
+    data_alias: Optional[Path] = o.data_alias(),
 ) -> None:
     """Compute per-trajectory sampling weights and write them to --out, with a report.
 
@@ -84,11 +88,15 @@ def weigh_command(
     """
     from diam.pipeline import WeighSettings, weigh
 
-    s = WeighSettings(data=data, out=out, method=method, cost_limits=cost_limit or None, beta=beta, support=support,
+    s = WeighSettings(data=o.one_input(data, data_alias), out=out, method=method, cost_limits=cost_limit or None, beta=beta, support=support,
                       solver=solver, fraction=fraction, temperature=temperature, plot=plot,
                       plot_betas=tuple(plot_beta or ()), force=force)
     result = weigh(s)
-    print_report(result.weighting, data, out)
+    if as_json:
+        o.print_json({**result.weighting.meta(), "dataset": str(s.data), "weights_file": str(s.out),
+                      "plot": None if s.plot is None else str(s.plot)})
+        return
+    print_report(result.weighting, s.data, out)
     if plot is not None:
         typer.echo(f"wrote {plot}")
 

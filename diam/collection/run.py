@@ -167,6 +167,16 @@ def _quiet_logger(model) -> None:
         model.set_logger(Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if model.verbose >= 1 else []))
 
 
+def _file_logger(log_dir: Path | None):
+    """The SB3 logger every stage writes to: CSV and TensorBoard in ``log_dir`` (the way `diam
+    train` logs), or None for the folder-less one. A resume starts progress.csv over."""
+    if log_dir is None:
+        return None
+    from stable_baselines3.common.logger import configure
+
+    return configure(str(log_dir), ["csv", "tensorboard"])
+
+
 def _load_agent(path: Path, venv, device: str, n_costs: int):
     from diam.algos.ppo_lag.ppo_lag import PPOLag
 
@@ -235,7 +245,7 @@ def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()
     venv = make_vec_env(info.task_id, cfg.n_envs)
     obs_dim = int(np.prod(venv.observation_space.shape))
     act_dim = int(np.prod(venv.action_space.shape))
-    writer = recorder = run = model = None
+    writer = recorder = run = model = logger = None
     end = "failed"
     t0 = time.perf_counter()
     seconds = 0.0
@@ -245,6 +255,7 @@ def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()
             loaded = _load_agent(plan.agent, venv, cfg.device, len(cost_names))
         writer = DatasetWriter(out, obs_dim, act_dim, cost_names, attrs=attrs, resume=cfg.resume, force=cfg.force)
         recorder = EpisodeRecorder(writer, len(cost_names))
+        logger = _file_logger(cfg.log_dir)
         run = _Run(plan, writer, recorder, agent_path, attrs, loaded)
         callbacks: list[Any] = [recorder, Checkpoint(run.save, cfg.checkpoint_every)]
         bar = RichProgress(cfg.steps - plan.steps_done, recorder, cost_names) if progress else None
@@ -275,7 +286,10 @@ def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()
                         model.seed, reseeded = seed, True
                         model.set_random_seed(seed)
                 model_stage = i
-                _quiet_logger(model)
+                if logger is not None:
+                    model.set_logger(logger)
+                else:
+                    _quiet_logger(model)
                 run.start_stage(i, seed, model)
                 if bar is not None:
                     bar.set_stage(i, len(stages), limits)
@@ -296,6 +310,8 @@ def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()
                 run.finish(end)
             if writer is not None:
                 writer.close()
+            if logger is not None:
+                logger.close()
             venv.close()
     return CollectResult(
         out=out,

@@ -57,12 +57,25 @@ def _number(text: str | None) -> float | None:
     return value if value is not None and math.isfinite(value) else None
 
 
-# Panels: title, the column prefixes drawn in it (a prefix matches one column per cost name).
+# Panels: title, the column prefixes drawn in it (a prefix ending in / or _ matches one column
+# per cost name). A log without evaluations (a `diam collect` log: PPOLag's rollouts) draws its
+# rollout means in the reward and cost panels instead.
 PANELS = (
     ("normalized reward (eval)", ("eval/normalized_reward",)),
     ("episode cost: measured (eval, solid) and estimated (dashed)", ("eval/cost/", "lagrangian/cost_estimate/")),
     ("Lagrange multiplier", ("lagrangian/multiplier/",)),
 )
+ROLLOUT_PANELS = (
+    ("episode reward (rollout mean)", ("rollout/ep_rew_mean",)),
+    ("episode cost: rollout mean", ("rollout/ep_cost_mean_",)),
+    ("Lagrange multiplier", ("lagrangian/multiplier/",)),
+)
+
+
+def _panels(columns: dict) -> tuple:
+    """The panels of one run: evaluations where it has them, else its rollout means."""
+    has_eval = any(k.startswith("eval/") for k in columns)
+    return PANELS if has_eval or "rollout/ep_rew_mean" not in columns else ROLLOUT_PANELS
 
 
 def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathLike,
@@ -81,18 +94,23 @@ def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathL
     axes = fig.subplots(len(PANELS), 1, sharex=True)
     colors = [f"C{i}" for i in range(10)]
     drawn = 0
-    for ax, (panel, prefixes) in zip(axes, PANELS):
+    kinds = {label: _panels(columns) for label, columns in logs.items()}
+    for row, ax in enumerate(axes):
+        titles = []
         for i, (label, columns) in enumerate(logs.items()):
+            panel, prefixes = kinds[label][row]
+            titles += [panel] if panel not in titles else []
             for key, points in sorted(columns.items()):
                 match = next((p for p in prefixes if key == p or key.startswith(p)), None)
                 if match is None or not points:
                     continue
-                cost = key[len(match):] if match.endswith("/") else ""
+                cost = key[len(match):] if match.endswith(("/", "_")) else ""
                 style = "--" if match.startswith("lagrangian/cost_estimate") else "-"
                 steps, values = zip(*points)
                 ax.plot(steps, values, style, color=colors[i % 10], marker="." if len(points) < 30 else None,
                         label=f"{label} {cost}".strip() if style == "-" else None)
                 drawn += 1
+        panel = "; ".join(titles)
         if "cost" in panel and cost_limits:
             for name, limit in cost_limits.items():
                 ax.axhline(limit, color="k", lw=0.8, ls=":", label=f"limit {name} {limit:g}")
@@ -101,8 +119,9 @@ def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathL
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, loc="best")
     if not drawn:
-        raise DiamError("the logs hold none of the plotted figures (eval/..., lagrangian/...)")
-    axes[-1].set_xlabel("gradient steps")
+        raise DiamError("the logs hold none of the plotted figures (eval/..., lagrangian/..., rollout/...)")
+    rollouts = {kinds[label] is ROLLOUT_PANELS for label in logs}
+    axes[-1].set_xlabel("steps" if len(rollouts) > 1 else "env steps" if True in rollouts else "gradient steps")
     if title:
         fig.suptitle(title, fontsize=9)
     out = Path(out)

@@ -58,8 +58,10 @@ def _source(value: Any, what: str) -> Path:
 
 
 def beside(out: Path, what: str) -> Path:
-    """``model.zip`` -> ``model_<what>``: where training logs and checkpoints go by default."""
-    stem = out.with_suffix("") if out.suffix == ".zip" else out
+    """``model.zip`` -> ``model_<what>`` (``data.h5`` -> ``data_<what>``): where training and
+    collect logs and checkpoints go by default."""
+    out = Path(out)
+    stem = out.with_suffix("") if out.suffix.lower() in (".zip", ".h5", ".hdf5") else out
     return stem.with_name(f"{stem.name}_{what}")
 
 
@@ -189,6 +191,7 @@ class CollectSettings:
     torch_threads: int = 1
     device: str = "cpu"
     checkpoint_every: int = 1  # env steps between agent saves: 1 saves after every PPO update (what --resume needs), 0 never
+    log_dir: Path | None = None  # the SB3 logger's CSV and TensorBoard files (None: no log files)
     ppo_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -224,7 +227,10 @@ class CollectSettings:
         else:
             checks.output_path(out, self.force, what="dataset file")
             checks.output_path(self.agent_path, self.force or self.resume, what="agent file")
-        _put(self, out=out)
+        log_dir = _path(self.log_dir)
+        if log_dir is not None:
+            checks.output_folder(log_dir, "log folder")
+        _put(self, out=out, log_dir=log_dir)
 
     @property
     def agent_path(self) -> Path:
