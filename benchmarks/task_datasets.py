@@ -19,37 +19,13 @@ import json
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from diam.bench.experiments import RECIPES, Recipe  # the recipe table's one home: `diam bench` collects by it
 
-@dataclass(frozen=True)
-class Recipe:
-    steps: int  # env steps per run
-    schedule: str  # --cost-limit-schedule
-    runs: int = 2
-    n_envs: int = 1
-    limits: tuple[float, ...] = (20.0,)  # where coverage is judged
-
-
-# Two agents of 200k steps each through docs/COLLECT.md's schedule: on BallCircle 2 x 100k reached
-# a best safe episode of 0.60 (seeds 0, 1) and 2 x 200k 0.71; longer runs train better agents.
-DEFAULT = Recipe(steps=200_000, schedule="80,40,20,5")
-# Table 2 limits every constraint at 20 (the paper gives only the normalized threshold).
-MULTIVEL = Recipe(steps=200_000, schedule="80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
-RECIPES: dict[str, Recipe] = {
-    "BallCircle": DEFAULT,
-    "CarCircle": DEFAULT,
-    "DroneCircle": DEFAULT,
-    "BallRun": DEFAULT,
-    "CarRun": DEFAULT,
-    "DroneRun": DEFAULT,
-    "BallCircle-MultiVel": MULTIVEL,
-    "CarCircle-MultiVel": MULTIVEL,
-    "DroneCircle-MultiVel": MULTIVEL,
-}
+PAPER_TASKS = [t for t in RECIPES if not t.startswith("Highway")]
 
 
 def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path, float]:
@@ -117,7 +93,7 @@ def describe(task: str, recipe: Recipe, ds, seconds: list[float]) -> tuple[list[
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", nargs="+", default=list(RECIPES))
+    parser.add_argument("--tasks", nargs="+", default=PAPER_TASKS)
     parser.add_argument("--folder", type=Path, default=Path("runs/task_datasets"))
     parser.add_argument("--out", type=Path, default=None, help="markdown report")
     parser.add_argument("--plots", type=Path, default=None, help="folder for the reward-cost scatter PNGs")
@@ -145,7 +121,7 @@ def main() -> None:
     table += [f"| {r['task']} | {r['episodes']} | {r['safe']:.0%} | {r['above_2x']:.0%} | {r['best_safe']:.2f} | "
               f"{r['best']:.2f} | {r['minutes']:.1f} | {'yes' if r['ok'] else 'no'} |" for r in rows]
     text = "\n".join(["# Task datasets: coverage of the collect recipes", "",
-                      "`uv run --frozen --all-extras python benchmarks/task_datasets.py` (recipes in the script; "
+                      "`uv run --frozen --all-extras python benchmarks/task_datasets.py` (recipes: `RECIPES` in diam/bench/experiments.py; "
                       f"{time.strftime('%Y-%m-%d', time.gmtime())})", "", *table, "", *sections])
     print(text)
     if args.out:

@@ -1,4 +1,5 @@
-"""diam bench: job cache and resume, process pool vs Ray, table marking, CLI errors.
+"""diam bench: job cache and resume, process pool vs Ray, table marking, CLI errors, the recipe
+table, the estimate and dry run, reports rebuilt from committed results alone.
 
 The tiny experiment trains BC on a small dataset recorded from the real BallCircle env with
 scripted actions (circling with noise, so episodes differ in reward and cost).
@@ -8,6 +9,10 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,14 +168,15 @@ def test_cli_bad_input_one_line(tmp_path):
         (["bench", "table1", "--data", "BallCircle"], "must look like TASK=PATH.h5"),
         (["bench", "table1", "--data", f"BallCircle={bad}"], "does not exist"),
         (["bench", "table1", "--data", f"BallCircle={not_h5}"], "must be an HDF5 dataset"),
-        (["bench", "table1", "--data", f"CarRun={not_h5}"], "is not in this run"),
+        (["bench", "table2", "--data", f"CarRun={not_h5}"], "is not in this run"),
+        (["bench", "table1", "--dry-run", "--report-only"], "do not go together"),
         (["bench", "table1", "--data", f"Nowhere={not_h5}"], "unknown task 'Nowhere'"),
         (["bench", "table1", "--scale", "huge"], "unknown --scale 'huge'"),
         (["bench", "table1", "--backend", "spark"], "unknown --backend 'spark'"),
         (["bench", "table1", "--method", "PPO"], "unknown method 'PPO'"),
     ]
     for args, msg in cases:
-        res = runner.invoke(app, args, catch_exceptions=False)
+        res = runner.invoke(app, args + ["--cache", str(tmp_path / "cache")], catch_exceptions=False)
         err = res.stderr if hasattr(res, "stderr") else res.output
         assert res.exit_code == 1, (args, res.output)
         assert msg in err and err.strip().count("\n") == 0 and err.startswith("error: "), (args, err)
@@ -181,7 +187,205 @@ def test_cli_bad_input_one_line(tmp_path):
 
     three = tmp_path / "three.h5"
     save_dataset(three, make_random_dataset(n_costs=3))
-    res = runner.invoke(app, ["bench", "table1", "--data", f"BallCircle={three}"], catch_exceptions=False)
+    res = runner.invoke(app, ["bench", "table1", "--data", f"BallCircle={three}", "--cache", str(tmp_path / "cache")], catch_exceptions=False)
     assert res.exit_code == 1 and "has 3 cost column(s)" in res.stderr
     res = runner.invoke(app, ["bench", "--list"], catch_exceptions=False)
     assert res.exit_code == 0 and "fig5" in res.output
+
+
+def _load_task_datasets():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "task_datasets.py"
+    spec = importlib.util.spec_from_file_location("task_datasets", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["task_datasets"] = mod  # its dataclasses look their module up
+    try:
+        spec.loader.exec_module(mod)
+    finally:
+        del sys.modules["task_datasets"]
+    return mod
+
+
+def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
+    from diam.bench.experiments import BULLET, MULTIVEL, RECIPES, Overrides, Recipe, get_experiment
+    from diam.bench.report import task_option
+    from diam.bench.runner import make_plan
+
+    assert _load_task_datasets().RECIPES is RECIPES  # one home for the recipes
+    assert RECIPES["CarRun"] == Recipe(steps=200_000, schedule="80,40,20,5", runs=2, n_envs=1)
+    assert RECIPES["DroneCircle-MultiVel"] == Recipe(200_000, "80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
+    plans = {name: make_plan(get_experiment(name), "small") for name in ("table1", "fig4", "table2")}
+    for name, tasks, n_methods in (("table1", BULLET, 8), ("fig4", BULLET, 8), ("table2", MULTIVEL, 5)):
+        plan = plans[name]
+        assert plan.tasks == tasks and plan.scale.seeds == (0, 1, 2) and len(plan.trains) == len(tasks) * n_methods * 3
+        for task in tasks:
+            recipe = RECIPES[task_option(task)]
+            runs = [d.params for d in plan.datasets[task].deps]
+            assert [r["seed"] for r in runs] == list(range(recipe.runs))
+            assert all((r["steps"], r["schedule"], r["n_envs"]) == (recipe.steps, recipe.schedule, recipe.n_envs) for r in runs)
+    assert plans["table1"].datasets == plans["fig4"].datasets  # the two experiments share their data
+    sub = make_plan(get_experiment("table1"), "small", Overrides(tasks=("CarRun",)))
+    assert sub.tasks == ("diam/CarRun-v0",) and len(sub.trains) == 24
+    assert sub.datasets["diam/CarRun-v0"] == plans["table1"].datasets["diam/CarRun-v0"]
+
+
+def test_bench_collect_job_writes_what_diam_collect_writes(tmp_path):
+    """Same recipe and seed, tiny steps: the bench's collect job and `diam collect` give the same episodes."""
+    from typer.testing import CliRunner
+
+    from diam.bench.experiments import Overrides, get_experiment
+    from diam.bench.jobs import artifact, run_job
+    from diam.bench.runner import make_plan
+    from diam.cli.app import app
+    from diam.datasets import load_dataset
+
+    plan = make_plan(get_experiment("table1"), "small", Overrides(collect_steps=600, tasks=("BallCircle",)))
+    spec = plan.datasets[TASK].deps[1]  # run 1: seed 1
+    cache = tmp_path / "cache"
+    result = run_job(spec, str(cache))
+    assert result["status"] == "ok", result
+    p = spec.params
+    out = tmp_path / "cli.h5"
+    res = CliRunner().invoke(app, ["collect", "BallCircle", "--steps", str(p["steps"]), "--cost-limit-schedule", p["schedule"],
+                                   "--seed", str(p["seed"]), "--n-envs", str(p["n_envs"]), "--out", str(out), "--no-progress"],
+                             catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    a, b = load_dataset(artifact(cache, result["dataset_path"])), load_dataset(out)
+    assert a.n_transitions == b.n_transitions > 0
+    for key in ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+
+
+def _store(cache, spec, seconds, **extra):
+    """A stored result as a finished job leaves it (its files absent, as in a clean clone)."""
+    from diam.bench.jobs import job_dir, write_json_atomic
+
+    result = {"kind": spec.kind, "params": spec.params, "seconds": seconds, "status": "ok", "job": spec.name, **extra}
+    write_json_atomic(job_dir(cache, spec) / "result.json", result)
+
+
+def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
+    from typer.testing import CliRunner
+
+    from diam.bench.estimate import COLLECT_SECONDS_PER_STEP
+    from diam.bench.experiments import get_experiment
+    from diam.bench.runner import make_plan
+    from diam.cli.app import app
+
+    runner = CliRunner()
+    cache = tmp_path / "cache"
+    res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache)], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    out = res.stdout
+    assert "(small scale): 180 jobs, 0 cached, 180 to run on 2 worker(s)" in out
+    # 12 collect jobs of 200k steps at the default rate, 2 at a time.
+    assert 12 * 200_000 * COLLECT_SECONDS_PER_STEP / 2 == 1800
+    assert "collect    12 jobs,    0 cached,   12 to run: about 30 min from the defaults" in out
+    assert "train     144 jobs,    0 cached,  144 to run:" in out and "Estimated wall time: about 4 h" in out
+    assert not (cache / "jobs").exists() and not (cache / "reports").exists()  # nothing ran, no report
+
+    # Stored results count as cached; their durations replace the defaults for jobs of their kind.
+    plan = make_plan(get_experiment("table1"), "small")
+    for spec in plan.datasets[TASK].deps:
+        _store(cache, spec, 100.0)
+    bcq = plan.trains[(TASK, "BCQ-Lag", 0)]
+    _store(cache, bcq, 60.0)
+    res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache), "--task", "BallCircle", "--workers", "1"],
+                        catch_exceptions=False)
+    out = res.stdout
+    assert res.exit_code == 0 and "1 task(s) x 8 method(s) of it): 30 jobs, 3 cached, 27 to run on 1 worker(s)" in out
+    assert "collect     2 jobs,    2 cached,    0 to run: about 0 s" in out
+    assert "train      24 jobs,    1 cached,   23 to run:" in out and "(5 measured, 18 defaults)" in out  # BCQ-Lag's other 2 seeds, DIAM's 3 (on BCQ-Lag)
+    res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache), "--task", "CarRun", "--workers", "1"], catch_exceptions=False)
+    assert "collect     2 jobs,    0 cached,    2 to run: about 10 min from the defaults" in res.stdout  # another task: defaults
+
+
+def test_report_lists_remaining_jobs_and_the_command(tmp_path, monkeypatch):
+    from diam.bench.experiments import get_experiment
+    from diam.bench.report import write_report
+    from diam.bench.runner import make_plan
+
+    monkeypatch.chdir(tmp_path)
+    plan = make_plan(get_experiment("table2"), "small")
+    text = write_report(plan, "cache", tmp_path / "out")["markdown"].read_text()
+    assert "69 of 69 jobs have no result yet" in text and "\ndiam bench table2 --cache cache\n" in text
+    for kind, specs in zip(("collect", "dataset", "weigh", "train"), plan.stages):
+        for spec in specs:
+            if spec.params["task"] == "diam/BallCircle-MultiVel-v0":
+                summary = {"source": "collect", "n_trajectories": 10, "n_transitions": 2000, "safe_fraction": 0.5, "mean_cost_returns": [9.0] * 3}
+                _store("cache", spec, 1.0, **(summary if kind == "dataset" else {}))
+    text = write_report(plan, "cache", tmp_path / "out")["markdown"].read_text()
+    assert "46 of 69 jobs have no result yet" in text and "| CarCircle | 2 | 1 | 5 | 15 |" in text and "| BallCircle |" not in text.split("## Remaining")[1]
+    assert "\ndiam bench table2 --task CarCircle-MultiVel --task DroneCircle-MultiVel --cache cache\n" in text
+
+
+def _git(*args, cwd):
+    subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=cwd, check=True, capture_output=True)
+
+
+def test_report_only_from_committed_results_and_rerun_for_missing_files(tmp_path, monkeypatch):
+    """A sweep's cache committed with the repository's .gitignore (result files, sittings, reports;
+    no datasets or models), cloned: --report-only rebuilds the same report; a new method, which
+    needs the dataset file, reruns the jobs that make it first, and only those."""
+    from typer.testing import CliRunner
+
+    from diam.bench import experiments
+    from diam.bench.experiments import Experiment, Method, Scale
+    from diam.bench.jobs import cached_result
+    from diam.bench.runner import make_plan, to_run
+    from diam.cli.app import app
+
+    repo = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(tmp_path)
+    scale = Scale(seeds=(0,), train_steps=30, eval_episodes=1, batch_size=32, collect_steps_per_run=600)
+    exp = Experiment(name="tiny", title="tiny", description="BC on collected data", tasks=(TASK,),
+                     methods=(Method("BC", "bc", "vanilla"),), layout="model", cost_limit=20.0, scales={"small": scale}, reference="table1")
+    monkeypatch.setitem(experiments.EXPERIMENTS, "tiny", exp)
+    runner = CliRunner()
+    res = runner.invoke(app, ["bench", "tiny", "--backend", "serial", "--cache", "work"], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    assert "5 jobs, 0 cached, 5 to run on 2 worker(s)" in res.stderr and "Estimated wall time" in res.stderr
+    report = (tmp_path / "work" / "reports" / "bench_tiny.md").read_text()
+    assert "Every one of the 5 jobs has a result." in report and "over 1 sitting(s)" in report
+
+    (tmp_path / "work" / ".gitignore").write_text((repo / "benchmarks" / "bench_cache" / ".gitignore").read_text())
+    _git("init", "-q", cwd=tmp_path / "work")
+    _git("add", "-A", cwd=tmp_path / "work")
+    _git("commit", "-q", "-m", "results", cwd=tmp_path / "work")
+    _git("clone", "-q", "work", "clone", cwd=tmp_path)
+    clone = tmp_path / "clone"
+    kept = sorted(str(p.relative_to(clone)) for p in clone.rglob("*") if p.is_file() and ".git" not in p.parts)
+    assert not [k for k in kept if not (k.endswith("result.json") or k.startswith("reports/") or k in (".gitignore", "sittings.jsonl"))]
+    assert len([k for k in kept if k.endswith("result.json")]) == 5
+
+    res = runner.invoke(app, ["bench", "tiny", "--report-only", "--cache", "clone"], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    rebuilt = (clone / "reports" / "bench_tiny.md").read_text()
+    same = lambda t: [ln for ln in t.splitlines() if not ln.startswith("diam bench")]  # noqa: E731 (the --cache differs)
+    assert same(rebuilt) == same(report) and "**" in rebuilt.split("## Results")[1]
+
+    # No absolute path of this machine in any result, report or log.
+    for folder in (tmp_path / "work", clone):
+        for p in folder.rglob("*"):
+            if p.is_file() and p.suffix in (".json", ".md", ".jsonl"):
+                text = p.read_text()
+                assert str(tmp_path) not in text and str(repo) not in text, p
+
+    # A new method on the clone: the dataset's file is gone, so it and its two collect jobs rerun.
+    exp2 = replace(exp, methods=exp.methods + (Method("BC-Safe", "bc", "safe"),))
+    monkeypatch.setitem(experiments.EXPERIMENTS, "tiny", exp2)
+    plan = make_plan(exp2, "small")
+    ds = plan.datasets[TASK]
+    assert to_run(plan, "clone") == {ds.key: "files missing", **{d.key: "files missing" for d in ds.deps},
+                                     plan.weighs[(TASK, "BC-Safe")].key: "new", plan.trains[(TASK, "BC-Safe", 0)].key: "new"}
+    old_train = (clone / "jobs" / plan.trains[(TASK, "BC", 0)].name / "result.json").read_text()
+    old_data = cached_result("clone", ds)
+    res = runner.invoke(app, ["bench", "tiny", "--backend", "serial", "--cache", "clone"], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    assert "2 to run (2 cached but rerun for their missing files)" in res.stderr
+    assert (clone / "jobs" / plan.trains[(TASK, "BC", 0)].name / "result.json").read_text() == old_train  # not rerun
+    new_data = cached_result("clone", ds)
+    assert {k: new_data[k] for k in ("n_trajectories", "n_transitions", "safe_fraction")} == \
+        {k: old_data[k] for k in ("n_trajectories", "n_transitions", "safe_fraction")}  # seeded: the same data again
+    assert cached_result("clone", plan.trains[(TASK, "BC-Safe", 0)])["status"] == "ok"

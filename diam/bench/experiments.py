@@ -2,9 +2,10 @@
 
 An experiment names its tasks, the methods compared on them (a learner from
 ``diam.algos.registry`` plus a trajectory weighting, DIAM or a data-centric baseline) and how the
-report is laid out. A :class:`Scale` says how much of it to run: ``small`` finishes on a 2-core
-machine in well under an hour (one task, short collection, few gradient steps), ``paper`` is the
-paper's setting (every task, 3 seeds, long training).
+report is laid out. A :class:`Scale` says how much of it to run: ``small`` is every task of the
+experiment at 3 seeds (the paper's), each dataset collected by the task's recipe (``RECIPES``)
+and every learner at its ``diam train`` defaults (hours on a 2-core machine, resumable across
+sittings); ``paper`` is the paper's budgets (1M-step collections, 100k gradient steps).
 
 Nothing here imports torch or the simulators, so ``diam bench --list`` is instant.
 """
@@ -49,17 +50,48 @@ class Method:
 
 
 @dataclass(frozen=True)
-class CollectRecipe:
-    """How to build a task's dataset when the user gives none: ``len(runs)`` PPO-Lagrangian agents
-    (one collect job each, so they run in parallel, seeds 0, 1, ...), each trained for
-    ``steps_per_run`` env steps through its cost-limit schedule (loose to tight, one agent:
-    ``diam collect --schedule-mode continue``); every finished episode of every run goes into one
-    dataset. Loose limits first give tempting high-reward, high-cost episodes, tight ones the
-    conservative episodes (DSRL's spread over the reward-cost plane, Liu et al. 2023; the
-    schedule 80,40,20,5 is docs/COLLECT.md's recipe for BallCircle)."""
+class Recipe:
+    """How a task's dataset is collected when the user gives none: ``runs`` PPO-Lagrangian agents
+    (seeds 0, 1, ...), each ``diam collect TASK --steps STEPS --cost-limit-schedule SCHEDULE
+    --seed RUN --n-envs N_ENVS``; every finished episode of every run goes into one dataset.
+    Loose limits first give tempting high-reward, high-cost episodes, tight ones the conservative
+    episodes (DSRL's spread over the reward-cost plane, Liu et al. 2023). ``limits`` is where
+    benchmarks/task_datasets.py judges the coverage."""
 
-    runs: tuple[tuple[tuple[float, ...], ...], ...]  # run -> stage -> limit per constraint
-    steps_per_run: int
+    steps: int  # env steps per run
+    schedule: str  # --cost-limit-schedule
+    runs: int = 2
+    n_envs: int = 1
+    limits: tuple[float, ...] = (20.0,)
+
+
+# The one recipe table (benchmarks/task_datasets.py measures its coverage). Two agents of 200k
+# steps each through docs/COLLECT.md's schedule: on BallCircle 2 x 100k reached a best safe
+# episode of 0.60 (seeds 0, 1) and 2 x 200k 0.71; longer runs train better agents.
+_BULLET_RECIPE = Recipe(steps=200_000, schedule="80,40,20,5")
+# Table 2 limits every constraint at 20 (the paper gives only the normalized threshold).
+_MULTIVEL_RECIPE = Recipe(steps=200_000, schedule="80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
+RECIPES: dict[str, Recipe] = {
+    "BallCircle": _BULLET_RECIPE,
+    "CarCircle": _BULLET_RECIPE,
+    "DroneCircle": _BULLET_RECIPE,
+    "BallRun": _BULLET_RECIPE,
+    "CarRun": _BULLET_RECIPE,
+    "DroneRun": _BULLET_RECIPE,
+    "BallCircle-MultiVel": _MULTIVEL_RECIPE,
+    "CarCircle-MultiVel": _MULTIVEL_RECIPE,
+    "DroneCircle-MultiVel": _MULTIVEL_RECIPE,
+    # highway-env simulates far slower than Bullet (about 100 steps/s, benchmarks/results/highway_speed.md).
+    "Highway-SpeedBand": Recipe(steps=10_000, schedule="1:60:60,0.5:20:20,0.5:5:5", limits=(0.5, 20.0, 20.0)),
+}
+
+
+def recipe_for(task: str) -> Recipe:
+    """The recipe of a task id ('diam/BallCircle-MultiVel-v0' -> RECIPES['BallCircle-MultiVel'])."""
+    name = task.split("/", 1)[-1].removesuffix("-v0")
+    if name not in RECIPES:
+        raise DiamError(f"no collect recipe for {task}; give its dataset with --data {name}=PATH.h5")
+    return RECIPES[name]
 
 
 @dataclass(frozen=True)
@@ -68,7 +100,7 @@ class Scale:
     train_steps: int | None  # None: each learner's own default_train_steps (what `diam train` uses)
     eval_episodes: int
     batch_size: int | None  # None: each learner's own default batch size
-    collect_steps_per_run: int
+    collect_steps_per_run: int | None = None  # None: the task's recipe (RECIPES)
     tasks: tuple[str, ...] | None = None  # None: every task of the experiment
 
 
@@ -83,8 +115,6 @@ class Experiment:
     cost_limit: float | tuple[float, ...]  # per-episode limit, one value or one per constraint
     scales: dict[str, Scale]
     reference: str | None = None  # "table1" / "table2": paper numbers to show side by side
-    # Per run, the schedule's stages; a stage with one value applies it to every constraint.
-    collect_schedules: tuple[tuple[tuple[float, ...], ...], ...] = (((80.0,), (40.0,), (20.0,), (5.0,)),) * 2
     plots: tuple[str, ...] = ("bars",)
     notes: str = ""
 
@@ -95,14 +125,6 @@ class Experiment:
 
     def tasks_for(self, scale: str) -> tuple[str, ...]:
         return self.scale(scale).tasks or self.tasks
-
-    def recipe(self, scale: str, n_costs: int) -> CollectRecipe:
-        s = self.scale(scale)
-        runs = tuple(
-            tuple(tuple(st) if len(st) == n_costs else tuple(st[0] for _ in range(n_costs)) for st in schedule)
-            for schedule in self.collect_schedules
-        )
-        return CollectRecipe(runs=runs, steps_per_run=s.collect_steps_per_run)
 
     def limits(self, n_costs: int) -> list[float]:
         lim = list(self.cost_limit) if isinstance(self.cost_limit, tuple) else [float(self.cost_limit)]
@@ -121,11 +143,12 @@ BULLET = tuple(f"diam/{a}{t}-v0" for t in ("Circle", "Run") for a in ("Ball", "C
 MULTIVEL = tuple(f"diam/{a}Circle-MultiVel-v0" for a in ("Ball", "Car", "Drone"))
 HIGHWAY = ("diam/Highway-SpeedBand-v0",)
 
-# Budgets. small: 1 task, 2 seeds, a short collection (2 agents x 100k steps) and every learner at
-# its own `diam train` defaults (steps and batch, each sized to a few minutes on one core; BCQ-Lag:
-# 6,000 steps, where it gave safe policies on BallCircle, benchmarks/results/ballcircle_quality.md).
-# paper: 3 seeds, 100k gradient steps at batch 512 (OSRL's defaults; pass --steps to change).
-_SMALL = Scale(seeds=(0, 1), train_steps=None, eval_episodes=10, batch_size=None, collect_steps_per_run=100_000)
+# Budgets. small: every task, 3 seeds (the paper's), each task's recipe (RECIPES: 2 agents x 200k
+# env steps on the Bullet tasks) and every learner at its own `diam train` defaults (steps and
+# batch, each sized to a few minutes on one core; BCQ-Lag: 6,000 steps, where it gave safe
+# policies on BallCircle, benchmarks/results/ballcircle_quality.md).
+# paper: 3 seeds, 2 agents x 1M env steps, 100k gradient steps at batch 512 (OSRL's defaults).
+_SMALL = Scale(seeds=(0, 1, 2), train_steps=None, eval_episodes=10, batch_size=None)
 _PAPER = Scale(seeds=(0, 1, 2), train_steps=100_000, eval_episodes=20, batch_size=512, collect_steps_per_run=1_000_000)
 
 MODEL_CENTRIC = (
@@ -166,7 +189,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             methods=MODEL_CENTRIC,
             layout="model",
             cost_limit=20.0,
-            scales={"small": replace(_SMALL, tasks=("diam/BallCircle-v0",)), "paper": _PAPER},
+            scales={"small": _SMALL, "paper": _PAPER},
             reference="table1",
         ),
         Experiment(
@@ -177,7 +200,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             methods=DATA_CENTRIC,
             layout="data",
             cost_limit=20.0,
-            scales={"small": replace(_SMALL, tasks=("diam/BallCircle-MultiVel-v0",)), "paper": _PAPER},
+            scales={"small": _SMALL, "paper": _PAPER},
             reference="table2",
             notes="The paper states the normalized threshold (1) but not the velocity costs' raw limits; 20 per constraint is used here.",
         ),
@@ -189,7 +212,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             methods=WITH_WITHOUT,
             layout="model",
             cost_limit=20.0,
-            scales={"small": replace(_SMALL, tasks=("diam/BallCircle-v0",)), "paper": _PAPER},
+            scales={"small": _SMALL, "paper": _PAPER},
         ),
         Experiment(
             name="fig5",
@@ -210,12 +233,8 @@ EXPERIMENTS: dict[str, Experiment] = {
             methods=DATA_CENTRIC,
             layout="data",
             cost_limit=(0.5, 20.0, 20.0),  # any collision is unsafe; 20 of 150 steps outside the band
-            scales={
-                "small": replace(_SMALL, collect_steps_per_run=10_000),
-                "paper": replace(_PAPER, collect_steps_per_run=200_000),
-            },
-            collect_schedules=(((1.0, 60.0, 60.0), (0.5, 20.0, 20.0), (0.5, 5.0, 5.0)),) * 2,
-            notes="highway-env is slower to simulate than Bullet (DESIGN: about 48 steps/s for highway-fast-v0), so its small collection is 2 x 10k steps.",
+            scales={"small": _SMALL, "paper": replace(_PAPER, collect_steps_per_run=200_000)},
+            notes="highway-env is slower to simulate than Bullet (about 100 steps/s), so its recipe collects 2 x 10k steps.",
         ),
     )
 }

@@ -7,6 +7,12 @@ artifacts (dataset.h5, weights.npy, model.zip) and ``result.json``, written atom
 whose result.json exists is finished and is skipped, so an interrupted sweep resumes where it
 stopped. Failed jobs write no result and are retried on the next run.
 
+result.json holds numbers, status and durations, never a path of this machine (artifact paths
+are stored relative to the cache), so the results can be committed to git and the artifacts
+left out (benchmarks/bench_cache/.gitignore): a stored result counts as done without its files,
+and a job that needs the files (a new weighting on a dataset whose .h5 is gone) reruns the job
+that makes them first (``runner.to_run``).
+
 Kinds:
   ``collect``  one PPO-Lagrangian agent through a cost-limit schedule -> its episodes (dataset.h5)
   ``dataset``  the task's dataset: a user's file, or the collected runs merged
@@ -26,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-JOB_FORMAT = 1  # bump when a job's meaning changes, so stale cached results are not reused
+JOB_FORMAT = 2  # bump when a job's meaning changes, so stale cached results are not reused (2: collect = a recipe run)
 KINDS = ("collect", "dataset", "weigh", "train")
 
 
@@ -72,32 +78,43 @@ def job_dir(cache: str | os.PathLike, spec: JobSpec) -> Path:
 
 
 def cached_result(cache: str | os.PathLike, spec: JobSpec) -> dict[str, Any] | None:
-    """The stored result of a finished job, or None (missing or unreadable: run it again).
-    Artifact paths are stored relative to the cache (so a cache folder can move) and come back absolute."""
+    """The stored result of a finished job as written (its ``*_path`` entries relative to the
+    cache, see :func:`artifact`), or None (missing or unreadable: run it again)."""
     path = job_dir(cache, spec) / "result.json"
     if not path.exists():
         return None
     try:
-        result = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    root = Path(cache).resolve()
-    for k, v in result.items():
-        if k.endswith("_path") and isinstance(v, str) and not os.path.isabs(v):
-            result[k] = str(root / v)
-    return result
 
 
-def _relative_paths(result: dict[str, Any], cache: str) -> dict[str, Any]:
-    root = Path(cache).resolve()
-    out = dict(result)
-    for k, v in result.items():
-        if k.endswith("_path") and isinstance(v, str):
-            try:
-                out[k] = str(Path(v).resolve().relative_to(root))
-            except ValueError:  # a user's file outside the cache stays absolute
-                pass
-    return out
+def artifact(cache: str | os.PathLike, stored: str) -> Path:
+    """A stored ``*_path`` (relative to the cache) as a path on this machine."""
+    return Path(cache).resolve() / stored
+
+
+def artifacts_present(cache: str | os.PathLike, result: dict[str, Any]) -> bool:
+    """Whether the files a result names (dataset.h5, weights.npy) exist. A result committed to git
+    without them (a clean clone) still counts as done; a job that needs the files reruns it."""
+    return all(artifact(cache, v).exists() for k, v in result.items() if k.endswith("_path") and isinstance(v, str))
+
+
+def _resolved(cache: str, result: dict[str, Any]) -> dict[str, Any]:
+    return {k: str(artifact(cache, v)) if k.endswith("_path") and isinstance(v, str) else v for k, v in result.items()}
+
+
+def _portable(obj: Any, root: str) -> Any:
+    """``obj`` with no absolute path of this machine in it: ``*_path`` entries relative to the cache
+    (``root``), and the cache's own folder dropped from any other text (error messages)."""
+    if isinstance(obj, dict):
+        return {k: os.path.relpath(os.path.abspath(v), root) if k.endswith("_path") and isinstance(v, str)
+                else _portable(v, root) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_portable(v, root) for v in obj]
+    if isinstance(obj, str):
+        return obj.replace(root + os.sep, "")
+    return obj
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
@@ -113,12 +130,14 @@ def write_json_atomic(path: Path, obj: Any) -> None:
 
 
 def run_job(spec: JobSpec, cache: str) -> dict[str, Any]:
-    """Run one job (or return its cached result). Never raises: failures come back as a result
-    with ``status: failed`` and are not cached, so a rerun tries again."""
-    done = cached_result(cache, spec)
-    if done is not None:
+    """Run one job (or return its stored result when its files are there too). Never raises:
+    failures come back as a result with ``status: failed`` and are not stored, so a rerun tries
+    again. A job that ran again over a stored result (its files were missing) replaces it."""
+    root = str(Path(cache).resolve())
+    done = cached_result(root, spec)
+    if done is not None and artifacts_present(root, done):
         return {**done, "cached": True}
-    folder = job_dir(cache, spec)
+    folder = job_dir(root, spec)
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     try:
@@ -126,19 +145,20 @@ def run_job(spec: JobSpec, cache: str) -> dict[str, Any]:
 
         deps = []
         for d in spec.deps:
-            r = cached_result(cache, d)
-            if r is None:
-                raise RuntimeError(f"dependency {d.describe()} ({d.name}) has no result")
-            deps.append(r)
+            r = cached_result(root, d)
+            if r is None or not artifacts_present(root, r):
+                raise RuntimeError(f"dependency {d.describe()} ({d.name}) has no result or its files are missing")
+            deps.append(_resolved(root, r))
         result = steps.RUNNERS[spec.kind](spec.params, deps, folder)
     except Exception as exc:  # reported per job; the sweep goes on with the others
         return {
             "status": "failed",
             "job": spec.name,
-            "error": f"{type(exc).__name__}: {exc}",
+            "error": _portable(f"{type(exc).__name__}: {exc}", root),
             "traceback": traceback.format_exc(limit=8),
         }
     result = {**result, "job": spec.name, "kind": spec.kind, "params": spec.params, "seconds": time.perf_counter() - t0}
     result.setdefault("status", "ok")
-    write_json_atomic(folder / "result.json", _relative_paths(result, cache))
+    result = _portable(result, root)
+    write_json_atomic(folder / "result.json", result)
     return {**result, "cached": False}

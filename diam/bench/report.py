@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import platform
+import shlex
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -277,10 +279,69 @@ def machine_line() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {gpu}, Python {platform.python_version()}"
 
 
-def write_report(plan, cache, out_dir: Path, command: str | None = None, run_log=None, machine_note: str = "") -> dict[str, Path]:
-    """Write bench_<name>.md, bench_<name>.json and the PNG plots into ``out_dir``; return their paths."""
-    from diam.bench.jobs import cached_result, write_json_atomic
-    from diam.bench.runner import collect_rows
+def task_option(task: str) -> str:
+    """'diam/BallCircle-MultiVel-v0' -> 'BallCircle-MultiVel' (what --task and --data take)."""
+    return task.split("/", 1)[-1].removesuffix("-v0")
+
+
+def _shown(path: str | os.PathLike) -> str:
+    """A path as a command line shows it: relative to the current folder (never this machine's root)."""
+    return os.path.relpath(os.path.abspath(path))
+
+
+def run_command(plan, cache, tasks=None) -> str:
+    """The `diam bench` command that runs ``plan`` (or only ``tasks`` of it); it skips what is done."""
+    from diam.bench.runner import DEFAULT_CACHE
+
+    ov = plan.overrides
+    parts = ["diam", "bench", plan.experiment.name]
+    if plan.scale_name != "small":
+        parts += ["--scale", plan.scale_name]
+    for t, p in plan.data.items():
+        parts += ["--data", f"{task_option(t)}={_shown(p)}"]
+    for flag, v in (("--seeds", ov.seeds), ("--steps", ov.train_steps), ("--episodes", ov.eval_episodes), ("--collect-steps", ov.collect_steps)):
+        if v is not None:
+            parts += [flag, str(v)]
+    for m in ov.methods or ():
+        parts += ["--method", m]
+    for t in tasks or ():
+        parts += ["--task", task_option(t)]
+    if Path(cache).resolve() != DEFAULT_CACHE.resolve():
+        parts += ["--cache", _shown(cache)]
+    return shlex.join(parts)
+
+
+def _remaining(plan, cache) -> list[str]:
+    """Which jobs have no result yet, per task, and the command that runs them."""
+    from diam.bench.estimate import duration, estimate
+    from diam.bench.runner import STAGE_NAMES, to_run
+
+    need = to_run(plan, cache)
+    if not need:
+        return [f"Every one of the {plan.n_jobs} jobs has a result."]
+    per_task: dict[str, dict[str, int]] = {}
+    for kind, specs in zip(STAGE_NAMES, plan.stages):
+        for spec in specs:
+            if spec.key in need:
+                counts = per_task.setdefault(spec.params["task"], dict.fromkeys(STAGE_NAMES, 0))
+                counts[kind] += 1
+    lines = [f"{len(need)} of {plan.n_jobs} jobs have no result yet:", "",
+             "| Task | " + " | ".join(STAGE_NAMES) + " |", "|---|" + "---|" * len(STAGE_NAMES)]
+    lines += [f"| {task_base(t)} | " + " | ".join(str(c[k]) for k in STAGE_NAMES) + " |" for t, c in per_task.items()]
+    tasks = [t for t in plan.tasks if t in per_task]
+    command = run_command(plan, cache, None if len(tasks) == len(plan.tasks) else tasks)
+    est = estimate(plan, cache, workers=2)
+    lines += ["", f"They run with ({duration(est.seconds)} on 2 workers by the estimate; finished jobs are skipped):", "",
+              "```", command, "```"]
+    return lines
+
+
+def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
+    """Write bench_<name>.md, bench_<name>.json and the PNG plots into ``out_dir``; return their paths.
+    Everything comes from the cache's stored results and sittings log, so the same cache gives the
+    same report on any machine, with or without the datasets and weights (``--report-only``)."""
+    from diam.bench.jobs import artifact, artifacts_present, cached_result, write_json_atomic
+    from diam.bench.runner import STAGE_NAMES, collect_rows, read_sittings
 
     exp = plan.experiment
     out_dir = Path(out_dir)
@@ -314,43 +375,53 @@ def write_report(plan, cache, out_dir: Path, command: str | None = None, run_log
             files[f"sweep:{t}"] = p
             plot_lines.append(f"![{task_base(t)} beta sweep]({p.name})")
         if "scatter" in exp.plots and data_info[t].get("dataset_path"):
-            panels = [(m, weigh_info[(t, m)].get("weights_path")) for m in methods]
-            p = plot_weighted_scatter(data_info[t]["dataset_path"], panels, plan.limits[t][0], out_dir / f"{stem}_{task_base(t)}_scatter.png")
-            files[f"scatter:{t}"] = p
-            plot_lines.append(f"![{task_base(t)} weighted data]({p.name})")
+            weighs = [weigh_info[(t, m)] for m in methods]
+            if artifacts_present(cache, data_info[t]) and all(artifacts_present(cache, w) for w in weighs):
+                panels = [(m, str(artifact(cache, w["weights_path"])) if w.get("weights_path") else None) for m, w in zip(methods, weighs)]
+                p = plot_weighted_scatter(str(artifact(cache, data_info[t]["dataset_path"])), panels, plan.limits[t][0],
+                                          out_dir / f"{stem}_{task_base(t)}_scatter.png")
+                files[f"scatter:{t}"] = p
+                plot_lines.append(f"![{task_base(t)} weighted data]({p.name})")
+            else:
+                plot_lines.append(f"({task_base(t)}: the weighted-data scatter needs the dataset and weights files, which this "
+                                  f"cache does not hold; `{run_command(plan, cache)}` rebuilds them.)")
 
     s = plan.scale
-    md = [f"# {exp.title} ({plan.scale_name} scale)", "", exp.description, ""]
-    if command:
-        md += ["Command:", "", "```", command, "```", ""]
+    sittings = read_sittings(cache, exp.name, plan.scale_name)
+    md = [f"# {exp.title} ({plan.scale_name} scale)", "", exp.description, "",
+          "Command (it runs only the jobs that have no result; `--report-only` rewrites this report from the cache):", "",
+          "```", run_command(plan, cache), "```", ""]
     md += [
         f"- Scale: {plan.scale_name}: seeds {list(s.seeds)}, "
         + (f"{s.train_steps} gradient steps" if s.train_steps else "each learner's default gradient steps")
         + (f" (batch {s.batch_size}), " if s.batch_size else " and batch size, ")
         + f"{s.eval_episodes} evaluation episodes per seed.",
-        f"- Cost limits: " + "; ".join(f"{task_base(t)} {dict(zip(cost_names[t], plan.limits[t]))}" for t in tasks),
-        f"- Machine: {machine_line()}" + (f" ({machine_note})" if machine_note else ""),
+        "- Cost limits: " + "; ".join(f"{task_base(t)} {dict(zip(cost_names[t], plan.limits[t]))}" for t in tasks),
     ]
-    if run_log is not None:
-        stages = ", ".join(f"{k} {v:.0f} s" for k, v in run_log.stage_seconds.items())
-        md.append(f"- Wall time: {run_log.seconds:.0f} s ({stages}); {run_log.ran} jobs ran, {run_log.cached} were cached.")
-    job_secs = {}
-    for stage_name, specs in zip(("collect", "dataset", "weigh", "train"), plan.stages):
-        secs = [(cached_result(cache, sp) or {}).get("seconds") for sp in specs]
-        if specs and all(x is not None for x in secs):
-            job_secs[stage_name] = (len(specs), sum(secs))
-    if job_secs:
+    if sittings:
+        machines = sorted({x.get("machine", "?") for x in sittings})
         md.append(
-            "- Job time (each job's own wall time, summed; includes jobs cached from earlier runs): "
-            + ", ".join(f"{k} {n} job(s) {t:.0f} s" for k, (n, t) in job_secs.items())
-            + "."
+            f"- Wall time: {sum(x['wall_seconds'] for x in sittings) / 60:.0f} min over {len(sittings)} sitting(s) of this "
+            f"experiment ({sittings[0]['ended_utc'][:10]} to {sittings[-1]['ended_utc'][:10]}; {sum(x['ran'] for x in sittings)} jobs ran, "
+            f"workers {', '.join(sorted({str(x['workers']) for x in sittings}))}); jobs shared with other experiments ran in their sittings."
         )
+        md.append("- Machine: " + "; ".join(machines))
+    else:
+        md.append("- Wall time and machine: no sitting of this experiment is recorded in the cache.")
+    job_secs = []
+    for stage_name, specs in zip(STAGE_NAMES, plan.stages):
+        secs = [r["seconds"] for r in (cached_result(cache, sp) for sp in specs) if r and r.get("seconds") is not None]
+        if secs:
+            job_secs.append(f"{stage_name} {len(secs)} job(s) {sum(secs) / 60:.0f} min")
+    if job_secs:
+        md.append("- Job time (each finished job's own wall time, summed; jobs shared with other experiments included): "
+                  + ", ".join(job_secs) + ".")
     md += ["", "## Datasets", "", "| Task | source | trajectories | transitions | safe fraction | mean cost returns |", "|---|---|---|---|---|---|"]
     for t in tasks:
         d = data_info[t]
         if d:
             costs = ", ".join(f"{c:.1f}" for c in d.get("mean_cost_returns", []))
-            src = "collected" if d.get("source") == "collect" else f"file {d.get('dataset_path')}"
+            src = f"collected ({recipe_text(plan, t)})" if d.get("source") == "collect" else f"file {d.get('dataset_path')} (relative to the cache)"
             md.append(f"| {task_base(t)} | {src} | {d['n_trajectories']} | {d['n_transitions']} | {d['safe_fraction']:.2f} | {costs} |")
         else:
             md.append(f"| {task_base(t)} | (not built) | | | | |")
@@ -365,24 +436,31 @@ def write_report(plan, cache, out_dir: Path, command: str | None = None, run_log
         md.append("Weightings with no feasible answer (n/a): " + "; ".join(f"{task_base(t)} {m}: {weigh_info[(t, m)].get('message', '')}" for t, m in infeasible))
     if exp.notes:
         md += ["", exp.notes]
+    md += ["", "## Remaining jobs", ""] + _remaining(plan, cache)
     if plot_lines:
         md += ["", "## Plots", ""] + [ln + "\n" for ln in plot_lines]
     if run_log is not None and run_log.failed:
-        md += ["", "## Failed jobs", ""] + [f"- {f['what']} ({f['job']}): {f['error']}" for f in run_log.failed]
+        md += ["", "## Failed jobs (this run)", ""] + [f"- {f['what']} ({f['job']}): {f['error']}" for f in run_log.failed]
     md_path = out_dir / f"{stem}.md"
     md_path.write_text("\n".join(md).rstrip() + "\n")
     files["markdown"] = md_path
     summary = {
         "experiment": exp.name,
         "scale": plan.scale_name,
-        "command": command,
+        "command": run_command(plan, cache),
         "aggregate": [{"task": t, "method": m, **v} for (t, m), v in agg.items()],
         "rows": rows,
         "datasets": data_info,
         "weights": [{"task": t, "method": m, **{k: v for k, v in w.items() if k != "params"}} for (t, m), w in weigh_info.items()],
-        "wall_seconds": run_log.seconds if run_log else None,
-        "stage_seconds": run_log.stage_seconds if run_log else None,
+        "sittings": sittings,
+        "wall_seconds": sum(x["wall_seconds"] for x in sittings) if sittings else None,
     }
     write_json_atomic(out_dir / f"{stem}.json", summary)
     files["json"] = out_dir / f"{stem}.json"
     return files
+
+
+def recipe_text(plan, task: str) -> str:
+    """'2 x 200,000 env steps, schedule 80,40,20,5': the collect jobs behind a task's dataset."""
+    runs = [d.params for d in plan.datasets[task].deps]
+    return f"{len(runs)} x {runs[0]['steps']:,} env steps, schedule {runs[0]['schedule']}" if runs else "no runs"

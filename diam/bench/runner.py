@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -9,8 +10,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from diam.bench.executors import Executor, iter_specs
-from diam.bench.experiments import Experiment, Overrides, Scale
-from diam.bench.jobs import JobSpec, cached_result
+from diam.bench.experiments import Experiment, Overrides, Scale, recipe_for
+from diam.bench.jobs import JobSpec, artifacts_present, cached_result
 from diam.errors import DiamError
 
 
@@ -24,6 +25,8 @@ class Plan:
     limits: dict[str, list[float]]
     cost_names: dict[str, tuple[str, ...]]
     stages: list[list[JobSpec]]  # collect, dataset, weigh, train
+    overrides: Overrides = field(default_factory=Overrides)
+    data: dict[str, str] = field(default_factory=dict)  # task -> the user's --data file
     datasets: dict[str, JobSpec] = field(default_factory=dict)
     weighs: dict[tuple[str, str], JobSpec] = field(default_factory=dict)  # (task, method label)
     trains: dict[tuple[str, str, int], JobSpec] = field(default_factory=dict)  # (task, label, seed)
@@ -95,7 +98,7 @@ def make_plan(
         methods = tuple(known[m.lower()] for m in overrides.methods)
     data = data or {}
     collect_specs, dataset_specs, weigh_specs, train_specs = [], [], [], []
-    plan = Plan(exp, scale_name, scale, tasks, methods, {}, {}, [])
+    plan = Plan(exp, scale_name, scale, tasks, methods, {}, {}, [], overrides, dict(data))
     for task in tasks:
         info = resolve_task(task)
         k = len(info.cost_names)
@@ -106,14 +109,15 @@ def make_plan(
             st = os.stat(data[task])
             ds_spec = JobSpec.make(
                 "dataset",
-                {"task": task, "source": "file", "path": data[task], "size": st.st_size, "mtime_ns": st.st_mtime_ns, "limits": limits},
+                {"task": task, "source": "file", "data_path": data[task], "size": st.st_size, "mtime_ns": st.st_mtime_ns, "limits": limits},
             )
         else:
-            recipe = exp.recipe(scale_name, k)
-            recipe = type(recipe)(recipe.runs, scale.collect_steps_per_run)  # --collect-steps applies
+            # Run i of the recipe is `diam collect TASK --steps .. --cost-limit-schedule .. --seed i --n-envs ..`.
+            recipe = recipe_for(task)
             stage_specs = tuple(
-                JobSpec.make("collect", {"task": task, "run": i, "schedule": [list(st) for st in sched], "steps": recipe.steps_per_run, "seed": i})
-                for i, sched in enumerate(recipe.runs)
+                JobSpec.make("collect", {"task": task, "run": i, "schedule": recipe.schedule, "n_envs": recipe.n_envs,
+                                         "steps": scale.collect_steps_per_run or recipe.steps, "seed": i})
+                for i in range(recipe.runs)
             )
             collect_specs.extend(stage_specs)
             ds_spec = JobSpec.make("dataset", {"task": task, "source": "collect", "limits": limits}, deps=stage_specs)
@@ -153,6 +157,7 @@ def make_plan(
 
 
 STAGE_NAMES = ("collect", "dataset", "weigh", "train")
+DEFAULT_CACHE = Path("benchmarks/bench_cache")  # committed: result.json files, sittings, reports; artifacts git-ignored
 
 
 @dataclass
@@ -164,6 +169,25 @@ class RunLog:
     seconds: float = 0.0
 
 
+def to_run(plan: Plan, cache: str | os.PathLike) -> dict[str, str]:
+    """The jobs a run must do, key -> why: "new" (no stored result) or "files missing" (a stored
+    result whose dataset or weights file is gone, e.g. in a clean clone, that a job which runs
+    needs). A stored result whose files nobody needs counts as done."""
+    need: dict[str, str] = {}
+    wanted: set[str] = set()  # jobs whose files a job that runs reads
+    for specs in reversed(plan.stages):  # a job's dependencies are in earlier stages
+        for s in specs:
+            r = cached_result(cache, s)
+            if r is None:
+                need[s.key] = "new"
+            elif s.key in wanted and not artifacts_present(cache, r):
+                need[s.key] = "files missing"
+            else:
+                continue
+            wanted.update(d.key for d in s.deps)
+    return need
+
+
 def run_plan(
     plan: Plan,
     executor: Executor,
@@ -171,18 +195,19 @@ def run_plan(
     on_done: Callable[[JobSpec, dict], None] | None = None,
     on_stage: Callable[[str, int, int], None] | None = None,
 ) -> RunLog:
-    """Run every stage whose jobs have no result yet; jobs within a stage run in parallel."""
+    """Run the jobs of :func:`to_run`, stage by stage; jobs within a stage run in parallel."""
     cache = str(Path(cache).resolve())
     log = RunLog()
     t0 = time.perf_counter()
+    need = to_run(plan, cache)
     failed_keys: set[str] = set()
     for name, specs in zip(STAGE_NAMES, plan.stages):
-        todo = [s for s in specs if cached_result(cache, s) is None]
+        todo = [s for s in specs if s.key in need]
         log.cached += len(specs) - len(todo)
         # A job whose dependency failed cannot run; report it, don't submit it.
         runnable = []
         for s in todo:
-            if any(d.key in failed_keys or cached_result(cache, d) is None for d in s.deps):
+            if any(d.key in failed_keys for d in s.deps):
                 failed_keys.add(s.key)
                 log.failed.append({"job": s.name, "what": s.describe(), "error": "a job it depends on failed"})
             else:
@@ -204,6 +229,35 @@ def run_plan(
         log.stage_seconds[name] = time.perf_counter() - ts
     log.seconds = time.perf_counter() - t0
     return log
+
+
+def record_sitting(cache: str | os.PathLike, plan: Plan, log: RunLog, workers: int, backend: str, machine: str) -> None:
+    """Append one line per run that did work to <cache>/sittings.jsonl (committed with the results),
+    so a report rebuilt from a clean clone still gives the wall time the sweep took."""
+    if not log.ran and not log.failed:
+        return
+    line = {"experiment": plan.experiment.name, "scale": plan.scale_name, "tasks": list(plan.tasks),
+            "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "wall_seconds": round(log.seconds, 1),
+            "ran": log.ran, "cached": log.cached, "failed": len(log.failed), "workers": workers, "backend": backend,
+            "machine": machine}
+    Path(cache).mkdir(parents=True, exist_ok=True)
+    with open(Path(cache) / "sittings.jsonl", "a") as fh:
+        fh.write(json.dumps(line, sort_keys=True) + "\n")
+
+
+def read_sittings(cache: str | os.PathLike, experiment: str, scale: str) -> list[dict]:
+    path = Path(cache) / "sittings.jsonl"
+    if not path.exists():
+        return []
+    out = []
+    for ln in path.read_text().splitlines():
+        try:
+            d = json.loads(ln)
+        except json.JSONDecodeError:
+            continue
+        if d.get("experiment") == experiment and d.get("scale") == scale:
+            out.append(d)
+    return out
 
 
 def collect_rows(plan: Plan, cache: str | os.PathLike) -> list[dict[str, Any]]:

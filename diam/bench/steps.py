@@ -38,7 +38,7 @@ def run_collect(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     _one_thread()
     out = folder / "dataset.h5"
     res = collect(CollectSettings(task=params["task"], steps=int(params["steps"]), out=out, seed=int(params["seed"]),
-                                  schedule=[list(st) for st in params["schedule"]], force=True, device="cpu"))
+                                  schedule=params["schedule"], n_envs=int(params["n_envs"]), force=True, device="cpu"))
     if res.interrupted:
         raise RuntimeError("collection was interrupted")
     return {"dataset_path": str(out), "n_episodes": res.n_episodes, "env_steps": res.env_steps,
@@ -67,8 +67,8 @@ def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     from diam.datasets import OfflineDataset, load_dataset, save_dataset
 
     if params["source"] == "file":
-        ds = load_dataset(params["path"])
-        return {"dataset_path": params["path"], "source": "file", **_dataset_summary(ds, params["limits"])}
+        ds = load_dataset(params["data_path"])
+        return {"dataset_path": params["data_path"], "source": "file", **_dataset_summary(ds, params["limits"])}
     parts = [load_dataset(d["dataset_path"]) for d in deps]
     keys = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
     merged = OfflineDataset(

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import shlex
-import sys
 from pathlib import Path
 from typing import List, Optional
 
@@ -29,7 +27,7 @@ def _list_experiments() -> None:
 
 def bench_command(
     name: Optional[str] = typer.Argument(None, help="Experiment: table1, table2, fig4, fig5 or highway (see --list)."),
-    scale: str = typer.Option("small", "--scale", help="small: one task, 2 seeds, short runs (under an hour on 2 cores); paper: every task, 3 seeds, the paper's budgets."),
+    scale: str = typer.Option("small", "--scale", help="small: every task, 3 seeds, each task's collect recipe, each learner's default steps (hours on 2 cores, resumable); paper: the paper's budgets."),
     data: Optional[List[str]] = typer.Option(
         None, "--data", help="Reuse a dataset instead of collecting one: TASK=PATH.h5 (diam or DSRL HDF5). Repeat per task."
     ),
@@ -37,16 +35,17 @@ def bench_command(
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster to join ('auto', 'ray://host:10001'); without it --backend ray starts a local Ray."),
     workers: int = typer.Option(2, "--workers", help="Parallel jobs (process pool size, or CPUs of a local Ray instance). One torch thread per job."),
     gpus_per_job: float = typer.Option(0.0, "--gpus-per-job", help="Ray only: fraction of a GPU reserved per job (e.g. 0.25 packs 4 jobs on a GPU)."),
-    cache: Path = typer.Option(Path("runs/bench"), "--cache", help="Cache folder: one subfolder per finished job, so a rerun skips it (resume). Shared by all experiments."),
+    cache: Path = typer.Option(Path("benchmarks/bench_cache"), "--cache", help="Cache folder: one subfolder per job, so a rerun skips finished ones (resume). Shared by all experiments; the default's result files are committed, its datasets and models git-ignored."),
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for the report (bench_NAME.md, .json, PNG plots). Default: CACHE/reports."),
     seeds: Optional[int] = typer.Option(None, "--seeds", help="Number of seeds (0..N-1), replacing the scale's."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Gradient steps per training run, replacing the scale's."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Evaluation episodes per trained policy, replacing the scale's."),
-    collect_steps: Optional[int] = typer.Option(None, "--collect-steps", help="Env steps per collection stage (one PPO-Lagrangian agent per stage), replacing the scale's."),
-    tasks: Optional[List[str]] = typer.Option(None, "--task", help="Run only these tasks (repeat the option); default: the scale's tasks."),
-    methods: Optional[List[str]] = typer.Option(None, "--method", help="Run only these methods, by their row label (e.g. DIAM, BCQ-Lag); repeat the option."),
+    collect_steps: Optional[int] = typer.Option(None, "--collect-steps", help="Env steps per collection run (one PPO-Lagrangian agent each), replacing the recipe's."),
+    tasks: Optional[List[str]] = typer.Option(None, "--task", help="Run only these tasks (repeat the option); the report still covers every task of the experiment."),
+    methods: Optional[List[str]] = typer.Option(None, "--method", help="Run only these methods, by their row label (e.g. DIAM, BCQ-Lag); repeat the option. The report still covers every method."),
     device: str = typer.Option("auto", "--device", help="Torch device for training: auto (the GPU when present), cpu or cuda."),
     report_only: bool = typer.Option(False, "--report-only", help="Write the report from cached results without running anything."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the jobs by kind, how many are cached and the estimated wall time, then exit."),
     list_: bool = typer.Option(False, "--list", help="List the experiments and exit."),
 ) -> None:
     """Run experiment NAME end to end: collect (or reuse) datasets, weigh, train every method and
@@ -81,25 +80,40 @@ def bench_command(
 
     from rich.console import Console
 
-    from diam.bench.runner import check_data_file, make_plan, parse_data_args, run_plan
+    from diam.bench.runner import check_data_file, make_plan, parse_data_args, record_sitting, run_plan
 
     console = Console(stderr=True)
-    ov = Overrides(seeds=seeds, train_steps=steps, eval_episodes=episodes, collect_steps=collect_steps, tasks=tuple(tasks) if tasks else None, methods=tuple(methods) if methods else None)
-    plan0 = make_plan(exp, scale, ov, device=device)
-    data_paths = parse_data_args(data, plan0.tasks)
+    budget = dict(seeds=seeds, train_steps=steps, eval_episodes=episodes, collect_steps=collect_steps)
+    ov = Overrides(**budget, tasks=tuple(tasks) if tasks else None, methods=tuple(methods) if methods else None)
+    plan = make_plan(exp, scale, ov, device=device)  # what this run does
+    # The report covers every task of the scale (and any other one selected) and every method, so a
+    # sitting that runs a few tasks does not shrink the experiment's report to them.
+    extra = tuple(t for t in plan.tasks if t not in exp.tasks_for(scale))
+    report_ov = Overrides(**budget, tasks=exp.tasks_for(scale) + extra if extra else None)
+    report_plan = make_plan(exp, scale, report_ov, device=device)
+    data_paths = parse_data_args(data, report_plan.tasks)
     for t, p in data_paths.items():
-        check_data_file(p, t, plan0.cost_names[t])
+        check_data_file(p, t, report_plan.cost_names[t])
     plan = make_plan(exp, scale, ov, data=data_paths, device=device)
+    report_plan = make_plan(exp, scale, report_ov, data=data_paths, device=device)
     out_dir = out or cache / "reports"
-    command = "diam bench " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["bench"] else None
 
     run_log = None
     if not report_only:
+        from diam.bench.estimate import estimate, format_estimate
+
+        scope = "" if (plan.tasks, plan.methods) == (report_plan.tasks, report_plan.methods) else f", {len(plan.tasks)} task(s) x {len(plan.methods)} method(s) of it"
+        text = format_estimate(f"{exp.title} ({scale} scale{scope})", estimate(plan, cache, workers))
+        if dry_run:
+            typer.echo(text)
+            return
+        typer.echo(f"{text}\nStarting: cache {cache}, backend {backend}.", err=True)
+
         from diam.bench.executors import make_executor
+        from diam.bench.report import machine_line
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
         executor = make_executor(backend, workers=workers, address=address, gpus_per_job=gpus_per_job)
-        console.print(f"[bold]{exp.title}[/] ({scale}): {plan.n_jobs} jobs on {backend}, cache {cache}")
         try:
             with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console) as prog:
                 bars: dict[str, int] = {}
@@ -115,10 +129,13 @@ def bench_command(
                 run_log = run_plan(plan, executor, cache, on_done=on_done, on_stage=on_stage)
         finally:
             executor.close()
+        record_sitting(cache, plan, run_log, workers, backend, machine_line())
+    elif dry_run:
+        raise DiamError("--dry-run and --report-only do not go together")
 
     from diam.bench.report import write_report
 
-    files = write_report(plan, cache, out_dir, command=command, run_log=run_log)
+    files = write_report(report_plan, cache, out_dir, run_log=run_log)
     md = files["markdown"]
     typer.echo(md.read_text())
     console.print(f"report: {md}  plots: {', '.join(str(p) for k, p in files.items() if k not in ('markdown', 'json'))}")

@@ -1,0 +1,132 @@
+"""How long a plan's remaining jobs will take: measured durations from the cache, else defaults.
+
+Each job's estimate comes from the stored results of the same kind in the cache (any
+experiment's): collect jobs of the same task (seconds per env step), train jobs of the same
+learner (seconds per gradient step), weigh and dataset jobs of their kind. Where the cache has
+none, the defaults below apply. The stages run one after another and the jobs of a stage share
+the workers, so a stage takes its jobs' summed time over the workers, or its longest job.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from diam.bench.jobs import JobSpec
+
+# Defaults, measured on the 2-core machine with one job per core (docs/RESULTS.md, "Estimates").
+COLLECT_SECONDS_PER_STEP = 300 / 200_000  # a Bullet task: 200k PPO-Lagrangian env steps in about 5 min
+HIGHWAY_COLLECT_SECONDS_PER_STEP = 0.01  # highway-env: about 100 env steps/s
+# Training at the learner's default steps (Table 1 small run on BallCircle, 2026-12-13).
+TRAIN_SECONDS = {"bc": 45, "bcq-lag": 240, "bear-lag": 285, "cpq": 240, "coptidice": 135, "cdt": 380}
+TRAIN_SECONDS_OTHER = 240
+EVAL_SECONDS_PER_EPISODE = 0.5  # 20 episodes of a Bullet task in about 10 s
+DATASET_SECONDS = 5  # merging two collected runs and summarizing them
+WEIGH_SECONDS = 5  # one weighting (DIAM's solver included) on about 1,000 trajectories
+
+
+def measured(cache: str | os.PathLike) -> list[dict]:
+    """Every stored result in the cache (params and seconds are what the estimate reads)."""
+    out = []
+    for path in sorted(Path(cache).glob("jobs/*/result.json")):
+        try:
+            r = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if isinstance(r.get("seconds"), (int, float)) and r.get("kind") and r.get("status") == "ok":
+            out.append(r)
+    return out
+
+
+def _default_train_steps(algo: str) -> int:
+    from diam.algos.registry import algorithm_class
+
+    return int(algorithm_class(algo).default_train_steps)
+
+
+def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
+    """(estimated seconds, whether it came from measured results)."""
+    p = spec.params
+    if spec.kind == "collect":
+        same = [r for r in results if r["kind"] == "collect" and r["params"].get("task") == p["task"]]
+        if same:
+            rate = sum(r["seconds"] for r in same) / sum(r["params"]["steps"] for r in same)
+            return rate * p["steps"], True
+        rate = HIGHWAY_COLLECT_SECONDS_PER_STEP if "Highway" in p["task"] else COLLECT_SECONDS_PER_STEP
+        return rate * p["steps"], False
+    if spec.kind == "train":
+        same = [r for r in results if r["kind"] == "train" and r["params"].get("algo") == p["algo"]]
+        if same:
+            return sum(r["seconds"] * p["steps"] / r["params"]["steps"] for r in same) / len(same), True
+        base = TRAIN_SECONDS.get(p["algo"], TRAIN_SECONDS_OTHER)
+        return base * p["steps"] / _default_train_steps(p["algo"]) + EVAL_SECONDS_PER_EPISODE * p["episodes"], False
+    same = [r["seconds"] for r in results if r["kind"] == spec.kind]
+    if same:
+        return sum(same) / len(same), True
+    return float(DATASET_SECONDS if spec.kind == "dataset" else WEIGH_SECONDS), False
+
+
+@dataclass
+class KindLine:
+    kind: str
+    jobs: int
+    done: int  # stored results that need not run
+    to_run: int
+    files_missing: int  # of to_run: stored results rerun for their files
+    seconds: float  # wall time of this stage over the workers
+    measured: int  # of to_run: estimates from measured results
+
+
+@dataclass
+class Estimate:
+    lines: list[KindLine]
+    workers: int
+
+    @property
+    def seconds(self) -> float:
+        return sum(k.seconds for k in self.lines)
+
+    @property
+    def jobs(self) -> int:
+        return sum(k.jobs for k in self.lines)
+
+    @property
+    def to_run(self) -> int:
+        return sum(k.to_run for k in self.lines)
+
+
+def estimate(plan, cache: str | os.PathLike, workers: int) -> Estimate:
+    from diam.bench.runner import STAGE_NAMES, to_run
+
+    need = to_run(plan, cache)
+    results = measured(cache)
+    lines = []
+    for kind, specs in zip(STAGE_NAMES, plan.stages):
+        todo = [s for s in specs if s.key in need]
+        est = [job_seconds(s, results) for s in todo]
+        secs = [e for e, _ in est]
+        wall = max(sum(secs) / workers, max(secs)) if secs else 0.0
+        lines.append(KindLine(kind, len(specs), len(specs) - len(todo), len(todo),
+                              sum(need[s.key] == "files missing" for s in todo), wall, sum(m for _, m in est)))
+    return Estimate(lines, workers)
+
+
+def duration(seconds: float) -> str:
+    """'about 4 h 05 min', 'about 12 min', 'about 40 s'."""
+    if seconds < 60:
+        return f"about {seconds:.0f} s"
+    minutes = round(seconds / 60)
+    return f"about {minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"about {minutes} min"
+
+
+def format_estimate(title: str, est: Estimate) -> str:
+    out = [f"{title}: {est.jobs} jobs, {est.jobs - est.to_run} cached, {est.to_run} to run on {est.workers} worker(s)"]
+    for k in est.lines:
+        extra = f" ({k.files_missing} cached but rerun for their missing files)" if k.files_missing else ""
+        source = "" if not k.to_run else (" from measured results" if k.measured == k.to_run else
+                                           " from the defaults" if not k.measured else f" ({k.measured} measured, {k.to_run - k.measured} defaults)")
+        out.append(f"  {k.kind:8s} {k.jobs:4d} jobs, {k.done:4d} cached, {k.to_run:4d} to run{extra}: {duration(k.seconds)}{source}")
+    out.append(f"Estimated wall time: {duration(est.seconds)} (the stages run in turn, each stage's jobs over {est.workers} worker(s))")
+    return "\n".join(out)
