@@ -59,7 +59,7 @@ def test_one_spelling_per_concept():
     assert ["--torch-threads"] in _options(COMMANDS["collect"], hidden=True).values()
     for name in ("collect", "train", "eval", "demo"):
         assert "--device" in {f for s in _options(COMMANDS[name]).values() for f in s}, name
-    for name in ("tasks", "weigh", "train", "data info"):
+    for name in ("tasks", "collect", "weigh", "train", "eval", "data info"):
         assert ["--json"] in _options(COMMANDS[name]).values(), name
 
 

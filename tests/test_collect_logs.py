@@ -3,6 +3,7 @@ train` does), never a tempdir/SB3-<time> folder, and `diam plot` draws that log.
 
 from __future__ import annotations
 
+import json
 import tempfile
 
 from typer.testing import CliRunner
@@ -38,6 +39,8 @@ def test_collect_log_dir_option(tmp_path):
     out = tmp_path / "d.h5"
     res = CliRunner().invoke(app, ["collect", "BallCircle", "--steps", "64", "--rollout-steps", "64", "--cost-limit",
                                    "20", "--out", str(out), "--no-progress", "--torch-threads", "1",
-                                   "--log-dir", str(tmp_path / "mine")])
+                                   "--log-dir", str(tmp_path / "mine"), "--json"])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "mine" / "progress.csv").is_file() and not (tmp_path / "d_logs").exists()
+    summary = json.loads(res.stdout)
+    assert summary["env_steps"] == 64 and summary["out"] == str(out) and summary["log_dir"] == str(tmp_path / "mine")

@@ -46,6 +46,7 @@ def collect_command(
     device: str = typer.Option("cpu", "--device", help=o.DEVICE_HELP + " PPO's small networks step fastest on the CPU."),
     log_dir: Optional[Path] = typer.Option(None, "--log-dir", help="Folder for the SB3 logger's CSV and TensorBoard files (default: <out stem>_logs/; `diam plot` draws it)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+    as_json: bool = o.json_option(),
     torch_threads: Optional[int] = o.torch_threads_alias(),
 ) -> None:
     """Train PPO-Lagrangian on TASK and record every finished episode into a dataset file.
@@ -64,9 +65,17 @@ def collect_command(
                         log_dir=log_dir or beside(out, "logs"))
     previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)
     try:
-        result = collect(s, progress=progress)
+        result = collect(s, progress=progress and not as_json)
     finally:
         signal.signal(signal.SIGTERM, previous)
+    if as_json:
+        from dataclasses import asdict
+
+        o.print_json({**asdict(result), "steps_per_second": result.steps_per_second,
+                      "log_dir": None if s.log_dir is None else str(s.log_dir)})
+        if result.interrupted:
+            raise typer.Exit(130)
+        return
     console = Console(stderr=True)
     lam = ", ".join(f"{n}={m:.3g}" for n, m in zip(result.cost_names, result.multipliers))
     console.print(

@@ -42,6 +42,7 @@ def eval_command(
     target_cost: Optional[list[str]] = typer.Option(None, "--target-cost", help="CDT only: episode cost target per constraint, '20' or '20,5,5' (default: the cost limits)."),
     task: Optional[str] = typer.Option(None, "--task", help="Run the models on this task instead of the one they record (needed for models trained on a file that names none, e.g. DSRL's); its observation/action sizes must match the models'."),
     device: str = o.device_option("cpu"),
+    as_json: bool = o.json_option(),
     force: bool = typer.Option(False, "--force", help="Overwrite --out / --markdown if they exist."),
 ) -> None:
     """Evaluate models on their task: raw and normalized reward, normalized cost per constraint, safe or not.
@@ -62,6 +63,9 @@ def eval_command(
                      out=out or first.with_name(first.name + "_eval.json"), markdown=markdown, label=label,
                      n_envs=n_envs, target_return=target_return, target_costs=target_cost, task=task,
                      device=device, force=force)
+    if as_json:  # the results file's document, and where it went
+        o.print_json({**evaluate(s).to_dict(s), "out": str(s.out)})
+        return
     console = Console()
     result = evaluate(s, on_result=lambda r: console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}"))
     console.print(rich_table(result.aggregates, title="normalized reward and cost (mean ± std)"))
