@@ -197,3 +197,14 @@ def test_minari_export_import_round_trip_with_vector_costs(tmp_path):
     _fails(["data", "import-minari", "diam/ballcircle/multi-v0", "--root", str(root), "--out", str(tmp_path / "c.h5")],
            "has no costs")
     assert not (tmp_path / "n.h5").exists() and not (tmp_path / "c.h5").exists()
+
+
+def test_minari_relative_root(tmp_path, monkeypatch):
+    from tests.test_minari_d4rl import consistent_dataset
+
+    monkeypatch.chdir(tmp_path)
+    save_dataset("one.h5", consistent_dataset(1, "diam/BallCircle-v0"))
+    _ok(["data", "export-minari", "one.h5", "--id", "diam/rel-v0", "--root", "rel"])
+    assert Path("rel/diam/rel-v0/data/main_data.hdf5").is_file()
+    _ok(["data", "import-minari", "diam/rel-v0", "--root", "rel", "-o", "back.h5"])
+    _ok(["data", "import-minari", "rel/diam/rel-v0", "-o", "back2.h5"])

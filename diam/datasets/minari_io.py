@@ -108,7 +108,8 @@ def export_minari(ds: OfflineDataset, dataset_id: str, root: str | os.PathLike |
     import gymnasium as gym
     from gymnasium import spaces
 
-    root = Path(root) if root is not None else default_root()
+    # Absolute: Minari joins a relative folder onto itself (a relative root failed mid-write).
+    root = (Path(root) if root is not None else default_root()).absolute()
     target = check_dataset_id(dataset_id, root, force)
     env_spec = None
     if ds.env_id:
@@ -128,24 +129,27 @@ def export_minari(ds: OfflineDataset, dataset_id: str, root: str | os.PathLike |
     root.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".minari-export-", dir=root))
     try:
-        with _minari_root(staging), warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # Minari's reminders to fill optional metadata
-            dataset = minari.create_dataset_from_buffers(
-                dataset_id,
-                list(_episode_buffers(ds)),
-                env=env_spec,
-                eval_env=env_spec,
-                observation_space=obs_space,
-                action_space=act_space,
-                algorithm_name=str(ds.attrs.get("algo", "unknown")),
-                author=author,
-                description=f"exported by diam from {Path(ds.path).name if ds.path else 'memory'}",
-            )
-            limits = ds.attrs.get("cost_limits")
-            dataset.storage.update_metadata({
-                COST_NAMES_KEY: list(ds.cost_names),
-                **({COST_LIMITS_KEY: [float(x) for x in np.atleast_1d(limits)]} if limits is not None else {}),
-            })
+        try:
+            with _minari_root(staging), warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # Minari's reminders to fill optional metadata
+                dataset = minari.create_dataset_from_buffers(
+                    dataset_id,
+                    list(_episode_buffers(ds)),
+                    env=env_spec,
+                    eval_env=env_spec,
+                    observation_space=obs_space,
+                    action_space=act_space,
+                    algorithm_name=str(ds.attrs.get("algo", "unknown")),
+                    author=author,
+                    description=f"exported by diam from {Path(ds.path).name if ds.path else 'memory'}",
+                )
+                limits = ds.attrs.get("cost_limits")
+                dataset.storage.update_metadata({
+                    COST_NAMES_KEY: list(ds.cost_names),
+                    **({COST_LIMITS_KEY: [float(x) for x in np.atleast_1d(limits)]} if limits is not None else {}),
+                })
+        except Exception as exc:  # Minari raises assorted errors; the staging folder goes either way
+            raise DiamError(f"cannot write Minari dataset {dataset_id}: {type(exc).__name__}: {exc}") from None
         if target.exists():
             shutil.rmtree(target)
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -158,8 +162,8 @@ def export_minari(ds: OfflineDataset, dataset_id: str, root: str | os.PathLike |
 def _open(source: str | os.PathLike, root: str | os.PathLike | None):
     """A Minari dataset from a folder path (``<folder>/data`` inside) or an id under ``root``."""
     minari = _minari()
-    path = Path(source)
-    candidates = [path, Path(root if root is not None else default_root()) / str(source)]
+    path = Path(source).absolute()
+    candidates = [path, Path(root if root is not None else default_root()).absolute() / str(source)]
     for folder in candidates:
         data = folder / "data" if (folder / "data").is_dir() else folder
         if (data / "metadata.json").is_file():
