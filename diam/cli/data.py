@@ -66,7 +66,7 @@ def _task_range(task: str | None, env_id: str | None) -> tuple[str | None, tuple
 
 @data_app.command("info")
 def info_command(
-    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
+    data: Optional[Path] = o.data_argument(),
     cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", "-c", help=COST_LIMIT_HELP),
     task: Optional[str] = typer.Option(
         None, "--task", help="Task id whose DSRL reward range normalizes the returns (default: the file's env id, if known)."
@@ -152,7 +152,7 @@ def info_command(
 
 @data_app.command("plot")
 def plot_command(
-    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
+    data: Optional[Path] = o.data_argument(),
     out: Path = typer.Option(..., "--out", "-o", help="Figure to write (.png, .pdf or .svg); written atomically."),
     cost_limit: Optional[list[str]] = typer.Option(
         None, "--cost-limit", "-c", help="Threshold line(s): one number for every constraint or 'k1,k2,...' one per constraint (one set: the figure draws one)."
@@ -188,7 +188,7 @@ ROOT_HELP = "Minari's dataset folder (default: $MINARI_DATASETS_PATH, else ~/.mi
 
 @data_app.command("export-minari")
 def export_minari_command(
-    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
+    data: Optional[Path] = o.data_argument(),
     dataset_id: str = typer.Option(..., "--id", help="Minari dataset id, e.g. diam/ballcircle/medium-v0 (namespace/name-vN)."),
     root: Optional[Path] = typer.Option(None, "--root", help=ROOT_HELP),
     force: bool = typer.Option(False, "--force", help="Replace a Minari dataset of the same id."),

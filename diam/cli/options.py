@@ -23,6 +23,10 @@ JSON_HELP = "Print the result as one JSON document on stdout (the human output i
 TASK_HELP = "Task id or alias (see `diam tasks`)."
 
 
+def data_argument() -> Any:
+    return typer.Argument(None, help=DATA_HELP, metavar="DATA", show_default=False)
+
+
 def data_alias() -> Any:
     return typer.Option(None, "--data", hidden=True, help="Same as the DATA argument.")
 

@@ -11,7 +11,7 @@ from diam.cli import options as o
 
 
 def train_command(
-    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
+    data: Optional[Path] = o.data_argument(),
     algo: str = typer.Option(..., "--algo", help="Learner: bc, bc-safe (BC on the Safe trajectories), bcq-lag, bear-lag, cpq, coptidice, cdt."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="Trajectory weights made for this dataset by `diam weigh` (.h5 or .npy); default: uniform over transitions."),
     cost_limit: list[str] = typer.Option(["20"], "--cost-limit", "-c", help="Episode cost limit: one number for every constraint, or '20,5,5' with one per constraint."),

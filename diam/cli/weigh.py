@@ -67,7 +67,7 @@ def print_report(result, data: Path, out: Path | None) -> None:
 
 
 def weigh_command(
-    data: Optional[Path] = typer.Argument(None, help=o.DATA_HELP, show_default=False),
+    data: Optional[Path] = o.data_argument(),
     method: str = typer.Option("diam", "--method", "-m", help=METHOD_HELP),
     beta: float = typer.Option(0.4, "--beta", help="DIAM entropy weight (> 0) on returns normalized to [0, 1]: small concentrates on the best feasible trajectories, large spreads weight evenly."),
     cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", "-c", help="Episode cost limit kappa: one number for every constraint, or '20,5,5' (or the option repeated) with one per constraint. Needed by diam, safe, safe-top10; other methods use it for the report."),
