@@ -302,7 +302,8 @@ class TrainSettings:
 
     ``steps`` None is the learner's default. ``eval_freq`` / ``checkpoint_freq``: every N steps,
     0 every steps/5, -1 never (checkpoints go beside ``out``). ``task`` names the dataset's task
-    when the file does not (DSRL files).
+    when the file does not (DSRL files); the model records it. Its registered observation/action
+    sizes must match the data, and a file that records another task is refused.
     """
 
     algo: str
