@@ -389,3 +389,14 @@ def test_report_only_from_committed_results_and_rerun_for_missing_files(tmp_path
     assert {k: new_data[k] for k in ("n_trajectories", "n_transitions", "safe_fraction")} == \
         {k: old_data[k] for k in ("n_trajectories", "n_transitions", "safe_fraction")}  # seeded: the same data again
     assert cached_result("clone", plan.trains[(TASK, "BC-Safe", 0)])["status"] == "ok"
+
+
+def test_paper_numbers_are_the_shared_reference():
+    """The report's [x] numbers: the packaged copies of shared/reference's tables, unchanged."""
+    from importlib import resources
+
+    shared = Path(__file__).resolve().parents[2] / "shared" / "reference"
+    if not shared.is_dir():
+        pytest.skip("no shared/reference beside this checkout")
+    for name in ("paper_table1.csv", "paper_table2.csv"):
+        assert resources.files("diam.bench.reference").joinpath(name).read_text() == (shared / name).read_text()

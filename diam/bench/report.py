@@ -366,6 +366,9 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
 
     plot_lines = []
     for t in tasks:
+        if not any((agg.get((t, m)) or {}).get("safe") is not None for m in methods):
+            plot_lines.append(f"({task_base(t)}: no results yet.)")
+            continue
         if "bars" in exp.plots or exp.layout != "sweep":
             p = plot_bars(agg, t, methods, cost_names[t], out_dir / f"{stem}_{task_base(t)}.png")
             files[f"bars:{t}"] = p
