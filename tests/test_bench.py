@@ -400,3 +400,23 @@ def test_paper_numbers_are_the_shared_reference():
         pytest.skip("no shared/reference beside this checkout")
     for name in ("paper_table1.csv", "paper_table2.csv"):
         assert resources.files("diam.bench.reference").joinpath(name).read_text() == (shared / name).read_text()
+
+
+def test_a_stopped_sitting_is_recorded(tmp_path):
+    """Ctrl-C (or a kill, which `diam bench` turns into one) still leaves the sitting's wall time."""
+    from diam.bench.executors import Executor
+    from diam.bench.experiments import get_experiment
+    from diam.bench.runner import RunLog, make_plan, read_sittings, record_sitting, run_plan
+
+    class Stopped(Executor):
+        def run(self, specs, cache, on_done=None):
+            raise KeyboardInterrupt
+
+    plan = make_plan(get_experiment("table2"), "small")
+    log = RunLog()
+    with pytest.raises(KeyboardInterrupt):
+        run_plan(plan, Stopped(), tmp_path, log=log)
+    record_sitting(tmp_path, plan, log, 2, "process", "test machine", interrupted=True)
+    (line,) = read_sittings(tmp_path, "table2", "small")
+    assert line["interrupted"] and line["ran"] == 0 and line["wall_seconds"] >= 0 and line["machine"] == "test machine"
+    assert read_sittings(tmp_path, "table1", "small") == []

@@ -403,9 +403,10 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     ]
     if sittings:
         machines = sorted({x.get("machine", "?") for x in sittings})
+        n_stopped = sum(bool(x.get("interrupted")) for x in sittings)
         md.append(
             f"- Wall time: {sum(x['wall_seconds'] for x in sittings) / 60:.0f} min over {len(sittings)} sitting(s) of this "
-            f"experiment ({sittings[0]['ended_utc'][:10]} to {sittings[-1]['ended_utc'][:10]}; {sum(x['ran'] for x in sittings)} jobs ran, "
+            f"experiment{' (' + str(n_stopped) + ' stopped early)' if n_stopped else ''} ({sittings[0]['ended_utc'][:10]} to {sittings[-1]['ended_utc'][:10]}; {sum(x['ran'] for x in sittings)} jobs ran, "
             f"workers {', '.join(sorted({str(x['workers']) for x in sittings}))}); jobs shared with other experiments ran in their sittings."
         )
         md.append("- Machine: " + "; ".join(machines))

@@ -194,11 +194,21 @@ def run_plan(
     cache: str | os.PathLike,
     on_done: Callable[[JobSpec, dict], None] | None = None,
     on_stage: Callable[[str, int, int], None] | None = None,
+    log: RunLog | None = None,
 ) -> RunLog:
-    """Run the jobs of :func:`to_run`, stage by stage; jobs within a stage run in parallel."""
+    """Run the jobs of :func:`to_run`, stage by stage; jobs within a stage run in parallel. ``log``
+    (filled as jobs finish) stays readable when the run is interrupted."""
     cache = str(Path(cache).resolve())
-    log = RunLog()
+    log = log if log is not None else RunLog()
     t0 = time.perf_counter()
+    try:
+        _run_stages(plan, executor, cache, log, on_done, on_stage)
+    finally:
+        log.seconds = time.perf_counter() - t0
+    return log
+
+
+def _run_stages(plan, executor, cache, log, on_done, on_stage) -> None:
     need = to_run(plan, cache)
     failed_keys: set[str] = set()
     for name, specs in zip(STAGE_NAMES, plan.stages):
@@ -227,19 +237,18 @@ def run_plan(
 
         executor.run(runnable, cache, done)
         log.stage_seconds[name] = time.perf_counter() - ts
-    log.seconds = time.perf_counter() - t0
-    return log
 
 
-def record_sitting(cache: str | os.PathLike, plan: Plan, log: RunLog, workers: int, backend: str, machine: str) -> None:
-    """Append one line per run that did work to <cache>/sittings.jsonl (committed with the results),
-    so a report rebuilt from a clean clone still gives the wall time the sweep took."""
-    if not log.ran and not log.failed:
+def record_sitting(cache: str | os.PathLike, plan: Plan, log: RunLog, workers: int, backend: str, machine: str,
+                   interrupted: bool = False) -> None:
+    """Append one line per run that did work (or was stopped) to <cache>/sittings.jsonl, committed
+    with the results, so a report rebuilt from a clean clone still gives the wall time the sweep took."""
+    if not log.ran and not log.failed and not interrupted:
         return
     line = {"experiment": plan.experiment.name, "scale": plan.scale_name, "tasks": list(plan.tasks),
             "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "wall_seconds": round(log.seconds, 1),
             "ran": log.ran, "cached": log.cached, "failed": len(log.failed), "workers": workers, "backend": backend,
-            "machine": machine}
+            "machine": machine, "interrupted": interrupted}
     Path(cache).mkdir(parents=True, exist_ok=True)
     with open(Path(cache) / "sittings.jsonl", "a") as fh:
         fh.write(json.dumps(line, sort_keys=True) + "\n")

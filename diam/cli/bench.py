@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
 from diam.errors import DiamError
+
+
+def _sigterm_to_interrupt(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt
 
 
 def _list_experiments() -> None:
@@ -80,7 +85,7 @@ def bench_command(
 
     from rich.console import Console
 
-    from diam.bench.runner import check_data_file, make_plan, parse_data_args, record_sitting, run_plan
+    from diam.bench.runner import RunLog, check_data_file, make_plan, parse_data_args, record_sitting, run_plan
 
     console = Console(stderr=True)
     budget = dict(seeds=seeds, train_steps=steps, eval_episodes=episodes, collect_steps=collect_steps)
@@ -114,6 +119,9 @@ def bench_command(
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
         executor = make_executor(backend, workers=workers, address=address, gpus_per_job=gpus_per_job)
+        log = RunLog()
+        finished = False
+        previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)  # `kill` records the sitting too
         try:
             with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console) as prog:
                 bars: dict[str, int] = {}
@@ -126,10 +134,12 @@ def bench_command(
                     if result.get("status") == "failed":
                         prog.console.print(f"[red]failed[/] {spec.describe()}: {result.get('error')}")
 
-                run_log = run_plan(plan, executor, cache, on_done=on_done, on_stage=on_stage)
+                run_log = run_plan(plan, executor, cache, on_done=on_done, on_stage=on_stage, log=log)
+            finished = True
         finally:
+            signal.signal(signal.SIGTERM, previous)
             executor.close()
-        record_sitting(cache, plan, run_log, workers, backend, machine_line())
+            record_sitting(cache, plan, log, workers, backend, machine_line(), interrupted=not finished)
     elif dry_run:
         raise DiamError("--dry-run and --report-only do not go together")
 
