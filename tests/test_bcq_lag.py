@@ -18,7 +18,10 @@ def _bandit_dataset(n_costs=1, seed=0):
 
 
 def _model(ds, cost_limit, seed=0, **kw):
+    """Small and fast: no critic warm-up unless a test asks (the default's 1,000 steps would be
+    the whole of these short runs)."""
     th.manual_seed(seed)
+    kw.setdefault("critic_warmup_steps", 0)
     return BCQLag("MlpPolicy", dataset=ds, cost_limit=cost_limit, seed=seed, batch_size=128, gamma=0.9, phi=0.3,
                   policy_kwargs=SMALL, **kw)
 

@@ -33,8 +33,21 @@ from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 from diam.errors import DiamError
 
 
+# Critic warm-up of a fresh model when none is given (see ``critic_warmup_steps``).
+DEFAULT_WARMUP_STEPS = 1000
+
+
 class BCQLag(OfflineAlgorithm):
     """BCQ with a PID Lagrangian per constraint.
+
+    The defaults evaluate the policy's own cost and let the multiplier settle where the limit
+    binds: cost targets at the executed action with a pessimistic mix, critics warmed on the
+    data's returns, the multiplier on the executed action's cost in episode units. On BallCircle
+    with all data (benchmarks/results/lagrangian_calibration.md) the multiplier settled near 3.4
+    with the estimate at the limit and the measured cost at 0.3-0.7 of it, where OSRL's
+    comparison ("separate" targets, "critic" estimate) read 30-35 against 20 while the policy cost
+    0-0.03 of the limit, and drove the multiplier past 39 and rising. ``target_action="separate",
+    cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
 
     :param n_action_samples: VAE actions sampled per next state for the critic targets
     :param phi: largest perturbation, in actions scaled to [-1, 1]
@@ -43,12 +56,13 @@ class BCQLag(OfflineAlgorithm):
     :param vae_beta: weight of the VAE's KL term
     :param pid: (Kp, Ki, Kd) of the multiplier controller
     :param lagrangian_update_every: gradient steps between multiplier updates
-    :param target_action: "separate" (OSRL's, the default): the reward target takes the max over
-        samples of Q_r and each cost target the max of its own Q_c, a pessimistic cost estimate
-        (the costliest action the VAE proposes); "lagrangian": every target is evaluated at the
-        sampled action that maximizes ``Q_r - lambda.Q_c`` (the action the actor would pick). On
-        BallCircle the "lagrangian" cost critic stayed under its threshold, the multiplier at 0 and
-        the policy unsafe; "separate" engages it (benchmarks/results/ballcircle_quality.md, run 6)
+    :param target_action: "lagrangian" (default): every target is evaluated at the sampled action
+        that maximizes ``Q_r - lambda.Q_c`` (the action the policy executes), so the cost critic
+        evaluates the policy; "separate" (OSRL's): the reward target takes the max over samples of
+        Q_r and each cost target the max of its own Q_c (the costliest action the VAE proposes),
+        a worst-case value that stays far above what the policy costs. Without warm-up and the
+        pessimistic mix the "lagrangian" critic stayed under its threshold at 6,000 steps
+        (benchmarks/results/ballcircle_quality.md, runs 1-5)
     :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
     :param max_multiplier: upper clip of each multiplier
     :param cost_estimate: what the multipliers compare with the limit. "critic" (OSRL's): the
@@ -59,16 +73,17 @@ class BCQLag(OfflineAlgorithm):
     :param pessimistic_cost_mix: the cost critics' soft clipped double Q puts ``lmbda`` on the max
         of the pair (pessimistic for a cost) instead of the min (BCQ's mix, pessimistic for a
         reward, optimistic for a cost)
-    :param critic_warmup_steps: the first gradient steps fit every critic to the data's discounted
+    :param critic_warmup_steps: the first gradient steps (default: 1,000, or a sixth of a shorter
+        first ``learn``) fit every critic to the data's discounted
         Monte-Carlo returns-to-go (and train the VAE) before temporal-difference learning starts;
         the actor and multipliers wait. Bootstrapped critics start at 0 and need many target
-        periods to reach a 100-step horizon, so at CPU budgets the cost critic stays under its
-        threshold and the multiplier never engages (benchmarks/results/ballcircle_quality.md).
+        periods to reach a 100-step horizon: without it the executed-cost estimate read 2-3 at
+        1,000 steps while the policy cost 23-34 (benchmarks/results/lagrangian_calibration.md).
     """
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
-    # `diam train`'s default: about 3.5 minutes on one core of the 2-core machine at the default
-    # sizes (benchmarks/results/ballcircle_quality.md, run 6, where it gave safe policies).
+    # `diam train`'s default (1,000 of them the critics' warm-up): about 3.5 minutes on one core of
+    # the quiet 2-core machine at the default sizes.
     default_train_steps = 6000
 
     def __init__(
@@ -88,13 +103,13 @@ class BCQLag(OfflineAlgorithm):
         vae_beta: float = 0.5,
         pid: tuple[float, float, float] = (0.1, 0.003, 0.001),
         lagrangian_update_every: int = 1,
-        target_action: str = "separate",
+        target_action: str = "lagrangian",
         reward_scale: float = 1.0,
         cost_scale: float = 1.0,
         max_multiplier: float = 100.0,
-        critic_warmup_steps: int = 0,
-        cost_estimate: str = "critic",
-        pessimistic_cost_mix: bool = False,
+        critic_warmup_steps: int | None = None,
+        cost_estimate: str = "executed",
+        pessimistic_cost_mix: bool = True,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -122,9 +137,10 @@ class BCQLag(OfflineAlgorithm):
         self.reward_scale = float(reward_scale)
         self.cost_scale = float(cost_scale)
         self.max_multiplier = float(max_multiplier)
-        if critic_warmup_steps < 0:
+        if critic_warmup_steps is not None and critic_warmup_steps < 0:
             raise DiamError(f"critic_warmup_steps must be >= 0, got {critic_warmup_steps}")
-        self.critic_warmup_steps = int(critic_warmup_steps)
+        self.critic_warmup_steps = None if critic_warmup_steps is None else int(critic_warmup_steps)
+        self._warmup_until = 0
         self.lagrangian: PIDLagrangian | None = None
         super().__init__(
             policy, env=env, dataset=dataset, weights=weights, cost_limit=cost_limit, learning_rate=learning_rate,
@@ -135,7 +151,7 @@ class BCQLag(OfflineAlgorithm):
     # ---------------------------------------------------------------- setup
     @property
     def uses_returns_to_go(self) -> bool:  # type: ignore[override]
-        return self.critic_warmup_steps > 0
+        return self.critic_warmup_steps != 0
 
     @property
     def qc_thresholds(self) -> np.ndarray:
@@ -160,6 +176,17 @@ class BCQLag(OfflineAlgorithm):
         super().set_dataset(dataset, weights)
         if self.lagrangian is not None:  # a new dataset may mean a new episode length
             self.lagrangian.set_cost_limits(self.qc_thresholds)
+
+    def learn(self, total_timesteps: int, *args, **kwargs):
+        # A fresh model warms its critics first (by default 1,000 steps, or a sixth of a shorter
+        # first run, so a short run still trains the actor); a trained one goes on with TD.
+        if self._n_updates > 0:
+            self._warmup_until = 0
+        elif self.critic_warmup_steps is None:
+            self._warmup_until = min(DEFAULT_WARMUP_STEPS, total_timesteps // 6)
+        else:
+            self._warmup_until = self.critic_warmup_steps
+        return super().learn(total_timesteps, *args, **kwargs)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # The critic and VAE optimizers live on the policy module; its state dict covers all networks.
@@ -206,7 +233,7 @@ class BCQLag(OfflineAlgorithm):
         y_r = self.reward_scale * batch.reward_to_go
         y_c = self.cost_scale * batch.cost_to_go.T.unsqueeze(-1)
         sq, _ = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
-        if self._n_updates + 1 == self.critic_warmup_steps:
+        if self._n_updates + 1 == self._warmup_until:
             pol = self.policy
             pol.critic_target.load_state_dict(pol.critic.state_dict())
         n_r = self.policy.n_reward_critics
@@ -223,7 +250,7 @@ class BCQLag(OfflineAlgorithm):
         pol.vae_optimizer.zero_grad(set_to_none=True)
         vae_loss.backward()
         pol.vae_optimizer.step()
-        if self._n_updates < self.critic_warmup_steps:
+        if self._n_updates < self._warmup_until:
             return self._warmup_step(batch, obs, unit_actions, vae_loss)
 
         # 2) every critic target from one forward of the target ensemble
