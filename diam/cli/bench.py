@@ -112,13 +112,13 @@ def bench_command(
         if dry_run:
             typer.echo(text)
             return
-        typer.echo(f"{text}\nStarting: cache {cache}, backend {backend}.", err=True)
 
         from diam.bench.executors import make_executor
         from diam.bench.report import machine_line
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-        executor = make_executor(backend, workers=workers, address=address, gpus_per_job=gpus_per_job)
+        executor = make_executor(backend, workers=workers, address=address, gpus_per_job=gpus_per_job)  # a bad --address: one line
+        typer.echo(f"{text}\nStarting: cache {cache}, backend {backend}.", err=True)
         log = RunLog()
         finished = False
         previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)  # `kill` records the sitting too
