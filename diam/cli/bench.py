@@ -56,7 +56,8 @@ def bench_command(
     """Run experiment NAME end to end: collect (or reuse) datasets, weigh, train every method and
     seed, evaluate, then write a markdown table in the paper's layout and PNG plots.
 
-    Finished jobs are cached under --cache, so an interrupted run resumes where it stopped.
+    Finished jobs are cached under --cache, so an interrupted run resumes where it stopped. It
+    prints the jobs by kind, how many are cached and an estimated wall time first (--dry-run: only that).
     """
     if list_:
         _list_experiments()
@@ -73,6 +74,8 @@ def bench_command(
         raise DiamError(f"unknown --backend '{backend}'; choose one of: {', '.join(BACKENDS)}")
     if address and backend != "ray":
         raise DiamError("--address is for --backend ray")
+    if dry_run and report_only:
+        raise DiamError("--dry-run and --report-only do not go together")
     if device not in ("auto", "cpu", "cuda"):
         raise DiamError(f"unknown --device '{device}'; choose auto, cpu or cuda")
     from diam import checks
@@ -90,16 +93,16 @@ def bench_command(
     console = Console(stderr=True)
     budget = dict(seeds=seeds, train_steps=steps, eval_episodes=episodes, collect_steps=collect_steps)
     ov = Overrides(**budget, tasks=tuple(tasks) if tasks else None, methods=tuple(methods) if methods else None)
-    plan = make_plan(exp, scale, ov, device=device)  # what this run does
     # The report covers every task of the scale (and any other one selected) and every method, so a
     # sitting that runs a few tasks does not shrink the experiment's report to them.
-    extra = tuple(t for t in plan.tasks if t not in exp.tasks_for(scale))
+    selected = make_plan(exp, scale, ov, device=device).tasks  # --task names resolved
+    extra = tuple(t for t in selected if t not in exp.tasks_for(scale))
     report_ov = Overrides(**budget, tasks=exp.tasks_for(scale) + extra if extra else None)
-    report_plan = make_plan(exp, scale, report_ov, device=device)
-    data_paths = parse_data_args(data, report_plan.tasks)
+    every_task = make_plan(exp, scale, report_ov, device=device)
+    data_paths = parse_data_args(data, every_task.tasks)
     for t, p in data_paths.items():
-        check_data_file(p, t, report_plan.cost_names[t])
-    plan = make_plan(exp, scale, ov, data=data_paths, device=device)
+        check_data_file(p, t, every_task.cost_names[t])
+    plan = make_plan(exp, scale, ov, data=data_paths, device=device)  # what this run does
     report_plan = make_plan(exp, scale, report_ov, data=data_paths, device=device)
     out_dir = out or cache / "reports"
 
@@ -140,8 +143,6 @@ def bench_command(
             signal.signal(signal.SIGTERM, previous)
             executor.close()
             record_sitting(cache, plan, log, workers, backend, machine_line(), interrupted=not finished)
-    elif dry_run:
-        raise DiamError("--dry-run and --report-only do not go together")
 
     from diam.bench.report import write_report
 
