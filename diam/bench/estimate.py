@@ -113,12 +113,17 @@ def estimate(plan, cache: str | os.PathLike, workers: int) -> Estimate:
     return Estimate(lines, workers)
 
 
-def duration(seconds: float) -> str:
-    """'about 4 h 05 min', 'about 12 min', 'about 40 s'."""
+def clock(seconds: float) -> str:
+    """'4 h 05 min', '12 min', '40 s'."""
     if seconds < 60:
-        return f"about {seconds:.0f} s"
+        return f"{seconds:.0f} s"
     minutes = round(seconds / 60)
-    return f"about {minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"about {minutes} min"
+    return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"
+
+
+def duration(seconds: float) -> str:
+    """An estimate: 'about 4 h 05 min'."""
+    return f"about {clock(seconds)}"
 
 
 def format_estimate(title: str, est: Estimate) -> str:

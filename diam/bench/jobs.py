@@ -3,7 +3,7 @@
 A job is ``kind`` + JSON parameters + the jobs it depends on. Its key hashes all three (and
 ``JOB_FORMAT``), so the same work asked for by two experiments is done once, and any change to
 its inputs gives a new key. Each job owns a folder ``<cache>/jobs/<kind>-<key>/`` with its
-artifacts (dataset.h5, weights.npy, model.zip) and ``result.json``, written atomically last: a job
+artifacts (dataset.h5, weights.h5, model.zip) and ``result.json``, written atomically last: a job
 whose result.json exists is finished and is skipped, so an interrupted sweep resumes where it
 stopped. Failed jobs write no result and are retried on the next run.
 
@@ -16,7 +16,7 @@ that makes them first (``runner.to_run``).
 Kinds:
   ``collect``  one PPO-Lagrangian agent through a cost-limit schedule -> its episodes (dataset.h5)
   ``dataset``  the task's dataset: a user's file, or the collected runs merged
-  ``weigh``    trajectory weights for one weighting method -> weights.npy
+  ``weigh``    trajectory weights for one weighting method -> weights.h5 (with the dataset's fingerprint, which train checks)
   ``train``    one learner and seed on one dataset and weighting, then evaluated -> metrics
 """
 
@@ -95,7 +95,7 @@ def artifact(cache: str | os.PathLike, stored: str) -> Path:
 
 
 def artifacts_present(cache: str | os.PathLike, result: dict[str, Any]) -> bool:
-    """Whether the files a result names (dataset.h5, weights.npy) exist. A result committed to git
+    """Whether the files a result names (dataset.h5, weights.h5) exist. A result committed to git
     without them (a clean clone) still counts as done; a job that needs the files reruns it."""
     return all(artifact(cache, v).exists() for k, v in result.items() if k.endswith("_path") and isinstance(v, str))
 

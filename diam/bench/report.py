@@ -238,16 +238,17 @@ def plot_sweep(agg, task: str, methods: list[str], cost_names: list[str], path: 
 def plot_weighted_scatter(dataset_path: str, panels: list[tuple[str, str | None]], limit: float, path: Path, cost_index: int = 0) -> Path:
     """Trajectories in the (cost return, reward return) plane, coloured and sized by weight; one
     panel per weighting (the paper's Figure 5 / Appendix B)."""
-    from diam.datasets import Trajectories, load_dataset
+    from diam.datasets import Trajectories, load_dataset, load_weights
 
     plt = _plt()
-    traj = Trajectories.from_dataset(load_dataset(dataset_path))
+    ds = load_dataset(dataset_path)
+    traj = Trajectories.from_dataset(ds)
     c, r = traj.cost_returns[:, cost_index], traj.returns
     fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.0), squeeze=False, sharey=True)
     for ax, (title, wpath) in zip(axes[0], panels):
         ax.scatter(c, r, s=3, color="0.8", label="trajectories")
         if wpath:
-            w = np.load(wpath)
+            w, _ = load_weights(wpath, ds)
             w = w / w.max()
             keep = w > 1e-4
             order = np.argsort(w[keep])
@@ -340,6 +341,7 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     """Write bench_<name>.md, bench_<name>.json and the PNG plots into ``out_dir``; return their paths.
     Everything comes from the cache's stored results and sittings log, so the same cache gives the
     same report on any machine, with or without the datasets and weights (``--report-only``)."""
+    from diam.bench.estimate import clock
     from diam.bench.jobs import artifact, artifacts_present, cached_result, write_json_atomic
     from diam.bench.runner import STAGE_NAMES, collect_rows, read_sittings
 
@@ -405,7 +407,7 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
         machines = sorted({x.get("machine", "?") for x in sittings})
         n_stopped = sum(bool(x.get("interrupted")) for x in sittings)
         md.append(
-            f"- Wall time: {sum(x['wall_seconds'] for x in sittings) / 60:.0f} min over {len(sittings)} sitting(s) of this "
+            f"- Wall time: {clock(sum(x['wall_seconds'] for x in sittings))} over {len(sittings)} sitting(s) of this "
             f"experiment{' (' + str(n_stopped) + ' stopped early)' if n_stopped else ''} ({sittings[0]['ended_utc'][:10]} to {sittings[-1]['ended_utc'][:10]}; {sum(x['ran'] for x in sittings)} jobs ran, "
             f"workers {', '.join(sorted({str(x['workers']) for x in sittings}))}); jobs shared with other experiments ran in their sittings."
         )
@@ -416,7 +418,7 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     for stage_name, specs in zip(STAGE_NAMES, plan.stages):
         secs = [r["seconds"] for r in (cached_result(cache, sp) for sp in specs) if r and r.get("seconds") is not None]
         if secs:
-            job_secs.append(f"{stage_name} {len(secs)} job(s) {sum(secs) / 60:.0f} min")
+            job_secs.append(f"{stage_name} {len(secs)} job(s) {clock(sum(secs))}")
     if job_secs:
         md.append("- Job time (each finished job's own wall time, summed; jobs shared with other experiments included): "
                   + ", ".join(job_secs) + ".")

@@ -95,7 +95,7 @@ def run_weigh(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
 
     if params["weighting"] not in WEIGH_NAMES:
         raise DiamError(f"unknown weighting '{params['weighting']}'; choose one of: {', '.join(WEIGH_NAMES)}")
-    s = WeighSettings(data=deps[0]["dataset_path"], out=folder / "weights.npy", method=WEIGH_NAMES[params["weighting"]],
+    s = WeighSettings(data=deps[0]["dataset_path"], out=folder / "weights.h5", method=WEIGH_NAMES[params["weighting"]],
                       cost_limits=params["limits"], force=True, **params.get("wparams", {}))
     try:
         w = weigh(s).weighting
