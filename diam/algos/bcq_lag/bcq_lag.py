@@ -43,10 +43,10 @@ class BCQLag(OfflineAlgorithm):
     The defaults evaluate the policy's own cost and let the multiplier settle where the limit
     binds: cost targets at the executed action with a pessimistic mix, critics warmed on the
     data's returns, the multiplier on the executed action's cost in episode units. On BallCircle
-    with all data (benchmarks/results/lagrangian_calibration.md) the multiplier settled near 3.4
-    with the estimate at the limit and the measured cost at 0.3-0.7 of it, where OSRL's
-    comparison ("separate" targets, "critic" estimate) read 30-35 against 20 while the policy cost
-    0-0.03 of the limit, and drove the multiplier past 39 and rising. ``target_action="separate",
+    with all data (benchmarks/results/lagrangian_calibration.md) the multiplier settled at 3.1-3.5
+    with the estimate at the limit and the measured cost at 0.2-0.65 of it, where OSRL's
+    comparison ("separate" targets, "critic" estimate) read 29-37 against 20 while the policy cost
+    0-0.03 of the limit, and drove the multiplier to 82 (of 100) by 6,000 steps, still rising. ``target_action="separate",
     cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
 
     :param n_action_samples: VAE actions sampled per next state for the critic targets
