@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -67,7 +68,9 @@ def main() -> None:
     args = parser.parse_args()
     from diam.evaluation.curves import plot_training_curves
 
-    lines = [f"### {args.algo} on {args.data.name}" + (f" with {args.weights.name}" if args.weights else ""), "",
+    lines = [f"### {args.algo} on {args.data.name}" + (f" with {args.weights.name}" if args.weights else "") + f": {', '.join(c.split('=')[0] for c in args.config)}", "",
+             f"`benchmarks/lagrangian_calibration.py --data {args.data} {'--weights ' + str(args.weights) + ' ' if args.weights else ''}--algo {args.algo} "
+             + " ".join(f"--config {c}" for c in args.config) + f" --seeds {' '.join(map(str, args.seeds))}`", "",
              f"Seeds {args.seeds}, {args.steps or 'default'} steps, evaluations every {args.eval_freq} steps "
              f"({args.eval_episodes} episodes), final `diam eval` {args.final_episodes} episodes; cost limit {args.cost_limit:g}.",
              "", "| config | params | seed | reward (norm.) | cost (norm.) | safe | final multiplier | final estimate | train s |",
@@ -97,7 +100,8 @@ def main() -> None:
         plot_training_curves({f"seed {s}": r["folder"] / "logs" for s, r in zip(args.seeds, results)}, png,
                              cost_limits={"cost": args.cost_limit}, title=f"{args.algo} {name}: {' '.join(params)}")
         lines.append("")
-        lines.append(f"![{name}]({png.name})")
+        link = os.path.relpath(png, args.out.parent) if args.out else png.name
+        lines.append(f"![{name}]({link})")
         lines.append("")
     text = "\n".join(lines) + "\n"
     print(text)
