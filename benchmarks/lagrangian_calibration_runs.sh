@@ -22,14 +22,14 @@ NEW=cost_estimate=executed,target_action=lagrangian,pessimistic_cost_mix=true,cr
 echo "## All data (Vanilla): the case that needs the Lagrangian" >> "$OUT"
 py $CAL --data $D --algo bcq-lag --config vanilla-osrl=$OSRL --seeds 0
 py $CAL --data $D --algo bcq-lag --config vanilla-pesswarm=$NEW --seeds 0 1 2
-py $CAL --data $D --algo bcq-lag --config vanilla-lmbda1=$NEW,lmbda=1.0 --seeds 0 1 2
+py $CAL --data $D --algo bcq-lag --config vanilla-lmbda1=$NEW,lmbda=1.0 --seeds 0
 echo "## DIAM weights" >> "$OUT"
 W="--weights runs/calib/ball200k_diam.h5"
 py $CAL --data $D $W --algo bcq-lag --config osrl200=$OSRL --seeds 0
 py $CAL --data $D $W --algo bcq-lag --config lagexec200=$EXEC --seeds 0
 py $CAL --data $D $W --algo bcq-lag --config lagexecpess200=$EXEC,pessimistic_cost_mix=true --seeds 0
 py $CAL --data $D $W --algo bcq-lag --config pesswarm200=$NEW --seeds 0 1 2
-py $CAL --data $D $W --algo bcq-lag --config diam-lmbda1=$NEW,lmbda=1.0 --seeds 0 1 2
+py $CAL --data $D $W --algo bcq-lag --config diam-lmbda1=$NEW,lmbda=1.0 --seeds 0
 py $CAL --data $D $W --algo bear-lag --config diam-default= --seeds 0
 py $CAL --data $D $W --algo cpq --config diam-default= --seeds 0
 echo "## Safe weights, and BC-Safe" >> "$OUT"
