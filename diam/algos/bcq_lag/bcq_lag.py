@@ -82,7 +82,7 @@ class BCQLag(OfflineAlgorithm):
     """
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
-    # `diam train`'s default (1,000 of them the critics' warm-up): about 3.5 minutes on one core of
+    # `diam train`'s default (1,000 of them the critics' warm-up): about 3 minutes (demo) to 6 on one core of
     # the quiet 2-core machine at the default sizes.
     default_train_steps = 6000
 
