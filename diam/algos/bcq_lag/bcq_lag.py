@@ -82,8 +82,8 @@ class BCQLag(OfflineAlgorithm):
     """
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
-    # `diam train`'s default (1,000 of them the critics' warm-up): about 3 minutes (demo) to 6 on one core of
-    # the quiet 2-core machine at the default sizes.
+    # `diam train`'s default, 1,000 of them the critics' warm-up: about 2.5 minutes of the quiet
+    # demo on one core, 4-9 on the loaded machine (benchmarks/results/lagrangian_calibration.md).
     default_train_steps = 6000
 
     def __init__(
