@@ -207,7 +207,10 @@ def test_kill_9_at_random_moments_then_resume_never_repeats_an_episode(tmp_path)
     episodes are equal, the file's rows are exactly its episodes, every run's entry in ``runs``
     adds up, the agent trained the steps asked, and no SB3 log folder is left in the temp dir."""
     rng = np.random.default_rng(20261215)
-    out, steps, rollout = tmp_path / "data.h5", 6144, 256
+    # Enough steps that the four kills (each within ~2.5 s of a run's first save) cannot reach the
+    # end of training: a kill after the last update but before exit leaves nothing to resume
+    # (seen once on a quiet machine with 6,144 steps).
+    out, steps, rollout = tmp_path / "data.h5", 40960, 256
     agent = out.with_name("data.agent.zip")
     tmp = tmp_path / "tmp"
     tmp.mkdir()
