@@ -47,10 +47,14 @@ def value_per_episode_cost(traj: Trajectories, probabilities: np.ndarray, gamma:
     to-go value a bootstrapped critic converges to (through time-outs, as the critics here do);
     the answer is its mean over sampled states. For L-step episodes cut by time-outs it is
     1 / (L (1 - gamma)) at every state; for one-step episodes that terminate, exactly 1.
+    Closed form per trajectory (no pass over the transitions: it runs whenever data is attached).
     """
-    from diam.datasets import discounted_to_go
-
-    per_step = np.repeat(1.0 / traj.lengths, traj.lengths)
-    to_go = discounted_to_go(per_step, traj, gamma, timed_out)
-    per_trajectory = np.add.reduceat(to_go, traj.starts) / traj.lengths
+    lengths = traj.lengths.astype(np.float64)
+    if gamma >= 1:  # undiscounted: (L - t) / L averaged over t, no tail
+        per_trajectory = (lengths + 1) / (2 * lengths)
+    else:
+        stationary = 1.0 / (lengths * (1 - gamma))
+        # A terminating episode loses the tail: mean over t of gamma^(L - t) = gamma (1 - gamma^L) / ((1 - gamma) L).
+        lost = gamma * (1 - np.power(gamma, lengths)) / ((1 - gamma) * lengths)
+        per_trajectory = np.where(np.asarray(timed_out, dtype=bool), stationary, stationary * (1 - lost))
     return float(np.asarray(probabilities) @ per_trajectory)
