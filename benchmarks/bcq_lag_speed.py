@@ -60,16 +60,16 @@ def make_model(n_costs: int = 1, batch: int = 512, samples: int = 10, threads: i
 def step_rate(model, seconds: float = 2.0) -> float:
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        model.train_step(model.sample_batch())
+        model.gradient_step()
         n += 1
     return n / (time.perf_counter() - t0)
 
 
 def flops_per_step(model) -> float:
-    batch = model.sample_batch()
+    """Matmul FLOPs of one gradient step (the same count whatever the precision)."""
     counter = FlopCounterMode(display=False)
     with counter:
-        model.train_step(batch)
+        model.gradient_step()
     return counter.get_total_flops()
 
 
@@ -78,7 +78,7 @@ def measure(threads: int, rounds: int, seconds: float) -> dict:
     model = make_model(threads=threads)
     flops = flops_per_step(model)
     for _ in range(3):
-        model.train_step(model.sample_batch())  # warm up
+        model.gradient_step()  # warm up
     ratios, rates, mm1, mm_t = [], [], [], []
     for _ in range(rounds):
         # The single-thread reference and the learner, side by side in each round.

@@ -17,7 +17,9 @@ under the system temp dir between runs. Its one import of ``fsrl`` (``fsrl.utils
 Rounds alternate OSRL, diam, OSRL, diam, ... (``--seconds`` each), each segment preceded by the
 one-thread matmul rate (bcq_lag_speed.matmul_rate), so machine load affects both alike. Reported:
 updates/s per round, medians, the diam/OSRL ratio (median of per-round ratios), and each one's
-achieved GFLOP/s (FlopCounterMode count of its own step) over the one-thread matmul rate.
+achieved GFLOP/s (FlopCounterMode count of its own step) over the one-thread matmul rate. A third
+learner, "diam bf16", is the same diam model at ``precision="bf16"`` (where the CPU has native
+bfloat16 matmuls: AMX or AVX-512 BF16).
 
     .venv/bin/python benchmarks/bcq_lag_vs_osrl.py --rounds 3 --out benchmarks/results/bcq_lag_vs_osrl.md
 """
@@ -41,6 +43,10 @@ import numpy as np
 import torch as th
 
 from bcq_lag_speed import flops_per_step, make_model, matmul_rate, step_rate
+
+from diam.algos.common.precision import bf16_supported
+
+from diam.algos.common.precision import bf16_supported
 
 OSRL_VERSION = "0.1.0"
 T = 20_000  # transitions in the random dataset (as bcq_lag_speed.make_model)
@@ -141,41 +147,8 @@ class OSRLLearner:
     def train_step(self, batch) -> None:
         self.trainer.train_one_step(*batch)
 
-
-# ---------------------------------------------------------------- a bf16 probe (not diam's code)
-def _as_float(out):
-    if isinstance(out, tuple):
-        return tuple(o.float() for o in out)
-    return out.float()
-
-
-def bf16_autocast(model, scope: str):
-    """Run some of diam's BCQ-Lag networks under CPU bf16 autocast (AMX / AVX-512 bf16 matmuls),
-    outputs cast back to float32, by wrapping the modules' bound methods on this instance only;
-    diam's source is untouched. "targets": the no-grad passes only (the VAE's decode, target actor
-    and target critics, i.e. the next-state targets and the actor step's sampled actions);
-    "all": every network's forward (weights, gradients and Adam stay float32)."""
-    pol = model.policy
-
-    def wrap(obj, name, only_no_grad):
-        orig = getattr(obj, name)
-
-        def run(*args, **kwargs):
-            if only_no_grad and th.is_grad_enabled():
-                return orig(*args, **kwargs)
-            with th.autocast("cpu", dtype=th.bfloat16):
-                return _as_float(orig(*args, **kwargs))
-
-        setattr(obj, name, run)
-
-    only = scope == "targets"
-    wrap(pol.vae, "decode", only)
-    wrap(pol.actor_target, "forward", only)
-    wrap(pol.critic_target, "forward", only)
-    if scope == "all":
-        for mod in (pol.vae, pol.actor, pol.critic):
-            wrap(mod, "forward", False)
-    return model
+    def gradient_step(self) -> None:
+        self.train_step(self.sample_batch())
 
 
 # ---------------------------------------------------------------- measuring
@@ -194,9 +167,9 @@ def main() -> None:
                          "pessimistic_cost_mix=False) instead of its defaults")
     ap.add_argument("--critics", type=int, default=2, choices=[2, 4, 6, 8],
                     help="reward critics and cost critics each (OSRL num_q = num_qc = critics / 2)")
-    ap.add_argument("--bf16", choices=["targets", "all"], default=None,
-                    help="also time a diam model with some networks under bf16 autocast (a probe of a possible "
-                         "change; see bf16_autocast), as a third learner in each round")
+    ap.add_argument("--no-bf16", action="store_true",
+                    help="leave out the third learner, diam at precision='bf16' (timed where the CPU multiplies "
+                         "bfloat16 natively: AMX or AVX-512 BF16)")
     ap.add_argument("--osrl-cache", default=None, help="folder for the osrl-lib install (default: under the temp dir)")
     ap.add_argument("--note", default="", help="a line on the machine's state, written into the report")
     ap.add_argument("--out", default=None)
@@ -216,14 +189,14 @@ def main() -> None:
         "OSRL": OSRLLearner(BCQL, BCQLTrainer, critics=args.critics),
         "diam": make_model(n_costs=1, batch=512, samples=10, threads=1, **diam_kw),
     }
-    if args.bf16:
-        learners[f"diam bf16 {args.bf16}"] = bf16_autocast(make_model(n_costs=1, batch=512, samples=10, threads=1, **diam_kw), args.bf16)
+    if not args.no_bf16 and bf16_supported(th.device("cpu")):
+        learners["diam bf16"] = make_model(n_costs=1, batch=512, samples=10, threads=1, precision="bf16", **diam_kw)
     names = list(learners)
     extra = names[2:]
     flops = {k: flops_per_step(v) for k, v in learners.items()}
     for learner in learners.values():
         for _ in range(3):  # warm up (allocator, first-call overheads)
-            learner.train_step(learner.sample_batch())
+            learner.gradient_step()
     th.set_num_threads(1)
 
     rows = []
@@ -249,8 +222,8 @@ def main() -> None:
         cmd += " --osrl-params"
     if args.critics != 2:
         cmd += f" --critics {args.critics}"
-    if args.bf16:
-        cmd += f" --bf16 {args.bf16}"
+    if args.no_bf16:
+        cmd += " --no-bf16"
     if args.out:
         cmd += f" --out {args.out}"
     lines = [
@@ -274,7 +247,8 @@ def main() -> None:
         "`BCQLTrainer(...).train_one_step(obs, next_obs, actions, rewards, costs, done)`.",
         "diam: `BCQLag` from bcq_lag_speed.make_model (batch 512, 10 samples, VAE 2x400, actor and critics 2x256, "
         f"{args.critics} reward + {args.critics} cost critics in one ensemble), `{', '.join(f'{k}={v!r}' for k, v in diam_kw.items())}`, "
-        "`train_step(sample_batch())`.",
+        "`gradient_step()` (a fresh batch and one train_step, as `learn` runs them); \"diam bf16\": the same model at "
+        "`precision='bf16'` (matmuls in bfloat16 under autocast, weights, Adam and losses float32).",
         "Both: one torch thread, batch 512 drawn from a 20,000-transition random dataset (obs 8 / act 2) inside the timed loop.",
         f"Rounds alternate OSRL then diam, {args.seconds:g} s each, each segment preceded by the 1-thread matmul rate "
         "(best of 512x256x256 and 5120x256x256); a learner's fraction is its achieved GFLOP/s "
@@ -307,7 +281,10 @@ def main() -> None:
         f"target >= 2.5x: {'met' if ratio >= 2.5 else 'not met'}.",
     ]
     for n in extra:
-        lines.append(f"{n} / OSRL (a probe, not diam's code as committed): {med(f'{n}_ratio'):.2f}x (median of the per-round ratios).")
+        lines.append(f"{n} / OSRL updates/s: **{med(f'{n}_ratio'):.2f}x** (median of the per-round ratios; min "
+                     f"{min(r[f'{n}_ratio'] for r in rows):.2f}x, max {max(r[f'{n}_ratio'] for r in rows):.2f}x); "
+                     f"target >= 2.5x: {'met' if med(f'{n}_ratio') >= 2.5 else 'not met'}. Its GFLOP/s counts the same "
+                     "matmul FLOPs against the float32 matmul rate, so it can pass 100%.")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:

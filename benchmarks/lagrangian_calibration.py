@@ -1,7 +1,8 @@
 """Does the multiplier settle where the constraint binds? Cost estimate vs measured cost (issue 12).
 
 Trains a learner with `diam train` under several configurations (``--config name=key=value,...``,
-each key a learner parameter passed as --param), with periodic evaluations on the task, and
+each key a learner parameter passed as --param, or one of the `diam train` options
+``precision`` and ``steps``), with periodic evaluations on the task, and
 writes for each run the SB3 log, a final `diam eval` (20 episodes by default) and one plot per
 configuration of multiplier, estimated and measured episode cost, and reward against steps.
 
@@ -31,6 +32,23 @@ def diam(*args: str) -> None:
     subprocess.run(cmd, check=True)
 
 
+# Config keys that are `diam train` options rather than learner parameters (--param).
+TRAIN_OPTIONS = ("precision", "steps")
+
+
+def train_args(params: list[str], default_steps: int) -> list[str]:
+    """A config's key=value list as `diam train` arguments."""
+    options = {"steps": str(default_steps)} if default_steps else {}
+    out = []
+    for p in params:
+        key, _, value = p.partition("=")
+        if key in TRAIN_OPTIONS:
+            options[key] = value
+        else:
+            out += ["--param", p]
+    return [x for k, v in options.items() for x in (f"--{k}", v)] + out
+
+
 def run(algo: str, data: Path, weights: Path | None, name: str, params: list[str], seed: int, args) -> dict:
     folder = args.folder / f"{algo}_{name}_s{seed}"
     result = folder / "eval.json"
@@ -38,10 +56,10 @@ def run(algo: str, data: Path, weights: Path | None, name: str, params: list[str
         folder.mkdir(parents=True, exist_ok=True)
         start = time.perf_counter()
         diam("train", "--algo", algo, "--data", str(data), *(["--weights", str(weights)] if weights else []),
-             "--cost-limit", str(args.cost_limit), "--seed", str(seed), *(["--steps", str(args.steps)] if args.steps else []),
+             "--cost-limit", str(args.cost_limit), "--seed", str(seed),
              "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes), "--checkpoint-freq", "-1",
              "--log-dir", str(folder / "logs"), "--out", str(folder / "model.zip"), "--no-progress", "--force",
-             *[x for p in params for x in ("--param", p)])
+             *train_args(params, args.steps))
         train_seconds = time.perf_counter() - start
         diam("eval", str(folder / "model.zip"), "--episodes", str(args.final_episodes), "--seeds", str(seed),
              "--out", str(folder / "final.json"), "--force")

@@ -189,6 +189,7 @@ CASES: dict[str, list[str]] = {
     "train bcq tau 2": ["train", "--algo", "bcq-lag", "--data", "{data}", "--steps", "2", "--param", "tau=2",
                         "--out", "{new}.zip"],
     "train device tpu": [*TRAIN, "--device", "tpu", "--out", "{new}.zip"],
+    "train precision fp16": [*TRAIN, "--precision", "fp16", "--out", "{new}.zip"],
     "train cost limit text": [*TRAIN, "--cost-limit", "20,abc", "--out", "{new}.zip"],
     "train out is the weights": [*TRAIN, "--weights", "{weights}", "--out", "{weights}", "--force"],
     "weigh fraction nan": [*WEIGH, "--method", "top10", "--fraction", "nan", "--out", "{new}.h5"],

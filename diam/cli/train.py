@@ -27,6 +27,7 @@ def train_command(
     log_interval: int = typer.Option(1000, "--log-interval", help="Steps between training-log rows."),
     threads: int = o.threads_option(help=o.THREADS_HELP + " On an otherwise idle 2-core machine 2 was 1.5x faster for BCQ-Lag (benchmarks/results/bcq_lag_speed.md)."),
     device: str = o.device_option(),
+    precision: str = typer.Option("fp32", "--precision", help="fp32, or bf16: the gradient steps' matmuls in bfloat16 (weights, optimizer and predict stay float32); about 2.5x faster BCQ-Lag steps on a CPU with AMX (benchmarks/results/bcq_lag_vs_osrl.md), refused where bfloat16 is not native."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the rich progress bar."),
     as_json: bool = o.json_option(),
     force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
@@ -46,7 +47,7 @@ def train_command(
                       steps=steps or None, seed=seed, params=parse_params(param), eval_freq=eval_freq,
                       eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq,
                       log_dir=log_dir or beside(out, "logs"), log_interval=log_interval, threads=threads,
-                      device=device, task=task, force=force)
+                      device=device, precision=precision, task=task, force=force)
     if as_json:
         result = train(s, progress=False)
         o.print_json(result.summary())

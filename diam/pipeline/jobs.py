@@ -117,8 +117,11 @@ def build_model(s: TrainSettings):
 
         weights = compute(Trajectories.from_dataset(ds), s.weighting, limits).weights
     kwargs = dict(s.params)
-    if "torch_threads" in inspect.signature(cls.__init__).parameters:
+    signature = inspect.signature(cls.__init__).parameters
+    if "torch_threads" in signature:
         kwargs["torch_threads"] = s.threads
+    if "precision" in signature:
+        kwargs["precision"] = s.precision
     try:
         model = cls("MlpPolicy", dataset=ds, weights=weights, cost_limit=limits.tolist(), seed=s.seed,
                     device=s.device, **kwargs)

@@ -65,10 +65,18 @@ def beside(out: Path, what: str) -> Path:
     return stem.with_name(f"{stem.name}_{what}")
 
 
+def _precision(precision: str, device: str) -> str:
+    from stable_baselines3.common.utils import get_device
+
+    from diam.algos.common.precision import check_precision
+
+    return check_precision(precision, get_device(device))
+
+
 # --------------------------------------------------------------------------- learner parameters
 # Constructor arguments the settings themselves supply.
 _RESERVED = {"self", "policy", "env", "dataset", "weights", "cost_limit", "seed", "device", "torch_threads",
-             "tensorboard_log", "verbose", "_init_setup_model"}
+             "precision", "tensorboard_log", "verbose", "_init_setup_model"}
 # Discounts and mixing rates live in [0, 1].
 _UNIT = {"gamma", "tau", "lmbda", "ood_fraction", "cost_gamma"}
 
@@ -322,6 +330,7 @@ class TrainSettings:
     log_interval: int = 1000
     threads: int = 1
     device: str = "auto"
+    precision: str = "fp32"
     task: str | None = None
     label: str | None = None
     force: bool = False
@@ -354,6 +363,7 @@ class TrainSettings:
              log_interval=checks.integer(self.log_interval, "log interval", minimum=0),
              threads=checks.positive_int(self.threads, "threads"),
              device=_device(self.device))
+        _put(self, precision=_precision(self.precision, self.device))
         if self.task is not None:
             from diam.wrappers import resolve_task
 

@@ -116,6 +116,7 @@ class BCQLag(OfflineAlgorithm):
         seed: int | None = None,
         device="auto",
         torch_threads: int | None = 1,
+        precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
         if target_action not in ("lagrangian", "separate"):
@@ -145,7 +146,7 @@ class BCQLag(OfflineAlgorithm):
         super().__init__(
             policy, env=env, dataset=dataset, weights=weights, cost_limit=cost_limit, learning_rate=learning_rate,
             batch_size=batch_size, gamma=gamma, policy_kwargs=policy_kwargs, tensorboard_log=tensorboard_log,
-            verbose=verbose, seed=seed, device=device, torch_threads=torch_threads, _init_setup_model=_init_setup_model,
+            verbose=verbose, seed=seed, device=device, torch_threads=torch_threads, precision=precision, _init_setup_model=_init_setup_model,
         )
 
     # ---------------------------------------------------------------- setup

@@ -189,6 +189,7 @@ class CDT(OfflineAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         torch_threads: int | None = 1,
+        precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
         if context_len < 1:
@@ -216,7 +217,7 @@ class CDT(OfflineAlgorithm):
         super().__init__(policy, env=env, dataset=dataset, weights=weights, cost_limit=cost_limit,
                          learning_rate=learning_rate, batch_size=batch_size, gamma=1.0, policy_kwargs=policy_kwargs,
                          tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device,
-                         torch_threads=torch_threads, _init_setup_model=_init_setup_model)
+                         torch_threads=torch_threads, precision=precision, _init_setup_model=_init_setup_model)
         if _init_setup_model:
             self.set_targets(*self._requested_targets)
 

@@ -25,6 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Conve
 from stable_baselines3.common.type_aliases import MaybeCallback
 
 from diam import checks
+from diam.algos.common.precision import cast_network_outputs, check_precision, train_autocast
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, episode_length, q_threshold, value_per_episode_cost
@@ -92,6 +93,9 @@ class OfflineAlgorithm(BaseAlgorithm):
     :param cost_limit: episode cost limit, one value or one per constraint
     :param batch_size: transitions per gradient step
     :param gamma: discount factor
+    :param precision: "fp32" (default) or "bf16": each gradient step's matmuls in bfloat16, the
+        rest in float32 (``diam.algos.common.precision``; needs a CPU with AMX / AVX-512 BF16 or
+        a recent GPU). ``predict`` always runs in float32.
     """
 
     policy_aliases: dict[str, type] = {}
@@ -117,6 +121,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         torch_threads: int | None = 1,
+        precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
         super().__init__(
@@ -134,6 +139,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.batch_size = batch_size
         self.gamma = gamma
         self.torch_threads = torch_threads
+        self.precision = check_precision(precision, self.device)
         # Checked now; one value per constraint once the dataset says how many there are.
         self.cost_limits = np.asarray(checks.cost_limits(cost_limit), dtype=np.float64)
         self.n_costs = self.cost_limits.size
@@ -236,6 +242,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self._setup_networks()
+        if self.precision == "bf16":
+            cast_network_outputs(self.policy)
 
     def _setup_networks(self) -> None:
         raise NotImplementedError
@@ -243,6 +251,12 @@ class OfflineAlgorithm(BaseAlgorithm):
     def train_step(self, batch: OfflineBatch) -> dict[str, float]:
         """One gradient step on ``batch``; return scalars to log."""
         raise NotImplementedError
+
+    def gradient_step(self) -> dict[str, float]:
+        """One gradient step on a fresh batch at the model's precision (what ``learn`` repeats)."""
+        batch = self.sample_batch()
+        with train_autocast(self.precision, self.device):
+            return self.train_step(batch)
 
     def _excluded_save_params(self) -> list[str]:
         # The dataset stays on disk; its path, fingerprint and env id are kept for `diam eval`.
@@ -334,6 +348,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         """Run ``total_timesteps`` gradient steps (SB3's timestep counter counts gradient steps here)."""
         if self._sampler is None:
             self._attach_recorded_dataset()
+        check_precision(self.precision, self.device)  # a model loaded on another machine
         self.start_time = time.time_ns()
         if reset_num_timesteps:
             self.num_timesteps = 0
@@ -348,7 +363,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         count = 0
         while self.num_timesteps < self._total_timesteps:
             self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-            logs = self.train_step(self.sample_batch())
+            logs = self.gradient_step()
             self.num_timesteps += 1
             self._n_updates += 1
             for k, v in logs.items():

@@ -85,6 +85,7 @@ class CPQ(OfflineAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         torch_threads: int | None = 1,
+        precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
         if not 0 < ood_fraction <= 1:
@@ -100,7 +101,7 @@ class CPQ(OfflineAlgorithm):
         super().__init__(policy, env=env, dataset=dataset, weights=weights, cost_limit=cost_limit,
                          learning_rate=learning_rate, batch_size=batch_size, gamma=gamma, policy_kwargs=policy_kwargs,
                          tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device,
-                         torch_threads=torch_threads, _init_setup_model=_init_setup_model)
+                         torch_threads=torch_threads, precision=precision, _init_setup_model=_init_setup_model)
 
     def _setup_networks(self) -> None:
         if self.episode_len is None:
