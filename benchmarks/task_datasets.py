@@ -29,7 +29,8 @@ PAPER_TASKS = [t for t in RECIPES if not t.startswith("Highway")]
 
 
 def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path, float]:
-    out = folder / task / f"run{run}_{recipe.steps // 1000}k_{recipe.schedule.replace(':', '-')}.h5"
+    envs = f"_e{recipe.n_envs}" if recipe.n_envs != 1 else ""
+    out = folder / task / f"run{run}_{recipe.steps // 1000}k_{recipe.schedule.replace(':', '-')}{envs}.h5"
     done = out.with_suffix(".done.json")
     if done.exists():
         return out, json.loads(done.read_text())["seconds"]
@@ -97,15 +98,24 @@ def main() -> None:
     parser.add_argument("--folder", type=Path, default=Path("runs/task_datasets"))
     parser.add_argument("--out", type=Path, default=None, help="markdown report")
     parser.add_argument("--plots", type=Path, default=None, help="folder for the reward-cost scatter PNGs")
+    parser.add_argument("--steps", type=int, default=None, help="try another recipe: env steps per run")
+    parser.add_argument("--schedule", default=None, help="try another recipe: --cost-limit-schedule")
+    parser.add_argument("--n-envs", type=int, default=None, help="try another recipe: envs per run")
     args = parser.parse_args()
+    from dataclasses import replace
+
     from diam.datasets import save_dataset
 
     sections, rows = [], []
     for task in args.tasks:
         recipe = RECIPES[task]
+        tried = {k: v for k, v in (("steps", args.steps), ("schedule", args.schedule), ("n_envs", args.n_envs)) if v is not None}
+        recipe = replace(recipe, **tried)
         results = [collect_run(task, recipe, run, args.folder) for run in range(recipe.runs)]
         ds = merged([p for p, _ in results])
-        merged_path = args.folder / task / "merged.h5"
+        # The recipe's own merge is merged.h5; a variant's is named by its steps and schedule.
+        tag = f"_{recipe.steps // 1000}k_{recipe.schedule.replace(':', '-')}_e{recipe.n_envs}" if tried else ""
+        merged_path = args.folder / task / f"merged{tag}.h5"
         save_dataset(merged_path, ds, force=True)
         lines, row = describe(task, recipe, ds, [s for _, s in results])
         sections += lines
@@ -114,7 +124,7 @@ def main() -> None:
             args.plots.mkdir(parents=True, exist_ok=True)
             limit = ",".join(f"{v:g}" for v in recipe.limits)
             subprocess.run([sys.executable, "-m", "diam.cli", "data", "plot", str(merged_path), "--cost-limit", limit,
-                            "--out", str(args.plots / f"task_dataset_{task}.png"), "--force"], check=True)
+                            "--out", str(args.plots / f"task_dataset_{task}{tag}.png"), "--force"], check=True)
         print("\n".join(lines), flush=True)
     table = ["| task | episodes | safe | cost > 2x limit | best safe (norm.) | best (norm.) | minutes | targets met |",
              "|---|---|---|---|---|---|---|---|"]
