@@ -12,5 +12,7 @@ run python benchmarks/collect_speed.py --task SafetyBallCircle-v0 --steps 8192 -
 run python benchmarks/bcq_lag_speed.py --threads 1 2 --rounds 3 --seconds 3.0 --out benchmarks/results/bcq_lag_speed.md
 run python benchmarks/bcq_lag_vs_osrl.py --rounds 3 --seconds 5.0 --note "quiet: nothing else running" \
     --out benchmarks/results/bcq_lag_vs_osrl_quiet.md
+run python benchmarks/precision_speed.py --rounds 3 --seconds 3.0 --note "quiet: nothing else running" \
+    --out benchmarks/results/precision_speed.md
 run python benchmarks/startup_speed.py --rounds 5 --out benchmarks/results/startup_speed.md
 echo "load after: $(cut -d' ' -f1-3 /proc/loadavg)"
