@@ -117,9 +117,11 @@ def test_multiplier_settles_between_zero_and_clip_where_the_limit_binds():
     ds = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=2000, obs_dim=8,
                              reward_dim=1, cost_above=0.0)
     settled = {}
-    for mode in ("executed", "critic"):
+    for mode in ("executed", "initial", "critic"):
         model = _model(ds, cost_limit=0.3, cost_estimate=mode, pid=(0.5, 0.05, 0.0))
         model.learn(1000)
         settled[mode] = float(model.lagrangian.multipliers[0])
     assert 0.3 < settled["executed"] < 5.0, settled
+    # One-step episodes: every state is a first state, so "initial" measures the same thing.
+    assert 0.3 < settled["initial"] < 5.0, settled
     assert settled["critic"] > 3 * settled["executed"], settled

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from diam.algos.common.targets import q_threshold, value_per_episode_cost
+from diam.algos.common.targets import q_threshold, value_per_episode_cost, value_per_episode_cost_at_start
 from diam.datasets import Trajectories
 from tests.helpers import make_random_dataset
 
@@ -25,6 +25,18 @@ def test_value_per_episode_cost_by_hand():
     only_first = np.eye(traj.n)[0]
     by_hand = np.mean([(1 - gamma ** (L - t)) / (1 - gamma) / L for t in range(L)])
     assert value_per_episode_cost(traj, only_first, gamma, np.zeros(traj.n, bool)) == pytest.approx(by_hand, rel=1e-12)
+
+
+def test_value_per_episode_cost_at_start_by_hand():
+    ds = make_random_dataset(n_episodes=6, seed=3)
+    traj = Trajectories.from_dataset(ds)
+    gamma = 0.95
+    # Cut by time-outs: the same stationary value as at any state.
+    got = value_per_episode_cost_at_start(traj, gamma, np.ones(traj.n, bool))
+    assert got == pytest.approx(np.mean(1 / (traj.lengths * (1 - gamma))), rel=1e-12)
+    # Terminating: the whole discounted sum of 1/L per step from the first state, per trajectory.
+    by_hand = np.mean([sum(gamma**t / L for t in range(L)) for L in traj.lengths])
+    assert value_per_episode_cost_at_start(traj, gamma, np.zeros(traj.n, bool)) == pytest.approx(by_hand, rel=1e-12)
 
 
 def test_q_threshold_is_the_discounted_even_share():

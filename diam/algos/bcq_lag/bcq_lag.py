@@ -69,7 +69,10 @@ class BCQLag(OfflineAlgorithm):
         cost critic's value of the actor's action against the discounted threshold qc_thres.
         "executed": the cost value of the action the policy executes (the best of the sampled
         candidates by Q_r - lambda.Q_c, as ``predict`` picks), at the next states of the batch,
-        turned into episode cost units (``OfflineAlgorithm.estimated_episode_cost``).
+        turned into episode cost units (``OfflineAlgorithm.estimated_episode_cost``). "initial":
+        the same executed-candidate cost value at the episodes' first states
+        (``initial_observations``): the policy's own trajectory from the start, where
+        "executed" averages over the data's states, which differ from the policy's.
     :param pessimistic_cost_mix: the cost critics' soft clipped double Q puts ``lmbda`` on the max
         of the pair (pessimistic for a cost) instead of the min (BCQ's mix, pessimistic for a
         reward, optimistic for a cost)
@@ -121,8 +124,8 @@ class BCQLag(OfflineAlgorithm):
     ) -> None:
         if target_action not in ("lagrangian", "separate"):
             raise DiamError(f"target_action must be 'lagrangian' or 'separate', got {target_action!r}")
-        if cost_estimate not in ("executed", "critic"):
-            raise DiamError(f"cost_estimate must be 'executed' or 'critic', got {cost_estimate!r}")
+        if cost_estimate not in ("executed", "initial", "critic"):
+            raise DiamError(f"cost_estimate must be 'executed', 'initial' or 'critic', got {cost_estimate!r}")
         self.cost_estimate = cost_estimate
         self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
         if n_action_samples < 1:
@@ -209,6 +212,18 @@ class BCQLag(OfflineAlgorithm):
             low, high = high, low
         return self.lmbda * low + (1 - self.lmbda) * high
 
+    def _candidates(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """The target networks' view of ``n_action_samples`` perturbed VAE actions per state:
+        mixed reward values (B, m), mixed cost values (K, B, m) and the index (B, 1) of the
+        candidate the policy executes (best by Q_r - lambda.Q_c, as ``predict`` picks)."""
+        pol, b, m = self.policy, states.shape[0], self.n_action_samples
+        rep = states.repeat_interleave(m, 0)
+        q_r, q_c = pol.split_q(pol.critic_target(rep, pol.actor_target(rep, pol.vae.decode(rep))))
+        mixed_r = self._mix(q_r).view(b, m)
+        mixed_c = th.stack([self._mix(q, self.pessimistic_cost_mix) for q in q_c]).view(self.n_costs, b, m)
+        score = mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)
+        return mixed_r, mixed_c, score.argmax(1, keepdim=True)
+
     def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """All critics in one batched forward/backward on ``targets`` (n, B, 1); per-member MSE and
         the (detached) predictions at the data's actions."""
@@ -256,14 +271,7 @@ class BCQLag(OfflineAlgorithm):
 
         # 2) every critic target from one forward of the target ensemble
         with th.no_grad():
-            next_rep = batch.next_observations.repeat_interleave(m, 0)
-            next_actions = pol.actor_target(next_rep, pol.vae.decode(next_rep))
-            q_next_r, q_next_c = pol.split_q(pol.critic_target(next_rep, next_actions))
-            mixed_r = self._mix(q_next_r).view(b, m)  # (B, m)
-            mixed_c = th.stack([self._mix(q, self.pessimistic_cost_mix) for q in q_next_c]).view(self.n_costs, b, m)
-            # The candidate the policy would execute (best by Q_r - lambda.Q_c, as predict does).
-            score = mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)
-            best = score.argmax(1, keepdim=True)  # (B, 1)
+            mixed_r, mixed_c, best = self._candidates(batch.next_observations)
             executed_c = mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))  # (K, B, 1)
             if self.target_action == "lagrangian":
                 v_r = mixed_r.gather(1, best)  # (B, 1)
@@ -299,7 +307,14 @@ class BCQLag(OfflineAlgorithm):
         # 5) targets and multipliers
         polyak_update(self._target_pairs[1], self._target_pairs[0], self.tau)
         q_c_np = q_c.detach().cpu().numpy()
-        q_estimate = executed_c.squeeze(-1) if self.cost_estimate == "executed" else q_pi_c_states.detach()
+        if self.cost_estimate == "initial":
+            with th.no_grad():
+                _, start_c, start_best = self._candidates(self.initial_observations)
+                q_estimate = start_c.gather(2, start_best.unsqueeze(0).expand(self.n_costs, -1, -1)).squeeze(-1)
+        elif self.cost_estimate == "executed":
+            q_estimate = executed_c.squeeze(-1)
+        else:
+            q_estimate = q_pi_c_states.detach()
         cost_now = self.estimated_episode_cost(q_estimate, self.cost_estimate, self.cost_scale)
         if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
             # The controller works on the discounted-Q scale of its thresholds (qc_thresholds).

@@ -28,7 +28,13 @@ from diam import checks
 from diam.algos.common.precision import cast_network_outputs, check_precision, train_autocast
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
-from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, episode_length, q_threshold, value_per_episode_cost
+from diam.algos.common.targets import (
+    DEFAULT_EPISODE_LENGTH,
+    episode_length,
+    q_threshold,
+    value_per_episode_cost,
+    value_per_episode_cost_at_start,
+)
 from diam.datasets import (
     OfflineDataset,
     Trajectories,
@@ -81,6 +87,10 @@ def spaces_for_dataset(ds: OfflineDataset) -> tuple[spaces.Box, spaces.Box]:
     low = np.minimum(ds.actions.min(axis=0), -1.0)
     high = np.maximum(ds.actions.max(axis=0), 1.0)
     return obs_space, spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+# First states an "initial" cost estimate evaluates the policy at (see initial_observations).
+INITIAL_STATES = 256
 
 
 class OfflineAlgorithm(BaseAlgorithm):
@@ -189,6 +199,10 @@ class OfflineAlgorithm(BaseAlgorithm):
         # The value a bootstrapped cost critic gives one unit of episode cost on the sampled states.
         timed_out = ds.timeouts[traj.starts + traj.lengths - 1]
         self._value_per_cost = value_per_episode_cost(traj, self._sampler.trajectory_probabilities, self.gamma, timed_out)
+        self._value_per_cost_at_start = value_per_episode_cost_at_start(traj, self.gamma, timed_out)
+        # Up to INITIAL_STATES first states, evenly spread over the trajectories: where an
+        # "initial" cost estimate evaluates the policy (the env's start distribution).
+        self._start_rows = traj.starts[np.unique(np.linspace(0, traj.n - 1, min(traj.n, INITIAL_STATES)).astype(np.int64))]
         self._tensors = None  # built lazily on the model's device
 
     def estimated_episode_cost(self, q_cost: th.Tensor, mode: str = "executed", cost_scale: float = 1.0) -> np.ndarray:
@@ -197,12 +211,16 @@ class OfflineAlgorithm(BaseAlgorithm):
         the one logged as ``lagrangian/cost_estimate/<cost>`` beside the measured cost.
 
         "critic": OSRL's conversion, the per-step share of the limit summed with discount
-        (Q_c / qc_thres * kappa). Otherwise ``value_per_episode_cost``: the value a critic that
-        bootstraps through time-outs gives one unit of episode cost on the sampled states.
+        (Q_c / qc_thres * kappa). "initial": values at the episodes' first states
+        (``initial_observations``), by ``value_per_episode_cost_at_start``. Otherwise
+        ``value_per_episode_cost``: the value a critic that bootstraps through time-outs gives one
+        unit of episode cost on the sampled states.
         """
         if mode == "critic":
             steps = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
             per_unit = q_threshold(np.ones(self.n_costs), self.gamma, steps) * cost_scale
+        elif mode == "initial":
+            per_unit = np.full(self.n_costs, self._value_per_cost_at_start * cost_scale)
         else:
             per_unit = np.full(self.n_costs, self._value_per_cost * cost_scale)
         return q_cost.mean(1).cpu().numpy() / per_unit
@@ -220,12 +238,19 @@ class OfflineAlgorithm(BaseAlgorithm):
                 "costs": as_t(ds.costs),
                 "dones": as_t(dones),
             }
+            self._initial_observations = as_t(ds.observations[self._start_rows])
             if self.uses_returns_to_go:
                 traj = Trajectories.from_dataset(ds)
                 cut = ds.timeouts[traj.starts + traj.lengths - 1]
                 self._tensors["reward_to_go"] = as_t(discounted_to_go(ds.rewards, traj, self.gamma, cut)[:, None])
                 self._tensors["cost_to_go"] = as_t(discounted_to_go(ds.costs, traj, self.gamma, cut))
         return self._tensors
+
+    @property
+    def initial_observations(self) -> th.Tensor:
+        """First states of up to ``INITIAL_STATES`` trajectories (fixed once data is attached)."""
+        self._dataset_tensors()
+        return self._initial_observations
 
     def sample_batch(self, batch_size: int | None = None) -> OfflineBatch:
         """Draw a minibatch through the weighted sampler."""
@@ -260,7 +285,8 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         # The dataset stays on disk; its path, fingerprint and env id are kept for `diam eval`.
-        return [*super()._excluded_save_params(), "dataset", "_sampler", "_tensors", "_trajectory_weights"]
+        return [*super()._excluded_save_params(), "dataset", "_sampler", "_tensors", "_trajectory_weights",
+                "_initial_observations", "_start_rows"]
 
     def save(self, path, exclude=None, include=None) -> None:
         """SB3's ``save``, plus the plain-JSON metadata that :meth:`load` reads instead of pickles."""

@@ -58,3 +58,15 @@ def value_per_episode_cost(traj: Trajectories, probabilities: np.ndarray, gamma:
         lost = gamma * (1 - np.power(gamma, lengths)) / ((1 - gamma) * lengths)
         per_trajectory = np.where(np.asarray(timed_out, dtype=bool), stationary, stationary * (1 - lost))
     return float(np.asarray(probabilities) @ per_trajectory)
+
+
+def value_per_episode_cost_at_start(traj: Trajectories, gamma: float, timed_out: np.ndarray) -> float:
+    """``value_per_episode_cost`` at the episodes' first states (every trajectory alike): for
+    episodes cut by time-outs the same 1 / (L (1 - gamma)); for a terminating one the discounted
+    sum of its L evenly spread steps, (1 - gamma^L) / ((1 - gamma) L)."""
+    lengths = traj.lengths.astype(np.float64)
+    if gamma >= 1:
+        return 1.0
+    stationary = 1.0 / (lengths * (1 - gamma))
+    ending = (1 - np.power(gamma, lengths)) / ((1 - gamma) * lengths)
+    return float(np.where(np.asarray(timed_out, dtype=bool), stationary, ending).mean())
