@@ -23,6 +23,8 @@ echo "## All data (Vanilla): the case that needs the Lagrangian" >> "$OUT"
 py $CAL --data $D --algo bcq-lag --config vanilla-osrl=$OSRL --seeds 0
 py $CAL --data $D --algo bcq-lag --config vanilla-pesswarm=$NEW --seeds 0 1 2
 py $CAL --data $D --algo bcq-lag --config vanilla-lmbda1=$NEW,lmbda=1.0 --seeds 0
+py $CAL --data $D --algo bcq-lag --config vanilla-bf16-initial=precision=bf16,cost_estimate=initial --seeds 0
+py $CAL --data $D --algo coptidice --config vanilla-default= --seeds 0 1 2
 echo "## DIAM weights" >> "$OUT"
 W="--weights runs/calib/ball200k_diam.h5"
 py $CAL --data $D $W --algo bcq-lag --config osrl200=$OSRL --seeds 0
@@ -30,10 +32,18 @@ py $CAL --data $D $W --algo bcq-lag --config lagexec200=$EXEC --seeds 0
 py $CAL --data $D $W --algo bcq-lag --config lagexecpess200=$EXEC,pessimistic_cost_mix=true --seeds 0
 py $CAL --data $D $W --algo bcq-lag --config pesswarm200=$NEW --seeds 0 1 2
 py $CAL --data $D $W --algo bcq-lag --config diam-lmbda1=$NEW,lmbda=1.0 --seeds 0
-py $CAL --data $D $W --algo bear-lag --config diam-default= --seeds 0
-py $CAL --data $D $W --algo cpq --config diam-default= --seeds 0
+py $CAL --data $D $W --algo bear-lag --config diam-default= --seeds 0 1 2
+py $CAL --data $D $W --algo cpq --config diam-default= --seeds 0 1 2
+# bf16 (same seeds, 6,000 steps: does it learn what fp32 learns?), then 15,000 steps, then the
+# "initial" estimate (values at the episodes' first states).
+py $CAL --data $D $W --algo bcq-lag --config diam-bf16=precision=bf16 --seeds 0 1 2
+py $CAL --data $D $W --algo bcq-lag --config diam-bf16-15k=precision=bf16,steps=15000 --seeds 0 1 2
+py $CAL --data $D $W --algo bcq-lag --config diam-bf16-initial=precision=bf16,cost_estimate=initial --seeds 1 0
+py $CAL --data $D $W --algo coptidice --config diam-default= --seeds 0
 echo "## Safe weights, and BC-Safe" >> "$OUT"
 W="--weights runs/calib/ball200k_safe.h5"
 py $CAL --data $D $W --algo bcq-lag --config safe-pesswarm=$NEW --seeds 0 1 2
 py $CAL --data $D $W --algo bcq-lag --config safe-lmbda1=$NEW,lmbda=1.0 --seeds 0 1 2
+py $CAL --data $D $W --algo bcq-lag --config safe-bf16-15k=precision=bf16,steps=15000 --seeds 0
+py $CAL --data $D $W --algo bcq-lag --config safe-bf16-initial=precision=bf16,cost_estimate=initial --seeds 0
 py $CAL --data $D --algo bc-safe --config bc-safe= --seeds 0 1 2 --eval-freq 2000

@@ -163,7 +163,11 @@ class BCQLag(OfflineAlgorithm):
         return q_threshold(self.cost_limits, self.gamma, self.max_episode_steps or DEFAULT_EPISODE_LENGTH) * self.cost_scale
 
     def _setup_networks(self) -> None:
-        kwargs = {"phi": self.phi, **self.policy_kwargs, "n_costs": self.n_costs}
+        # predict picks among as many candidates as the critics' targets and the cost estimate
+        # score: the policy the Lagrangian controls. With 10 at predict and 5 in training the
+        # executed policy was greedier than the evaluated one (BallCircle: cost 1.04-1.12 of the
+        # limit where 5 gave 0.83-0.91 from the same weights; lagrangian_calibration.md).
+        kwargs = {"phi": self.phi, "n_eval_candidates": self.n_action_samples, **self.policy_kwargs, "n_costs": self.n_costs}
         # Fused Adam: one kernel per optimizer step instead of several per parameter (CPU overhead).
         kwargs.setdefault("optimizer_kwargs", {"fused": True})
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs).to(self.device)

@@ -74,17 +74,32 @@ class BCQLagPolicy(BasePolicy):
             p.requires_grad_(False)
         self.scaler = ActionScaler(action_space.low, action_space.high)
         self.register_buffer("multipliers", th.zeros(self.n_costs))
-        # Fixed latent candidates make deterministic prediction reproducible (and equal after load):
-        # the VAE's mode (z = 0) plus draws inside the decoder's clipped latent box.
-        gen = th.Generator().manual_seed(self.candidate_seed)
-        z = th.randn(max(self.n_eval_candidates, 1), self.latent_dim, generator=gen).clamp(-self.vae.max_latent, self.vae.max_latent)
-        z[0] = 0.0
-        self.register_buffer("eval_latents", z)
+        self.register_buffer("eval_latents", th.zeros(1, self.latent_dim))
+        self.set_eval_candidates(self.n_eval_candidates)
 
         lr = lr_schedule(1)
         self.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr, **self.optimizer_kwargs)
         self.critic_optimizer = self.optimizer_class(self.critic.parameters(), lr=lr, **self.optimizer_kwargs)
         self.vae_optimizer = self.optimizer_class(self.vae.parameters(), lr=lr, **self.optimizer_kwargs)
+
+    def set_eval_candidates(self, n: int) -> None:
+        """Deterministic prediction picks among ``n`` fixed latent candidates: the VAE's mode
+        (z = 0) plus draws inside the decoder's clipped latent box, from ``candidate_seed`` (so
+        prediction is reproducible, and equal after load)."""
+        self.n_eval_candidates = int(n)
+        gen = th.Generator().manual_seed(self.candidate_seed)
+        z = th.randn(max(self.n_eval_candidates, 1), self.latent_dim, generator=gen).clamp(-self.vae.max_latent, self.vae.max_latent)
+        z[0] = 0.0
+        self.eval_latents = z.to(self.multipliers.device)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # A saved model keeps its own candidate count (models saved before predict followed
+        # n_action_samples picked among 10).
+        saved = state_dict.get(prefix + "eval_latents")
+        if isinstance(saved, th.Tensor) and saved.dim() == 2 and saved.shape[0] != self.eval_latents.shape[0]:
+            self.eval_latents = th.empty_like(saved, device=self.eval_latents.device)
+            self.n_eval_candidates = saved.shape[0]
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ------------------------------------------------------------- helpers
     def split_q(self, q: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
