@@ -125,3 +125,21 @@ def test_multiplier_settles_between_zero_and_clip_where_the_limit_binds():
     # One-step episodes: every state is a first state, so "initial" measures the same thing.
     assert 0.3 < settled["initial"] < 5.0, settled
     assert settled["critic"] > 3 * settled["executed"], settled
+
+
+def test_predict_picks_among_the_candidates_training_scores_and_a_saved_count_survives(tmp_path):
+    ds = _bandit_dataset()
+    model = _model(ds, cost_limit=1e6, n_action_samples=7)
+    assert model.policy.n_eval_candidates == 7 and model.policy.eval_latents.shape == (7, model.policy.latent_dim)
+    assert th.all(model.policy.eval_latents[0] == 0)  # the VAE's mode is always a candidate
+    model.learn(20)
+    obs = ds.observations[:50]
+    model.policy.set_eval_candidates(10)  # a model saved with another count (as before this default)
+    ten = model.predict(obs)[0]
+    model.save(tmp_path / "m.zip")
+    loaded = BCQLag.load(tmp_path / "m.zip")
+    assert loaded.policy.n_eval_candidates == 10
+    np.testing.assert_array_equal(loaded.predict(obs)[0], ten)
+    loaded.policy.set_eval_candidates(7)
+    model.policy.set_eval_candidates(7)
+    np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
