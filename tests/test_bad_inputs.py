@@ -164,6 +164,7 @@ CASES: dict[str, list[str]] = {
     "bench scale": ["bench", "fig5", "--scale", "huge", "--cache", "{new}"],
     "bench backend": ["bench", "fig5", "--backend", "mpi", "--cache", "{new}"],
     "bench device": ["bench", "fig5", "--device", "tpu", "--cache", "{new}"],
+    "bench precision": ["bench", "fig5", "--precision", "fp16", "--cache", "{new}"],
     "bench unknown task": ["bench", "fig5", "--task", "NoSuchTask", "--cache", "{new}"],
     "bench cache is a file": ["bench", "fig5", "--cache", "{data}"],
     "bench gpus-per-job -1": ["bench", "fig5", "--gpus-per-job=-1", "--cache", "{new}"],

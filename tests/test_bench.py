@@ -420,3 +420,16 @@ def test_a_stopped_sitting_is_recorded(tmp_path):
     (line,) = read_sittings(tmp_path, "table2", "small")
     assert line["interrupted"] and line["ran"] == 0 and line["wall_seconds"] >= 0 and line["machine"] == "test machine"
     assert read_sittings(tmp_path, "table1", "small") == []
+
+
+def test_precision_enters_train_keys_only_when_not_fp32():
+    from diam.bench.experiments import Overrides, get_experiment
+    from diam.bench.runner import make_plan
+
+    ov = Overrides(tasks=("BallCircle",))
+    default, fp32, bf16 = (make_plan(get_experiment("table1"), "small", ov, **kw) for kw in ({}, {"precision": "fp32"}, {"precision": "bf16"}))
+    keys = lambda plan: {k: s.key for k, s in plan.trains.items()}  # noqa: E731
+    assert keys(default) == keys(fp32)  # the committed fp32 results stay cached
+    assert all(keys(bf16)[k] != v for k, v in keys(fp32).items())
+    assert all(s.params["precision"] == "bf16" for s in bf16.trains.values())
+    assert default.datasets == bf16.datasets  # data and weights are shared

@@ -83,6 +83,7 @@ def make_plan(
     overrides: Overrides | None = None,
     data: dict[str, str] | None = None,
     device: str = "auto",
+    precision: str = "fp32",
 ) -> Plan:
     from diam.wrappers import resolve_task
 
@@ -147,6 +148,8 @@ def make_plan(
                         "seed": seed,
                         "limits": limits,
                         "device": device,
+                        # Only a non-default precision enters the key, so fp32 jobs keep their cached results.
+                        **({"precision": precision} if precision != "fp32" else {}),
                     },
                     deps=(ds_spec, plan.weighs[(task, m.label)]),
                 )

@@ -120,6 +120,7 @@ def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
     batch = {"batch_size": int(params["batch_size"])} if params.get("batch_size") else {}
     s = TrainSettings(algo=params["algo"], data=data["dataset_path"], weights=weigh["weights_path"], task=params["task"],
                       cost_limits=params["limits"], steps=int(params["steps"]), seed=int(params["seed"]), device=device,
+                      precision=params.get("precision", "fp32"),
                       params={**batch, **params.get("aparams", {})}, out=folder / "model.zip", force=True)
     model = train(s).model
     # The dataset's return range normalizes reward only on tasks without a DSRL range.

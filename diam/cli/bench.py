@@ -49,6 +49,7 @@ def bench_command(
     tasks: Optional[List[str]] = typer.Option(None, "--task", help="Run only these tasks (repeat the option); the report still covers every task of the experiment."),
     methods: Optional[List[str]] = typer.Option(None, "--method", help="Run only these methods, by their row label (e.g. DIAM, BCQ-Lag); repeat the option. The report still covers every method."),
     device: str = typer.Option("auto", "--device", help="Torch device for training: auto (the GPU when present), cpu or cuda."),
+    precision: str = typer.Option("fp32", "--precision", help="Training precision, as `diam train --precision`: fp32, or bf16 (where native; about 2x faster Q-learning steps on a CPU with AMX). Part of each train job's cache key (fp32 jobs keep theirs)."),
     report_only: bool = typer.Option(False, "--report-only", help="Write the report from cached results without running anything."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the jobs by kind, how many are cached and the estimated wall time, then exit."),
     list_: bool = typer.Option(False, "--list", help="List the experiments and exit."),
@@ -80,6 +81,7 @@ def bench_command(
         raise DiamError(f"unknown --device '{device}'; choose auto, cpu or cuda")
     from diam import checks
 
+    checks.choice(precision, ("fp32", "bf16"), "--precision")
     checks.positive_int(workers, "--workers")
     checks.finite_float(gpus_per_job, "--gpus-per-job", 0.0, low_open=False)
     checks.output_folder(cache, "--cache")
@@ -95,15 +97,16 @@ def bench_command(
     ov = Overrides(**budget, tasks=tuple(tasks) if tasks else None, methods=tuple(methods) if methods else None)
     # The report covers every task of the scale (and any other one selected) and every method, so a
     # sitting that runs a few tasks does not shrink the experiment's report to them.
-    selected = make_plan(exp, scale, ov, device=device).tasks  # --task names resolved
+    hw = dict(device=device, precision=precision)
+    selected = make_plan(exp, scale, ov, **hw).tasks  # --task names resolved
     extra = tuple(t for t in selected if t not in exp.tasks_for(scale))
     report_ov = Overrides(**budget, tasks=exp.tasks_for(scale) + extra if extra else None)
-    every_task = make_plan(exp, scale, report_ov, device=device)
+    every_task = make_plan(exp, scale, report_ov, **hw)
     data_paths = parse_data_args(data, every_task.tasks)
     for t, p in data_paths.items():
         check_data_file(p, t, every_task.cost_names[t])
-    plan = make_plan(exp, scale, ov, data=data_paths, device=device)  # what this run does
-    report_plan = make_plan(exp, scale, report_ov, data=data_paths, device=device)
+    plan = make_plan(exp, scale, ov, data=data_paths, **hw)  # what this run does
+    report_plan = make_plan(exp, scale, report_ov, data=data_paths, **hw)
     out_dir = out or cache / "reports"
 
     run_log = None
