@@ -77,7 +77,8 @@ RECIPES: dict[str, Recipe] = {
     "DroneCircle": _BULLET_RECIPE,
     "BallRun": _BULLET_RECIPE,
     "CarRun": _BULLET_RECIPE,
-    "DroneRun": _BULLET_RECIPE,
+    # 2 x 400k: the 2 x 200k agents reached a best safe episode of 0.49, these 0.65 (12.8 min).
+    "DroneRun": Recipe(steps=400_000, schedule="80,40,20,5"),
     "BallCircle-MultiVel": _MULTIVEL_RECIPE,
     "CarCircle-MultiVel": _MULTIVEL_RECIPE,
     "DroneCircle-MultiVel": _MULTIVEL_RECIPE,
