@@ -76,7 +76,9 @@ RECIPES: dict[str, Recipe] = {
     "CarCircle": _BULLET_RECIPE,
     "DroneCircle": _BULLET_RECIPE,
     "BallRun": _BULLET_RECIPE,
-    "CarRun": _BULLET_RECIPE,
+    # A looser first stage: 80,40,20,5 left only 24% of the episodes above twice the limit;
+    # this gives 58% (best safe 0.67, 39% safe; 9.3 min).
+    "CarRun": Recipe(steps=200_000, schedule="160,80,40,20,5"),
     # 2 x 400k: the 2 x 200k agents reached a best safe episode of 0.49, these 0.65 (12.8 min).
     "DroneRun": Recipe(steps=400_000, schedule="80,40,20,5"),
     "BallCircle-MultiVel": _MULTIVEL_RECIPE,
