@@ -39,6 +39,7 @@ py $CAL --data $D $W --algo cpq --config diam-default= --seeds 0 1 2
 py $CAL --data $D $W --algo bcq-lag --config diam-bf16=precision=bf16 --seeds 0 1 2
 py $CAL --data $D $W --algo bcq-lag --config diam-bf16-15k=precision=bf16,steps=15000 --seeds 0 1 2
 py $CAL --data $D $W --algo bcq-lag --config diam-bf16-initial=precision=bf16,cost_estimate=initial --seeds 1 0
+py $CAL --data $D $W --algo bcq-lag --config diam-bf16-4cost=precision=bf16,policy_kwargs.n_cost_critics=4 --seeds 1 0
 py $CAL --data $D $W --algo coptidice --config diam-default= --seeds 0
 echo "## Safe weights, and BC-Safe" >> "$OUT"
 W="--weights runs/calib/ball200k_safe.h5"
@@ -47,3 +48,6 @@ py $CAL --data $D $W --algo bcq-lag --config safe-lmbda1=$NEW,lmbda=1.0 --seeds 
 py $CAL --data $D $W --algo bcq-lag --config safe-bf16-15k=precision=bf16,steps=15000 --seeds 0
 py $CAL --data $D $W --algo bcq-lag --config safe-bf16-initial=precision=bf16,cost_estimate=initial --seeds 0
 py $CAL --data $D --algo bc-safe --config bc-safe= --seeds 0 1 2 --eval-freq 2000
+# predict's candidate count: each BCQ-Lag model above with 10 candidates and with n_action_samples
+# (runs trained before predict followed n_action_samples were re-evaluated with --update).
+[ -n "${SKIP_CANDIDATES:-}" ] || py benchmarks/bcq_lag_candidates.py $(ls -d runs/calib/bcq-lag_*) --out benchmarks/results/bcq_lag_candidates.md
