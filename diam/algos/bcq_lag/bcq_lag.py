@@ -49,7 +49,9 @@ class BCQLag(OfflineAlgorithm):
     0-0.03 of the limit, and drove the multiplier to 82 (of 100) by 6,000 steps, still rising. ``target_action="separate",
     cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
 
-    :param n_action_samples: VAE actions sampled per next state for the critic targets
+    :param n_action_samples: VAE actions sampled per state for the critic targets and the cost
+        estimate, and the number of fixed candidates ``predict`` picks among (so the executed
+        policy is the one the critics evaluate; ``policy_kwargs={"n_eval_candidates": n}`` overrides)
     :param phi: largest perturbation, in actions scaled to [-1, 1]
     :param lmbda: soft clipped double-Q weight on the min (the rest goes to the max)
     :param tau: polyak rate of the target networks
