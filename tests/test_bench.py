@@ -280,9 +280,9 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     assert res.exit_code == 0, res.output
     out = res.stdout
     assert "(small scale): 180 jobs, 0 cached, 180 to run on 2 worker(s)" in out
-    # 12 collect jobs of 200k steps at the default rate, 2 at a time.
-    assert 12 * 200_000 * COLLECT_SECONDS_PER_STEP / 2 == 1800
-    assert "collect    12 jobs,    0 cached,   12 to run: about 30 min from the defaults" in out
+    # 12 collect jobs (10 of 200k steps, DroneRun's 2 of 400k) at the default rate, 2 at a time.
+    assert (10 * 200_000 + 2 * 400_000) * COLLECT_SECONDS_PER_STEP / 2 == 2100
+    assert "collect    12 jobs,    0 cached,   12 to run: about 35 min from the defaults" in out
     assert "train     144 jobs,    0 cached,  144 to run:" in out and "Estimated wall time: about 4 h" in out
     assert not (cache / "jobs").exists() and not (cache / "reports").exists()  # nothing ran, no report
 
