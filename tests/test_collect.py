@@ -113,12 +113,29 @@ def _wait_for_episodes(path: Path, n: int, proc: subprocess.Popen, timeout: floa
     raise AssertionError("no episodes were written in time")
 
 
+_STARTED: list[subprocess.Popen] = []
+
+
+@pytest.fixture(autouse=True)
+def _no_collect_outlives_its_test():
+    """A failed or timed-out test must not leave a 5M-step collect running (and its workers)."""
+    yield
+    while _STARTED:
+        proc = _STARTED.pop()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)  # the collect and its env workers (own session)
+            proc.wait(timeout=30)
+
+
 def _start(out: Path, *extra: str) -> subprocess.Popen:
     # Far more steps than the test waits for: at ~5,000 env steps/s a short run can finish
     # before the signal arrives (seen once in CI with 200,000).
     cmd = [PY, "-m", "diam.cli", "collect", "BallCircle", "--cost-limit", "20", "--steps", "5000000", "--out", str(out),
            "--no-progress", "--rollout-steps", "512", *extra]
-    return subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    _STARTED.append(proc)
+    return proc
 
 
 def test_ctrl_c_keeps_episodes_saves_agent_and_resume_appends(tmp_path):
