@@ -143,3 +143,25 @@ def test_predict_picks_among_the_candidates_training_scores_and_a_saved_count_su
     loaded.policy.set_eval_candidates(7)
     model.policy.set_eval_candidates(7)
     np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+
+
+def test_critic_data_all_lets_the_cost_critic_see_what_the_weights_leave_out():
+    """Weights only on the safe half of a one-step bandit (a1 < 0): with critic_data="all" the
+    cost critic learns from every transition and knows a1 > 0 costs 1; on the weighted batch alone
+    it never sees one. The actor and the estimate still follow the weights."""
+    ds = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=2000, obs_dim=8,
+                             reward_dim=1, cost_above=0.0)
+    safe_only = (ds.actions[:, 1] < 0).astype(np.float64)  # one transition per trajectory
+    obs = th.as_tensor(ds.observations[:256])
+    risky = th.as_tensor(np.tile([0.0, 0.8], (256, 1)).astype(np.float32))
+    q_cost = {}
+    for mode in ("weighted", "all"):
+        model = _model(ds, cost_limit=1e6, critic_data=mode)
+        model.set_dataset(ds, safe_only)
+        model.learn(300)
+        with th.no_grad():
+            _, cost = model.policy.split_q(model.policy.critic(obs, risky))
+        q_cost[mode] = float(cost.mean())
+    assert q_cost["all"] > 0.8 and q_cost["weighted"] < q_cost["all"] - 0.3, q_cost
+    with pytest.raises(Exception, match="critic_data must be"):
+        _model(ds, cost_limit=1.0, critic_data="some")

@@ -84,6 +84,10 @@ class BCQLag(OfflineAlgorithm):
         the actor and multipliers wait. Bootstrapped critics start at 0 and need many target
         periods to reach a 100-step horizon: without it the executed-cost estimate read 2-3 at
         1,000 steps while the policy cost 23-34 (benchmarks/results/lagrangian_calibration.md).
+    :param critic_data: "weighted" (default): every network learns from the weighted batch.
+        "all": the critics learn from a second batch drawn uniformly from every transition, so
+        they see what the unsafe trajectories cost, while the VAE, the actor and the cost estimate
+        follow the weights (the estimate at the weighted batch's next states).
     """
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
@@ -115,6 +119,7 @@ class BCQLag(OfflineAlgorithm):
         critic_warmup_steps: int | None = None,
         cost_estimate: str = "executed",
         pessimistic_cost_mix: bool = True,
+        critic_data: str = "weighted",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -129,6 +134,9 @@ class BCQLag(OfflineAlgorithm):
         if cost_estimate not in ("executed", "initial", "critic"):
             raise DiamError(f"cost_estimate must be 'executed', 'initial' or 'critic', got {cost_estimate!r}")
         self.cost_estimate = cost_estimate
+        if critic_data not in ("weighted", "all"):
+            raise DiamError(f"critic_data must be 'weighted' or 'all', got {critic_data!r}")
+        self.critic_data = critic_data
         self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
         if n_action_samples < 1:
             raise DiamError(f"n_action_samples must be >= 1, got {n_action_samples}")
@@ -272,12 +280,14 @@ class BCQLag(OfflineAlgorithm):
         pol.vae_optimizer.zero_grad(set_to_none=True)
         vae_loss.backward()
         pol.vae_optimizer.step()
+        cb = self.sample_batch(uniform=True) if self.critic_data == "all" else batch
+        c_obs, c_actions = (obs, unit_actions) if cb is batch else (cb.observations, pol.scaler.to_unit(cb.actions))
         if self._n_updates < self._warmup_until:
-            return self._warmup_step(batch, obs, unit_actions, vae_loss)
+            return self._warmup_step(cb, c_obs, c_actions, vae_loss)
 
         # 2) every critic target from one forward of the target ensemble
         with th.no_grad():
-            mixed_r, mixed_c, best = self._candidates(batch.next_observations)
+            mixed_r, mixed_c, best = self._candidates(cb.next_observations)
             executed_c = mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))  # (K, B, 1)
             if self.target_action == "lagrangian":
                 v_r = mixed_r.gather(1, best)  # (B, 1)
@@ -285,12 +295,12 @@ class BCQLag(OfflineAlgorithm):
             else:
                 v_r = mixed_r.max(1, keepdim=True).values
                 v_c = mixed_c.max(2, keepdim=True).values
-            not_done = 1.0 - batch.dones
-            y_r = self.reward_scale * batch.rewards + self.gamma * not_done * v_r  # (B, 1)
-            y_c = self.cost_scale * batch.costs.T.unsqueeze(-1) + self.gamma * not_done * v_c  # (K, B, 1)
+            not_done = 1.0 - cb.dones
+            y_r = self.reward_scale * cb.rewards + self.gamma * not_done * v_r  # (B, 1)
+            y_c = self.cost_scale * cb.costs.T.unsqueeze(-1) + self.gamma * not_done * v_c  # (K, B, 1)
 
         # 3) all critics in one batched forward/backward (loss summed over members)
-        sq, _ = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
+        sq, _ = self._fit_critics(c_obs, c_actions, self._member_targets(y_r, y_c))
 
         # 4) actor on the Lagrangian (critics frozen so no weight gradients are computed for them)
         for p in self._ensemble_params:
@@ -317,6 +327,10 @@ class BCQLag(OfflineAlgorithm):
             with th.no_grad():
                 _, start_c, start_best = self._candidates(self.initial_observations)
                 q_estimate = start_c.gather(2, start_best.unsqueeze(0).expand(self.n_costs, -1, -1)).squeeze(-1)
+        elif self.cost_estimate == "executed" and cb is not batch:
+            with th.no_grad():  # on the weighted data's states, as with one batch
+                _, w_c, w_best = self._candidates(batch.next_observations)
+                q_estimate = w_c.gather(2, w_best.unsqueeze(0).expand(self.n_costs, -1, -1)).squeeze(-1)
         elif self.cost_estimate == "executed":
             q_estimate = executed_c.squeeze(-1)
         else:

@@ -196,6 +196,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.n_costs = ds.n_costs
         self._trajectory_weights = weights
         self._sampler = WeightedTransitionSampler(traj, weights, seed=self.seed)
+        # Every transition alike, for learners whose critics learn from all the data.
+        self._uniform_sampler = WeightedTransitionSampler(traj, None, seed=None if self.seed is None else self.seed + 1)
         # The value a bootstrapped cost critic gives one unit of episode cost on the sampled states.
         timed_out = ds.timeouts[traj.starts + traj.lengths - 1]
         self._value_per_cost = value_per_episode_cost(traj, self._sampler.trajectory_probabilities, self.gamma, timed_out)
@@ -252,11 +254,12 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._dataset_tensors()
         return self._initial_observations
 
-    def sample_batch(self, batch_size: int | None = None) -> OfflineBatch:
-        """Draw a minibatch through the weighted sampler."""
+    def sample_batch(self, batch_size: int | None = None, uniform: bool = False) -> OfflineBatch:
+        """Draw a minibatch through the weighted sampler (``uniform``: every transition alike)."""
         if self._sampler is None:
             raise DiamError("this model has no dataset: call set_dataset(...) before learn()")
-        idx = th.as_tensor(self._sampler.sample(batch_size or self.batch_size), device=self.device)
+        sampler = self._uniform_sampler if uniform else self._sampler
+        idx = th.as_tensor(sampler.sample(batch_size or self.batch_size), device=self.device)
         t = self._dataset_tensors()
         return OfflineBatch(**{k: v.index_select(0, idx) for k, v in t.items()})
 
@@ -285,7 +288,7 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         # The dataset stays on disk; its path, fingerprint and env id are kept for `diam eval`.
-        return [*super()._excluded_save_params(), "dataset", "_sampler", "_tensors", "_trajectory_weights",
+        return [*super()._excluded_save_params(), "dataset", "_sampler", "_uniform_sampler", "_tensors", "_trajectory_weights",
                 "_initial_observations", "_start_rows"]
 
     def save(self, path, exclude=None, include=None) -> None:
