@@ -273,7 +273,6 @@ class BCQLag(OfflineAlgorithm):
         pol = self.policy
         obs = batch.observations
         unit_actions = pol.scaler.to_unit(batch.actions)
-        b, m = obs.shape[0], self.n_action_samples
 
         # 1) behaviour VAE
         vae_loss = self._vae_loss(obs, unit_actions)
