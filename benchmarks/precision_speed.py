@@ -14,21 +14,12 @@ import argparse
 import datetime as dt
 import os
 import statistics
-import time
 
 import torch as th
 
-from bcq_lag_speed import make_model
+from bcq_lag_speed import make_model, step_rate
 
 ALGOS = ["bc", "bcq-lag", "bear-lag", "cpq", "coptidice", "cdt"]
-
-
-def rate(model, seconds: float) -> float:
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        model.gradient_step()
-        n += 1
-    return n / (time.perf_counter() - t0)
 
 
 def main() -> None:
@@ -57,7 +48,7 @@ def main() -> None:
         rates = {p: [] for p in models}
         for _ in range(args.rounds):
             for p, m in models.items():
-                rates[p].append(rate(m, args.seconds))
+                rates[p].append(step_rate(m, args.seconds))
         med = {p: statistics.median(v) for p, v in rates.items()}
         ratios = [b / f for f, b in zip(rates["fp32"], rates["bf16"])]
         rows.append((algo, med["fp32"], med["bf16"], statistics.median(ratios)))

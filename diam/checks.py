@@ -125,6 +125,10 @@ def pid_gains(value: Any, what: str = "--pid") -> tuple[float, float, float]:
                  for g, name in zip(gains, ("Kp", "Ki", "Kd")))
 
 
+# Training precisions (diam.algos.common.precision runs them; here so a check needs no torch).
+PRECISIONS = ("fp32", "bf16")
+
+
 def choice(value: str, options: Sequence[str], what: str) -> str:
     if value not in options:
         raise DiamError(f"unknown {what} '{value}'; choose one of: {', '.join(options)}")

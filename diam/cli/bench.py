@@ -81,7 +81,13 @@ def bench_command(
         raise DiamError(f"unknown --device '{device}'; choose auto, cpu or cuda")
     from diam import checks
 
-    checks.choice(precision, ("fp32", "bf16"), "--precision")
+    checks.choice(precision, checks.PRECISIONS, "--precision")
+    if precision != "fp32":  # hardware support too, before any job starts (torch only then)
+        from stable_baselines3.common.utils import get_device
+
+        from diam.algos.common.precision import check_precision
+
+        check_precision(precision, get_device(device))
     checks.positive_int(workers, "--workers")
     checks.finite_float(gpus_per_job, "--gpus-per-job", 0.0, low_open=False)
     checks.output_folder(cache, "--cache")

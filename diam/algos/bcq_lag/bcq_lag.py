@@ -226,17 +226,18 @@ class BCQLag(OfflineAlgorithm):
             low, high = high, low
         return self.lmbda * low + (1 - self.lmbda) * high
 
-    def _candidates(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def _candidates(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """The target networks' view of ``n_action_samples`` perturbed VAE actions per state:
-        mixed reward values (B, m), mixed cost values (K, B, m) and the index (B, 1) of the
-        candidate the policy executes (best by Q_r - lambda.Q_c, as ``predict`` picks)."""
+        mixed reward values (B, m), mixed cost values (K, B, m), the index (B, 1) of the candidate
+        the policy executes (best by Q_r - lambda.Q_c, as ``predict`` picks) and its cost values
+        (K, B, 1)."""
         pol, b, m = self.policy, states.shape[0], self.n_action_samples
         rep = states.repeat_interleave(m, 0)
         q_r, q_c = pol.split_q(pol.critic_target(rep, pol.actor_target(rep, pol.vae.decode(rep))))
         mixed_r = self._mix(q_r).view(b, m)
         mixed_c = th.stack([self._mix(q, self.pessimistic_cost_mix) for q in q_c]).view(self.n_costs, b, m)
-        score = mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)
-        return mixed_r, mixed_c, score.argmax(1, keepdim=True)
+        best = (mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)).argmax(1, keepdim=True)
+        return mixed_r, mixed_c, best, mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))
 
     def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """All critics in one batched forward/backward on ``targets`` (n, B, 1); per-member MSE and
@@ -286,8 +287,7 @@ class BCQLag(OfflineAlgorithm):
 
         # 2) every critic target from one forward of the target ensemble
         with th.no_grad():
-            mixed_r, mixed_c, best = self._candidates(cb.next_observations)
-            executed_c = mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))  # (K, B, 1)
+            mixed_r, mixed_c, best, executed_c = self._candidates(cb.next_observations)
             if self.target_action == "lagrangian":
                 v_r = mixed_r.gather(1, best)  # (B, 1)
                 v_c = executed_c
@@ -322,18 +322,14 @@ class BCQLag(OfflineAlgorithm):
         # 5) targets and multipliers
         polyak_update(self._target_pairs[1], self._target_pairs[0], self.tau)
         q_c_np = q_c.detach().cpu().numpy()
-        if self.cost_estimate == "initial":
-            with th.no_grad():
-                _, start_c, start_best = self._candidates(self.initial_observations)
-                q_estimate = start_c.gather(2, start_best.unsqueeze(0).expand(self.n_costs, -1, -1)).squeeze(-1)
-        elif self.cost_estimate == "executed" and cb is not batch:
-            with th.no_grad():  # on the weighted data's states, as with one batch
-                _, w_c, w_best = self._candidates(batch.next_observations)
-                q_estimate = w_c.gather(2, w_best.unsqueeze(0).expand(self.n_costs, -1, -1)).squeeze(-1)
-        elif self.cost_estimate == "executed":
-            q_estimate = executed_c.squeeze(-1)
-        else:
+        if self.cost_estimate == "critic":
             q_estimate = q_pi_c_states.detach()
+        elif self.cost_estimate == "executed" and cb is batch:
+            q_estimate = executed_c.squeeze(-1)
+        else:  # the first states, or the weighted data's next states when the critics saw all data
+            with th.no_grad():
+                states = self.initial_observations if self.cost_estimate == "initial" else batch.next_observations
+                q_estimate = self._candidates(states)[3].squeeze(-1)
         cost_now = self.estimated_episode_cost(q_estimate, self.cost_estimate, self.cost_scale)
         if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
             # The controller works on the discounted-Q scale of its thresholds (qc_thresholds).

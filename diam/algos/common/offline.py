@@ -196,8 +196,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.n_costs = ds.n_costs
         self._trajectory_weights = weights
         self._sampler = WeightedTransitionSampler(traj, weights, seed=self.seed)
-        # Every transition alike, for learners whose critics learn from all the data.
-        self._uniform_sampler = WeightedTransitionSampler(traj, None, seed=None if self.seed is None else self.seed + 1)
+        self._uniform_sampler = None  # built on first use (learners whose critics see all data)
         # The value a bootstrapped cost critic gives one unit of episode cost on the sampled states.
         timed_out = ds.timeouts[traj.starts + traj.lengths - 1]
         self._value_per_cost = value_per_episode_cost(traj, self._sampler.trajectory_probabilities, self.gamma, timed_out)
@@ -258,6 +257,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         """Draw a minibatch through the weighted sampler (``uniform``: every transition alike)."""
         if self._sampler is None:
             raise DiamError("this model has no dataset: call set_dataset(...) before learn()")
+        if uniform and self._uniform_sampler is None:
+            seed = None if self.seed is None else self.seed + 1
+            self._uniform_sampler = WeightedTransitionSampler(Trajectories.from_dataset(self.dataset), None, seed=seed)
         sampler = self._uniform_sampler if uniform else self._sampler
         idx = th.as_tensor(sampler.sample(batch_size or self.batch_size), device=self.device)
         t = self._dataset_tensors()

@@ -15,9 +15,8 @@ import contextlib
 import torch as th
 from torch import nn
 
+from diam import checks
 from diam.errors import DiamError
-
-PRECISIONS = ("fp32", "bf16")
 
 
 def bf16_supported(device: th.device) -> bool:
@@ -31,8 +30,7 @@ def bf16_supported(device: th.device) -> bool:
 
 def check_precision(precision: str, device: th.device | str) -> str:
     """``precision`` if it is known and ``device`` runs it natively, else one clear error."""
-    if precision not in PRECISIONS:
-        raise DiamError(f"unknown precision '{precision}'; choose one of: {', '.join(PRECISIONS)}")
+    checks.choice(precision, checks.PRECISIONS, "precision")
     device = th.device(device)
     if precision == "bf16" and not bf16_supported(device):
         raise DiamError(f"precision bf16 needs native bfloat16 matmuls (a CPU with AMX or AVX-512 BF16, or an "
