@@ -434,3 +434,17 @@ def test_precision_enters_train_keys_only_when_not_fp32():
     assert all(keys(bf16)[k] != v for k, v in keys(fp32).items())
     assert all(s.params["precision"] == "bf16" for s in bf16.trains.values())
     assert default.datasets == bf16.datasets  # data and weights are shared
+
+
+def test_defaults_revision_retrains_only_that_learner(monkeypatch):
+    from diam.algos.bc import BC
+    from diam.bench.experiments import Overrides, get_experiment
+    from diam.bench.runner import make_plan
+
+    ov = Overrides(tasks=("BallCircle",))
+    before = {k: s.key for k, s in make_plan(get_experiment("table1"), "small", ov).trains.items()}
+    monkeypatch.setattr(BC, "defaults_revision", BC.defaults_revision + 1)
+    after = make_plan(get_experiment("table1"), "small", ov).trains
+    for k, s in after.items():
+        # BC and BC-Safe (the same class) get new keys; every other learner keeps its cached result.
+        assert (s.key != before[k]) == (s.params["algo"] in ("bc", "bc-safe")), k

@@ -40,10 +40,15 @@ def measured(cache: str | os.PathLike) -> list[dict]:
     return out
 
 
-def _default_train_steps(algo: str) -> int:
+def learner_default(algo: str, name: str) -> int:
+    """A learner class's ``default_train_steps`` or ``defaults_revision``."""
     from diam.algos.registry import algorithm_class
 
-    return int(algorithm_class(algo).default_train_steps)
+    return int(getattr(algorithm_class(algo), name))
+
+
+def _default_train_steps(algo: str) -> int:
+    return learner_default(algo, "default_train_steps")
 
 
 def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:

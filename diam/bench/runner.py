@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from diam.bench.estimate import learner_default
 from diam.bench.executors import Executor, iter_specs
 from diam.bench.experiments import Experiment, Overrides, Scale, recipe_for
 from diam.bench.jobs import JobSpec, artifacts_present, cached_result
@@ -36,10 +37,6 @@ class Plan:
         return sum(len(s) for s in self.stages)
 
 
-def _default_train_steps(algo: str) -> int:
-    from diam.algos.registry import algorithm_class
-
-    return int(algorithm_class(algo).default_train_steps)
 
 
 def parse_data_args(items: list[str] | None, tasks: tuple[str, ...]) -> dict[str, str]:
@@ -142,7 +139,7 @@ def make_plan(
                         "algo": m.algo,
                         "aparams": m.aparams,
                         "weighting": m.weighting,
-                        "steps": scale.train_steps or _default_train_steps(m.algo),
+                        "steps": scale.train_steps or learner_default(m.algo, "default_train_steps"),
                         "batch_size": scale.batch_size,
                         "episodes": scale.eval_episodes,
                         "seed": seed,
@@ -150,6 +147,7 @@ def make_plan(
                         "device": device,
                         # Only a non-default precision enters the key, so fp32 jobs keep their cached results.
                         **({"precision": precision} if precision != "fp32" else {}),
+                        **({"revision": revision} if (revision := learner_default(m.algo, "defaults_revision")) else {}),
                     },
                     deps=(ds_spec, plan.weighs[(task, m.label)]),
                 )

@@ -40,14 +40,16 @@ DEFAULT_WARMUP_STEPS = 1000
 class BCQLag(OfflineAlgorithm):
     """BCQ with a PID Lagrangian per constraint.
 
-    The defaults evaluate the policy's own cost and let the multiplier settle where the limit
-    binds: cost targets at the executed action with a pessimistic mix, critics warmed on the
-    data's returns, the multiplier on the executed action's cost in episode units. On BallCircle
-    with all data (benchmarks/results/lagrangian_calibration.md) the multiplier settled at 3.1-3.5
-    with the estimate at the limit and the measured cost at 0.2-0.65 of it, where OSRL's
-    comparison ("separate" targets, "critic" estimate) read 29-37 against 20 while the policy cost
-    0-0.03 of the limit, and drove the multiplier to 82 (of 100) by 6,000 steps, still rising. ``target_action="separate",
-    cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
+    The defaults let the multiplier settle where the limit binds: the executed action's cost in
+    episode units as the estimate, pessimistic cost targets (the costliest sampled action, with a
+    pessimistic double-Q mix), critics warmed on the data's returns. The pessimism is what keeps
+    the policy inside on data that are nearly all safe: on DroneRun's DIAM weights, targets at the
+    executed action read 6.6-12 against a measured 36-152 and left the multiplier at 0 (cost 5.5
+    of the limit); the costliest-action targets read 21-29 against 5-18, the multiplier settled
+    at 0.4-30 and all 3 seeds were safe (benchmarks/results/lagrangian_calibration.md). The price
+    is over-reading on all data (BallCircle: 45 against 7, reward 0.55 where executed-action
+    targets gave 0.60). ``target_action="lagrangian"`` is that earlier default;
+    ``cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
 
     :param n_action_samples: VAE actions sampled per state for the critic targets and the cost
         estimate, and the number of fixed candidates ``predict`` picks among (so the executed
@@ -58,13 +60,12 @@ class BCQLag(OfflineAlgorithm):
     :param vae_beta: weight of the VAE's KL term
     :param pid: (Kp, Ki, Kd) of the multiplier controller
     :param lagrangian_update_every: gradient steps between multiplier updates
-    :param target_action: "lagrangian" (default): every target is evaluated at the sampled action
-        that maximizes ``Q_r - lambda.Q_c`` (the action the policy executes), so the cost critic
-        evaluates the policy; "separate" (OSRL's): the reward target takes the max over samples of
-        Q_r and each cost target the max of its own Q_c (the costliest action the VAE proposes),
-        a worst-case value that stays far above what the policy costs. Without warm-up and the
-        pessimistic mix the "lagrangian" critic stayed under its threshold at 6,000 steps
-        (benchmarks/results/ballcircle_quality.md, runs 1-5)
+    :param target_action: "separate" (default; OSRL's): the reward target takes the max over
+        the sampled actions of Q_r and each cost target the max of its own Q_c (the costliest
+        action the VAE proposes), an upper bound on what a policy choosing among them costs.
+        "lagrangian": every target at the sampled action that maximizes ``Q_r - lambda.Q_c`` (the
+        action the policy executes), an unbiased evaluation on the data's states that misses what
+        leaving them costs (see above)
     :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
     :param max_multiplier: upper clip of each multiplier
     :param cost_estimate: what the multipliers compare with the limit. "critic" (OSRL's): the
@@ -94,6 +95,7 @@ class BCQLag(OfflineAlgorithm):
     # `diam train`'s default, 1,000 of them the critics' warm-up: about 2.5 minutes of the quiet
     # demo on one core, 4-9 on the loaded machine (benchmarks/results/lagrangian_calibration.md).
     default_train_steps = 6000
+    defaults_revision = 1  # 1: target_action "separate" (was "lagrangian")
 
     def __init__(
         self,
@@ -112,7 +114,7 @@ class BCQLag(OfflineAlgorithm):
         vae_beta: float = 0.5,
         pid: tuple[float, float, float] = (0.1, 0.003, 0.001),
         lagrangian_update_every: int = 1,
-        target_action: str = "lagrangian",
+        target_action: str = "separate",
         reward_scale: float = 1.0,
         cost_scale: float = 1.0,
         max_multiplier: float = 100.0,

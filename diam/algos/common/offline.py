@@ -111,6 +111,9 @@ class OfflineAlgorithm(BaseAlgorithm):
     policy_aliases: dict[str, type] = {}
     # Gradient steps `diam train` and the small benchmarks use when none are given.
     default_train_steps: int = 10_000
+    # Bumped when a change of defaults changes what ``learn`` produces, so `diam bench` retrains
+    # (it enters the train job's key when above 0) instead of reusing results of the old defaults.
+    defaults_revision: int = 0
     # Learners that warm-start critics on Monte-Carlo targets set this (then every batch carries
     # ``reward_to_go`` and ``cost_to_go``).
     uses_returns_to_go: bool = False
