@@ -46,8 +46,10 @@ class BCQLag(OfflineAlgorithm):
     the policy inside on data that are nearly all safe: on DroneRun's DIAM weights, targets at the
     executed action read 6.6-12 against a measured 36-152 and left the multiplier at 0 (cost 5.5
     of the limit); the costliest-action targets read 21-29 against 5-18, the multiplier settled
-    at 0.4-30 and all 3 seeds were safe (benchmarks/results/lagrangian_calibration.md). The price
-    is over-reading on all data (BallCircle: 45 against 7, reward 0.55 where executed-action
+    at 0.4-30 and 3 bf16 seeds of 3 were safe (benchmarks/results/lagrangian_calibration.md; in
+    the fp32 bench 2 of 3 on DroneRun, 1 of 3 on CarRun, where the multiplier sits at its clip
+    and the critic's ranking of candidates, not the multiplier, is what fails). The price is
+    over-reading on all data (BallCircle: 45 against 7, reward 0.55 where executed-action
     targets gave 0.60). ``target_action="lagrangian"`` is that earlier default;
     ``cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
 
