@@ -6,8 +6,8 @@ BCQ-Lag's VAE alone (``phi=0``: no perturbation, ``n_action_samples=1``: the dec
 with the same seed and steps, and reports for each the measured reward and cost, plus how far the
 VAE's decoded action sits from BC's on the weighted data's states.
 
-    python benchmarks/behaviour_model.py DATA.h5 WEIGHTS.h5 --steps 6000 --episodes 10 \
-        [--vae-param vae_beta=0.05 ...] [--out benchmarks/results/behaviour_model.md]
+    python benchmarks/behaviour_model.py $(python benchmarks/bench_paths.py DroneRun DIAM) \
+        --steps 6000 --episodes 10 [--vae-param vae_beta=0.05 ...] [--json rows.jsonl]
 """
 
 from __future__ import annotations
@@ -15,9 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
-import numpy as np
 import torch as th
 
 from diam.algos import BC, BCQLag
@@ -47,8 +45,8 @@ def vae_config(pairs: list[str]) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("data")
-    ap.add_argument("weights")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--weights", required=True)
     ap.add_argument("--steps", type=int, default=6000)
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
