@@ -14,33 +14,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import torch as th
 
 from diam.algos import BC, BCQLag
+from diam.errors import DiamError
 from diam.pipeline.jobs import evaluate_model
-
-
-def _value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def vae_config(pairs: list[str]) -> dict:
-    kwargs: dict = {"phi": 0.0, "n_action_samples": 1}
-    policy_kwargs: dict = {}
-    for pair in pairs:
-        key, _, value = pair.partition("=")
-        if key.startswith("policy_kwargs."):
-            policy_kwargs[key.split(".", 1)[1]] = _value(value)
-        else:
-            kwargs[key] = _value(value)
-    if policy_kwargs:
-        kwargs["policy_kwargs"] = policy_kwargs
-    return kwargs
+from diam.pipeline.settings import learner_params, parse_params
 
 
 def main() -> None:
@@ -51,13 +33,13 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--precision", default="fp32")
-    ap.add_argument("--vae-param", action="append", default=[], help="BCQ-Lag key=value (JSON values)")
+    ap.add_argument("--vae-param", action="append", default=[], help="BCQ-Lag key=value, as `diam train --param`")
     ap.add_argument("--skip-bc", action="store_true")
     ap.add_argument("--json", help="append one JSON line per learner here")
     args = ap.parse_args()
 
     learners = {} if args.skip_bc else {"BC": BC("MlpPolicy", dataset=args.data, weights=args.weights, seed=args.seed, precision=args.precision)}
-    cfg = vae_config(args.vae_param)
+    cfg = learner_params("bcq-lag", {"phi": 0.0, "n_action_samples": 1, **parse_params(args.vae_param)})
     learners["VAE " + json.dumps(cfg, sort_keys=True)] = BCQLag(
         dataset=args.data, weights=args.weights, seed=args.seed, precision=args.precision, **cfg)
     rows = []
@@ -90,4 +72,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except DiamError as exc:
+        sys.exit(f"error: {exc}")

@@ -14,6 +14,7 @@ import sys
 from diam.bench.experiments import Overrides, get_experiment
 from diam.bench.jobs import job_dir
 from diam.bench.runner import DEFAULT_CACHE, make_plan
+from diam.errors import DiamError
 from diam.wrappers import resolve_task
 
 
@@ -32,4 +33,7 @@ def main(task: str, method: str) -> int:
 if __name__ == "__main__":
     if len(sys.argv) != 3:
         sys.exit(__doc__)
-    sys.exit(main(sys.argv[1], sys.argv[2]))
+    try:
+        sys.exit(main(sys.argv[1], sys.argv[2]))
+    except DiamError as exc:
+        sys.exit(f"error: {exc}")

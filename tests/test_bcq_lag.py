@@ -182,4 +182,3 @@ def test_separate_cost_targets_bound_what_any_candidate_choice_costs():
         model.learn(400)
         estimate[mode] = model._last_logs["lagrangian/cost_estimate/cost"]
     assert estimate["separate"] > 1.2 * estimate["lagrangian"] > 0, estimate
-

@@ -47,10 +47,6 @@ def learner_default(algo: str, name: str) -> int:
     return int(getattr(algorithm_class(algo), name))
 
 
-def _default_train_steps(algo: str) -> int:
-    return learner_default(algo, "default_train_steps")
-
-
 def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
     """(estimated seconds, whether it came from measured results)."""
     p = spec.params
@@ -66,7 +62,7 @@ def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
         if same:
             return sum(r["seconds"] * p["steps"] / r["params"]["steps"] for r in same) / len(same), True
         base = TRAIN_SECONDS.get(p["algo"], TRAIN_SECONDS_OTHER)
-        return base * p["steps"] / _default_train_steps(p["algo"]) + EVAL_SECONDS_PER_EPISODE * p["episodes"], False
+        return base * p["steps"] / learner_default(p["algo"], "default_train_steps") + EVAL_SECONDS_PER_EPISODE * p["episodes"], False
     same = [r["seconds"] for r in results if r["kind"] == spec.kind]
     if same:
         return sum(same) / len(same), True

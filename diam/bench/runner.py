@@ -37,8 +37,6 @@ class Plan:
         return sum(len(s) for s in self.stages)
 
 
-
-
 def parse_data_args(items: list[str] | None, tasks: tuple[str, ...]) -> dict[str, str]:
     """``--data TASK=PATH`` items -> {task id: absolute path}; TASK must be one of the experiment's."""
     from diam.wrappers import resolve_task
