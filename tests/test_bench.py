@@ -142,6 +142,7 @@ def test_table_marks_unsafe_entries():
 
     rows = [_row("Greedy", 0, 0.8, 1.5), _row("Greedy", 1, 0.7, 1.7), _row("Careful", 0, 0.5, 0.2), _row("Careful", 1, 0.6, 0.4)]
     rows.append(_row("Broken", 0, 0, 0, status="skipped"))
+    rows += [_row("Lucky", 0, 0.9, 1.6), _row("Lucky", 1, 0.7, 0.2)]  # mean cost 0.9 (safe), one seed unsafe
     agg = aggregate(rows)
     assert agg[(TASK, "Greedy")]["safe"] is False and agg[(TASK, "Careful")]["safe"] is True
     table = table_model_layout(agg, [TASK], ["Greedy", "Careful", "Broken"], {TASK: ["cost"]}, {("Careful", "BallCircle", "reward"): 0.55})
@@ -150,6 +151,9 @@ def test_table_marks_unsafe_entries():
     assert f"0.75 ± 0.05 {UNSAFE_MARK}" in greedy_r and f"1.60 ± 0.10 {UNSAFE_MARK}" in greedy_c
     assert "**0.55 ± 0.05** [0.55]" in careful_r and "**0.30 ± 0.10**" in careful_c
     assert UNSAFE_MARK not in careful_r + careful_c and "n/a" in broken_r
+    assert "safe)" not in careful_r  # every seed safe: no count
+    lucky = table_model_layout(agg, [TASK], ["Lucky"], {TASK: ["cost"]}, {}).splitlines()
+    assert "**0.80 ± 0.10** (1/2 safe)" in lucky[2] and "safe)" not in lucky[3]
     data = table_data_layout(agg, [TASK], ["Greedy", "Careful"], {TASK: ["cost"]}, {})
     assert data.splitlines()[2].count(UNSAFE_MARK) == 1
 

@@ -86,7 +86,8 @@ def test_aggregate_over_models_then_table_layout():
     diam = aggregate(rs[:4])
     assert diam.n_runs == 2
     assert diam.reward_mean == pytest.approx(0.6) and diam.reward_std == pytest.approx(0.1)
-    assert diam.cost_mean[0] == pytest.approx(0.75) and diam.safe
+    assert diam.cost_mean[0] == pytest.approx(0.75) and diam.safe and diam.n_safe_runs == 2
+    assert aggregate(rs[2:5:2]).n_safe_runs == 1  # b.zip at 0.9 of the limit, c.zip at 3.0
     single = aggregate(rs[:2])  # one model: spread over its env seeds
     assert single.n_runs == 2 and single.reward_std == pytest.approx(0.1)
     aggs = group_results(rs)

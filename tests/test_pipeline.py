@@ -92,3 +92,20 @@ def test_stale_temp_files_of_the_target_are_removed(tmp_path):
     finally:
         live.kill()
         live.wait()
+
+
+def test_train_warns_when_a_multiplier_ends_at_its_clip(tmp_path):
+    # A limit of 0.01 on data whose episodes all cost more: the multiplier climbs to its clip of 0.5.
+    save_dataset(tmp_path / "d.h5", make_ball_dataset(n_episodes=6))
+    messages: list[str] = []
+    s = p.TrainSettings("bcq-lag", tmp_path / "d.h5", cost_limits=0.01, steps=40, eval_freq=-1, checkpoint_freq=-1,
+                        params={"batch_size": 16, "max_multiplier": 0.5, "pid": (1.0, 1.0, 0.0), "critic_warmup_steps": 0})
+    outcome = p.train(s, notify=messages.append)
+    assert outcome.multipliers == [0.5] and outcome.multipliers_at_clip == ["cost"]
+    assert outcome.summary()["multipliers_at_clip"] == ["cost"]
+    assert any(m.startswith("warning: the Lagrange multiplier of cost ended at its clip (0.5)") for m in messages)
+    # A generous limit: the multiplier stays below the clip and nothing is said.
+    quiet: list[str] = []
+    calm = p.train(dataclasses.replace(s, cost_limits=1e6), notify=quiet.append)
+    assert calm.multipliers_at_clip == [] and not any("warning" in m for m in quiet)
+    assert p.train(dataclasses.replace(s, algo="bc", params={"batch_size": 16}), notify=quiet.append).multipliers is None

@@ -96,6 +96,7 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any
                 cost_mean=[float(x) for x in a.cost_mean],
                 cost_std=[float(x) for x in a.cost_std],
                 safe=a.safe,
+                n_safe_seeds=a.n_safe_runs,
             )
         else:
             reasons = {r.get("reason") or r.get("status") for r in rs}
@@ -115,6 +116,9 @@ def _cell(entry: dict | None, stat_index: int | None, ref: float | None) -> str:
         m, s = entry["cost_mean"][stat_index], entry["cost_std"][stat_index]
     txt = f"{m:.2f} ± {s:.2f}"
     txt = f"**{txt}**" if entry["safe"] else f"{txt} {UNSAFE_MARK}"
+    if stat_index is None and entry.get("n_safe_seeds", entry["n_seeds"]) < entry["n_seeds"]:
+        # the mean can be safe while a seed is not (or the reverse): say how many seeds were
+        txt += f" ({entry['n_safe_seeds']}/{entry['n_seeds']} safe)"
     if entry["n_seeds"] < entry["n_planned"]:
         txt += f" ({entry['n_seeds']}/{entry['n_planned']} seeds)"
     return txt + ref_txt
@@ -433,8 +437,8 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
             md.append(f"| {task_base(t)} | (not built) | | | | |")
     md += ["", "## Results", "", table, ""]
     md.append(
-        f"Normalized reward and cost, mean ± std over seeds. **Bold**: safe (every normalized cost <= 1); "
-        f"{UNSAFE_MARK}: unsafe." + (" [x]: the paper's number." if reference else "")
+        f"Normalized reward and cost, mean ± std over seeds. **Bold**: safe (every mean normalized cost <= 1); "
+        f"{UNSAFE_MARK}: unsafe; (k/n safe) after a reward: only k of the n seeds were safe on their own." + (" [x]: the paper's number." if reference else "")
     )
     infeasible = [k for k, v in weigh_info.items() if v.get("status") == "infeasible"]
     if infeasible:

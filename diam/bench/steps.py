@@ -122,12 +122,13 @@ def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
                       cost_limits=params["limits"], steps=int(params["steps"]), seed=int(params["seed"]), device=device,
                       precision=params.get("precision", "fp32"),
                       params={**batch, **params.get("aparams", {})}, out=folder / "model.zip", force=True)
-    model = train(s).model
+    outcome = train(s)
+    model = outcome.model
     # The dataset's return range normalizes reward only on tasks without a DSRL range.
     r = evaluate_model(model, int(params["episodes"]), seed=100_000 + 1000 * s.seed, task=params["task"],
                        reward_range=(data["return_min"], data["return_max"]))
     return {"status": "ok", "device": device, "eval": r.to_dict(), "normalized_reward": r.normalized_reward,
-            "normalized_costs": r.normalized_costs.tolist()}
+            "normalized_costs": r.normalized_costs.tolist(), "multipliers": outcome.multipliers}
 
 
 RUNNERS: dict[str, Callable[[dict, list, Path], dict]] = {

@@ -160,6 +160,7 @@ class Aggregate:
     cost_std: np.ndarray  # (K,)
     normalization_source: str
     runs: list[dict] = field(default_factory=list)
+    n_safe_runs: int = 0  # runs (seeds) whose own mean costs are all within the limits
 
     @property
     def safe(self) -> bool:
@@ -175,6 +176,7 @@ class Aggregate:
             "normalized_costs": {n: {"mean": float(m), "std": float(s)}
                                  for n, m, s in zip(self.cost_names, self.cost_mean, self.cost_std)},
             "safe": self.safe,
+            "n_safe_runs": self.n_safe_runs,
             "normalization": self.normalization_source,
             "runs": self.runs,
         }
@@ -212,6 +214,7 @@ def aggregate(results: Sequence[EvalResult], label: str | None = None) -> Aggreg
         cost_std=costs.std(axis=0),
         normalization_source=first.normalization.source,
         runs=[{"model": g[0].model_path, "seeds": [r.seed for r in g]} for g in groups],
+        n_safe_runs=int((costs <= 1.0).all(axis=1).sum()),
     )
 
 

@@ -78,12 +78,28 @@ class TrainOutcome:
     last_eval: Any = None  # diam.evaluation.EvalResult of the last periodic evaluation
     seconds: float = 0.0  # wall time of learn()
 
+    @property
+    def multipliers(self) -> list[float] | None:
+        """The learner's final Lagrange multipliers (None for a learner without them)."""
+        lag = getattr(self.model, "lagrangian", None)
+        return None if lag is None else [float(m) for m in lag.multipliers]
+
+    @property
+    def multipliers_at_clip(self) -> list[str]:
+        """Constraints whose multiplier ended at its upper clip: the cost critic could not find
+        actions it judges safe enough, so the policy's cost is not under the constraint's control."""
+        lag = getattr(self.model, "lagrangian", None)
+        if lag is None:
+            return []
+        return [n for n, m in zip(self.model.cost_names, lag.multipliers) if m >= lag.max_multiplier]
+
     def summary(self) -> dict[str, Any]:
         """What a script reads back (``diam train --json``): the model, its task, steps, time, last evaluation."""
         s = self.settings
         return {"model": None if self.out is None else str(self.out), "algo": s.algo, "label": s.label,
                 "data": str(s.data), "task": self.model.env_id, "steps": s.steps, "seconds": round(self.seconds, 3),
-                "log_dir": None if s.log_dir is None else str(s.log_dir),
+                "log_dir": None if s.log_dir is None else str(s.log_dir), "multipliers": self.multipliers,
+                "multipliers_at_clip": self.multipliers_at_clip,
                 "last_eval": None if self.last_eval is None else self.last_eval.to_dict()}
 
 
@@ -177,7 +193,12 @@ def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log
         with atomic_path(s.out, force=s.force) as tmp:
             with open(tmp, "wb") as fh:
                 model.save(fh)
-    return TrainOutcome(model, s, s.out, last, seconds)
+    outcome = TrainOutcome(model, s, s.out, last, seconds)
+    if outcome.multipliers_at_clip:
+        notify(f"warning: the Lagrange multiplier of {', '.join(outcome.multipliers_at_clip)} ended at its clip "
+               f"({model.lagrangian.max_multiplier:g}): the cost critic finds no action it judges within the limit, "
+               "so the policy's cost may exceed it; check the measured cost (diam eval) before trusting this model")
+    return outcome
 
 
 # --------------------------------------------------------------------------- evaluate
