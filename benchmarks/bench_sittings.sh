@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The small-scale sweep in the order that carries the paper's claims first (issue 13, item 3):
+# each line is one sitting's share; the job cache skips whatever already ran, so rerunning this
+# script (or any line of it) resumes where the last sitting stopped. 2 workers, one thread each.
+#   bash benchmarks/bench_sittings.sh            # everything still missing, in order
+#   bash benchmarks/bench_sittings.sh --dry-run  # the job counts and time estimates only
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DIAM=${DIAM:-.venv/bin/diam}
+extra=("$@")
+NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
+# 1. What the claims rest on, on the three tasks not yet run: DIAM, BCQ-Lag, BC, BC-Safe.
+"$DIAM" bench table1 "${NEW_TASKS[@]}" --method DIAM --method BC --method BC-Safe --method BCQ-Lag "${extra[@]}"
+# 2. Highway at the current defaults (does DIAM's policy stop crashing?).
+"$DIAM" bench highway "${extra[@]}"
+# 3. Figure 4 on the three tasks: each learner with and without DIAM.
+"$DIAM" bench fig4 "${NEW_TASKS[@]}" "${extra[@]}"
+# 4. The rest of Table 1 there (COptiDICE, CDT; BEAR-Lag and CPQ come from step 3).
+"$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
+# 5. Table 2 on the multi-velocity Circle tasks.
+"$DIAM" bench table2 "${extra[@]}"
