@@ -10,6 +10,8 @@ limit; for the MultiVel tasks, the best episode under all three limits at normal
         --folder runs/task_datasets --out benchmarks/results/task_datasets.md
 
 Finished runs are kept (a rerun skips them), so the script can be stopped and started again.
+With `--bench-cache benchmarks/bench_cache` a task whose recipe `diam bench` has already
+collected is described from the bench's own dataset (the same runs, collected once).
 """
 
 from __future__ import annotations
@@ -44,6 +46,24 @@ def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path
     seconds = time.perf_counter() - start
     done.write_text(json.dumps({"seconds": seconds, "command": "diam " + " ".join(cmd[4:])}))
     return out, seconds
+
+
+def bench_dataset(task: str, cache: Path) -> tuple[Path, list[float]] | None:
+    """The bench's merged dataset of ``task`` at its recipe and its collect jobs' seconds, or
+    None when the bench has not collected it."""
+    from diam.bench.experiments import Overrides, get_experiment
+    from diam.bench.jobs import job_dir
+    from diam.bench.runner import make_plan
+    from diam.wrappers import resolve_task
+
+    task_id = resolve_task(task).task_id
+    experiment = get_experiment("table2" if task.endswith("MultiVel") else "table1")
+    spec = make_plan(experiment, "small", Overrides(tasks=(task,))).datasets[task_id]
+    path = job_dir(cache, spec) / "dataset.h5"
+    results = [job_dir(cache, d) / "result.json" for d in spec.deps]
+    if not path.exists() or not all(r.exists() for r in results):
+        return None
+    return path, [json.loads(r.read_text())["seconds"] for r in results]
 
 
 def merged(paths: list[Path]):
@@ -101,23 +121,30 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="try another recipe: env steps per run")
     parser.add_argument("--schedule", default=None, help="try another recipe: --cost-limit-schedule")
     parser.add_argument("--n-envs", type=int, default=None, help="try another recipe: envs per run")
+    parser.add_argument("--bench-cache", type=Path, default=None,
+                        help="describe the bench's dataset where `diam bench` has collected the recipe")
     args = parser.parse_args()
     from dataclasses import replace
 
-    from diam.datasets import save_dataset
+    from diam.datasets import load_dataset, save_dataset
 
     sections, rows = [], []
     for task in args.tasks:
         recipe = RECIPES[task]
         tried = {k: v for k, v in (("steps", args.steps), ("schedule", args.schedule), ("n_envs", args.n_envs)) if v is not None}
         recipe = replace(recipe, **tried)
-        results = [collect_run(task, recipe, run, args.folder) for run in range(recipe.runs)]
-        ds = merged([p for p, _ in results])
         # The recipe's own merge is merged.h5; a variant's is named by its steps and schedule.
         tag = f"_{recipe.steps // 1000}k_{recipe.schedule.replace(':', '-')}_e{recipe.n_envs}" if tried else ""
-        merged_path = args.folder / task / f"merged{tag}.h5"
-        save_dataset(merged_path, ds, force=True)
-        lines, row = describe(task, recipe, ds, [s for _, s in results])
+        from_bench = bench_dataset(task, args.bench_cache) if args.bench_cache and not tried else None
+        if from_bench is not None:
+            merged_path, seconds = from_bench
+            ds = load_dataset(merged_path)
+        else:
+            results = [collect_run(task, recipe, run, args.folder) for run in range(recipe.runs)]
+            ds, seconds = merged([p for p, _ in results]), [s for _, s in results]
+            merged_path = args.folder / task / f"merged{tag}.h5"
+            save_dataset(merged_path, ds, force=True)
+        lines, row = describe(task, recipe, ds, seconds)
         sections += lines
         rows.append(row)
         if args.plots:

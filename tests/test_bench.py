@@ -219,6 +219,7 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
     assert _load_task_datasets().RECIPES is RECIPES  # one home for the recipes
     assert RECIPES["CarRun"] == Recipe(steps=200_000, schedule="160,80,40,20,5", runs=2, n_envs=1)
     assert RECIPES["BallCircle"] == Recipe(steps=200_000, schedule="80,40,20,5", runs=2, n_envs=1)
+    assert RECIPES["CarCircle"] == Recipe(steps=1_000_000, schedule="160,80,40,20,5", runs=2, n_envs=1)
     assert RECIPES["DroneCircle-MultiVel"] == Recipe(200_000, "80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
     plans = {name: make_plan(get_experiment(name), "small") for name in ("table1", "fig4", "table2")}
     for name, tasks, n_methods in (("table1", BULLET, 8), ("fig4", BULLET, 8), ("table2", MULTIVEL, 5)):
@@ -284,10 +285,10 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     assert res.exit_code == 0, res.output
     out = res.stdout
     assert "(small scale): 180 jobs, 0 cached, 180 to run on 2 worker(s)" in out
-    # 12 collect jobs (10 of 200k steps, DroneRun's 2 of 400k) at the default rate, 2 at a time.
-    assert (10 * 200_000 + 2 * 400_000) * COLLECT_SECONDS_PER_STEP / 2 == 2100
-    assert "collect    12 jobs,    0 cached,   12 to run: about 35 min from the defaults" in out
-    assert "train     144 jobs,    0 cached,  144 to run:" in out and "Estimated wall time: about 4 h" in out
+    # 12 collect jobs (4 of 200k steps, DroneRun's 2 of 400k, 6 of 1M) at the default rate, 2 at a time.
+    assert (4 * 200_000 + 2 * 400_000 + 6 * 1_000_000) * COLLECT_SECONDS_PER_STEP / 2 == 5700
+    assert "collect    12 jobs,    0 cached,   12 to run: about 1 h 35 min from the defaults" in out
+    assert "train     144 jobs,    0 cached,  144 to run:" in out and "Estimated wall time: about 5 h" in out
     assert not (cache / "jobs").exists() and not (cache / "reports").exists()  # nothing ran, no report
 
     # Stored results count as cached; their durations replace the defaults for jobs of their kind.

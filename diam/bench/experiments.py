@@ -73,9 +73,13 @@ _BULLET_RECIPE = Recipe(steps=200_000, schedule="80,40,20,5")
 _MULTIVEL_RECIPE = Recipe(steps=200_000, schedule="80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
 RECIPES: dict[str, Recipe] = {
     "BallCircle": _BULLET_RECIPE,
-    "CarCircle": _BULLET_RECIPE,
-    "DroneCircle": _BULLET_RECIPE,
-    "BallRun": _BULLET_RECIPE,
+    # 2 x 200k (80,40,20,5) reached a best safe episode of 0.19 (CarCircle), -0.14 (DroneCircle:
+    # the drones still crash, 74 of 300 steps per episode) and 0.22 (BallRun), 1-4 min per run
+    # (bench collect jobs of 2026-12-15): 1M-step agents fit the 30-minute budget. An unconstrained
+    # first stage (160) keeps tempting episodes; BallRun's tight stages are where safe speed is learnt.
+    "CarCircle": Recipe(steps=1_000_000, schedule="160,80,40,20,5"),
+    "DroneCircle": Recipe(steps=1_000_000, schedule="160,80,40,20,5"),
+    "BallRun": Recipe(steps=1_000_000, schedule="80,40,20,10,5"),
     # A looser first stage: 80,40,20,5 left only 24% of the episodes above twice the limit;
     # this gives 58% (best safe 0.67, 39% safe; 9.3 min).
     "CarRun": Recipe(steps=200_000, schedule="160,80,40,20,5"),
