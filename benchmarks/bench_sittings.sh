@@ -11,6 +11,8 @@ extra=("$@")
 NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
 # 1. What the claims rest on, on the three tasks not yet run: DIAM, BCQ-Lag, BC, BC-Safe.
 "$DIAM" bench table1 "${NEW_TASKS[@]}" --method DIAM --method BC --method BC-Safe --method BCQ-Lag "${extra[@]}"
+# 1b. BCQ-Lag on the safe trajectories, the data-centric baseline DIAM must beat, on all six tasks.
+"$DIAM" bench table1 --method BCQ-Lag-Safe "${extra[@]}"
 # 2. Highway at the current defaults (does DIAM's policy stop crashing?).
 "$DIAM" bench highway "${extra[@]}"
 # 3. Figure 4 on the three tasks: each learner with and without DIAM.

@@ -222,7 +222,7 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
     assert RECIPES["CarCircle"] == Recipe(steps=1_000_000, schedule="160,80,40,20,5", runs=2, n_envs=1)
     assert RECIPES["DroneCircle-MultiVel"] == Recipe(200_000, "80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
     plans = {name: make_plan(get_experiment(name), "small") for name in ("table1", "fig4", "table2")}
-    for name, tasks, n_methods in (("table1", BULLET, 8), ("fig4", BULLET, 8), ("table2", MULTIVEL, 5)):
+    for name, tasks, n_methods in (("table1", BULLET, 9), ("fig4", BULLET, 8), ("table2", MULTIVEL, 5)):
         plan = plans[name]
         assert plan.tasks == tasks and plan.scale.seeds == (0, 1, 2) and len(plan.trains) == len(tasks) * n_methods * 3
         for task in tasks:
@@ -232,7 +232,7 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
             assert all((r["steps"], r["schedule"], r["n_envs"]) == (recipe.steps, recipe.schedule, recipe.n_envs) for r in runs)
     assert plans["table1"].datasets == plans["fig4"].datasets  # the two experiments share their data
     sub = make_plan(get_experiment("table1"), "small", Overrides(tasks=("CarRun",)))
-    assert sub.tasks == ("diam/CarRun-v0",) and len(sub.trains) == 24
+    assert sub.tasks == ("diam/CarRun-v0",) and len(sub.trains) == 27
     assert sub.datasets["diam/CarRun-v0"] == plans["table1"].datasets["diam/CarRun-v0"]
 
 
@@ -284,11 +284,11 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache)], catch_exceptions=False)
     assert res.exit_code == 0, res.output
     out = res.stdout
-    assert "(small scale): 180 jobs, 0 cached, 180 to run on 2 worker(s)" in out
+    assert "(small scale): 198 jobs, 0 cached, 198 to run on 2 worker(s)" in out
     # 12 collect jobs (4 of 200k steps, DroneRun's 2 of 400k, 6 of 1M) at the default rate, 2 at a time.
     assert (4 * 200_000 + 2 * 400_000 + 6 * 1_000_000) * COLLECT_SECONDS_PER_STEP / 2 == 5700
     assert "collect    12 jobs,    0 cached,   12 to run: about 1 h 35 min from the defaults" in out
-    assert "train     144 jobs,    0 cached,  144 to run:" in out and "Estimated wall time: about 5 h" in out
+    assert "train     162 jobs,    0 cached,  162 to run:" in out and "Estimated wall time: about 6 h" in out
     assert not (cache / "jobs").exists() and not (cache / "reports").exists()  # nothing ran, no report
 
     # Stored results count as cached; their durations replace the defaults for jobs of their kind.
@@ -300,9 +300,9 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache), "--task", "BallCircle", "--workers", "1"],
                         catch_exceptions=False)
     out = res.stdout
-    assert res.exit_code == 0 and "1 task(s) x 8 method(s) of it): 30 jobs, 3 cached, 27 to run on 1 worker(s)" in out
+    assert res.exit_code == 0 and "1 task(s) x 9 method(s) of it): 33 jobs, 3 cached, 30 to run on 1 worker(s)" in out
     assert "collect     2 jobs,    2 cached,    0 to run: about 0 s" in out
-    assert "train      24 jobs,    1 cached,   23 to run:" in out and "(5 measured, 18 defaults)" in out  # BCQ-Lag's other 2 seeds, DIAM's 3 (on BCQ-Lag)
+    assert "train      27 jobs,    1 cached,   26 to run:" in out and "(8 measured, 18 defaults)" in out  # BCQ-Lag's other 2 seeds, DIAM's and BCQ-Lag-Safe's 3
     res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache), "--task", "CarRun", "--workers", "1"], catch_exceptions=False)
     assert "collect     2 jobs,    0 cached,    2 to run: about 10 min from the defaults" in res.stdout  # another task: defaults
 

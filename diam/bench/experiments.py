@@ -166,6 +166,9 @@ MODEL_CENTRIC = (
     Method("CPQ", "cpq", "vanilla"),
     Method("COptiDICE", "coptidice", "vanilla"),
     Method("CDT", "cdt", "vanilla"),
+    # Not a row of the paper's Table 1: its claim that DIAM out-earns the same learner on the safe
+    # trajectories alone (Table 2's "Safe") is checked here on every single-constraint task.
+    Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
 )
 
@@ -191,7 +194,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="table1",
             title="Table 1: model-centric baselines, single constraint",
-            description="BC, BC-Safe, BCQ-Lag, BEAR-Lag, CPQ, COptiDICE, CDT and DIAM (on BCQ-Lag) on the six Bullet tasks, cost limit 20.",
+            description="BC, BC-Safe, BCQ-Lag, BEAR-Lag, CPQ, COptiDICE, CDT and DIAM (on BCQ-Lag) on the six Bullet tasks, cost limit 20; BCQ-Lag-Safe (BCQ-Lag on the safe trajectories, not in the paper's Table 1) beside DIAM.",
             tasks=BULLET,
             methods=MODEL_CENTRIC,
             layout="model",
