@@ -271,6 +271,25 @@ def _store(cache, spec, seconds, **extra):
     write_json_atomic(job_dir(cache, spec) / "result.json", result)
 
 
+def test_task_datasets_describes_the_bench_dataset_once_collected(tmp_path):
+    from diam.bench.experiments import RECIPES, get_experiment
+    from diam.bench.jobs import job_dir
+    from diam.bench.runner import make_plan
+    from diam.datasets import save_dataset
+    from tests.helpers import make_ball_dataset
+
+    mod = _load_task_datasets()
+    cache = tmp_path / "cache"
+    assert mod.bench_dataset("BallCircle", cache) is None  # not collected: the script collects itself
+    spec = make_plan(get_experiment("table1"), "small").datasets[TASK]
+    for i, run in enumerate(spec.deps):
+        _store(cache, run, 60.0 + i)
+    assert mod.bench_dataset("BallCircle", cache) is None  # the runs, but no merged dataset yet
+    save_dataset(job_dir(cache, spec) / "dataset.h5", make_ball_dataset(n_episodes=6))
+    path, seconds = mod.bench_dataset("BallCircle", cache)
+    assert path == job_dir(cache, spec) / "dataset.h5" and seconds == [60.0, 61.0][: RECIPES["BallCircle"].runs]
+
+
 def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     from typer.testing import CliRunner
 
