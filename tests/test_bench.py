@@ -158,6 +158,23 @@ def test_table_marks_unsafe_entries():
     assert data.splitlines()[2].count(UNSAFE_MARK) == 1
 
 
+def test_claims_table_checks_the_papers_claims():
+    from diam.bench.report import UNSAFE_MARK, aggregate, claims_table
+
+    rows = [_row("DIAM", 0, 0.6, 0.5), _row("DIAM", 1, 0.7, 1.2), _row("BC-Safe", 0, 0.5, 0.1), _row("BC-Safe", 1, 0.5, 0.1),
+            _row("BC", 0, 0.9, 2.0), _row("BC+DIAM", 0, 0.6, 0.5), _row("CPQ", 0, 0.8, 3.0), _row("CPQ+DIAM", 0, 0.9, 2.5),
+            _row("BEAR", 0, 0.7, 0.5), _row("BEAR+DIAM", 0, 0.6, 0.4)]
+    methods = ["BC", "BC+DIAM", "CPQ", "CPQ+DIAM", "BEAR", "BEAR+DIAM", "BC-Safe", "BCQ-Lag-Safe", "DIAM"]
+    lines = claims_table(aggregate(rows), [TASK], methods)
+    assert lines[2] == "| DIAM safe on every seed | **no** (1/2) |"  # mean cost 0.85 is safe, seed 1 is not
+    assert lines[3] == "| DIAM reward above BC-Safe | yes (0.65 vs 0.50) |"
+    assert lines[4] == "| DIAM reward above BCQ-Lag-Safe | n/a |"  # no results for it
+    assert lines[5] == f"| DIAM improves BC | yes (0.90/2.00 {UNSAFE_MARK} -> 0.60/0.50) |"  # unsafe -> safe
+    assert lines[6].startswith("| DIAM improves CPQ | yes")  # both unsafe: the lower cost wins
+    assert lines[7].startswith("| DIAM improves BEAR | **no**")  # both safe: the reward fell
+    assert claims_table(aggregate(rows), [TASK], ["BC", "CPQ"]) == []  # nothing to check
+
+
 def test_cli_bad_input_one_line(tmp_path):
     from typer.testing import CliRunner
 

@@ -341,6 +341,53 @@ def _remaining(plan, cache) -> list[str]:
     return lines
 
 
+# The baselines the paper says DIAM out-earns, where an experiment has them.
+DIAM_BASELINES = ("BC-Safe", "BCQ-Lag-Safe", "Safe")
+
+
+def _improves(with_diam: dict, without: dict) -> bool:
+    """Figure 4's "DIAM improves the learner": safe beats unsafe; between two safe policies the
+    more rewarding, between two unsafe ones the less costly (its worst constraint) wins."""
+    if with_diam["safe"] != without["safe"]:
+        return with_diam["safe"]
+    if with_diam["safe"]:
+        return with_diam["reward_mean"] > without["reward_mean"]
+    return max(with_diam["cost_mean"]) < max(without["cost_mean"])
+
+
+def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
+    """(claim, (holds, numbers) or None without results) for one task."""
+    got = {m: agg[(t, m)] for m in methods if (agg.get((t, m)) or {}).get("safe") is not None}
+    out: list[tuple[str, tuple[bool, str] | None]] = []
+    if "DIAM" in methods:
+        d = got.get("DIAM")
+        out.append(("DIAM safe on every seed", None if d is None else
+                    (d["n_safe_seeds"] == d["n_planned"], f"{d['n_safe_seeds']}/{d['n_planned']}")))
+        for base in (b for b in DIAM_BASELINES if b in methods):
+            b = got.get(base)
+            out.append((f"DIAM reward above {base}", None if d is None or b is None else
+                        (d["reward_mean"] > b["reward_mean"], f"{d['reward_mean']:.2f} vs {b['reward_mean']:.2f}")))
+    brief = lambda e: f"{e['reward_mean']:.2f}/{max(e['cost_mean']):.2f}{'' if e['safe'] else ' ' + UNSAFE_MARK}"  # noqa: E731
+    for m in (m for m in methods if f"{m}+DIAM" in methods):
+        wo, w = got.get(m), got.get(f"{m}+DIAM")
+        out.append((f"DIAM improves {m}", None if w is None or wo is None else (_improves(w, wo), f"{brief(wo)} -> {brief(w)}")))
+    return out
+
+
+def claims_table(agg, tasks, methods) -> list[str]:
+    """The paper's claims checked per task from the results: DIAM safe on every seed and above
+    the safe-data baselines (Tables 1 and 2), and DIAM improving each learner (Figure 4)."""
+    per_task = {t: _claims(agg, t, methods) for t in tasks}
+    names = [name for name, _ in per_task[tasks[0]]] if tasks else []
+    if not names:
+        return []
+    lines = ["| Claim | " + " | ".join(task_base(t) for t in tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for i, name in enumerate(names):
+        cells = [per_task[t][i][1] for t in tasks]
+        lines.append(f"| {name} | " + " | ".join("n/a" if c is None else f"{'yes' if c[0] else '**no**'} ({c[1]})" for c in cells) + " |")
+    return lines
+
+
 def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     """Write bench_<name>.md, bench_<name>.json and the PNG plots into ``out_dir``; return their paths.
     Everything comes from the cache's stored results and sittings log, so the same cache gives the
@@ -440,6 +487,12 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
         f"Normalized reward and cost, mean ± std over seeds. **Bold**: safe (every mean normalized cost <= 1); "
         f"{UNSAFE_MARK}: unsafe; (k/n safe) after a reward: only k of the n seeds were safe on their own." + (" [x]: the paper's number." if reference else "")
     )
+    claims = claims_table(agg, tasks, methods)
+    if claims:
+        md += ["", "## The paper's claims, checked", "", *claims, "",
+               "Safe: every mean normalized cost <= 1 (DIAM's row counts seeds). \"Improves\": safe beats unsafe; "
+               "between two safe policies the more rewarding wins, between two unsafe ones the lower worst cost "
+               "(reward/worst cost, without -> with DIAM)."]
     infeasible = [k for k, v in weigh_info.items() if v.get("status") == "infeasible"]
     if infeasible:
         md.append("")
