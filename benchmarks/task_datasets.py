@@ -159,7 +159,11 @@ def main() -> None:
               f"{r['best']:.2f} | {r['minutes']:.1f} | {'yes' if r['ok'] else 'no'} |" for r in rows]
     text = "\n".join(["# Task datasets: coverage of the collect recipes", "",
                       "`uv run --frozen --all-extras python benchmarks/task_datasets.py` (recipes: `RECIPES` in diam/bench/experiments.py; "
-                      f"{time.strftime('%Y-%m-%d', time.gmtime())})", "", *table, "", *sections])
+                      f"{time.strftime('%Y-%m-%d', time.gmtime())})", "", *table, "",
+                      "Minutes: the recipe's runs' collection times added up (the bench runs them side by side, one per "
+                      "core), on whatever load the machine had then; not a speed figure. Plots (`diam data plot`, reward "
+                      "against cost per episode, limit drawn): `task_datasets/task_dataset_<task>.png`. What was tried "
+                      "beside the recipes: docs/COLLECT.md.", "", *sections])
     print(text)
     if args.out:
         args.out.write_text(text + "\n")
