@@ -321,10 +321,13 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     assert res.exit_code == 0, res.output
     out = res.stdout
     assert "(small scale): 198 jobs, 0 cached, 198 to run on 2 worker(s)" in out
-    # 12 collect jobs (4 of 200k steps, DroneRun's 2 of 400k, 6 of 1M) at the default rate, 2 at a time.
-    assert (4 * 200_000 + 2 * 400_000 + 6 * 1_000_000) * COLLECT_SECONDS_PER_STEP / 2 == 5700
-    assert "collect    12 jobs,    0 cached,   12 to run: about 1 h 35 min from the defaults" in out
-    assert "train     162 jobs,    0 cached,  162 to run:" in out and "Estimated wall time: about 6 h" in out
+    # 12 collect jobs at the default rates (per robot), 2 at a time: Ball 2 x 200k + 2 x 1M, Car 2 x 1M +
+    # 2 x 200k, Drone 2 x 1M + 2 x 400k.
+    rate = COLLECT_SECONDS_PER_STEP
+    seconds = 2 * (rate["Ball"] * 1_200_000 + rate["Car"] * 1_200_000 + rate["Drone"] * 1_400_000) / 2
+    assert seconds == pytest.approx(2500)
+    assert "collect    12 jobs,    0 cached,   12 to run: about 42 min from the defaults" in out
+    assert "train     162 jobs,    0 cached,  162 to run:" in out and "Estimated wall time: about 5 h" in out
     assert not (cache / "jobs").exists() and not (cache / "reports").exists()  # nothing ran, no report
 
     # Stored results count as cached; their durations replace the defaults for jobs of their kind.
@@ -340,7 +343,7 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     assert "collect     2 jobs,    2 cached,    0 to run: about 0 s" in out
     assert "train      27 jobs,    1 cached,   26 to run:" in out and "(8 measured, 18 defaults)" in out  # BCQ-Lag's other 2 seeds, DIAM's and BCQ-Lag-Safe's 3
     res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache), "--task", "CarRun", "--workers", "1"], catch_exceptions=False)
-    assert "collect     2 jobs,    0 cached,    2 to run: about 10 min from the defaults" in res.stdout  # another task: defaults
+    assert "collect     2 jobs,    0 cached,    2 to run: about 7 min from the defaults" in res.stdout  # another task: Car defaults
 
 
 def test_report_lists_remaining_jobs_and_the_command(tmp_path, monkeypatch):

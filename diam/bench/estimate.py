@@ -17,8 +17,11 @@ from pathlib import Path
 from diam.bench.jobs import JobSpec
 
 # Defaults, measured on the 2-core machine with one job per core (docs/RESULTS.md, "Estimates").
-COLLECT_SECONDS_PER_STEP = 300 / 200_000  # a Bullet task: 200k PPO-Lagrangian env steps in about 5 min
-HIGHWAY_COLLECT_SECONDS_PER_STEP = 0.01  # highway-env: about 100 env steps/s
+# Seconds per PPO-Lagrangian env step of one collect job on one core, by the task's first word:
+# the bench's 1M-step collect jobs of 2026-12-15 (BallRun 370 s, DroneCircle 540 s, CarCircle
+# 950 s); highway-env simulates at about 100 env steps/s.
+COLLECT_SECONDS_PER_STEP = {"Ball": 0.38e-3, "Drone": 0.56e-3, "Car": 1.05e-3, "Highway": 0.01}
+COLLECT_SECONDS_PER_STEP_OTHER = 1.05e-3
 # Training at the learner's default steps (Table 1 small run on BallCircle, 2026-12-13).
 TRAIN_SECONDS = {"bc": 45, "bcq-lag": 240, "bear-lag": 285, "cpq": 240, "coptidice": 135, "cdt": 380}
 TRAIN_SECONDS_OTHER = 240
@@ -55,7 +58,8 @@ def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
         if same:
             rate = sum(r["seconds"] for r in same) / sum(r["params"]["steps"] for r in same)
             return rate * p["steps"], True
-        rate = HIGHWAY_COLLECT_SECONDS_PER_STEP if "Highway" in p["task"] else COLLECT_SECONDS_PER_STEP
+        name = p["task"].split("/")[-1]
+        rate = next((r for robot, r in COLLECT_SECONDS_PER_STEP.items() if name.startswith(robot)), COLLECT_SECONDS_PER_STEP_OTHER)
         return rate * p["steps"], False
     if spec.kind == "train":
         same = [r for r in results if r["kind"] == "train" and r["params"].get("algo") == p["algo"]]
