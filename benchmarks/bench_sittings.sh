@@ -13,6 +13,8 @@ NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
 "$DIAM" bench table1 "${NEW_TASKS[@]}" --method DIAM --method BC --method BC-Safe --method BCQ-Lag "${extra[@]}"
 # 1b. BCQ-Lag on the safe trajectories, the data-centric baseline DIAM must beat, on all six tasks.
 "$DIAM" bench table1 --method BCQ-Lag-Safe "${extra[@]}"
+# 1c. BC on DIAM weights there (Figure 4's cheapest row, 40 s a job): does DIAM improve BC?
+"$DIAM" bench fig4 "${NEW_TASKS[@]}" --method BC+DIAM "${extra[@]}"
 # 2. Highway at the current defaults (does DIAM's policy stop crashing?).
 "$DIAM" bench highway "${extra[@]}"
 # 3. Figure 4 on the three tasks: each learner with and without DIAM.
