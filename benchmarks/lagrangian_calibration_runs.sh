@@ -68,6 +68,21 @@ done
 TD=$(py benchmarks/bench_paths.py DroneRun DIAM)
 py $CAL $TD --folder runs/calib_tasks --eval-freq 2000 --algo bcq-lag --config dronerun-diam-n1=precision=bf16,n_action_samples=1,$LAG --config dronerun-diam-phi01=precision=bf16,phi=0.01,$LAG --seeds 0
 
+echo "## The perturbation model on the bench's six-task data (phi; defaults_revision 1)" >> "$OUT"
+# The bench's data and DIAM weights of each task, seed 0, 10 final episodes: the default against
+# phi=0 (BCQ-Lag choosing among its VAE's candidates, unperturbed); on CarCircle also one
+# perturbed candidate and 20,000 steps.
+for T in CarCircle BallRun BallCircle DroneRun CarRun; do
+  t=$(echo $T | tr '[:upper:]' '[:lower:]')
+  py benchmarks/bench_paths.py $T DIAM >/dev/null 2>&1 || py diam bench table1 --task $T --method DIAM
+  TD=$(py benchmarks/bench_paths.py $T DIAM)
+  py $CAL $TD --folder runs/calib_tasks --eval-freq 2000 --final-episodes 10 --algo bcq-lag \
+    --config $t-bench-diam=precision=bf16 --config $t-bench-diam-phi0=precision=bf16,phi=0 --seeds 0
+done
+TD=$(py benchmarks/bench_paths.py CarCircle DIAM)
+py $CAL $TD --folder runs/calib_tasks --eval-freq 2000 --final-episodes 10 --algo bcq-lag \
+  --config carcircle-bench-diam-n1=precision=bf16,n_action_samples=1 --config carcircle-bench-diam-20k=precision=bf16,steps=20000 --seeds 0
+
 # predict's candidate count: each BCQ-Lag model above with 10 candidates and with n_action_samples
 # (runs trained before predict followed n_action_samples were re-evaluated with --update).
 [ -n "${SKIP_CANDIDATES:-}" ] || py benchmarks/bcq_lag_candidates.py $(ls -d runs/calib/bcq-lag_*) --out benchmarks/results/bcq_lag_candidates.md
