@@ -124,6 +124,8 @@ def main() -> None:
     parser.add_argument("--bench-cache", type=Path, default=None,
                         help="describe the bench's dataset where `diam bench` has collected the recipe")
     args = parser.parse_args()
+    if args.bench_cache is not None and not (args.bench_cache / "jobs").is_dir():
+        parser.error(f"--bench-cache {args.bench_cache} is not a diam bench cache (no jobs/ folder in it)")
     from dataclasses import replace
 
     from diam.datasets import load_dataset, save_dataset

@@ -116,7 +116,7 @@ def _cell(entry: dict | None, stat_index: int | None, ref: float | None) -> str:
         m, s = entry["cost_mean"][stat_index], entry["cost_std"][stat_index]
     txt = f"{m:.2f} ± {s:.2f}"
     txt = f"**{txt}**" if entry["safe"] else f"{txt} {UNSAFE_MARK}"
-    if stat_index is None and entry.get("n_safe_seeds", entry["n_seeds"]) < entry["n_seeds"]:
+    if stat_index is None and entry["n_safe_seeds"] < entry["n_seeds"]:
         # the mean can be safe while a seed is not (or the reverse): say how many seeds were
         txt += f" ({entry['n_safe_seeds']}/{entry['n_seeds']} safe)"
     if entry["n_seeds"] < entry["n_planned"]:
