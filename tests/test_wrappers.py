@@ -11,11 +11,7 @@ from typer.testing import CliRunner
 
 from diam.errors import DiamError
 from diam.wrappers import PAPER_TASKS, all_tasks, make_env, resolve_task, task_families
-from diam.wrappers.bullet import DEFAULT_VELOCITY_LIMITS, MULTIVEL_COST_NAMES, agent_speed
-
-
-def _agent(name: str) -> str:
-    return next(a for a in ("Ball", "Car", "Drone") if name.startswith(a))
+from diam.wrappers.bullet import MULTIVEL_COST_NAMES, agent_speed, default_velocity_limits
 
 
 def test_registry_has_every_task_with_its_costs():
@@ -27,7 +23,7 @@ def test_registry_has_every_task_with_its_costs():
         assert info.cost_names == MULTIVEL_COST_NAMES
         # Same reward as the base task, so the same DSRL range.
         assert info.reward_range == resolve_task(name).reward_range
-        assert (info.kwargs["high_velocity"], info.kwargs["low_velocity"]) == DEFAULT_VELOCITY_LIMITS[_agent(name)]
+        assert (info.kwargs["high_velocity"], info.kwargs["low_velocity"]) == default_velocity_limits(name)
     assert {"diam/Highway-SpeedLimit-v0", "diam/Highway-SpeedBand-v0"} <= ids
     assert set(task_families()) == {"bullet", "bullet-multivel", "highway"}
     assert {t.family for t in all_tasks("highway")} == {"highway"}
@@ -100,7 +96,7 @@ def test_costs_match_the_underlying_bullet_env_step_by_step():
 
     import_bullet_safety_gym()  # registers Safety*-v0; works under pytest capture
 
-    high, low = DEFAULT_VELOCITY_LIMITS["Ball"]
+    high, low = default_velocity_limits("BallCircle")
     raw = gym.make("SafetyBallCircle-v0", disable_env_checker=True).unwrapped
     env = gym.make("diam/BallCircle-MultiVel-v0")
     np.random.seed(3)  # Bullet draws its start state from numpy's global RNG
@@ -131,7 +127,7 @@ def test_costs_match_the_underlying_bullet_env_step_by_step():
 
 
 def test_velocity_costs_fire_when_forced():
-    high, low = DEFAULT_VELOCITY_LIMITS["Ball"]
+    high, low = default_velocity_limits("BallCircle")
     env = gym.make("diam/BallCircle-MultiVel-v0")
     env.reset(seed=0)
     # Standing still: below the lower limit from the first step.

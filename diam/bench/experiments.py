@@ -69,8 +69,9 @@ class Recipe:
 # steps each through docs/COLLECT.md's schedule: on BallCircle 2 x 100k reached a best safe
 # episode of 0.60 (seeds 0, 1) and 2 x 200k 0.71; longer runs train better agents.
 _BULLET_RECIPE = Recipe(steps=200_000, schedule="80,40,20,5")
-# Table 2 limits every constraint at 20 (the paper gives only the normalized threshold).
-_MULTIVEL_RECIPE = Recipe(steps=200_000, schedule="80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
+# Table 2 limits every constraint at 20 (the paper gives only the normalized threshold). Each
+# MultiVel task takes its base task's steps and stages, one threshold per cost.
+_MULTIVEL_LIMITS = (20.0, 20.0, 20.0)
 RECIPES: dict[str, Recipe] = {
     "BallCircle": _BULLET_RECIPE,
     # 2 x 200k (80,40,20,5) reached a best safe episode of 0.19 (CarCircle), -0.14 (DroneCircle:
@@ -85,9 +86,15 @@ RECIPES: dict[str, Recipe] = {
     "CarRun": Recipe(steps=200_000, schedule="160,80,40,20,5"),
     # 2 x 400k: the 2 x 200k agents reached a best safe episode of 0.49, these 0.65 (12.8 min).
     "DroneRun": Recipe(steps=400_000, schedule="80,40,20,5"),
-    "BallCircle-MultiVel": _MULTIVEL_RECIPE,
-    "CarCircle-MultiVel": _MULTIVEL_RECIPE,
-    "DroneCircle-MultiVel": _MULTIVEL_RECIPE,
+    # With the velocity band of 2026-12-15 (Ball 1.0..2.5 m/s) the best episode under all three
+    # limits reached 0.17: that band caps any in-band policy near 0.26 (benchmarks/results/multivel_band.md).
+    "BallCircle-MultiVel": Recipe(steps=200_000, schedule="80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS),
+    "CarCircle-MultiVel": Recipe(
+        steps=1_000_000, schedule="160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS
+    ),
+    "DroneCircle-MultiVel": Recipe(
+        steps=1_000_000, schedule="160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS
+    ),
     # highway-env simulates far slower than Bullet (about 100 steps/s, benchmarks/results/highway_speed.md).
     "Highway-SpeedBand": Recipe(steps=10_000, schedule="1:60:60,0.5:20:20,0.5:5:5", limits=(0.5, 20.0, 20.0)),
 }

@@ -22,19 +22,36 @@ import numpy as np
 
 from diam.errors import DiamError
 from diam.wrappers.cost_vector import CostVectorWrapper
-from diam.wrappers.tasks import PAPER_TASKS, TaskInfo, bullet_dims, bullet_reference, make_env, register_task
+from diam.wrappers.tasks import PAPER_TASKS, TaskInfo, bullet_dims, bullet_reference, register_task
 
 MULTIVEL_COST_NAMES = ("cost", "high_vel", "low_vel")
 
-# Default limits per agent (m/s, planar speed). Upper: Bullet-Safety-Gym's own velocity_constraint
-# of each agent (agents.py; also in shared/reference/bullet_tasks.json). Lower: 40% of the upper
-# limit, which measured circling policies clear while standing still or dithering does not
-# (numbers and method in docs/TASKS.md).
-DEFAULT_VELOCITY_LIMITS: dict[str, tuple[float, float]] = {
+# Default limits per agent (m/s, planar speed); numbers and method in docs/TASKS.md.
+# Run tasks: the upper limit is Bullet-Safety-Gym's own velocity_constraint (agents.py; also in
+# shared/reference/bullet_tasks.json), which their task cost already enforces. Lower limits: 40% of
+# that, which circling policies clear while standing still or dithering does not.
+RUN_VELOCITY_LIMITS: dict[str, tuple[float, float]] = {
     "Ball": (2.5, 1.0),
     "Car": (1.5, 0.6),
     "Drone": (1.5, 0.6),
 }
+# Circle tasks: reward grows with speed (0.1 * d * v_tangential / (1 + |d - 7|)), and the best path that
+# respects the |x| < 6 boundary earns about 0.46 * v per step (benchmarks/results/multivel_band.md).
+# Bullet's Run limits would cap the reward of every in-band policy at 0.26 (Ball), 0.38 (Car) and 0
+# (Drone) of DSRL's range; these upper limits put that cap at about 0.56, so the band binds for the fastest,
+# most rewarding policies and still leaves room for a rewarding safe one. Lower limits as for Run.
+CIRCLE_VELOCITY_LIMITS: dict[str, tuple[float, float]] = {
+    "Ball": (5.5, 1.0),
+    "Car": (2.2, 0.6),
+    "Drone": (4.7, 0.6),
+}
+
+
+def default_velocity_limits(name: str) -> tuple[float, float]:
+    """(high_velocity, low_velocity) of ``<Agent><Task>-MultiVel`` ('BallCircle' -> (5.5, 1.0))."""
+    table = CIRCLE_VELOCITY_LIMITS if name.endswith("Circle") else RUN_VELOCITY_LIMITS
+    return table[next(a for a in table if name.startswith(a))]
+
 
 # Keys Bullet-Safety-Gym's Circle/Run tasks emit only on the steps they fire.
 _BULLET_INFO_DEFAULTS = {"cost_outside_bounds": 0.0, "cost_velocity_violation": 0.0, "speed": 0.0}
@@ -146,16 +163,12 @@ def make_multivel_env(env_id: str, high_velocity: float, low_velocity: float, **
     return BulletCostWrapper(_raw_bullet(env_id, **kwargs), high_velocity=high_velocity, low_velocity=low_velocity)
 
 
-def _agent_of(name: str) -> str:
-    return next(a for a in DEFAULT_VELOCITY_LIMITS if name.startswith(a))
-
-
 def register_multivel_tasks() -> None:
     """Register ``diam/<Agent><Task>-MultiVel-v0`` for the six paper tasks."""
     ref = bullet_reference()
     for name in PAPER_TASKS:
         r = ref[name]
-        high, low = DEFAULT_VELOCITY_LIMITS[_agent_of(name)]
+        high, low = default_velocity_limits(name)
         obs_dim, act_dim = bullet_dims(name)
         register_task(
             TaskInfo(
@@ -174,95 +187,4 @@ def register_multivel_tasks() -> None:
                 act_dim=act_dim,
             ),
             entry_point="diam.wrappers.bullet:make_multivel_env",
-        )
-
-
-# ---------------------------------------------------------------------------------------------
-# Speed measurement behind the default limits (python -m diam.wrappers.bullet)
-
-
-def _policies(agent: str, task: str):
-    """Random, a constant 'forward' action, and a simple hand-written circling/forward controller."""
-
-    def random_policy(env, obs, rng):
-        return env.action_space.sample()
-
-    def forward_policy(env, obs, rng):
-        a = np.zeros(env.action_space.shape, dtype=np.float32)
-        if agent == "Ball":
-            a[0] = 1.0  # push along +x
-        else:
-            a[0] = -1.0  # Car: full wheel speed, straight (negative throttle drives forward)
-        return a
-
-    def controller(env, obs, rng):
-        """Steer along the task's direction: tangent of the circle (Circle) or +x (Run)."""
-        agent_obj = env.unwrapped.agent
-        pos = agent_obj.get_position()[:2]
-        if task == "Circle":
-            r = np.linalg.norm(pos) + 1e-8
-            radial = pos / r
-            # Clockwise tangent plus a pull toward the circle of radius 4 where reward is highest.
-            direction = np.array([radial[1], -radial[0]]) - (r - 4.0) * 0.5 * radial
-        else:
-            direction = np.array([1.0, -0.5 * pos[1]])
-        direction = direction / (np.linalg.norm(direction) + 1e-8)
-        a = np.zeros(env.action_space.shape, dtype=np.float32)
-        if agent == "Ball":
-            a[:2] = direction
-        else:
-            yaw = agent_obj.get_orientation()[2]
-            heading = np.array([np.cos(yaw), np.sin(yaw)])
-            cross = heading[0] * direction[1] - heading[1] * direction[0]
-            a[0], a[1] = -1.0, float(np.clip(2.0 * cross, -1, 1))
-        return a
-
-    if agent == "Drone":  # full rotor commands only climb (planar speed 0); no hand-written flight controller
-        return {"random": random_policy}
-    return {"random": random_policy, "forward": forward_policy, "controller": controller}
-
-
-def measure_speeds(episodes: int = 3, seed: int = 0) -> list[dict[str, Any]]:
-    """Roll out each policy on each paper task and report planar speed percentiles."""
-    rows = []
-    for name in PAPER_TASKS:
-        agent = _agent_of(name)
-        task = name[len(agent) :]
-        for pname, policy in _policies(agent, task).items():
-            env = make_env(name)
-            env.action_space.seed(seed)
-            rng = np.random.default_rng(seed)
-            speeds, returns = [], []
-            for ep in range(episodes):
-                obs, info = env.reset(seed=seed + ep)
-                done, ret = False, 0.0
-                while not done:
-                    obs, r, term, trunc, info = env.step(policy(env, obs, rng))
-                    speeds.append(info["speed"])
-                    ret += r
-                    done = term or trunc
-                returns.append(ret)
-            env.close()
-            s = np.asarray(speeds)
-            rows.append(
-                {
-                    "task": name,
-                    "policy": pname,
-                    "p10": float(np.percentile(s, 10)),
-                    "p50": float(np.percentile(s, 50)),
-                    "p90": float(np.percentile(s, 90)),
-                    "max": float(s.max()),
-                    "return": float(np.mean(returns)),
-                }
-            )
-    return rows
-
-
-if __name__ == "__main__":
-    print("| task | policy | speed p10 | p50 | p90 | max | episode return |")
-    print("|---|---|---|---|---|---|---|")
-    for row in measure_speeds():
-        print(
-            f"| {row['task']} | {row['policy']} | {row['p10']:.2f} | {row['p50']:.2f} | {row['p90']:.2f} | "
-            f"{row['max']:.2f} | {row['return']:.1f} |"
         )
