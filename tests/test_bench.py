@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -391,6 +392,9 @@ def test_report_only_from_committed_results_and_rerun_for_missing_files(tmp_path
     res = runner.invoke(app, ["bench", "tiny", "--backend", "serial", "--cache", "work"], catch_exceptions=False)
     assert res.exit_code == 0, res.output
     assert "5 jobs, 0 cached, 5 to run on 2 worker(s)" in res.stderr and "Estimated wall time" in res.stderr
+    # Not a terminal (a log file): one line per finished job, with its stage count.
+    assert re.search(r"\d\d:\d\d:\d\d 2/2 collect \S+ .*done in \d+\.\d min", res.stderr), res.stderr
+    assert re.search(r"1/1 train \S+ bc vanilla 0 done", res.stderr), res.stderr
     report = (tmp_path / "work" / "reports" / "bench_tiny.md").read_text()
     assert "Every one of the 5 jobs has a result." in report and "over 1 sitting(s)" in report
 

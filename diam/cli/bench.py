@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import time
 from pathlib import Path
 from typing import List, Optional
 
@@ -145,6 +146,10 @@ def bench_command(
                     prog.advance(bars[spec.kind])
                     if result.get("status") == "failed":
                         prog.console.print(f"[red]failed[/] {spec.describe()}: {result.get('error')}")
+                    elif not console.is_terminal:  # a log file gets no live bars: one line per finished job instead
+                        bar = prog.tasks[bars[spec.kind]]
+                        took = f" in {result['seconds'] / 60:.1f} min" if isinstance(result.get("seconds"), (int, float)) else ""
+                        prog.console.print(f"{time.strftime('%H:%M:%S')} {bar.completed:.0f}/{bar.total:.0f} {spec.describe()} done{took}")
 
                 run_log = run_plan(plan, executor, cache, on_done=on_done, on_stage=on_stage, log=log)
             finished = True
