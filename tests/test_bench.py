@@ -439,6 +439,18 @@ def test_report_only_from_committed_results_and_rerun_for_missing_files(tmp_path
         {k: old_data[k] for k in ("n_trajectories", "n_transitions", "safe_fraction")}  # seeded: the same data again
     assert cached_result("clone", plan.trains[(TASK, "BC-Safe", 0)])["status"] == "ok"
 
+    # Which data each result came from: the rebuilt dataset is the same (fingerprint), so no note;
+    # a result made on another build of it is named in the report.
+    assert all(cached_result("clone", d)["cpu"] for d in ds.deps) and new_data["collected_on"]
+    bc_spec = plan.trains[(TASK, "BC", 0)]
+    assert cached_result("clone", bc_spec)["dataset_fingerprint"] == new_data["fingerprint"] == old_data["fingerprint"]
+    runner.invoke(app, ["bench", "tiny", "--report-only", "--cache", "clone"], catch_exceptions=False)
+    assert "earlier build" not in (clone / "reports" / "bench_tiny.md").read_text()
+    bc_result = clone / "jobs" / bc_spec.name / "result.json"
+    bc_result.write_text(bc_result.read_text().replace(new_data["fingerprint"], "0" * 16))
+    runner.invoke(app, ["bench", "tiny", "--report-only", "--cache", "clone"], catch_exceptions=False)
+    assert "1 of 2 results were trained on an earlier build" in (clone / "reports" / "bench_tiny.md").read_text()
+
 
 def test_paper_numbers_are_the_shared_reference():
     """The report's [x] numbers: the packaged copies of shared/reference's tables, unchanged."""

@@ -281,7 +281,29 @@ def machine_line() -> str:
             gpu = torch.cuda.get_device_name(0)
     except ImportError:
         pass
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {gpu}, Python {platform.python_version()}"
+    from diam.bench.jobs import cpu_model
+
+    return f"{cpu_model()}, {os.cpu_count()} cores, {gpu}, Python {platform.python_version()}"
+
+
+def _earlier_data_notes(plan, cache, data_info: dict) -> list[str]:
+    """Per task, the results that were trained on another build of its dataset than the current one.
+    The cache keys a dataset by its recipe, not its content: a clean clone recollects it, and on
+    another kind of CPU a seeded 1M-step PPO run does not repeat bit for bit."""
+    from diam.bench.jobs import cached_result
+
+    notes = []
+    for t in plan.tasks:
+        current = data_info[t].get("fingerprint")
+        if current is None:
+            continue  # built before datasets were fingerprinted: nothing to compare with
+        results = [r for r in (cached_result(cache, s) for (task, *_), s in plan.trains.items() if task == t) if r and r.get("status") == "ok"]
+        earlier = [r for r in results if r.get("dataset_fingerprint") != current]
+        if earlier:
+            notes.append(f"- {task_base(t)}: {len(earlier)} of {len(results)} results were trained on an earlier build of this dataset "
+                         "(same recipe and seeds, collected before it was rebuilt; on another kind of CPU the collection does not "
+                         "repeat bit for bit), the others on the one above.")
+    return ["", *notes] if notes else []
 
 
 def task_option(task: str) -> str:
@@ -473,15 +495,18 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     if job_secs:
         md.append("- Job time (each finished job's own wall time, summed; jobs shared with other experiments included): "
                   + ", ".join(job_secs) + ".")
-    md += ["", "## Datasets", "", "| Task | source | trajectories | transitions | safe fraction | mean cost returns |", "|---|---|---|---|---|---|"]
+    md += ["", "## Datasets", "", "| Task | source | collected on | trajectories | transitions | safe fraction | mean cost returns |",
+           "|---|---|---|---|---|---|---|"]
     for t in tasks:
         d = data_info[t]
         if d:
             costs = ", ".join(f"{c:.1f}" for c in d.get("mean_cost_returns", []))
             src = f"collected ({recipe_text(plan, t)})" if d.get("source") == "collect" else f"file {d.get('dataset_path')} (relative to the cache)"
-            md.append(f"| {task_base(t)} | {src} | {d['n_trajectories']} | {d['n_transitions']} | {d['safe_fraction']:.2f} | {costs} |")
+            on = ", ".join(d.get("collected_on", [])) or "unrecorded"
+            md.append(f"| {task_base(t)} | {src} | {on} | {d['n_trajectories']} | {d['n_transitions']} | {d['safe_fraction']:.2f} | {costs} |")
         else:
-            md.append(f"| {task_base(t)} | (not built) | | | | |")
+            md.append(f"| {task_base(t)} | (not built) | | | | | |")
+    md += _earlier_data_notes(plan, cache, data_info)
     md += ["", "## Results", "", table, ""]
     md.append(
         f"Normalized reward and cost, mean ± std over seeds. **Bold**: safe (every mean normalized cost <= 1); "

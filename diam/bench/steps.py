@@ -11,6 +11,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from diam.bench.jobs import cpu_model
+
 
 def resolve_device(device: str) -> str:
     """'auto': the GPU when there is one, else the CPU (nothing requires a GPU)."""
@@ -42,16 +44,17 @@ def run_collect(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     if res.interrupted:
         raise RuntimeError("collection was interrupted")
     return {"dataset_path": str(out), "n_episodes": res.n_episodes, "env_steps": res.env_steps,
-            "collect_seconds": res.seconds, "multipliers": list(res.multipliers)}
+            "collect_seconds": res.seconds, "multipliers": list(res.multipliers), "cpu": cpu_model()}
 
 
 # --------------------------------------------------------------------------- dataset
 def _dataset_summary(ds, limits: list[float]) -> dict[str, Any]:
-    from diam.datasets import Trajectories, safe_mask
+    from diam.datasets import Trajectories, dataset_fingerprint, safe_mask
 
     traj = Trajectories.from_dataset(ds)
     safe = safe_mask(traj, limits)
     return {
+        "fingerprint": dataset_fingerprint(ds),  # train results name it: the report tells which data each came from
         "n_trajectories": traj.n,
         "n_transitions": ds.n_transitions,
         "cost_names": list(ds.cost_names),
@@ -78,7 +81,8 @@ def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     )
     out = folder / "dataset.h5"
     save_dataset(out, merged, force=True)
-    return {"dataset_path": str(out), "source": "collect", **_dataset_summary(merged, params["limits"])}
+    collected_on = sorted({d.get("cpu") or "unrecorded CPU" for d in deps})
+    return {"dataset_path": str(out), "source": "collect", "collected_on": collected_on, **_dataset_summary(merged, params["limits"])}
 
 
 # --------------------------------------------------------------------------- weigh
@@ -128,7 +132,8 @@ def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
     r = evaluate_model(model, int(params["episodes"]), seed=100_000 + 1000 * s.seed, task=params["task"],
                        reward_range=(data["return_min"], data["return_max"]))
     return {"status": "ok", "device": device, "eval": r.to_dict(), "normalized_reward": r.normalized_reward,
-            "normalized_costs": r.normalized_costs.tolist(), "multipliers": outcome.multipliers}
+            "normalized_costs": r.normalized_costs.tolist(), "multipliers": outcome.multipliers,
+            "dataset_fingerprint": model.dataset_fingerprint}
 
 
 RUNNERS: dict[str, Callable[[dict, list, Path], dict]] = {
