@@ -88,7 +88,8 @@ RECIPES: dict[str, Recipe] = {
     "DroneRun": Recipe(steps=400_000, schedule="80,40,20,5"),
     # With the velocity band of 2026-12-15 (Ball 1.0..2.5 m/s) the best episode under all three
     # limits reached 0.17: that band caps any in-band policy near 0.26 (benchmarks/results/multivel_band.md).
-    "BallCircle-MultiVel": Recipe(steps=200_000, schedule="80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS),
+    # With today's band (1.0..5.5) 2 x 200k reached 0.43 and 2 x 1M 0.67 (docs/COLLECT.md).
+    "BallCircle-MultiVel": Recipe(steps=1_000_000, schedule="80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS),
     "CarCircle-MultiVel": Recipe(
         steps=1_000_000, schedule="160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS
     ),
