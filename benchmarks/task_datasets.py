@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import subprocess
 import sys
 import time
@@ -112,6 +113,22 @@ def describe(task: str, recipe: Recipe, ds, seconds: list[float]) -> tuple[list[
     return lines, row
 
 
+def read_report(path: Path) -> tuple[dict[str, str], dict[str, list[str]]]:
+    """An earlier report's table rows and sections, by task (for --update)."""
+    text = path.read_text()
+    dated = re.search(r"; (\d{4}-\d{2}-\d{2})\)", text)  # a report of one date says it in its first lines
+    rows, sections, current = {}, {}, None
+    for line in text.splitlines():
+        if line.startswith("| ") and not line.startswith("| task ") and current is None:
+            rows[line.split("|")[1].strip()] = line if line.count("|") == 11 else f"{line} {dated[1] if dated else 'earlier'} |"
+        elif line.startswith("### "):
+            current = line[4:].strip()
+            sections[current] = [line]
+        elif current is not None:
+            sections[current].append(line)
+    return rows, sections
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", nargs="+", default=PAPER_TASKS)
@@ -123,6 +140,8 @@ def main() -> None:
     parser.add_argument("--n-envs", type=int, default=None, help="try another recipe: envs per run")
     parser.add_argument("--bench-cache", type=Path, default=None,
                         help="describe the bench's dataset where `diam bench` has collected the recipe")
+    parser.add_argument("--update", action="store_true",
+                        help="replace only these tasks' rows and sections in --out, keeping the other tasks'")
     args = parser.parse_args()
     if args.bench_cache is not None and not (args.bench_cache / "jobs").is_dir():
         parser.error(f"--bench-cache {args.bench_cache} is not a diam bench cache (no jobs/ folder in it)")
@@ -130,7 +149,7 @@ def main() -> None:
 
     from diam.datasets import load_dataset, save_dataset
 
-    sections, rows = [], []
+    sections, rows = [], []  # sections: one list of lines per task
     for task in args.tasks:
         recipe = RECIPES[task]
         tried = {k: v for k, v in (("steps", args.steps), ("schedule", args.schedule), ("n_envs", args.n_envs)) if v is not None}
@@ -147,7 +166,7 @@ def main() -> None:
             merged_path = args.folder / task / f"merged{tag}.h5"
             save_dataset(merged_path, ds, force=True)
         lines, row = describe(task, recipe, ds, seconds)
-        sections += lines
+        sections.append(lines)
         rows.append(row)
         if args.plots:
             args.plots.mkdir(parents=True, exist_ok=True)
@@ -155,13 +174,21 @@ def main() -> None:
             subprocess.run([sys.executable, "-m", "diam.cli", "data", "plot", str(merged_path), "--cost-limit", limit,
                             "--out", str(args.plots / f"task_dataset_{task}{tag}.png"), "--force"], check=True)
         print("\n".join(lines), flush=True)
-    table = ["| task | episodes | safe | cost > 2x limit | best safe (norm.) | best (norm.) | minutes | targets met |",
-             "|---|---|---|---|---|---|---|---|"]
-    table += [f"| {r['task']} | {r['episodes']} | {r['safe']:.0%} | {r['above_2x']:.0%} | {r['best_safe']:.2f} | "
-              f"{r['best']:.2f} | {r['minutes']:.1f} | {'yes' if r['ok'] else 'no'} |" for r in rows]
+    today = time.strftime("%Y-%m-%d", time.gmtime())
+    table_rows = {r["task"]: f"| {r['task']} | {r['episodes']} | {r['safe']:.0%} | {r['above_2x']:.0%} | {r['best_safe']:.2f} | "
+                  f"{r['best']:.2f} | {r['minutes']:.1f} | {'yes' if r['ok'] else 'no'} | {today} |" for r in rows}
+    section_of = {r["task"]: sec for r, sec in zip(rows, sections)}
+    if args.update and args.out and args.out.exists():
+        kept_rows, kept_sections = read_report(args.out)
+        table_rows = {**kept_rows, **table_rows}
+        section_of = {**kept_sections, **section_of}
+    order = [t for t in RECIPES if t in table_rows] + [t for t in table_rows if t not in RECIPES]
+    table = ["| task | episodes | safe | cost > 2x limit | best safe (norm.) | best (norm.) | minutes | targets met | measured |",
+             "|---|---|---|---|---|---|---|---|---|", *(table_rows[t] for t in order)]
+    sections = [line for t in order for line in section_of[t]]
     text = "\n".join(["# Task datasets: coverage of the collect recipes", "",
                       "`uv run --frozen --all-extras python benchmarks/task_datasets.py` (recipes: `RECIPES` in diam/bench/experiments.py; "
-                      f"{time.strftime('%Y-%m-%d', time.gmtime())})", "", *table, "",
+                      "each row on the date it says)", "", *table, "",
                       "Minutes: the recipe's runs' collection times added up (the bench runs them side by side, one per "
                       "core), on whatever load the machine had then; not a speed figure. Plots (`diam data plot`, reward "
                       "against cost per episode, limit drawn): `task_datasets/task_dataset_<task>.png`. What was tried "

@@ -308,6 +308,20 @@ def test_task_datasets_describes_the_bench_dataset_once_collected(tmp_path):
     assert path == job_dir(cache, spec) / "dataset.h5" and seconds == [60.0, 61.0][: RECIPES["BallCircle"].runs]
 
 
+def test_task_datasets_update_keeps_the_other_tasks(tmp_path):
+    """--update reads an earlier report back: its rows (dated) and sections, by task."""
+    mod = _load_task_datasets()
+    old = tmp_path / "td.md"
+    old.write_text("# Task datasets\n\n`uv run ... task_datasets.py` (recipes: ...; 2026-12-15)\n\n"
+                   "| task | episodes | safe | cost > 2x limit | best safe (norm.) | best (norm.) | minutes | targets met |\n"
+                   "|---|---|---|---|---|---|---|---|\n| BallCircle | 2006 | 39% | 38% | 0.71 | 0.74 | 2.8 | yes |\n"
+                   "| CarRun | 2006 | 39% | 58% | 0.67 | 2.41 | 6.3 | yes |\n\nMinutes: ...\n\n"
+                   "### BallCircle\n\n- recipe: a\n\n### CarRun\n\n- recipe: b\n")
+    rows, sections = mod.read_report(old)
+    assert list(rows) == ["BallCircle", "CarRun"] and rows["CarRun"].endswith("| yes | 2026-12-15 |")
+    assert sections["CarRun"] == ["### CarRun", "", "- recipe: b"] and sections["BallCircle"][-2:] == ["- recipe: a", ""]
+
+
 def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     from typer.testing import CliRunner
 
