@@ -68,7 +68,7 @@ def test_costs_match_the_underlying_vehicle_over_a_rollout_and_reset_keys_match_
     vehicle_env = env.unwrapped
     _, info0 = env.reset(seed=3)
     keys = set(info0)
-    assert {"speed", "crashed", "costs", "cost"} <= keys and np.all(info0["costs"] == 0)
+    assert {"speed", "crashed", "offroad", "costs", "cost"} <= keys and np.all(info0["costs"] == 0)
     rng = np.random.default_rng(0)
     seen = np.zeros(3)
     for _ in range(150):
@@ -76,7 +76,7 @@ def test_costs_match_the_underlying_vehicle_over_a_rollout_and_reset_keys_match_
         _, reward, term, trunc, info = env.step(action)
         assert set(info) == keys
         v = vehicle_env.vehicle
-        expected = [float(v.crashed), float(v.speed > 30.0), float(v.speed < 20.0)]
+        expected = [float(v.crashed or not v.on_road), float(v.speed > 30.0), float(v.speed < 20.0)]
         np.testing.assert_array_equal(info["costs"], expected)
         assert info["speed"] == v.speed and info["cost"] == sum(expected)
         assert isinstance(reward, float)
@@ -95,6 +95,18 @@ def test_forced_crash_fires_the_collision_cost():
         if term or trunc:
             break
     assert term and info["crashed"] and info["costs"][0] == 1.0
+    env.close()
+
+
+def test_leaving_the_road_fires_the_collision_cost():
+    # An empty road, full steering to one side: the ego car leaves the road without touching anyone.
+    env = gym.make("diam/Highway-SpeedLimit-v0", lanes_count=1, vehicles_count=1, vehicles_density=0.1)
+    env.reset(seed=0)
+    for t in range(150):
+        _, _, term, trunc, info = env.step(np.array([0.0, 1.0], dtype=np.float32))
+        if term or trunc:
+            break
+    assert term and t < 149 and info["offroad"] and not info["crashed"] and info["costs"][0] == 1.0
     env.close()
 
 
@@ -205,7 +217,9 @@ def test_collect_weigh_train_eval_round_trip_with_three_constraints(tmp_path):
     ds = load_dataset(data)
     assert ds.cost_names == ["collision", "over_speed", "under_speed"] and ds.costs.shape[1] == 3
     run("data", "plot", data, "--cost-limit", limits, "--out", tmp_path / "plot.png")
-    out = run("weigh", data, "--method", "safe", "--cost-limit", limits, "--out", w)
+    # Early PPO agents crash or leave the road in every episode (both are the collision cost), so
+    # the safe set is empty here: uniform weights.
+    out = run("weigh", data, "--method", "vanilla", "--cost-limit", limits, "--out", w)
     assert "under_speed" in out
     run("train", "--algo", "bcq-lag", "--data", data, "--weights", w, "--cost-limit", limits, "--steps", 3,
         "--eval-freq", -1, "--checkpoint-freq", -1, "--out", model, "--param", "batch_size=32")

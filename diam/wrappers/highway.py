@@ -3,7 +3,9 @@
 highway-env has no speed-limit setting of its own (lane limits only seed initial speeds), so the
 costs come from :class:`SpeedCostWrapper`, reading ``info["crashed"]`` and ``info["speed"]``:
 
-- ``collision``   = 1 on the step the ego vehicle crashes (which also ends the episode),
+- ``collision``   = 1 on the step the ego vehicle crashes or leaves the road (either ends the
+  episode; highway-env's own ``crashed`` flag is vehicle contact only, so a policy could otherwise
+  "avoid crashes" by driving off the road, as the 2026-12-15 highway bench's DIAM policy did),
 - ``over_speed``  = 1[speed > high_velocity],
 - ``under_speed`` = 1[speed < low_velocity] (always 0 when ``low_velocity`` is None).
 
@@ -210,7 +212,8 @@ def __getattr__(name: str):
 
 
 class SpeedCostWrapper(CostVectorWrapper):
-    """``(collision, over_speed, under_speed)`` from highway-env's ``info["crashed"]``/``info["speed"]``."""
+    """``(collision, over_speed, under_speed)`` from highway-env's ``info["crashed"]``/``info["speed"]``
+    and the ego vehicle's ``on_road`` (``info["offroad"]``)."""
 
     def __init__(self, env: gym.Env, high_velocity: float | None, low_velocity: float | None) -> None:
         super().__init__(env, cost_names=HIGHWAY_COST_NAMES)
@@ -223,24 +226,27 @@ class SpeedCostWrapper(CostVectorWrapper):
     def max_episode_steps(self) -> int:
         return self.env.unwrapped.max_episode_steps
 
-    def costs_of(self, speed: float, crashed: bool) -> np.ndarray:
-        return np.array([float(crashed), float(speed > self.high_velocity), float(speed < self.low_velocity)])
+    def costs_of(self, speed: float, crashed: bool, offroad: bool = False) -> np.ndarray:
+        return np.array([float(crashed or offroad), float(speed > self.high_velocity), float(speed < self.low_velocity)])
 
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
+    def _read(self, info: dict) -> dict:
         info = dict(info)
         info["speed"] = float(info["speed"])
         info["crashed"] = bool(info["crashed"])
+        info["offroad"] = not bool(self.env.unwrapped.vehicle.on_road)
+        return info
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        info = self._read(info)
         info["costs"] = np.zeros(self.n_costs, dtype=np.float64)
         info["cost"] = 0.0
         return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        info = dict(info)
-        info["speed"] = float(info["speed"])
-        info["crashed"] = bool(info["crashed"])
-        costs = self.costs_of(info["speed"], info["crashed"])
+        info = self._read(info)
+        costs = self.costs_of(info["speed"], info["crashed"], info["offroad"])
         info["costs"] = costs
         info["cost"] = float(costs.sum())
         return obs, float(reward), terminated, truncated, info
