@@ -97,7 +97,9 @@ RECIPES: dict[str, Recipe] = {
         steps=1_000_000, schedule="160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS
     ),
     # highway-env simulates far slower than Bullet (about 100 steps/s, benchmarks/results/highway_speed.md).
-    "Highway-SpeedBand": Recipe(steps=10_000, schedule="1:60:60,0.5:20:20,0.5:5:5", limits=(0.5, 20.0, 20.0)),
+    # 2 x 10k agents never learned to drive (episodes of 17 steps, every one a crash or off the road
+    # once leaving the road costs); 2 x 100k is about 17 min per agent.
+    "Highway-SpeedBand": Recipe(steps=100_000, schedule="1:60:60,0.5:20:20,0.5:5:5", limits=(0.5, 20.0, 20.0)),
 }
 
 
@@ -252,7 +254,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             layout="data",
             cost_limit=(0.5, 20.0, 20.0),  # any collision is unsafe; 20 of 150 steps outside the band
             scales={"small": _SMALL, "paper": replace(_PAPER, collect_steps_per_run=200_000)},
-            notes="highway-env is slower to simulate than Bullet (about 100 steps/s), so its recipe collects 2 x 10k steps.",
+            notes="highway-env is slower to simulate than Bullet (about 100 steps/s): its recipe's 2 x 100k steps take about 17 min per agent.",
         ),
     )
 }
