@@ -4,22 +4,27 @@
 # script (or any line of it) resumes where the last sitting stopped. 2 workers, one thread each.
 #   bash benchmarks/bench_sittings.sh            # everything still missing, in order
 #   bash benchmarks/bench_sittings.sh --dry-run  # the job counts and time estimates only
+# A clean clone has the committed results but no datasets (git-ignored): a line that still has
+# jobs to run recollects the data of its tasks first (the collect stage of its estimate), so run
+# the lines that share tasks in one sitting.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DIAM=${DIAM:-.venv/bin/diam}
 extra=("$@")
 NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
-# 1. What the claims rest on, on the three tasks not yet run: DIAM, BCQ-Lag, BC, BC-Safe.
+# Done by 2026-12-20 (kept so the script stays the whole sweep; the cache skips them):
+# 1. What the claims rest on, on the three tasks run last: DIAM, BCQ-Lag, BC, BC-Safe.
 "$DIAM" bench table1 "${NEW_TASKS[@]}" --method DIAM --method BC --method BC-Safe --method BCQ-Lag "${extra[@]}"
 # 1b. BCQ-Lag on the safe trajectories, the data-centric baseline DIAM must beat, on all six tasks.
 "$DIAM" bench table1 --method BCQ-Lag-Safe "${extra[@]}"
-# 1c. BC on DIAM weights there (Figure 4's cheapest row, 40 s a job): does DIAM improve BC?
+# 1c. BC on DIAM weights there (Figure 4's cheapest row): does DIAM improve BC?
 "$DIAM" bench fig4 "${NEW_TASKS[@]}" --method BC+DIAM "${extra[@]}"
-# 2. Highway at the current defaults (does DIAM's policy stop crashing?).
-"$DIAM" bench highway "${extra[@]}"
-# 3. Figure 4 on the three tasks: each learner with and without DIAM.
+# 2. Figure 4 on the three tasks: each learner with and without DIAM.
 "$DIAM" bench fig4 "${NEW_TASKS[@]}" "${extra[@]}"
-# 4. The rest of Table 1 there (COptiDICE, CDT; BEAR-Lag and CPQ come from step 3).
-"$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
-# 5. Table 2 on the multi-velocity Circle tasks.
+# Still to run:
+# 3. Table 2 on the multi-velocity Circle tasks (new velocity band and recipes of 2026-12-20).
 "$DIAM" bench table2 "${extra[@]}"
+# 4. Highway (leaving the road costs since 2026-12-20; 2 x 100k collect steps).
+"$DIAM" bench highway "${extra[@]}"
+# 5. The rest of Table 1 on the three tasks (COptiDICE, CDT; BEAR-Lag and CPQ come from step 2).
+"$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
