@@ -300,9 +300,10 @@ def _earlier_data_notes(plan, cache, data_info: dict) -> list[str]:
         results = [r for r in (cached_result(cache, s) for (task, *_), s in plan.trains.items() if task == t) if r and r.get("status") == "ok"]
         earlier = [r for r in results if r.get("dataset_fingerprint") != current]
         if earlier:
-            notes.append(f"- {task_base(t)}: {len(earlier)} of {len(results)} results were trained on an earlier build of this dataset "
-                         "(same recipe and seeds, collected before it was rebuilt; on another kind of CPU the collection does not "
-                         "repeat bit for bit), the others on the one above.")
+            which = f"all {len(results)} results were" if len(earlier) == len(results) else f"{len(earlier)} of {len(results)} results were"
+            rest = "" if len(earlier) == len(results) else ", the others on the one above"
+            notes.append(f"- {task_base(t)}: {which} trained on an earlier build of this dataset (same recipe and seeds, collected "
+                         f"before it was rebuilt; on another kind of CPU the collection does not repeat bit for bit){rest}.")
     return ["", *notes] if notes else []
 
 
@@ -502,7 +503,7 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
         if d:
             costs = ", ".join(f"{c:.1f}" for c in d.get("mean_cost_returns", []))
             src = f"collected ({recipe_text(plan, t)})" if d.get("source") == "collect" else f"file {d.get('dataset_path')} (relative to the cache)"
-            on = ", ".join(d.get("collected_on", [])) or "unrecorded"
+            on = ", ".join(d.get("collected_on", [])) or "not recorded"
             md.append(f"| {task_base(t)} | {src} | {on} | {d['n_trajectories']} | {d['n_transitions']} | {d['safe_fraction']:.2f} | {costs} |")
         else:
             md.append(f"| {task_base(t)} | (not built) | | | | | |")

@@ -81,7 +81,7 @@ def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     )
     out = folder / "dataset.h5"
     save_dataset(out, merged, force=True)
-    collected_on = sorted({d.get("cpu") or "unrecorded CPU" for d in deps})
+    collected_on = sorted({d.get("cpu") or "not recorded" for d in deps})
     return {"dataset_path": str(out), "source": "collect", "collected_on": collected_on, **_dataset_summary(merged, params["limits"])}
 
 
