@@ -22,9 +22,9 @@ NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
 # 2. Figure 4 on the three tasks: each learner with and without DIAM.
 "$DIAM" bench fig4 "${NEW_TASKS[@]}" "${extra[@]}"
 # Still to run:
-# 3. Table 2 on the multi-velocity Circle tasks (new velocity band and recipes of 2026-12-20).
-"$DIAM" bench table2 "${extra[@]}"
-# 4. Highway (leaving the road costs since 2026-12-20; 2 x 100k collect steps).
+# 3. Highway (leaving the road costs since 2026-12-20; 2 x 100k collect steps), the shortest missing experiment, first.
 "$DIAM" bench highway "${extra[@]}"
+# 4. Table 2 on the multi-velocity Circle tasks (new velocity band and recipes of 2026-12-20).
+"$DIAM" bench table2 "${extra[@]}"
 # 5. The rest of Table 1 on the three tasks (COptiDICE, CDT; BEAR-Lag and CPQ come from step 2).
 "$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
