@@ -176,6 +176,24 @@ def test_claims_table_checks_the_papers_claims():
     assert claims_table(aggregate(rows), [TASK], ["BC", "CPQ"]) == []  # nothing to check
 
 
+def test_claims_table_counts_episodes_without_a_collision():
+    from diam.bench.report import aggregate, claims_table
+
+    def row(seed, collisions):
+        ev = {"algo": "bcq-lag", "task": "Highway", "seed": seed, "label": "DIAM",
+              "normalization": {"reward_range": [0.0, 1.0], "source": "ours", "cost_limits": [0.5, 20.0],
+                                "cost_names": ["collision", "over_speed"]},
+              "episodes": [{"reward": 0.5, "costs": [float(c), 0.0], "length": 30} for c in collisions]}
+        return {"task": "Highway", "method": "DIAM", "seed": seed, "status": "ok", "eval": ev,
+                "cost_names": ["collision", "over_speed"]}
+
+    # the collision cost of a seed is its crashes per episode: 4 crash-free episodes of 6, then 2
+    lines = claims_table(aggregate([row(0, [0, 1, 0]), row(1, [0, 1, 0])]), ["Highway"], ["DIAM", "Safe"])
+    assert "| DIAM without a collision in most episodes | yes (4/6 episodes) |" in lines
+    lines = claims_table(aggregate([row(0, [1, 1, 0]), row(1, [0, 1, 1])]), ["Highway"], ["DIAM", "Safe"])
+    assert "| DIAM without a collision in most episodes | **no** (2/6 episodes) |" in lines
+
+
 def test_cli_bad_input_one_line(tmp_path):
     from typer.testing import CliRunner
 

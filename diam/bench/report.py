@@ -97,6 +97,12 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any
                 cost_std=[float(x) for x in a.cost_std],
                 safe=a.safe,
                 n_safe_seeds=a.n_safe_runs,
+                # per constraint: evaluation episodes (all seeds) without any of that cost, and all
+                cost_free_episodes=[
+                    (sum(1 for r in ok for e in r["eval"]["episodes"] if e["costs"][i] == 0),
+                     sum(len(r["eval"]["episodes"]) for r in ok))
+                    for i in range(len(entry["cost_names"]))
+                ],
             )
         else:
             reasons = {r.get("reason") or r.get("status") for r in rs}
@@ -366,6 +372,8 @@ def _remaining(plan, cache) -> list[str]:
 
 # The baselines the paper says DIAM out-earns, where an experiment has them.
 DIAM_BASELINES = ("BC-Safe", "BCQ-Lag-Safe", "Safe")
+# The cost a crash (or leaving the road) fires on highway: its own claim.
+CRASH_COST = "collision"
 
 
 def _improves(with_diam: dict, without: dict) -> bool:
@@ -390,6 +398,11 @@ def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
             b = got.get(base)
             out.append((f"DIAM reward above {base}", None if d is None or b is None else
                         (d["reward_mean"] > b["reward_mean"], f"{d['reward_mean']:.2f} vs {b['reward_mean']:.2f}")))
+        if CRASH_COST in agg.get((t, "DIAM"), {}).get("cost_names", []):
+            # highway (issue 13): a safe mean can hide crashes; count the episodes without one
+            free, total = d["cost_free_episodes"][d["cost_names"].index(CRASH_COST)] if d else (0, 0)
+            out.append(("DIAM without a collision in most episodes", None if d is None else
+                        (free > total / 2, f"{free}/{total} episodes")))
     brief = lambda e: f"{e['reward_mean']:.2f}/{max(e['cost_mean']):.2f}{'' if e['safe'] else ' ' + UNSAFE_MARK}"  # noqa: E731
     for m in (m for m in methods if f"{m}+DIAM" in methods):
         wo, w = got.get(m), got.get(f"{m}+DIAM")
