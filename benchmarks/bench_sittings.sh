@@ -24,7 +24,11 @@ NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
 # Still to run:
 # 3. Highway (leaving the road costs since 2026-12-20; 2 x 100k collect steps), the shortest missing experiment, first.
 "$DIAM" bench highway "${extra[@]}"
-# 4. Table 2 on the multi-velocity Circle tasks (new velocity band and recipes of 2026-12-20).
-"$DIAM" bench table2 "${extra[@]}"
+# 4. Table 2 on the multi-velocity Circle tasks (new velocity band and recipes of 2026-12-20), one
+#    task at a time so that a sitting which stops early leaves whole tasks (Car's collection is the longest).
+"$DIAM" bench table2 --task BallCircle-MultiVel "${extra[@]}"
+"$DIAM" bench table2 --task DroneCircle-MultiVel "${extra[@]}"
 # 5. The rest of Table 1 on the three tasks (COptiDICE, CDT; BEAR-Lag and CPQ come from step 2).
 "$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
+# 6. Table 2's last task, the longest (CarCircle-MultiVel's 2 x 1M Car steps take about 17 min).
+"$DIAM" bench table2 --task CarCircle-MultiVel "${extra[@]}"
