@@ -98,7 +98,8 @@ RECIPES: dict[str, Recipe] = {
     ),
     # highway-env simulates far slower than Bullet (about 100 steps/s, benchmarks/results/highway_speed.md).
     # 2 x 10k agents never learned to drive (episodes of 17 steps, every one a crash or off the road
-    # once leaving the road costs); 2 x 100k is about 17 min per agent.
+    # once leaving the road costs); 2 x 100k took 7 min per agent side by side (2026-12-20), and its
+    # agents still crash in all but 0.17% of episodes (docs/RESULTS.md, highway section).
     "Highway-SpeedBand": Recipe(steps=100_000, schedule="1:60:60,0.5:20:20,0.5:5:5", limits=(0.5, 20.0, 20.0)),
 }
 
@@ -254,7 +255,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             layout="data",
             cost_limit=(0.5, 20.0, 20.0),  # any collision is unsafe; 20 of 150 steps outside the band
             scales={"small": _SMALL, "paper": replace(_PAPER, collect_steps_per_run=200_000)},
-            notes="highway-env is slower to simulate than Bullet (about 100 steps/s): its recipe's 2 x 100k steps take about 17 min per agent.",
+            notes="highway-env is slower to simulate than Bullet: its recipe's 2 x 100k steps took 7 min per agent, two side by side (2026-12-20).",
         ),
     )
 }
