@@ -540,3 +540,10 @@ def test_defaults_revision_retrains_only_that_learner(monkeypatch):
     for k, s in after.items():
         # BC and BC-Safe (the same class) get new keys; every other learner keeps its cached result.
         assert (s.key != before[k]) == (s.params["algo"] in ("bc", "bc-safe")), k
+
+
+def test_report_keeps_a_small_safe_fraction_visible():
+    from diam.bench.report import _fraction
+
+    # highway's 13 collision-free episodes of 7,454 must not read as "0.00" (no safe data at all)
+    assert [_fraction(x) for x in (13 / 7454, 0.39, 0.0, 1.0)] == ["0.0017", "0.39", "0.00", "1.00"]

@@ -111,6 +111,11 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any
     return out
 
 
+def _fraction(x: float) -> str:
+    """0.39 as '0.39'; a small nonzero share keeps two significant digits (0.0017, not '0.00')."""
+    return f"{x:.2f}" if x == 0 or x >= 0.01 else f"{x:.2g}"
+
+
 def _cell(entry: dict | None, stat_index: int | None, ref: float | None) -> str:
     """One table cell; stat_index None for reward, else the cost index."""
     ref_txt = f" [{ref:.2f}]" if ref is not None else ""
@@ -517,7 +522,7 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
             costs = ", ".join(f"{c:.1f}" for c in d.get("mean_cost_returns", []))
             src = f"collected ({recipe_text(plan, t)})" if d.get("source") == "collect" else f"file {d.get('dataset_path')} (relative to the cache)"
             on = ", ".join(d.get("collected_on", [])) or "not recorded"
-            md.append(f"| {task_base(t)} | {src} | {on} | {d['n_trajectories']} | {d['n_transitions']} | {d['safe_fraction']:.2f} | {costs} |")
+            md.append(f"| {task_base(t)} | {src} | {on} | {d['n_trajectories']} | {d['n_transitions']} | {_fraction(d['safe_fraction'])} | {costs} |")
         else:
             md.append(f"| {task_base(t)} | (not built) | | | | | |")
     md += _earlier_data_notes(plan, cache, data_info)
