@@ -27,8 +27,9 @@ NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
 # 4. Table 2 on the multi-velocity Circle tasks (new velocity band and recipes of 2026-12-20), one
 #    task at a time so that a sitting which stops early leaves whole tasks (Car's collection is the longest).
 "$DIAM" bench table2 --task BallCircle-MultiVel "${extra[@]}"
-"$DIAM" bench table2 --task DroneCircle-MultiVel "${extra[@]}"
-# 5. The rest of Table 1 on the three tasks (COptiDICE, CDT; BEAR-Lag and CPQ come from step 2).
+# 5. The rest of Table 1 on the three tasks (COptiDICE, CDT on BallRun; BEAR-Lag and CPQ come
+#    from step 2): about 26 min on a clean clone, collection of BallRun included.
 "$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
-# 6. Table 2's last task, the longest (CarCircle-MultiVel's 2 x 1M Car steps take about 17 min).
+# 6. Table 2's other two tasks (about 46 min each with their collection: 2 x 1M Drone or Car steps).
+"$DIAM" bench table2 --task DroneCircle-MultiVel "${extra[@]}"
 "$DIAM" bench table2 --task CarCircle-MultiVel "${extra[@]}"
