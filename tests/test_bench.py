@@ -547,3 +547,28 @@ def test_report_keeps_a_small_safe_fraction_visible():
 
     # highway's 13 collision-free episodes of 7,454 must not read as "0.00" (no safe data at all)
     assert [_fraction(x) for x in (13 / 7454, 0.39, 0.0, 1.0)] == ["0.0017", "0.39", "0.00", "1.00"]
+
+
+def test_estimate_prefers_the_closest_measured_jobs():
+    from diam.bench.estimate import job_seconds
+    from diam.bench.jobs import JobSpec
+
+    def result(kind, task, seconds, **params):
+        return {"kind": kind, "seconds": seconds, "status": "ok", "params": {"task": f"diam/{task}-v0", **params}}
+
+    results = [result("train", "BallCircle", 200.0, algo="bcq-lag", steps=6000, limits=[20.0]),
+               result("train", "BallCircle-MultiVel", 480.0, algo="bcq-lag", steps=6000, limits=[20.0] * 3),
+               result("collect", "BallCircle", 76.0, steps=200_000)]
+
+    def train(task, n_costs):
+        return JobSpec.make("train", {"task": f"diam/{task}-v0", "algo": "bcq-lag", "steps": 6000, "episodes": 10,
+                                      "limits": [20.0] * n_costs})
+
+    # a MultiVel task is timed by the other three-constraint task, a one-cost task by the one-cost one
+    assert job_seconds(train("DroneCircle-MultiVel", 3), results) == (480.0, True)
+    assert job_seconds(train("CarRun", 1), results) == (200.0, True)
+    # collection: the same robot's measured rate (0.38 ms per step) before the defaults
+    ball = JobSpec.make("collect", {"task": "diam/BallCircle-MultiVel-v0", "steps": 1_000_000})
+    assert job_seconds(ball, results) == (pytest.approx(380.0), True)
+    car = JobSpec.make("collect", {"task": "diam/CarCircle-MultiVel-v0", "steps": 1_000_000})
+    assert job_seconds(car, results)[1] is False

@@ -1,9 +1,11 @@
 """How long a plan's remaining jobs will take: measured durations from the cache, else defaults.
 
 Each job's estimate comes from the stored results of the same kind in the cache (any
-experiment's): collect jobs of the same task (seconds per env step), train jobs of the same
-learner (seconds per gradient step), weigh and dataset jobs of their kind. Where the cache has
-none, the defaults below apply. The stages run one after another and the jobs of a stage share
+experiment's), the closest that exist: collect jobs of the same task, else of the same robot
+(seconds per env step); train jobs of the same learner on the same task, else with as many
+constraints (a MultiVel task trains three pairs of cost critics: about twice a one-cost task's
+time), else any (seconds per gradient step); weigh and dataset jobs of their kind. Where the
+cache has none, the defaults below apply. The stages run one after another and the jobs of a stage share
 the workers, so a stage takes its jobs' summed time over the workers, or its longest job.
 """
 
@@ -50,19 +52,38 @@ def learner_default(algo: str, name: str) -> int:
     return int(getattr(algorithm_class(algo), name))
 
 
+def _robot(task: str) -> str:
+    """'diam/BallCircle-MultiVel-v0' -> 'Ball' (the keys of COLLECT_SECONDS_PER_STEP), else ''."""
+    name = task.split("/")[-1]
+    return next((robot for robot in COLLECT_SECONDS_PER_STEP if name.startswith(robot)), "")
+
+
+def _closest(results: list[dict], *matches) -> list[dict]:
+    """The results that pass the first of ``matches`` (tried in order) that any passes."""
+    for match in matches:
+        hits = [r for r in results if match(r)]
+        if hits:
+            return hits
+    return []
+
+
 def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
     """(estimated seconds, whether it came from measured results)."""
     p = spec.params
     if spec.kind == "collect":
-        same = [r for r in results if r["kind"] == "collect" and r["params"].get("task") == p["task"]]
+        robot = _robot(p["task"])
+        same = _closest([r for r in results if r["kind"] == "collect"],
+                        lambda r: r["params"].get("task") == p["task"], lambda r: _robot(r["params"].get("task", "")) == robot)
         if same:
             rate = sum(r["seconds"] for r in same) / sum(r["params"]["steps"] for r in same)
             return rate * p["steps"], True
-        name = p["task"].split("/")[-1]
-        rate = next((r for robot, r in COLLECT_SECONDS_PER_STEP.items() if name.startswith(robot)), COLLECT_SECONDS_PER_STEP_OTHER)
+        rate = COLLECT_SECONDS_PER_STEP.get(robot, COLLECT_SECONDS_PER_STEP_OTHER)
         return rate * p["steps"], False
     if spec.kind == "train":
-        same = [r for r in results if r["kind"] == "train" and r["params"].get("algo") == p["algo"]]
+        n_costs = len(p.get("limits") or ())
+        same = _closest([r for r in results if r["kind"] == "train" and r["params"].get("algo") == p["algo"]],
+                        lambda r: r["params"].get("task") == p["task"], lambda r: len(r["params"].get("limits") or ()) == n_costs,
+                        lambda r: True)
         if same:
             return sum(r["seconds"] * p["steps"] / r["params"]["steps"] for r in same) / len(same), True
         base = TRAIN_SECONDS.get(p["algo"], TRAIN_SECONDS_OTHER)
