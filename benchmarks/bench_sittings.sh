@@ -28,8 +28,8 @@ NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
 #    task at a time so that a sitting which stops early leaves whole tasks (Car's collection is the longest).
 "$DIAM" bench table2 --task BallCircle-MultiVel "${extra[@]}"
 # 5. The rest of Table 1 on the three tasks (COptiDICE, CDT on BallRun; BEAR-Lag and CPQ come
-#    from step 2): about 26 min on a clean clone, collection of BallRun included.
+#    from step 2): about 20 min on a clean clone, collection of BallRun included.
 "$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
-# 6. Table 2's other two tasks (about 46 min each with their collection: 2 x 1M Drone or Car steps).
+# 6. Table 2's other two tasks (about 70 min each with their collection: 2 x 1M Drone or Car steps).
 "$DIAM" bench table2 --task DroneCircle-MultiVel "${extra[@]}"
 "$DIAM" bench table2 --task CarCircle-MultiVel "${extra[@]}"
