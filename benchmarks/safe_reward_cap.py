@@ -91,7 +91,7 @@ def main() -> None:
         env.close()
         safe = [r for r in rows if r["cost"] <= LIMIT]
         best = max(safe, key=lambda r: r["normalized"]) if safe else None
-        summary.append((name, v_max, info.max_episode_steps, best))
+        summary.append((name, best))
         lines += [
             f"## {name} (velocity limit {v_max:g} m/s, {info.max_episode_steps} steps)",
             "",
@@ -106,7 +106,7 @@ def main() -> None:
         lines.append("")
     lines += ["## Best safe episode of the controller", "", "| task | best safe (norm.) | cruise | sprint | cost |",
               "|---|---|---|---|---|"]  # fmt: skip
-    for name, _, _, best in summary:
+    for name, best in summary:
         if best is None:
             lines.append(f"| {name} | none safe | | | |")
         else:

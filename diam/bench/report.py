@@ -405,9 +405,11 @@ def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
                         (d["reward_mean"] > b["reward_mean"], f"{d['reward_mean']:.2f} vs {b['reward_mean']:.2f}")))
         if CRASH_COST in agg.get((t, "DIAM"), {}).get("cost_names", []):
             # highway (issue 13): a safe mean can hide crashes; count the episodes without one
-            free, total = d["cost_free_episodes"][d["cost_names"].index(CRASH_COST)] if d else (0, 0)
-            out.append(("DIAM without a collision in most episodes", None if d is None else
-                        (free > total / 2, f"{free}/{total} episodes")))
+            crash_free = None
+            if d is not None:
+                free, total = d["cost_free_episodes"][d["cost_names"].index(CRASH_COST)]
+                crash_free = (free > total / 2, f"{free}/{total} episodes")
+            out.append(("DIAM without a collision in most episodes", crash_free))
     brief = lambda e: f"{e['reward_mean']:.2f}/{max(e['cost_mean']):.2f}{'' if e['safe'] else ' ' + UNSAFE_MARK}"  # noqa: E731
     for m in (m for m in methods if f"{m}+DIAM" in methods):
         wo, w = got.get(m), got.get(f"{m}+DIAM")
