@@ -210,6 +210,7 @@ def test_cli_bad_input_one_line(tmp_path):
         (["bench", "table1", "--data", f"BallCircle={not_h5}"], "must be an HDF5 dataset"),
         (["bench", "table2", "--data", f"CarRun={not_h5}"], "is not in this run"),
         (["bench", "table1", "--dry-run", "--report-only"], "do not go together"),
+        (["bench", "highway", "--report-only"], "holds no job results"),
         (["bench", "table1", "--data", f"Nowhere={not_h5}"], "unknown task 'Nowhere'"),
         (["bench", "table1", "--scale", "huge"], "unknown --scale 'huge'"),
         (["bench", "table1", "--backend", "spark"], "unknown --backend 'spark'"),
@@ -220,6 +221,7 @@ def test_cli_bad_input_one_line(tmp_path):
         err = res.stderr if hasattr(res, "stderr") else res.output
         assert res.exit_code == 1, (args, res.output)
         assert msg in err and err.strip().count("\n") == 0 and err.startswith("error: "), (args, err)
+    assert not (tmp_path / "cache").exists()  # a refused command leaves nothing behind
     # A dataset with the wrong number of costs for the task: one line too.
     from tests.helpers import make_random_dataset
 

@@ -78,6 +78,8 @@ def bench_command(
         raise DiamError("--address is for --backend ray")
     if dry_run and report_only:
         raise DiamError("--dry-run and --report-only do not go together")
+    if report_only and not (cache / "jobs").is_dir():  # nothing to report; write no folders
+        raise DiamError(f"--report-only: {cache} holds no job results (no jobs/ folder); give the cache a bench run used")
     if device not in ("auto", "cpu", "cuda"):
         raise DiamError(f"unknown --device '{device}'; choose auto, cpu or cuda")
     from diam import checks
