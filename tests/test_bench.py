@@ -379,6 +379,10 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     assert "train      27 jobs,    1 cached,   26 to run:" in out and "(8 measured, 18 defaults)" in out  # BCQ-Lag's other 2 seeds, DIAM's and BCQ-Lag-Safe's 3
     res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache), "--task", "CarRun", "--workers", "1"], catch_exceptions=False)
     assert "collect     2 jobs,    0 cached,    2 to run: about 7 min from the defaults" in res.stdout  # another task: Car defaults
+    res = runner.invoke(app, ["bench", "table2", "--dry-run", "--cache", str(cache), "--task", "Highway-SpeedBand"], catch_exceptions=False)
+    assert res.exit_code == 0 and "not among table2's tasks, run with its methods and added to its report: Highway-SpeedBand" in res.stderr
+    res = runner.invoke(app, ["bench", "table2", "--dry-run", "--cache", str(cache), "--task", "DroneCircle-MultiVel"], catch_exceptions=False)
+    assert res.exit_code == 0 and "not among" not in res.stderr
 
 
 def test_report_lists_remaining_jobs_and_the_command(tmp_path, monkeypatch):
@@ -515,6 +519,26 @@ def test_a_stopped_sitting_is_recorded(tmp_path):
     (line,) = read_sittings(tmp_path, "table2", "small")
     assert line["interrupted"] and line["ran"] == 0 and line["wall_seconds"] >= 0 and line["machine"] == "test machine"
     assert read_sittings(tmp_path, "table1", "small") == []
+
+
+def test_a_sitting_counts_only_for_the_jobs_it_ran(tmp_path):
+    """A report's wall time adds up the sittings that ran its current jobs: one whose jobs a later
+    change replaced, or a line marked superseded, does not count; an old line without jobs does."""
+    import json
+
+    from diam.bench.experiments import get_experiment
+    from diam.bench.runner import RunLog, make_plan, read_sittings, record_sitting
+
+    plan = make_plan(get_experiment("highway"), "small")
+    names = {sp.name for specs in plan.stages for sp in specs}
+    record_sitting(tmp_path, plan, RunLog(ran=1, ran_jobs=[sorted(names)[0]]), 2, "process", "m")
+    record_sitting(tmp_path, plan, RunLog(ran=1, ran_jobs=["train-0000000000000000"]), 2, "process", "m")
+    with open(tmp_path / "sittings.jsonl", "a") as fh:
+        base = {"experiment": "highway", "scale": "small", "wall_seconds": 5.0}
+        fh.write(json.dumps(base) + "\n" + json.dumps({**base, "superseded": "other cost"}) + "\n")
+    kept = read_sittings(tmp_path, "highway", "small", names)
+    assert [x.get("ran_jobs") for x in kept] == [[sorted(names)[0]], None]
+    assert len(read_sittings(tmp_path, "highway", "small")) == 3  # no job filter: all but the superseded line
 
 
 def test_precision_enters_train_keys_only_when_not_fp32():

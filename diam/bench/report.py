@@ -486,7 +486,7 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
                                   f"cache does not hold; `{run_command(plan, cache)}` rebuilds them.)")
 
     s = plan.scale
-    sittings = read_sittings(cache, exp.name, plan.scale_name)
+    sittings = read_sittings(cache, exp.name, plan.scale_name, {sp.name for specs in plan.stages for sp in specs})
     md = [f"# {exp.title} ({plan.scale_name} scale)", "", exp.description, "",
           "Command (it runs only the jobs that have no result; `--report-only` rewrites this report from the cache):", "",
           "```", run_command(plan, cache), "```", ""]

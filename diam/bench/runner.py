@@ -166,6 +166,7 @@ class RunLog:
     cached: int = 0
     failed: list[dict] = field(default_factory=list)
     seconds: float = 0.0
+    ran_jobs: list[str] = field(default_factory=list)  # names of the jobs this run did
 
 
 def to_run(plan: Plan, cache: str | os.PathLike) -> dict[str, str]:
@@ -231,6 +232,7 @@ def _run_stages(plan, executor, cache, log, on_done, on_stage) -> None:
                 log.failed.append({"job": spec.name, "what": spec.describe(), "error": result.get("error", "?")})
             else:
                 log.ran += 1
+                log.ran_jobs.append(spec.name)
             if on_done:
                 on_done(spec, result)
 
@@ -247,13 +249,16 @@ def record_sitting(cache: str | os.PathLike, plan: Plan, log: RunLog, workers: i
     line = {"experiment": plan.experiment.name, "scale": plan.scale_name, "tasks": list(plan.tasks),
             "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "wall_seconds": round(log.seconds, 1),
             "ran": log.ran, "cached": log.cached, "failed": len(log.failed), "workers": workers, "backend": backend,
-            "machine": machine, "interrupted": interrupted}
+            "machine": machine, "interrupted": interrupted, "ran_jobs": sorted(log.ran_jobs)}
     Path(cache).mkdir(parents=True, exist_ok=True)
     with open(Path(cache) / "sittings.jsonl", "a") as fh:
         fh.write(json.dumps(line, sort_keys=True) + "\n")
 
 
-def read_sittings(cache: str | os.PathLike, experiment: str, scale: str) -> list[dict]:
+def read_sittings(cache: str | os.PathLike, experiment: str, scale: str, jobs: set[str] | None = None) -> list[dict]:
+    """The sittings of one experiment and scale; given the plan's job names, only those that ran
+    one of them (a sitting whose jobs a later change of task or defaults replaced does not count).
+    Lines written before sittings recorded their jobs count unless marked ``superseded``."""
     path = Path(cache) / "sittings.jsonl"
     if not path.exists():
         return []
@@ -263,7 +268,9 @@ def read_sittings(cache: str | os.PathLike, experiment: str, scale: str) -> list
             d = json.loads(ln)
         except json.JSONDecodeError:
             continue
-        if d.get("experiment") == experiment and d.get("scale") == scale:
+        if d.get("experiment") != experiment or d.get("scale") != scale or d.get("superseded"):
+            continue
+        if jobs is None or "ran_jobs" not in d or jobs.intersection(d["ran_jobs"]):
             out.append(d)
     return out
 

@@ -99,6 +99,7 @@ def bench_command(
 
     from rich.console import Console
 
+    from diam.bench.report import task_base
     from diam.bench.runner import RunLog, check_data_file, make_plan, parse_data_args, record_sitting, run_plan
 
     console = Console(stderr=True)
@@ -110,6 +111,9 @@ def bench_command(
     selected = make_plan(exp, scale, ov, **hw).tasks  # --task names resolved
     extra = tuple(t for t in selected if t not in exp.tasks_for(scale))
     report_ov = Overrides(**budget, tasks=exp.tasks_for(scale) + extra if extra else None)
+    if extra:  # allowed (a task of your own), but a slip such as `table2 --task Highway-SpeedBand` should be seen
+        names = ", ".join(task_base(t) for t in extra)
+        console.print(f"[yellow]note:[/] not among {exp.name}'s tasks, run with its methods and added to its report: {names}", soft_wrap=True)
     every_task = make_plan(exp, scale, report_ov, **hw)
     data_paths = parse_data_args(data, every_task.tasks)
     for t, p in data_paths.items():
