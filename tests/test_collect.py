@@ -41,6 +41,8 @@ def run_cli(args, capsys, monkeypatch):
         (["BallCircle", "--cost-limit-schedule", "80,0"], "must be a finite number > 0"),
         (["BallCircle"], "give a cost limit or a cost-limit schedule"),
         (["BallCircle", "--cost-limit", "20", "--n-envs", "0"], "n envs must be >= 1"),
+        (["BallCircle", "--cost-limit", "20", "--log-std-init", "nan"], "initial log-std must be a finite number in [-10, 2]"),
+        (["BallCircle", "--cost-limit", "20", "--log-std-init", "5"], "initial log-std must be a finite number in [-10, 2]"),
     ],
 )
 def test_bad_input_one_line_nonzero(args, message, tmp_path, capsys, monkeypatch):
@@ -62,6 +64,22 @@ def test_unwritable_and_existing_output(tmp_path, capsys, monkeypatch):
     code, err = run_cli(["collect", "BallCircle", "--cost-limit", "20", "--steps", "10", "--out", str(existing)], capsys, monkeypatch)
     assert code == 1 and "already exists; pass --force" in err
     assert existing.read_bytes() == b"keep me"
+
+
+def test_initial_log_std_sets_the_first_rollouts_action_noise(tmp_path):
+    """--log-std-init is SB3's log_std_init: the first rollout (before any update) acts with noise
+    of std exp(log_std) around a near-zero mean; the dataset records it."""
+    from diam.pipeline import CollectSettings, collect
+
+    spread = {}
+    for log_std in (0.0, -2.0):
+        out = tmp_path / f"d{log_std:g}.h5"
+        collect(CollectSettings(task="BallCircle", steps=256, out=out, cost_limits=(20.0,), rollout_steps=256, n_epochs=1,
+                                seed=0, log_std_init=log_std))
+        ds = load_dataset(out)
+        spread[log_std] = float(ds.actions.std())
+        assert ds.attrs["ppo"].get("policy_kwargs", {}).get("log_std_init", 0.0) == log_std
+    assert spread[-2.0] < 0.2 < 0.5 < spread[0.0]  # std 0.14 against std 1 clipped to [-1, 1]
 
 
 def test_recorded_episode_replays_on_the_simulator(tmp_path):

@@ -42,6 +42,10 @@ def collect_command(
     n_epochs: int = typer.Option(10, "--epochs", help="PPO epochs per update."),
     learning_rate: float = typer.Option(3e-4, "--lr", help="Adam learning rate."),
     pid: str = typer.Option("0.05,0.01,0.05", "--pid", help="PID gains Kp,Ki,Kd of the Lagrange multiplier update (Stooke et al. 2020)."),
+    log_std_init: float = typer.Option(
+        0.0, "--log-std-init", help="PPO's initial log standard deviation of its Gaussian actions (SB3's log_std_init): "
+        "0 is noise of std 1 on actions in [-1, 1]; -1 (std 0.37) keeps a car on the road while it learns (docs/COLLECT.md)."
+    ),
     threads: int = o.threads_option(help="Torch threads in the main process (1 is fastest for these small networks)."),
     device: str = typer.Option("cpu", "--device", help=o.DEVICE_HELP + " PPO's small networks step fastest on the CPU."),
     log_dir: Optional[Path] = typer.Option(None, "--log-dir", help="Folder for the SB3 logger's CSV and TensorBoard files (default: <out stem>_logs/; `diam plot` draws it)."),
@@ -60,7 +64,7 @@ def collect_command(
     s = CollectSettings(task=task, steps=steps, out=out, cost_limits=cost_limit or None, schedule=cost_limit_schedule,
                         schedule_mode=schedule_mode, n_envs=n_envs, seed=seed, resume=resume, force=force,
                         rollout_steps=rollout_steps, batch_size=batch_size, n_epochs=n_epochs,
-                        learning_rate=learning_rate, pid=pid,
+                        learning_rate=learning_rate, pid=pid, log_std_init=log_std_init,
                         torch_threads=threads if torch_threads is None else torch_threads, device=device,
                         log_dir=log_dir or beside(out, "logs"))
     previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)

@@ -225,6 +225,8 @@ def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()
         device=cfg.device,
         **cfg.ppo_kwargs,
     )
+    if cfg.log_std_init != 0.0:
+        ppo_kwargs["policy_kwargs"] = {**ppo_kwargs.get("policy_kwargs", {}), "log_std_init": cfg.log_std_init}
     attrs = {
         "env_id": info.task_id,
         "cost_names": cost_names,

@@ -196,6 +196,7 @@ class CollectSettings:
     n_epochs: int = 10
     learning_rate: float = 3e-4
     pid: tuple[float, float, float] = (0.05, 0.01, 0.05)
+    log_std_init: float = 0.0  # SB3's PPO default: action noise of std 1 at the start
     torch_threads: int = 1
     device: str = "cpu"
     checkpoint_every: int = 1  # env steps between agent saves: 1 saves after every PPO update (what --resume needs), 0 never
@@ -223,6 +224,7 @@ class CollectSettings:
              n_epochs=checks.positive_int(self.n_epochs, "epochs"),
              learning_rate=checks.finite_float(self.learning_rate, "learning rate", 0.0),
              pid=checks.pid_gains(self.pid, "PID gains"),
+             log_std_init=checks.finite_float(self.log_std_init, "initial log-std", -10.0, 2.0, low_open=False),
              torch_threads=checks.positive_int(self.torch_threads, "torch threads"),
              device=_device(self.device),
              checkpoint_every=checks.integer(self.checkpoint_every, "checkpoint interval", minimum=0),
