@@ -76,7 +76,7 @@ def main() -> None:
     parser.add_argument("--config", action="append", required=True, help="name=key=value,key=value")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--steps", type=int, default=0, help="0: the learner's default")
-    parser.add_argument("--cost-limit", type=float, default=20.0)
+    parser.add_argument("--cost-limit", default="20", help="one limit, or one per cost in the task's order: 20,20,20")
     parser.add_argument("--eval-freq", type=int, default=1000)
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--final-episodes", type=int, default=20)
@@ -84,13 +84,18 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="markdown report (appended)")
     parser.add_argument("--plots", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args()
+    from diam.datasets import load_dataset
     from diam.evaluation.curves import plot_training_curves
+
+    cost_names = list(load_dataset(args.data).cost_names)
+    limit_list = [float(x) for x in args.cost_limit.split(",")]
+    limits = dict(zip(cost_names, limit_list * len(cost_names) if len(limit_list) == 1 else limit_list))
 
     lines = [f"### {args.algo} on {args.data.name}" + (f" with {args.weights.name}" if args.weights else "") + f": {', '.join(c.split('=')[0] for c in args.config)}", "",
              f"`benchmarks/lagrangian_calibration.py --data {args.data} {'--weights ' + str(args.weights) + ' ' if args.weights else ''}--algo {args.algo} "
              + " ".join(f"--config {c}" for c in args.config) + f" --seeds {' '.join(map(str, args.seeds))}`", "",
              f"Seeds {args.seeds}, {args.steps or 'default'} steps, evaluations every {args.eval_freq} steps "
-             f"({args.eval_episodes} episodes), final `diam eval` {args.final_episodes} episodes; cost limit {args.cost_limit:g}.",
+             f"({args.eval_episodes} episodes), final `diam eval` {args.final_episodes} episodes; cost limit {args.cost_limit}; multiplier and estimate per cost ({', '.join(cost_names)}).",
              "", "| config | params | seed | reward (norm.) | cost (norm.) | safe | final multiplier | final estimate | train s |",
              "|---|---|---|---|---|---|---|---|---|"]
     for spec in args.config:
@@ -102,11 +107,12 @@ def main() -> None:
 
             logs = read_progress(r["folder"] / "logs")
             last = lambda key: logs[key][-1][1] if logs.get(key) else float("nan")  # noqa: E731
+            per_cost = lambda key, fmt: " / ".join(format(last(f"{key}/{c}"), fmt) for c in cost_names)  # noqa: E731
             f = r["final"]
             worst_cost = max(dict(f["normalized_costs"]).values())
             lines.append(f"| {name} | {' '.join(params) or '-'} | {s} | {f['normalized_reward']:.3f} | "
                          f"{worst_cost:.2f} | {'yes' if f['safe'] else 'no'} | "
-                         f"{last('lagrangian/multiplier/cost'):.2f} | {last('lagrangian/cost_estimate/cost'):.1f} | "
+                         f"{per_cost('lagrangian/multiplier', '.2f')} | {per_cost('lagrangian/cost_estimate', '.1f')} | "
                          f"{r['train_seconds']:.0f} |")
         if len(results) > 1:
             rewards = [r["final"]["normalized_reward"] for r in results]
@@ -116,7 +122,7 @@ def main() -> None:
                          f"{sum(r['final']['safe'] for r in results)}/{len(results)} | | | |")
         png = args.plots / f"lagrangian_{args.algo}_{name}.png"
         plot_training_curves({f"seed {s}": r["folder"] / "logs" for s, r in zip(args.seeds, results)}, png,
-                             cost_limits={"cost": args.cost_limit}, title=f"{args.algo} {name}: {' '.join(params)}")
+                             cost_limits=limits, title=f"{args.algo} {name}: {' '.join(params)}")
         lines.append("")
         link = os.path.relpath(png, args.out.parent) if args.out else png.name
         lines.append(f"![{name}]({link})")
