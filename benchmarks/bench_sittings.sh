@@ -21,14 +21,14 @@ NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
 "$DIAM" bench fig4 "${NEW_TASKS[@]}" --method BC+DIAM "${extra[@]}"
 # 2. Figure 4 on the three tasks: each learner with and without DIAM.
 "$DIAM" bench fig4 "${NEW_TASKS[@]}" "${extra[@]}"
-# Still to run:
 # 3. Highway (leaving the road costs since 2026-12-20; 2 x 100k collect steps), the shortest missing experiment, first.
 "$DIAM" bench highway "${extra[@]}"
 # 4. Table 2 on the multi-velocity Circle tasks (new velocity band and recipes of 2026-12-20), one
 #    task at a time so that a sitting which stops early leaves whole tasks (Car's collection is the longest).
 "$DIAM" bench table2 --task BallCircle-MultiVel "${extra[@]}"
 # 5. The rest of Table 1 on the three tasks (COptiDICE, CDT on BallRun; BEAR-Lag and CPQ come
-#    from step 2): about 20 min on a clean clone, collection of BallRun included.
+#    from step 2): about 20 min on a clean clone, collection of BallRun included. Done 2026-12-21.
+# Still to run:
 "$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
 # 6. Table 2's other two tasks (about 70 min each with their collection: 2 x 1M Drone or Car steps).
 "$DIAM" bench table2 --task DroneCircle-MultiVel "${extra[@]}"
