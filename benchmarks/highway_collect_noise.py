@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
 from diam.bench.experiments import RECIPES
+from diam.bench.jobs import cpu_model
 from diam.datasets import Trajectories, load_dataset
 from diam.pipeline.settings import CollectSettings
 
@@ -72,7 +73,6 @@ def main() -> None:
         "# Highway collection: PPO-Lagrangian's initial action noise against collision-free episodes", "",
         f"`uv run --frozen --all-extras python benchmarks/highway_collect_noise.py --steps {args.steps} --log-std "
         f"{' '.join(f'{v:g}' for v in args.log_std)}` (seed 0, schedule {RECIPES[TASK].schedule}, one env).", "",
-        f"Machine: {platform.machine()}, {platform.processor() or 'cpu'}; ended {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. {args.note}", "",
         "| initial log-std | std | episodes | without a collision | ... in the last quarter | safe on all limits | mean length (all / last quarter) | minutes |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -80,6 +80,7 @@ def main() -> None:
         path, seconds = collect(v, args.steps, args.folder)
         lines.append(row(v, path, seconds))
         print(lines[-1], flush=True)
+    lines += ["", f"Machine: {cpu_model()}, {os.cpu_count()} cores; ended {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. {args.note}"]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
