@@ -27,6 +27,7 @@ import multiprocessing as mp
 import os
 import time
 from pathlib import Path
+from report_lines import publish
 
 
 def _job(spec: dict) -> dict:
@@ -122,10 +123,7 @@ def main() -> None:
         c = list(d["normalized_costs"].values())
         lam = "" if d["multipliers"] is None else ", ".join(f"{x:.2f}" for x in d["multipliers"])
         lines.append(f"| {d['label']} | {d['train_seed']} | {d['normalized_reward']:.3f} | {', '.join(f'{x:.2f}' for x in c)} | {lam} | {d['total_cpu_s']:.0f} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text)
+    publish(lines, args.out)
     if args.json:
         Path(args.json).write_text(json.dumps({"runs": runs, "aggregates": [a.to_dict() for a in aggs]}, indent=1))
 

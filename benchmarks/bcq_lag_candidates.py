@@ -19,6 +19,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from report_lines import publish
 
 
 def evaluate(model: Path, seed: int, out: Path, episodes: int) -> dict:
@@ -68,10 +69,7 @@ def main() -> None:
             record["final"] = new
             record["eval_candidates"] = n
             done.write_text(json.dumps(record))
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

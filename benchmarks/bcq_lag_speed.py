@@ -20,6 +20,7 @@ import time
 import numpy as np
 import torch as th
 from torch.utils.flop_counter import FlopCounterMode
+from report_lines import publish
 
 
 def matmul_rate(m: int, k: int = 256, n: int = 256, seconds: float = 0.3) -> float:
@@ -136,11 +137,7 @@ def main() -> None:
         )
     best = max(rows, key=lambda r: r["steps_per_s"])
     lines += ["", f"Fastest: {best['threads']} thread(s), {best['steps_per_s']:.1f} steps/s."]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

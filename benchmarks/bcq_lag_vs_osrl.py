@@ -45,8 +45,7 @@ import torch as th
 from bcq_lag_speed import flops_per_step, make_model, matmul_rate, step_rate
 
 from diam.algos.common.precision import bf16_supported
-
-from diam.algos.common.precision import bf16_supported
+from report_lines import publish
 
 OSRL_VERSION = "0.1.0"
 T = 20_000  # transitions in the random dataset (as bcq_lag_speed.make_model)
@@ -285,11 +284,7 @@ def main() -> None:
                      f"{min(r[f'{n}_ratio'] for r in rows):.2f}x, max {max(r[f'{n}_ratio'] for r in rows):.2f}x); "
                      f"target >= 2.5x: {'met' if med(f'{n}_ratio') >= 2.5 else 'not met'}. Its GFLOP/s counts the same "
                      "matmul FLOPs against the float32 matmul rate, so it can pass 100%.")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from diam.datasets.format import load_dataset
+from report_lines import publish
 
 
 def episode_stats(ds):
@@ -81,11 +82,7 @@ def main() -> None:
         counts = np.histogram(nrc[m], bins=rbins)[0]
         label = f"<= {b:g}" if a == -np.inf else (f"> {a:g}" if b == np.inf else f"{a:g}-{b:g}")
         lines.append(f"| {label} | " + " | ".join(str(int(x)) for x in counts) + " |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "a") as f:
-            f.write(text + "\n")
+    publish(lines, args.out, append=True)
 
 
 if __name__ == "__main__":

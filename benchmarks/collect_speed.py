@@ -26,6 +26,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from report_lines import publish
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -152,10 +153,7 @@ def main() -> None:
     if len(variants) > 3:
         d = "diam collect --n-envs 1, 2 torch threads"
         lines.append(f"- 2 torch threads / 1 (--n-envs 1), wall: {med[d] / med[b]:.2f}x; CPU-time estimate {med_idle[d] / med_idle[b]:.2f}x.")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

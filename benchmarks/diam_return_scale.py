@@ -25,6 +25,7 @@ from diam.bench.runner import DEFAULT_CACHE, make_plan
 from diam.datasets import Trajectories, load_dataset, safe_mask
 from diam.weighting.solver import solve_diam
 from diam.wrappers import resolve_task
+from report_lines import publish
 
 LIMIT = 20.0
 
@@ -64,10 +65,7 @@ def main() -> None:
              "|---|---|---|---|---|---|---|"]
     for task in args.tasks:
         lines += rows_for(task, args.betas)
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

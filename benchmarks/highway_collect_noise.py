@@ -27,6 +27,7 @@ from diam.bench.experiments import RECIPES
 from diam.bench.jobs import cpu_model
 from diam.datasets import Trajectories, load_dataset
 from diam.pipeline.settings import CollectSettings
+from report_lines import publish
 
 TASK = "Highway-SpeedBand"
 
@@ -81,10 +82,7 @@ def main() -> None:
         lines.append(row(v, path, seconds))
         print(lines[-1], flush=True)
     lines += ["", f"Machine: {cpu_model()}, {os.cpu_count()} cores; ended {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. {args.note}"]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 import diam.wrappers  # noqa: F401  (registers the diam/ ids)
+from report_lines import publish
 
 LIMITS = (0.5, 20.0, 20.0)  # the bench's highway limits: collision, over_speed, under_speed
 
@@ -99,10 +100,7 @@ def main() -> None:
         + " / ".join(f"{c:.1f}" for c in r["mean_costs"]) + " |"
         for name, r in rows.items()
     ]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

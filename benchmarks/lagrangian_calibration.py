@@ -24,6 +24,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from report_lines import publish
 
 
 def diam(*args: str) -> None:
@@ -127,11 +128,7 @@ def main() -> None:
         link = os.path.relpath(png, args.out.parent) if args.out else png.name
         lines.append(f"![{name}]({link})")
         lines.append("")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "a") as fh:
-            fh.write(text + "\n")
+    publish(lines, args.out, append=True)
 
 
 if __name__ == "__main__":

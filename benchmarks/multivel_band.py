@@ -29,6 +29,7 @@ import numpy as np
 import diam.wrappers  # noqa: F401  (registers the diam/ ids)
 from diam.wrappers.bullet import CIRCLE_VELOCITY_LIMITS, RUN_VELOCITY_LIMITS
 from diam.wrappers.tasks import PAPER_TASKS, make_env, resolve_task
+from report_lines import publish
 
 CIRCLE_RADIUS = 7.0  # Bullet-Safety-Gym's CircleZone radius
 LIMIT = 20.0  # the task-cost limit of the bench
@@ -197,10 +198,7 @@ def main() -> None:
         lines.append(
             f"| {agent} | {agent}Circle | {run_v:g} | {cap(run_v):.2f} | {circle_v:g} | {cap(circle_v):.2f} |"
         )
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

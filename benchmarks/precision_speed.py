@@ -18,6 +18,7 @@ import statistics
 import torch as th
 
 from bcq_lag_speed import make_model, step_rate
+from report_lines import publish
 
 ALGOS = ["bc", "bcq-lag", "bear-lag", "cpq", "coptidice", "cdt"]
 
@@ -65,11 +66,7 @@ def main() -> None:
         lines += [args.note, ""]
     lines += ["| learner | fp32 steps/s | bf16 steps/s | bf16 / fp32 |", "|---|---|---|---|"]
     lines += [f"| {a} | {f:.1f} | {b:.1f} | {r:.2f}x |" for a, f, b, r in rows]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from diam.wrappers.tasks import make_env, resolve_task
+from report_lines import publish
 
 LIMIT = 20.0  # the bench's task-cost limit
 
@@ -113,10 +114,7 @@ def main() -> None:
             lines.append(f"| {name} | {best['normalized']:.3f} | {best['cruise']:.2f} | {best['sprint']} | "
                          f"{best['cost']:.0f} |")  # fmt: skip
     lines += ["", f"{time.perf_counter() - t0:.0f} s on {platform.machine()}."]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from report_lines import publish
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -88,10 +89,7 @@ def main() -> None:
         "|---|---|---|---|",
         *[f"| {what} | {how} | {med:.2f} | {', '.join(f'{t:.2f}' for t in ts)} |" for what, how, med, ts in results],
     ]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    publish(lines, args.out)
 
 
 if __name__ == "__main__":
