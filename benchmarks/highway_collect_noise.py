@@ -41,7 +41,7 @@ def collect(log_std: float, steps: int, folder: Path) -> tuple[Path, float]:
         return out, json.loads(done.read_text())["seconds"]
     recipe = RECIPES[TASK]
     settings = CollectSettings(task=TASK, steps=steps, out=out, schedule=recipe.schedule, seed=0,
-                               force=True, ppo_kwargs={"policy_kwargs": {"log_std_init": log_std}})
+                               force=True, log_std_init=log_std)
     start = time.perf_counter()
     run(settings)
     seconds = time.perf_counter() - start

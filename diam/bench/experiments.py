@@ -63,7 +63,6 @@ class Recipe:
     runs: int = 2
     n_envs: int = 1
     limits: tuple[float, ...] = (20.0,)
-    log_std_init: float = 0.0  # --log-std-init (SB3's default 0 enters no job key, so those stay cached)
 
 
 # The one recipe table (benchmarks/task_datasets.py measures its coverage). Two agents of 200k

@@ -112,8 +112,7 @@ def make_plan(
             recipe = recipe_for(task)
             stage_specs = tuple(
                 JobSpec.make("collect", {"task": task, "run": i, "schedule": recipe.schedule, "n_envs": recipe.n_envs,
-                                         "steps": scale.collect_steps_per_run or recipe.steps, "seed": i,
-                                         **({"log_std_init": recipe.log_std_init} if recipe.log_std_init else {})})
+                                         "steps": scale.collect_steps_per_run or recipe.steps, "seed": i})
                 for i in range(recipe.runs)
             )
             collect_specs.extend(stage_specs)
