@@ -2,7 +2,7 @@
 
 Trains a learner with `diam train` under several configurations (``--config name=key=value,...``,
 each key a learner parameter passed as --param, or one of the `diam train` options
-``precision`` and ``steps``), with periodic evaluations on the task, and
+``precision``, ``steps`` and ``threads``), with periodic evaluations on the task, and
 writes for each run the SB3 log, a final `diam eval` (20 episodes by default) and one plot per
 configuration of multiplier, estimated and measured episode cost, and reward against steps.
 
@@ -34,7 +34,7 @@ def diam(*args: str) -> None:
 
 
 # Config keys that are `diam train` options rather than learner parameters (--param).
-TRAIN_OPTIONS = ("precision", "steps")
+TRAIN_OPTIONS = ("precision", "steps", "threads")
 
 
 def train_args(params: list[str], default_steps: int) -> list[str]:

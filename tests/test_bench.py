@@ -521,6 +521,45 @@ def test_a_stopped_sitting_is_recorded(tmp_path):
     assert read_sittings(tmp_path, "table1", "small") == []
 
 
+def test_a_killed_sitting_keeps_its_line_up_to_the_last_finished_job(tmp_path):
+    """`kill -9` runs no cleanup: the sitting's line, written as each job ends, is what remains,
+    marked stopped; a later run writes a line of its own."""
+    import json
+
+    script = f"""
+import os, sys
+from diam.bench import executors, experiments
+from diam.bench.experiments import Experiment, Method, Scale
+scale = Scale(seeds=(0,), train_steps=30, eval_episodes=1, batch_size=32, collect_steps_per_run=600)
+experiments.EXPERIMENTS["tiny"] = Experiment(name="tiny", title="tiny", description="BC", tasks=({TASK!r},),
+    methods=(Method("BC", "bc", "vanilla"),), layout="model", cost_limit=20.0, scales={{"small": scale}})
+
+class KilledAfterOneJob(executors.SerialExecutor):
+    def run(self, specs, cache, on_done=None):
+        def then_die(spec, result):
+            on_done(spec, result)
+            os.kill(os.getpid(), 9)
+        return super().run(specs, cache, then_die)
+
+if sys.argv[2] == "kill":
+    executors.make_executor = lambda *args, **kwargs: KilledAfterOneJob()
+from diam.cli.app import app
+app(["bench", "tiny", "--backend", "serial", "--cache", sys.argv[1]])
+"""
+    cache = tmp_path / "cache"
+    run = lambda how: subprocess.run([sys.executable, "-c", script, str(cache), how], capture_output=True, text=True, timeout=600)  # noqa: E731
+    killed = run("kill")
+    assert killed.returncode == -9, killed.stderr
+    (line,) = [json.loads(x) for x in (cache / "sittings.jsonl").read_text().splitlines()]
+    assert line["interrupted"] and line["ran"] == 1 and len(line["ran_jobs"]) == 1 and line["wall_seconds"] > 0
+    assert line["ran_jobs"][0].startswith("collect-")
+    done = run("finish")
+    assert done.returncode == 0, done.stderr
+    first, second = [json.loads(x) for x in (cache / "sittings.jsonl").read_text().splitlines()]
+    assert first == line and not second["interrupted"] and second["ran"] == 4 and second["cached"] == 1
+    assert second["sitting"] != first["sitting"]
+
+
 def test_a_sitting_counts_only_for_the_jobs_it_ran(tmp_path):
     """A report's wall time adds up the sittings that ran its current jobs: one whose jobs a later
     change replaced, or a line marked superseded, does not count; an old line without jobs does."""

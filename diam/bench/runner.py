@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -14,6 +16,7 @@ from diam.bench.executors import Executor, iter_specs
 from diam.bench.experiments import Experiment, Overrides, Scale, recipe_for
 from diam.bench.jobs import JobSpec, artifacts_present, cached_result
 from diam.errors import DiamError
+from diam.utils_io import atomic_path
 
 
 @dataclass
@@ -167,6 +170,9 @@ class RunLog:
     failed: list[dict] = field(default_factory=list)
     seconds: float = 0.0
     ran_jobs: list[str] = field(default_factory=list)  # names of the jobs this run did
+    # Its line in sittings.jsonl: each record_sitting call of this run replaces the last one.
+    sitting: str = field(default_factory=lambda: uuid.uuid4().hex[:12])
+    started: float = field(default_factory=time.perf_counter)
 
 
 def to_run(plan: Plan, cache: str | os.PathLike) -> dict[str, str]:
@@ -242,17 +248,32 @@ def _run_stages(plan, executor, cache, log, on_done, on_stage) -> None:
 
 def record_sitting(cache: str | os.PathLike, plan: Plan, log: RunLog, workers: int, backend: str, machine: str,
                    interrupted: bool = False) -> None:
-    """Append one line per run that did work (or was stopped) to <cache>/sittings.jsonl, committed
-    with the results, so a report rebuilt from a clean clone still gives the wall time the sweep took."""
+    """Write this run's line in <cache>/sittings.jsonl, committed with the results, so a report
+    rebuilt from a clean clone still gives the wall time the sweep took. A run that did no work
+    (and was not stopped) writes none. Called again for the same run (``log.sitting``) it replaces
+    that run's line in place: `diam bench` calls it as each job ends, marked interrupted, so a run
+    killed outright (``kill -9``, a power cut) still leaves the line of its last finished job."""
     if not log.ran and not log.failed and not interrupted:
         return
+    seconds = log.seconds or time.perf_counter() - log.started  # log.seconds is set once the run stops
     line = {"experiment": plan.experiment.name, "scale": plan.scale_name, "tasks": list(plan.tasks),
-            "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "wall_seconds": round(log.seconds, 1),
+            "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "wall_seconds": round(seconds, 1),
             "ran": log.ran, "cached": log.cached, "failed": len(log.failed), "workers": workers, "backend": backend,
-            "machine": machine, "interrupted": interrupted, "ran_jobs": sorted(log.ran_jobs)}
-    Path(cache).mkdir(parents=True, exist_ok=True)
-    with open(Path(cache) / "sittings.jsonl", "a") as fh:
-        fh.write(json.dumps(line, sort_keys=True) + "\n")
+            "machine": machine, "interrupted": interrupted, "ran_jobs": sorted(log.ran_jobs), "sitting": log.sitting}
+    text = json.dumps(line, sort_keys=True)
+    path = Path(cache) / "sittings.jsonl"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # Two runs on one cache may write at once: the lock keeps either from dropping the other's line.
+    with open(path.parent / ".sittings.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        lines = path.read_text().splitlines() if path.exists() else []
+        mine = [k for k, ln in enumerate(lines) if f'"sitting": "{log.sitting}"' in ln]
+        if mine:
+            lines[mine[0]] = text
+        else:
+            lines.append(text)
+        with atomic_path(path, force=True) as tmp:
+            tmp.write_text("\n".join(lines) + "\n")
 
 
 def read_sittings(cache: str | os.PathLike, experiment: str, scale: str, jobs: set[str] | None = None) -> list[dict]:

@@ -139,6 +139,7 @@ def bench_command(
         executor = make_executor(backend, workers=workers, address=address, gpus_per_job=gpus_per_job)  # a bad --address: one line
         typer.echo(f"{text}\nStarting: cache {cache}, backend {backend}.", err=True)
         log = RunLog()
+        machine = machine_line()
         finished = False
         previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)  # `kill` records the sitting too
         try:
@@ -149,6 +150,7 @@ def bench_command(
                     bars[stage] = prog.add_task(f"{stage:8s} ({n_all - n_run} cached)", total=max(n_run, 1) if n_run else 1, completed=0 if n_run else 1)
 
                 def on_done(spec, result) -> None:
+                    record_sitting(cache, plan, log, workers, backend, machine, interrupted=True)  # final unless the run goes on
                     prog.advance(bars[spec.kind])
                     if result.get("status") == "failed":
                         prog.console.print(f"[red]failed[/] {spec.describe()}: {result.get('error')}")
@@ -162,7 +164,7 @@ def bench_command(
         finally:
             signal.signal(signal.SIGTERM, previous)
             executor.close()
-            record_sitting(cache, plan, log, workers, backend, machine_line(), interrupted=not finished)
+            record_sitting(cache, plan, log, workers, backend, machine, interrupted=not finished)
 
     from diam.bench.report import write_report
 
