@@ -42,6 +42,8 @@ def test_train_checkpoints_eval_log_then_eval_aggregates(files):
     assert "eval/normalized_cost/cost" in header and "lagrangian/multiplier/cost" in header
     assert "lagrangian/cost_estimate/cost" in header
     assert list((files / "bcq_logs").glob("events.out.tfevents.*"))
+    # Periodic evaluations on: the multiplier / estimate / measured cost picture lies beside the logs.
+    assert (files / "bcq_logs" / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "curves.png" in res.output
     # No overwrite without --force.
     again = _run("train", "--algo", "bcq-lag", "--data", files / "data.h5", "--steps", 1, "--out", out)
     assert again.exit_code == 1 and "already exists" in again.output
@@ -49,6 +51,7 @@ def test_train_checkpoints_eval_log_then_eval_aggregates(files):
     res = _run("train", "--algo", "bc-safe", "--data", files / "data.h5", "--steps", 2, "--out", files / "bcs.zip",
                "--eval-freq", -1, "--checkpoint-freq", -1, "--cost-limit", 5, *SMALL)
     assert res.exit_code == 0, res.output
+    assert not (files / "bcs_logs" / "curves.png").exists()  # no evaluations, nothing to draw
     res = _run("eval", out, files / "bcq_checkpoints" / "bcq_2_steps.zip", files / "bcs.zip", "--episodes", 1,
                "--seeds", 0, 1, "--out", files / "r.json", "--markdown", files / "t.md")
     assert res.exit_code == 0, res.output

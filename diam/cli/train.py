@@ -23,7 +23,7 @@ def train_command(
     eval_freq: int = typer.Option(0, "--eval-freq", help="Evaluate on the dataset's task every N steps, logging eval/ figures (0: every steps/5; -1: never)."),
     eval_episodes: int = typer.Option(5, "--eval-episodes", help="Episodes per periodic evaluation."),
     checkpoint_freq: int = typer.Option(0, "--checkpoint-freq", help="Save a checkpoint every N steps into <out>_checkpoints/ (0: every steps/5; -1: never)."),
-    log_dir: Optional[Path] = typer.Option(None, "--log-dir", help="Folder for the SB3 logger's CSV and TensorBoard files (default: <out>_logs/)."),
+    log_dir: Optional[Path] = typer.Option(None, "--log-dir", help="Folder for the SB3 logger's CSV and TensorBoard files, and with periodic evaluations curves.png (reward, cost, cost estimate and multiplier against steps; default: <out>_logs/)."),
     log_interval: int = typer.Option(1000, "--log-interval", help="Steps between training-log rows."),
     threads: int = o.threads_option(help=o.THREADS_HELP + " On an otherwise idle 2-core machine 2 was 1.5x faster for BCQ-Lag (benchmarks/results/bcq_lag_speed.md)."),
     device: str = o.device_option(),
@@ -57,7 +57,8 @@ def train_command(
         from diam.evaluation import summarize
 
         console.print(f"last evaluation: {summarize(result.last_eval)}; normalization: {result.last_eval.normalization.describe()}")
-    console.print(f"saved {out} (logs in {s.log_dir}; {result.seconds:.1f} s)")
+    curves = f", curves {result.curves}" if result.curves else ""
+    console.print(f"saved {out} (logs in {s.log_dir}{curves}; {result.seconds:.1f} s)")
 
 
 def register(app: typer.Typer) -> None:

@@ -77,6 +77,7 @@ class TrainOutcome:
     out: Path | None
     last_eval: Any = None  # diam.evaluation.EvalResult of the last periodic evaluation
     seconds: float = 0.0  # wall time of learn()
+    curves: Path | None = None  # <log_dir>/curves.png: reward, cost, estimate and multiplier against steps
 
     @property
     def multipliers(self) -> list[float] | None:
@@ -98,7 +99,8 @@ class TrainOutcome:
         s = self.settings
         return {"model": None if self.out is None else str(self.out), "algo": s.algo, "label": s.label,
                 "data": str(s.data), "task": self.model.env_id, "steps": s.steps, "seconds": round(self.seconds, 3),
-                "log_dir": None if s.log_dir is None else str(s.log_dir), "multipliers": self.multipliers,
+                "log_dir": None if s.log_dir is None else str(s.log_dir),
+                "curves": None if self.curves is None else str(self.curves), "multipliers": self.multipliers,
                 "multipliers_at_clip": self.multipliers_at_clip,
                 "last_eval": None if self.last_eval is None else self.last_eval.to_dict()}
 
@@ -193,7 +195,13 @@ def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log
         with atomic_path(s.out, force=s.force) as tmp:
             with open(tmp, "wb") as fh:
                 model.save(fh)
-    outcome = TrainOutcome(model, s, s.out, last, seconds)
+    curves = None
+    if s.log_dir is not None and eval_cb is not None:  # the picture issue 12 asks for, next to the logs
+        from diam.evaluation.curves import plot_training_curves
+
+        curves = plot_training_curves({s.label: s.log_dir}, s.log_dir / "curves.png", title=f"{s.label} on {s.data.name}",
+                                      cost_limits=dict(zip(model.cost_names, model.cost_limits.tolist())))
+    outcome = TrainOutcome(model, s, s.out, last, seconds, curves)
     if outcome.multipliers_at_clip:
         notify(f"warning: the Lagrange multiplier of {', '.join(outcome.multipliers_at_clip)} ended at its clip "
                f"({model.lagrangian.max_multiplier:g}): the cost critic finds no action it judges within the limit, "
