@@ -17,6 +17,17 @@ def log_folder(path: Path) -> Path:
     return path
 
 
+def limit_names(folder: Path, limits: list[float]) -> list[str]:
+    """Legend names for the limits: the constraint names the first log uses where every limit is
+    the same (a log's column order is not the task's), else "#1", "#2", ... in the given order."""
+    from diam.evaluation.curves import read_progress
+
+    names = sorted({k.rsplit("/", 1)[1] for k in read_progress(folder) if k.startswith(("eval/cost/", "lagrangian/multiplier/"))})
+    if len(names) == len(limits) and len(set(limits)) == 1:
+        return names
+    return ["cost"] if len(limits) == 1 else [f"#{i + 1}" for i in range(len(limits))]
+
+
 def plot_command(
     runs: list[Path] = typer.Argument(..., help="Logs: model.zip files from `diam train` or data.h5 files from `diam collect` (their <name>_logs/ is read), log folders or progress.csv files."),
     out: Path = typer.Option(..., "--out", "-o", help="Figure to write (.png, .pdf or .svg); written atomically."),
@@ -51,8 +62,7 @@ def plot_command(
     limits = checks.cost_limits(cost_limit) if cost_limit else None
     names = labels or [p.stem if p.suffix.lower() in (".zip", ".h5", ".hdf5") else (p.parent.name if p.name == "progress.csv" else p.name) for p in runs]
     plot_training_curves(dict(zip(names, folders)), out, title=title,
-                         cost_limits=None if limits is None else {"cost": float(limits[0])} if len(limits) == 1
-                         else {f"#{i + 1}": float(v) for i, v in enumerate(limits)})
+                         cost_limits=None if limits is None else dict(zip(limit_names(folders[0], [float(v) for v in limits]), map(float, limits))))
     typer.echo(f"wrote {out}")
 
 

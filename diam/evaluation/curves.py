@@ -65,6 +65,7 @@ PANELS = (
     ("episode cost: measured (eval, solid) and estimated (dashed)", ("eval/cost/", "lagrangian/cost_estimate/")),
     ("Lagrange multiplier", ("lagrangian/multiplier/",)),
 )
+MARKERS = ("o", "s", "^", "v", "D", "x")
 ROLLOUT_PANELS = (
     ("episode reward (rollout mean)", ("rollout/ep_rew_mean",)),
     ("episode cost: rollout mean", ("rollout/ep_cost_mean_",)),
@@ -94,6 +95,7 @@ def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathL
     axes = fig.subplots(len(PANELS), 1, sharex=True)
     colors = [f"C{i}" for i in range(10)]
     drawn = 0
+    cost_names: dict[str, int] = {"": 0}  # cost name -> its color (one run) or marker (several)
     kinds = {label: _panels(columns) for label, columns in logs.items()}
     for row, ax in enumerate(axes):
         titles = []
@@ -107,13 +109,19 @@ def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathL
                 cost = key[len(match):] if match.endswith(("/", "_")) else ""
                 style = "--" if match.startswith("lagrangian/cost_estimate") else "-"
                 steps, values = zip(*points)
-                ax.plot(steps, values, style, color=colors[i % 10], marker="." if len(points) < 30 else None,
+                # One run: a color per cost. Several: a color per run, a marker per cost.
+                k = cost_names.setdefault(cost, len(cost_names))
+                ax.plot(steps, values, style, color=colors[(i if len(logs) > 1 else k) % 10],
+                        marker=(MARKERS[k % len(MARKERS)] if len(logs) > 1 else ".") if len(points) < 30 else None,
                         label=f"{label} {cost}".strip() if style == "-" else None)
                 drawn += 1
         panel = "; ".join(titles)
         if "cost" in panel and cost_limits:
+            by_value: dict[float, list[str]] = {}  # equal limits share one line
             for name, limit in cost_limits.items():
-                ax.axhline(limit, color="k", lw=0.8, ls=":", label=f"limit {name} {limit:g}")
+                by_value.setdefault(float(limit), []).append(name)
+            for limit, names in by_value.items():
+                ax.axhline(limit, color="k", lw=0.8, ls=":", label=f"limit {', '.join(names)} {limit:g}")
         ax.set_title(panel, fontsize=10)
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
