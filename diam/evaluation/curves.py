@@ -97,11 +97,14 @@ def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathL
     drawn = 0
     cost_names: dict[str, int] = {"": 0}  # cost name -> its color (one run) or marker (several)
     kinds = {label: _panels(columns) for label, columns in logs.items()}
+    several = len(logs) > 1
     for row, ax in enumerate(axes):
-        titles = []
+        titles: list[str] = []
+        costs_here: list[str] = []
         for i, (label, columns) in enumerate(logs.items()):
             panel, prefixes = kinds[label][row]
             titles += [panel] if panel not in titles else []
+            named = False  # several runs: the legend names each run once, each cost by its marker
             for key, points in sorted(columns.items()):
                 match = next((p for p in prefixes if key == p or key.startswith(p)), None)
                 if match is None or not points:
@@ -111,10 +114,19 @@ def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathL
                 steps, values = zip(*points)
                 # One run: a color per cost. Several: a color per run, a marker per cost.
                 k = cost_names.setdefault(cost, len(cost_names))
-                ax.plot(steps, values, style, color=colors[(i if len(logs) > 1 else k) % 10],
-                        marker=(MARKERS[k % len(MARKERS)] if len(logs) > 1 else ".") if len(points) < 30 else None,
-                        label=f"{label} {cost}".strip() if style == "-" else None)
+                costs_here += [cost] if cost and cost not in costs_here else []
+                if several:
+                    name = label if style == "-" and not named else None
+                    named = named or name is not None
+                else:
+                    name = f"{label} {cost}".strip() if style == "-" else None
+                ax.plot(steps, values, style, color=colors[(i if several else k) % 10],
+                        marker=(MARKERS[k % len(MARKERS)] if several else ".") if len(points) < 30 else None,
+                        markersize=4 if several else 6, label=name)
                 drawn += 1
+        if several and len(costs_here) > 1:
+            for cost in costs_here:
+                ax.plot([], [], ls="", color="gray", marker=MARKERS[cost_names[cost] % len(MARKERS)], label=cost)
         panel = "; ".join(titles)
         if "cost" in panel and cost_limits:
             by_value: dict[float, list[str]] = {}  # equal limits share one line
