@@ -113,3 +113,35 @@ def test_bad_parameters_are_one_line_errors():
         BEARLag("MlpPolicy", dataset=ds, kernel="cosine")
     with pytest.raises(DiamError, match="n_mmd_samples"):
         BEARLag("MlpPolicy", dataset=ds, n_mmd_samples=1)
+
+
+def test_critic_warmup_fits_monte_carlo_returns_then_hands_over_to_td():
+    """As BCQ-Lag's: within the same step budget the warmed-up cost critic sits on the data's
+    discounted cost-to-go (the slow Polyak targets leave the TD one far below), the multiplier
+    waits, the targets start from the fitted critics, and the default (0) keeps BEAR's TD-only start."""
+    from diam.datasets import discounted_to_go
+
+    ds = make_bandit_dataset(n=40, obs_dim=4, reward_dim=1, cost_above=0.0, seed=0)
+    traj = Trajectories.from_dataset(ds)
+    mc_cost = discounted_to_go(ds.costs, traj, 0.9, ds.timeouts[traj.starts + traj.lengths - 1])[:, 0]
+    obs, act = th.as_tensor(ds.observations), th.as_tensor(ds.actions)
+
+    def cost_error(model):
+        qc = model.policy.split(model.policy.critic(obs, model.policy.scaler.to_unit(act)))[1][0].mean(0)
+        return float(np.abs(qc.detach().numpy() - mc_cost).mean())
+
+    def model(**kw):
+        th.manual_seed(0)
+        return BEARLag("MlpPolicy", dataset=ds, cost_limit=5.0, seed=0, batch_size=128, gamma=0.9, warmup_steps=0,
+                       policy_kwargs={"net_arch": (32, 32), "critic_arch": (32, 32), "vae_arch": (32, 32)}, **kw)
+
+    warm, cold = model(critic_warmup_steps=150), model()
+    assert not cold.uses_returns_to_go
+    warm.learn(150)
+    cold.learn(150)
+    assert cost_error(warm) < 0.5 * cost_error(cold)
+    assert warm.lagrangian.multipliers[0] == 0.0
+    for a, b in zip(warm.policy.critic_target.parameters(), warm.policy.critic.parameters()):
+        assert th.equal(a, b)
+    warm.learn(20, reset_num_timesteps=False)  # TD from here on: the targets move away from the critics
+    assert not all(th.equal(a, b) for a, b in zip(warm.policy.critic_target.parameters(), warm.policy.critic.parameters()))

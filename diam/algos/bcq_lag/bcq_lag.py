@@ -33,9 +33,6 @@ from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 from diam.errors import DiamError
 
 
-# Critic warm-up of a fresh model when none is given (see ``critic_warmup_steps``).
-DEFAULT_WARMUP_STEPS = 1000
-
 
 class BCQLag(OfflineAlgorithm):
     """BCQ with a PID Lagrangian per constraint.
@@ -155,10 +152,7 @@ class BCQLag(OfflineAlgorithm):
         self.reward_scale = float(reward_scale)
         self.cost_scale = float(cost_scale)
         self.max_multiplier = float(max_multiplier)
-        if critic_warmup_steps is not None and critic_warmup_steps < 0:
-            raise DiamError(f"critic_warmup_steps must be >= 0, got {critic_warmup_steps}")
-        self.critic_warmup_steps = None if critic_warmup_steps is None else int(critic_warmup_steps)
-        self._warmup_until = 0
+        self.critic_warmup_steps = self._check_critic_warmup(critic_warmup_steps)
         self.lagrangian: PIDLagrangian | None = None
         super().__init__(
             policy, env=env, dataset=dataset, weights=weights, cost_limit=cost_limit, learning_rate=learning_rate,
@@ -167,10 +161,6 @@ class BCQLag(OfflineAlgorithm):
         )
 
     # ---------------------------------------------------------------- setup
-    @property
-    def uses_returns_to_go(self) -> bool:  # type: ignore[override]
-        return self.critic_warmup_steps != 0
-
     @property
     def qc_thresholds(self) -> np.ndarray:
         """Per-step discounted cost threshold for each constraint (OSRL's qc_thres), cost-scaled."""
@@ -198,17 +188,6 @@ class BCQLag(OfflineAlgorithm):
         super().set_dataset(dataset, weights)
         if self.lagrangian is not None:  # a new dataset may mean a new episode length
             self.lagrangian.set_cost_limits(self.qc_thresholds)
-
-    def learn(self, total_timesteps: int, *args, **kwargs):
-        # A fresh model warms its critics first (by default 1,000 steps, or a sixth of a shorter
-        # first run, so a short run still trains the actor); a trained one goes on with TD.
-        if self._n_updates > 0:
-            self._warmup_until = 0
-        elif self.critic_warmup_steps is None:
-            self._warmup_until = min(DEFAULT_WARMUP_STEPS, total_timesteps // 6)
-        else:
-            self._warmup_until = self.critic_warmup_steps
-        return super().learn(total_timesteps, *args, **kwargs)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # The critic and VAE optimizers live on the policy module; its state dict covers all networks.
@@ -286,7 +265,7 @@ class BCQLag(OfflineAlgorithm):
         pol.vae_optimizer.step()
         cb = self.sample_batch(uniform=True) if self.critic_data == "all" else batch
         c_obs, c_actions = (obs, unit_actions) if cb is batch else (cb.observations, pol.scaler.to_unit(cb.actions))
-        if self._n_updates < self._warmup_until:
+        if self.warming_up:
             return self._warmup_step(cb, c_obs, c_actions, vae_loss)
 
         # 2) every critic target from one forward of the target ensemble

@@ -87,6 +87,11 @@ class BEARLag(OfflineAlgorithm):
     :param cost_estimate: what the multipliers compare with the limit: "critic" (OSRL's) the cost
         value of the actor's sample against qc_thres; "executed" the same value in episode-cost
         units of the data's own horizon (``OfflineAlgorithm.estimated_episode_cost``)
+    :param critic_warmup_steps: the first gradient steps fit every critic to the data's
+        discounted Monte-Carlo returns-to-go before TD learning (the actor follows only the MMD
+        term, the multipliers wait), as BCQ-Lag's (None: 1,000, or a sixth of a shorter first
+        ``learn``; 0, the default: none). With ``tau`` 0.005 the bootstrapped cost critic needs
+        far more than 5,000 steps to reach a 100-step horizon.
     """
 
     policy_aliases = {"MlpPolicy": BEARLagPolicy}
@@ -122,6 +127,7 @@ class BEARLag(OfflineAlgorithm):
         pid_kd: float = 0.001,
         max_multiplier: float = 100.0,
         cost_estimate: str = "critic",
+        critic_warmup_steps: int | None = 0,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -136,6 +142,7 @@ class BEARLag(OfflineAlgorithm):
         if cost_estimate not in ("executed", "critic"):
             raise DiamError(f"cost_estimate must be 'executed' or 'critic', got {cost_estimate!r}")
         self.cost_estimate = cost_estimate
+        self.critic_warmup_steps = self._check_critic_warmup(critic_warmup_steps)
         if n_mmd_samples < 2:
             raise DiamError("n_mmd_samples must be >= 2 for the unbiased MMD estimate")
         self.tau, self.lmbda = tau, lmbda
@@ -178,25 +185,20 @@ class BEARLag(OfflineAlgorithm):
         vae_loss.backward()
         p.vae_optimizer.step()
 
-        # Critics: reward targets take the best of m actor samples, cost targets their mean.
-        with th.no_grad():
-            m = self.n_target_samples
-            next_act, _ = p.actor_target.sample(nobs, m, with_log_prob=False)
-            nobs_rep = nobs.unsqueeze(1).expand(-1, m, -1).reshape(b * m, -1)
-            qr_next, qc_next = p.split(p.critic_target(nobs_rep, next_act.reshape(b * m, -1)))
-            lam = self.lmbda
-            vr = (lam * qr_next.min(0).values + (1 - lam) * qr_next.max(0).values).reshape(b, m).max(1).values
-            vc = lam * qc_next.max(1).values + (1 - lam) * qc_next.min(1).values  # (K, B*m): pessimistic for costs
-            vc = vc.reshape(self.n_costs, b, m).mean(-1)
-            not_done = 1.0 - batch.dones.squeeze(-1)
-            yr = batch.rewards.squeeze(-1) + self.gamma * not_done * vr
-            yc = batch.costs.T + self.gamma * not_done * vc
+        # Critics: Monte-Carlo returns-to-go while warming up; then reward targets take the best
+        # of m actor samples, cost targets their mean.
+        if self.warming_up:
+            yr, yc = batch.reward_to_go.squeeze(-1), batch.cost_to_go.T
+        else:
+            yr, yc = self._td_targets(batch, b)
         qr, qc = p.split(p.critic(obs, act))
         reward_loss = (qr - yr).pow(2).mean(-1).sum()
         cost_loss = (qc - yc.unsqueeze(1)).pow(2).mean(-1).sum()
         p.critic_optimizer.zero_grad(set_to_none=True)
         (reward_loss + cost_loss).backward()
         p.critic_optimizer.step()
+        if self.warming_up and self._n_updates + 1 == self._warmup_until:
+            p.critic_target.load_state_dict(p.critic.state_dict())  # TD starts from the fitted critics
 
         # Actor: Lagrangian objective on one sample, MMD against VAE samples on N.
         n = self.n_mmd_samples
@@ -218,7 +220,7 @@ class BEARLag(OfflineAlgorithm):
             scale = th.ones((), device=self.device)
         alpha = p.log_alpha.exp().detach()
         mmd_term = alpha * (mmd2.mean() - self.mmd_epsilon)
-        warm = self.num_timesteps < self.warmup_steps
+        warm = self.num_timesteps < self.warmup_steps or self.warming_up
         actor_loss = mmd_term if warm else mmd_term - (objective / scale).mean()
         p.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -236,8 +238,9 @@ class BEARLag(OfflineAlgorithm):
         # the controller works on the discounted-Q scale of qc_thresholds.
         q_cost = vc_pi.mean(1).detach().cpu().numpy()
         cost_now = self.estimated_episode_cost(vc_pi.detach(), self.cost_estimate)
-        self.lagrangian.update(q_cost if self.cost_estimate == "critic" else cost_now * self.qc_thresholds / self.cost_limits)
-        polyak_update(p.critic.parameters(), p.critic_target.parameters(), self.tau)
+        if not self.warming_up:  # the warm-up's fitted critics become the targets at its end
+            self.lagrangian.update(q_cost if self.cost_estimate == "critic" else cost_now * self.qc_thresholds / self.cost_limits)
+            polyak_update(p.critic.parameters(), p.critic_target.parameters(), self.tau)
         polyak_update(p.actor.parameters(), p.actor_target.parameters(), self.tau)
 
         logs = {
@@ -254,3 +257,20 @@ class BEARLag(OfflineAlgorithm):
             logs[f"lagrangian/multiplier/{name}"] = float(self.lagrangian.multipliers[i])
             logs[f"lagrangian/cost_estimate/{name}"] = float(cost_now[i])
         return logs
+
+    @th.no_grad()
+    def _td_targets(self, batch: OfflineBatch, b: int) -> tuple[th.Tensor, th.Tensor]:
+        """Reward targets (B,) from the best of m actor samples, cost targets (K, B) from their mean."""
+        p, nobs = self.policy, batch.next_observations
+        m = self.n_target_samples
+        next_act, _ = p.actor_target.sample(nobs, m, with_log_prob=False)
+        nobs_rep = nobs.unsqueeze(1).expand(-1, m, -1).reshape(b * m, -1)
+        qr_next, qc_next = p.split(p.critic_target(nobs_rep, next_act.reshape(b * m, -1)))
+        lam = self.lmbda
+        vr = (lam * qr_next.min(0).values + (1 - lam) * qr_next.max(0).values).reshape(b, m).max(1).values
+        vc = lam * qc_next.max(1).values + (1 - lam) * qc_next.min(1).values  # (K, B*m): pessimistic for costs
+        vc = vc.reshape(self.n_costs, b, m).mean(-1)
+        not_done = 1.0 - batch.dones.squeeze(-1)
+        yr = batch.rewards.squeeze(-1) + self.gamma * not_done * vr
+        yc = batch.costs.T + self.gamma * not_done * vc
+        return yr, yc

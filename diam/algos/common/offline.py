@@ -91,6 +91,8 @@ def spaces_for_dataset(ds: OfflineDataset) -> tuple[spaces.Box, spaces.Box]:
 
 # First states an "initial" cost estimate evaluates the policy at (see initial_observations).
 INITIAL_STATES = 256
+# Critic warm-up steps of a fresh model when a learner's ``critic_warmup_steps`` is None.
+DEFAULT_CRITIC_WARMUP = 1000
 
 
 class OfflineAlgorithm(BaseAlgorithm):
@@ -114,9 +116,36 @@ class OfflineAlgorithm(BaseAlgorithm):
     # Bumped when a change of defaults changes what ``learn`` produces, so `diam bench` retrains
     # (it enters the train job's key when above 0) instead of reusing results of the old defaults.
     defaults_revision: int = 0
-    # Learners that warm-start critics on Monte-Carlo targets set this (then every batch carries
-    # ``reward_to_go`` and ``cost_to_go``).
-    uses_returns_to_go: bool = False
+    # Learners whose critics warm up on Monte-Carlo returns-to-go before TD learning take a
+    # ``critic_warmup_steps`` argument (None: ``min(DEFAULT_CRITIC_WARMUP, first learn / 6)``, 0:
+    # none); while :attr:`warming_up`, their train_step regresses the critics on the batch's
+    # ``reward_to_go`` and ``cost_to_go`` and leaves the actor and multipliers alone.
+    critic_warmup_steps: int | None = 0
+    _warmup_until: int = 0
+
+    @property
+    def uses_returns_to_go(self) -> bool:
+        """Every batch carries ``reward_to_go`` and ``cost_to_go`` (for the critic warm-up)."""
+        return self.critic_warmup_steps != 0
+
+    @property
+    def warming_up(self) -> bool:
+        return self._n_updates < self._warmup_until
+
+    def _check_critic_warmup(self, steps: int | None) -> int | None:
+        if steps is not None and steps < 0:
+            raise DiamError(f"critic_warmup_steps must be >= 0, got {steps}")
+        return None if steps is None else int(steps)
+
+    def _plan_critic_warmup(self, total_timesteps: int) -> None:
+        # A fresh model warms its critics first (a sixth of a short first run at most, so the
+        # actor still trains); a trained one goes on with TD.
+        if self._n_updates > 0:
+            self._warmup_until = 0
+        elif self.critic_warmup_steps is None:
+            self._warmup_until = min(DEFAULT_CRITIC_WARMUP, total_timesteps // 6)
+        else:
+            self._warmup_until = self.critic_warmup_steps
 
     def __init__(
         self,
@@ -390,6 +419,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._total_timesteps = self.num_timesteps + total_timesteps
         if not self._custom_logger:
             self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        self._plan_critic_warmup(total_timesteps)
         callback = self._init_offline_callback(callback, progress_bar, total_timesteps)
         callback.on_training_start(locals(), globals())
         self.policy.set_training_mode(True)
