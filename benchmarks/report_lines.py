@@ -8,19 +8,17 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
+
+from diam.utils_io import atomic_path
 
 
 def publish(lines: list[str], out: str | os.PathLike | None, append: bool = False) -> str:
     text = "\n".join(lines) + "\n"
     print(text)
-    if out:
-        out = Path(out)
-        if append:
-            with open(out, "a") as fh:
-                fh.write(text + "\n")
-        else:
-            tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    if out and append:
+        with open(out, "a") as fh:
+            fh.write(text + "\n")
+    elif out:
+        with atomic_path(out, force=True) as tmp:
             tmp.write_text(text)
-            os.replace(tmp, out)
     return text

@@ -33,7 +33,6 @@ from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 from diam.errors import DiamError
 
 
-
 class BCQLag(OfflineAlgorithm):
     """BCQ with a PID Lagrangian per constraint.
 

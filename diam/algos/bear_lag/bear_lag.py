@@ -175,9 +175,8 @@ class BEARLag(OfflineAlgorithm):
 
     def train_step(self, batch: OfflineBatch) -> dict[str, float]:
         p = self.policy
-        obs, nobs = batch.observations, batch.next_observations
+        obs = batch.observations
         act = p.scaler.to_unit(batch.actions)  # critics and VAE work in the unit box
-        b = obs.shape[0]
 
         # Behaviour model.
         vae_loss = p.vae.loss(obs, act)
@@ -190,7 +189,7 @@ class BEARLag(OfflineAlgorithm):
         if self.warming_up:
             yr, yc = batch.reward_to_go.squeeze(-1), batch.cost_to_go.T
         else:
-            yr, yc = self._td_targets(batch, b)
+            yr, yc = self._td_targets(batch)
         qr, qc = p.split(p.critic(obs, act))
         reward_loss = (qr - yr).pow(2).mean(-1).sum()
         cost_loss = (qc - yc.unsqueeze(1)).pow(2).mean(-1).sum()
@@ -259,10 +258,10 @@ class BEARLag(OfflineAlgorithm):
         return logs
 
     @th.no_grad()
-    def _td_targets(self, batch: OfflineBatch, b: int) -> tuple[th.Tensor, th.Tensor]:
+    def _td_targets(self, batch: OfflineBatch) -> tuple[th.Tensor, th.Tensor]:
         """Reward targets (B,) from the best of m actor samples, cost targets (K, B) from their mean."""
         p, nobs = self.policy, batch.next_observations
-        m = self.n_target_samples
+        b, m = nobs.shape[0], self.n_target_samples
         next_act, _ = p.actor_target.sample(nobs, m, with_log_prob=False)
         nobs_rep = nobs.unsqueeze(1).expand(-1, m, -1).reshape(b * m, -1)
         qr_next, qc_next = p.split(p.critic_target(nobs_rep, next_act.reshape(b * m, -1)))
