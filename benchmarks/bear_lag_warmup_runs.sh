@@ -10,7 +10,7 @@ PY=${PY:-.venv/bin/python}
 SEEDS=("${@:-0}")
 OUT=benchmarks/results/bear_lag_warmup.md
 paths() { $PY benchmarks/bench_paths.py BallCircle-MultiVel DIAM table2; }
-paths >/dev/null 2>&1 || ${DIAM:-.venv/bin/diam} bench table2 --task BallCircle-MultiVel --method DIAM
+paths >/dev/null 2>&1 || ${DIAM:-.venv/bin/diam} bench table2 --task BallCircle-MultiVel --method DIAM --files
 CAL=(benchmarks/lagrangian_calibration.py --algo bear-lag --cost-limit 20,20,20 --folder runs/calib_bear --plots benchmarks/results/lagrangian)
 COLD=(--config ballmv-bear-diam=threads=1)
 WARM=(--config ballmv-bear-diam-warm=critic_warmup_steps=1000,threads=1)

@@ -5,7 +5,8 @@
 
 Prints `--data PATH --weights PATH` relative to the repository, for
 the small scale of the experiment (Table 1 unless named); exits non-zero when the bench has not
-made them yet (run `diam bench EXPERIMENT --task TASK --method METHOD` first).
+made them yet or a clean clone holds only their results (run `diam bench EXPERIMENT --task TASK
+--method METHOD --files` first: it makes the files without retraining).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ def main(task: str, method: str, experiment: str = "table1") -> int:
     data = job_dir(DEFAULT_CACHE, plan.datasets[task_id]) / "dataset.h5"
     weights = job_dir(DEFAULT_CACHE, plan.weighs[(task_id, method)]) / "weights.h5"
     if not data.exists() or not weights.exists():
-        print(f"not made yet: {data if not data.exists() else weights} (run `diam bench {experiment} --task {task} --method {method}`)", file=sys.stderr)
+        print(f"not made yet: {data if not data.exists() else weights} (run `diam bench {experiment} --task {task} --method {method} --files`)", file=sys.stderr)
         return 1
     print(f"--data {data} --weights {weights}")
     return 0

@@ -57,7 +57,7 @@ py $CAL --data $D --algo bcq-lag --config ballcircle-vanilla-sep=precision=bf16,
 py $CAL --data $D --weights runs/calib/ball200k_safe.h5 --algo bcq-lag --config ballcircle-safe-sep=precision=bf16,target_action=separate --seeds 0
 for T in DroneRun CarRun; do
   t=$(echo $T | tr '[:upper:]' '[:lower:]')
-  py benchmarks/bench_paths.py $T DIAM >/dev/null 2>&1 || py diam bench table1 --task $T --method DIAM
+  py benchmarks/bench_paths.py $T DIAM >/dev/null 2>&1 || py diam bench table1 --task $T --method DIAM --files
   TD=$(py benchmarks/bench_paths.py $T DIAM)
   TC="$CAL $TD --folder runs/calib_tasks --eval-freq 2000 --algo bcq-lag"
   py $TC --config $t-diam=precision=bf16,$LAG --config $t-diam-all=precision=bf16,critic_data=all,$LAG --seeds 0
@@ -74,7 +74,7 @@ echo "## The perturbation model on the bench's six-task data (phi; defaults_revi
 # perturbed candidate and 20,000 steps.
 for T in CarCircle BallRun BallCircle DroneRun CarRun; do
   t=$(echo $T | tr '[:upper:]' '[:lower:]')
-  py benchmarks/bench_paths.py $T DIAM >/dev/null 2>&1 || py diam bench table1 --task $T --method DIAM
+  py benchmarks/bench_paths.py $T DIAM >/dev/null 2>&1 || py diam bench table1 --task $T --method DIAM --files
   TD=$(py benchmarks/bench_paths.py $T DIAM)
   py $CAL $TD --folder runs/calib_tasks --eval-freq 2000 --final-episodes 10 --algo bcq-lag \
     --config $t-bench-diam=precision=bf16 --config $t-bench-diam-phi0=precision=bf16,phi=0 --seeds 0

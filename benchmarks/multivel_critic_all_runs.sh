@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 OUT=benchmarks/results/lagrangian_multivel_critic_all.md
 paths() { $PY benchmarks/bench_paths.py BallCircle-MultiVel "$1" table2; }
-paths DIAM >/dev/null 2>&1 || ${DIAM:-.venv/bin/diam} bench table2 --task BallCircle-MultiVel
+paths DIAM >/dev/null 2>&1 || ${DIAM:-.venv/bin/diam} bench table2 --task BallCircle-MultiVel --method DIAM --method Safe --files
 CAL=(benchmarks/lagrangian_calibration.py --cost-limit 20,20,20 --folder runs/calib_mv --plots benchmarks/results/lagrangian)
 DIAM_RUNS=(--config ballmv-diam-all=critic_data=all,threads=1 --seeds 0 1 2)
 SAFE_RUNS=(--config ballmv-safe-all=critic_data=all,threads=1 --seeds 0 1 2)

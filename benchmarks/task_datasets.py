@@ -33,6 +33,7 @@ PAPER_TASKS = [t for t in RECIPES if not t.startswith("Highway")]
 
 def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path, float]:
     envs = f"_e{recipe.n_envs}" if recipe.n_envs != 1 else ""
+    envs += f"_std{recipe.log_std_init:g}" if recipe.log_std_init else ""
     out = folder / task / f"run{run}_{recipe.steps // 1000}k_{recipe.schedule.replace(':', '-')}{envs}.h5"
     done = out.with_suffix(".done.json")
     if done.exists():
@@ -40,7 +41,7 @@ def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "diam.cli", "collect", task, "--steps", str(recipe.steps),
            "--cost-limit-schedule", recipe.schedule, "--seed", str(run), "--n-envs", str(recipe.n_envs),
-           "--out", str(out), "--force", "--no-progress"]
+           *recipe.collect_options(), "--out", str(out), "--force", "--no-progress"]
     print("$ " + " ".join(cmd[2:]), flush=True)
     start = time.perf_counter()
     subprocess.run(cmd, check=True)
@@ -102,7 +103,7 @@ def describe(task: str, recipe: Recipe, ds, seconds: list[float]) -> tuple[list[
     lines = [
         f"### {task}", "",
         f"- recipe: {recipe.runs} x `diam collect {task} --steps {recipe.steps} --cost-limit-schedule {recipe.schedule} "
-        f"--seed <run> --n-envs {recipe.n_envs}`; {sum(seconds) / 60:.1f} min of collection",
+        f"--seed <run> --n-envs {recipe.n_envs}{''.join(' ' + o for o in recipe.collect_options())}`; {sum(seconds) / 60:.1f} min of collection",
         f"- {traj.n} episodes; safe under {'/'.join(f'{v:g}' for v in limits)}: {safe.mean():.0%}; "
         f"task cost above {2 * limits[0]:g}: {above.mean():.0%}; cost quartiles {', '.join(f'{x:.0f}' for x in q)}",
         f"- normalized reward ({'DSRL range' if info.reward_range else 'data range'} {lo:.1f}..{hi:.1f}): "

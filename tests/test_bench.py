@@ -274,25 +274,33 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
     assert sub.datasets["diam/CarRun-v0"] == plans["table1"].datasets["diam/CarRun-v0"]
 
 
-def test_bench_collect_job_writes_what_diam_collect_writes(tmp_path):
-    """Same recipe and seed, tiny steps: the bench's collect job and `diam collect` give the same episodes."""
+@pytest.mark.parametrize("log_std_init", [0.0, -1.0])
+def test_bench_collect_job_writes_what_diam_collect_writes(tmp_path, monkeypatch, log_std_init):
+    """Same recipe and seed, tiny steps: the bench's collect job and `diam collect` give the same
+    episodes, also for a recipe that sets PPO's initial action noise (which then enters the job's key)."""
     from typer.testing import CliRunner
 
+    from diam.bench import experiments
     from diam.bench.experiments import Overrides, get_experiment
     from diam.bench.jobs import artifact, run_job
     from diam.bench.runner import make_plan
     from diam.cli.app import app
     from diam.datasets import load_dataset
 
+    default_spec = make_plan(get_experiment("table1"), "small", Overrides(collect_steps=600, tasks=("BallCircle",))).datasets[TASK].deps[1]
+    recipe = replace(experiments.RECIPES["BallCircle"], log_std_init=log_std_init)
+    monkeypatch.setitem(experiments.RECIPES, "BallCircle", recipe)
     plan = make_plan(get_experiment("table1"), "small", Overrides(collect_steps=600, tasks=("BallCircle",)))
     spec = plan.datasets[TASK].deps[1]  # run 1: seed 1
+    assert (spec.key == default_spec.key) == (log_std_init == 0.0)  # a default keeps the cached jobs' keys
     cache = tmp_path / "cache"
     result = run_job(spec, str(cache))
     assert result["status"] == "ok", result
     p = spec.params
     out = tmp_path / "cli.h5"
     res = CliRunner().invoke(app, ["collect", "BallCircle", "--steps", str(p["steps"]), "--cost-limit-schedule", p["schedule"],
-                                   "--seed", str(p["seed"]), "--n-envs", str(p["n_envs"]), "--out", str(out), "--no-progress"],
+                                   "--seed", str(p["seed"]), "--n-envs", str(p["n_envs"]), *recipe.collect_options(),
+                                   "--out", str(out), "--no-progress"],
                              catch_exceptions=False)
     assert res.exit_code == 0, res.output
     a, b = load_dataset(artifact(cache, result["dataset_path"])), load_dataset(out)
@@ -411,7 +419,8 @@ def _git(*args, cwd):
 def test_report_only_from_committed_results_and_rerun_for_missing_files(tmp_path, monkeypatch):
     """A sweep's cache committed with the repository's .gitignore (result files, sittings, reports;
     no datasets or models), cloned: --report-only rebuilds the same report; a new method, which
-    needs the dataset file, reruns the jobs that make it first, and only those."""
+    needs the dataset file, reruns the jobs that make it first, and only those; --files makes the
+    rest of the files again without retraining."""
     from typer.testing import CliRunner
 
     from diam.bench import experiments
@@ -488,6 +497,18 @@ def test_report_only_from_committed_results_and_rerun_for_missing_files(tmp_path
     bc_result.write_text(bc_result.read_text().replace(new_data["fingerprint"], "0" * 16))
     runner.invoke(app, ["bench", "tiny", "--report-only", "--cache", "clone"], catch_exceptions=False)
     assert "1 of 2 results were trained on an earlier build" in (clone / "reports" / "bench_tiny.md").read_text()
+
+    # --files: BC's weights file (which no job needed) is made again, nothing is retrained.
+    bc_weigh = plan.weighs[(TASK, "BC")]
+    assert to_run(plan, "clone") == {}
+    assert to_run(replace(plan, rebuild_files=True), "clone") == {bc_weigh.key: "files missing"}
+    res = runner.invoke(app, ["bench", "tiny", "--report-only", "--files", "--cache", "clone"])
+    assert res.exit_code == 1 and "--files and --report-only" in res.output
+    old_train = bc_result.read_text()
+    res = runner.invoke(app, ["bench", "tiny", "--files", "--backend", "serial", "--cache", "clone"], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    assert "1 to run (1 cached but rerun for their missing files)" in res.stderr
+    assert (clone / "jobs" / bc_weigh.name / "weights.h5").is_file() and bc_result.read_text() == old_train
 
 
 def test_paper_numbers_are_the_shared_reference():

@@ -63,6 +63,16 @@ class Recipe:
     runs: int = 2
     n_envs: int = 1
     limits: tuple[float, ...] = (20.0,)
+    log_std_init: float = 0.0  # --log-std-init: PPO's initial action noise (0: SB3's std 1)
+
+    def collect_params(self) -> dict[str, float]:
+        """The collect job's settings beyond steps, schedule and envs; a default stays out of the
+        job's key, so the cache keeps the jobs of recipes that do not set it."""
+        return {"log_std_init": self.log_std_init} if self.log_std_init != 0.0 else {}
+
+    def collect_options(self) -> list[str]:
+        """The same settings as `diam collect` options."""
+        return [opt for k, v in self.collect_params().items() for opt in ("--" + k.replace("_", "-"), f"{v:g}")]
 
 
 # The one recipe table (benchmarks/task_datasets.py measures its coverage). Two agents of 200k

@@ -483,7 +483,7 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
                 plot_lines.append(f"![{task_base(t)} weighted data]({p.name})")
             else:
                 plot_lines.append(f"({task_base(t)}: the weighted-data scatter needs the dataset and weights files, which this "
-                                  f"cache does not hold; `{run_command(plan, cache)}` rebuilds them.)")
+                                  f"cache does not hold; `{run_command(plan, cache)} --files` rebuilds them.)")
 
     s = plan.scale
     sittings = read_sittings(cache, exp.name, plan.scale_name, {sp.name for specs in plan.stages for sp in specs})

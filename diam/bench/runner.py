@@ -34,6 +34,7 @@ class Plan:
     datasets: dict[str, JobSpec] = field(default_factory=dict)
     weighs: dict[tuple[str, str], JobSpec] = field(default_factory=dict)  # (task, method label)
     trains: dict[tuple[str, str, int], JobSpec] = field(default_factory=dict)  # (task, label, seed)
+    rebuild_files: bool = False  # `--files`: rerun cached dataset and weigh jobs whose files are gone
 
     @property
     def n_jobs(self) -> int:
@@ -115,7 +116,8 @@ def make_plan(
             recipe = recipe_for(task)
             stage_specs = tuple(
                 JobSpec.make("collect", {"task": task, "run": i, "schedule": recipe.schedule, "n_envs": recipe.n_envs,
-                                         "steps": scale.collect_steps_per_run or recipe.steps, "seed": i})
+                                         "steps": scale.collect_steps_per_run or recipe.steps, "seed": i,
+                                         **recipe.collect_params()})
                 for i in range(recipe.runs)
             )
             collect_specs.extend(stage_specs)
@@ -178,9 +180,12 @@ class RunLog:
 def to_run(plan: Plan, cache: str | os.PathLike) -> dict[str, str]:
     """The jobs a run must do, key -> why: "new" (no stored result) or "files missing" (a stored
     result whose dataset or weights file is gone, e.g. in a clean clone, that a job which runs
-    needs). A stored result whose files nobody needs counts as done."""
+    needs). A stored result whose files nobody needs counts as done, unless the plan rebuilds
+    files (``rebuild_files``): then every dataset and weights file is wanted, none retrained."""
     need: dict[str, str] = {}
     wanted: set[str] = set()  # jobs whose files a job that runs reads
+    if plan.rebuild_files:
+        wanted.update(s.key for s in (*plan.datasets.values(), *plan.weighs.values()))
     for specs in reversed(plan.stages):  # a job's dependencies are in earlier stages
         for s in specs:
             r = cached_result(cache, s)

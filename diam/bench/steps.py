@@ -40,7 +40,8 @@ def run_collect(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     _one_thread()
     out = folder / "dataset.h5"
     res = collect(CollectSettings(task=params["task"], steps=int(params["steps"]), out=out, seed=int(params["seed"]),
-                                  schedule=params["schedule"], n_envs=int(params["n_envs"]), force=True, device="cpu"))
+                                  schedule=params["schedule"], n_envs=int(params["n_envs"]), force=True, device="cpu",
+                                  log_std_init=float(params.get("log_std_init", 0.0))))
     if res.interrupted:
         raise RuntimeError("collection was interrupted")
     return {"dataset_path": str(out), "n_episodes": res.n_episodes, "env_steps": res.env_steps,

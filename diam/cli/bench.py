@@ -52,6 +52,11 @@ def bench_command(
     device: str = typer.Option("auto", "--device", help="Torch device for training: auto (the GPU when present), cpu or cuda."),
     precision: str = typer.Option("fp32", "--precision", help="Training precision, as `diam train --precision`: fp32, or bf16 (where native; about 2x faster Q-learning steps on a CPU with AMX). Part of each train job's cache key (fp32 jobs keep theirs)."),
     report_only: bool = typer.Option(False, "--report-only", help="Write the report from cached results without running anything."),
+    files: bool = typer.Option(
+        False, "--files", help="Also rebuild the dataset and weights files that cached results name but this cache lacks "
+        "(a clean clone holds results only), without retraining: for the weighted-data scatter plot and for experiments "
+        "on the bench's data (benchmarks/bench_paths.py).",
+    ),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the jobs by kind, how many are cached and the estimated wall time, then exit."),
     list_: bool = typer.Option(False, "--list", help="List the experiments and exit."),
 ) -> None:
@@ -78,6 +83,8 @@ def bench_command(
         raise DiamError("--address is for --backend ray")
     if dry_run and report_only:
         raise DiamError("--dry-run and --report-only do not go together")
+    if files and report_only:
+        raise DiamError("--files and --report-only do not go together: --files runs the jobs that rebuild the files")
     if report_only and not (cache / "jobs").is_dir():  # nothing to report; write no folders
         raise DiamError(f"--report-only: {cache} holds no job results (no jobs/ folder); give the cache a bench run used")
     if device not in ("auto", "cpu", "cuda"):
@@ -119,6 +126,7 @@ def bench_command(
     for t, p in data_paths.items():
         check_data_file(p, t, every_task.cost_names[t])
     plan = make_plan(exp, scale, ov, data=data_paths, **hw)  # what this run does
+    plan.rebuild_files = files
     report_plan = make_plan(exp, scale, report_ov, data=data_paths, **hw)
     out_dir = out or cache / "reports"
 

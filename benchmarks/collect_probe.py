@@ -1,0 +1,130 @@
+"""Short PPO-Lagrangian collections of one task under several agent settings, side by side (issue 13).
+
+Where a recipe's data miss a coverage target (DroneCircle: the drones flip before the episode
+ends), this probes what the agent's settings change at a fraction of the recipe's budget: one
+`diam collect` per config (the task's recipe schedule, seed 0, one env, one torch thread), two
+at a time, then the coverage of each run's episodes, overall and in its last quarter (what the
+agent has learnt by then).
+
+    uv run --frozen --all-extras python benchmarks/collect_probe.py --task DroneCircle --steps 300000 \
+        --config base= --config std-1=log_std_init=-1 --out benchmarks/results/collect_probe_dronecircle.md
+
+A config is NAME=key=value,...: keys that are `diam collect` settings (log_std_init,
+learning_rate, rollout_steps, batch_size, n_epochs) set those; `net=256-256` sets both trunks'
+widths; any other key goes to PPO as is (gamma, gae_lambda, ent_coef, ...). Each run's dataset
+stays under --folder (git-ignored runs/ by default); a finished run is reused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from diam.bench.experiments import RECIPES
+from diam.bench.jobs import cpu_model
+from report_lines import publish
+
+SETTING_KEYS = {"log_std_init": float, "learning_rate": float, "rollout_steps": int, "batch_size": int, "n_epochs": int}
+
+
+def parse_config(text: str) -> tuple[str, dict[str, str]]:
+    name, _, body = text.partition("=")
+    params = dict(kv.split("=", 1) for kv in body.split(",") if kv)
+    return name, params
+
+
+def settings_kwargs(params: dict[str, str]) -> dict:
+    kwargs, ppo = {}, {}
+    for key, value in params.items():
+        if key in SETTING_KEYS:
+            kwargs[key] = SETTING_KEYS[key](value)
+        elif key == "net":
+            width = [int(w) for w in value.split("-")]
+            ppo["policy_kwargs"] = {"net_arch": {"pi": width, "vf": width}}
+        else:
+            ppo[key] = float(value)
+    return {**kwargs, "ppo_kwargs": ppo}
+
+
+def collect(task: str, steps: int, name: str, params: dict[str, str], folder: Path, seed: int) -> tuple[Path, float]:
+    from diam.pipeline.jobs import collect as run
+    from diam.pipeline.settings import CollectSettings
+
+    out = folder / task / f"{name}_{steps // 1000}k_s{seed}.h5"
+    done = out.with_suffix(".done.json")
+    if done.exists():
+        return out, json.loads(done.read_text())["seconds"]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    settings = CollectSettings(task=task, steps=steps, out=out, schedule=RECIPES[task].schedule, seed=seed,
+                               force=True, **settings_kwargs(params))
+    start = time.perf_counter()
+    run(settings)
+    seconds = time.perf_counter() - start
+    done.write_text(json.dumps({"seconds": seconds, "params": params}))
+    return out, seconds
+
+
+def row(task: str, name: str, params: dict[str, str], path: Path, seconds: float) -> str:
+    from diam.datasets import Trajectories, load_dataset
+    from diam.wrappers import resolve_task
+
+    traj = Trajectories.from_dataset(load_dataset(path))
+    lo, hi = resolve_task(task).reward_range
+    nr = (traj.returns - lo) / (hi - lo)
+    limits = np.asarray(RECIPES[task].limits)
+    safe = (traj.cost_returns <= limits).all(axis=1)
+    above = traj.cost_returns[:, 0] > 2 * limits[0]
+    last = slice(3 * traj.n // 4, None)
+    best_safe = nr[safe].max() if safe.any() else float("nan")
+    shown = ", ".join(f"{k}={v}" for k, v in params.items()) or "recipe's"
+    return (f"| {name} | {shown} | {traj.n} | {traj.lengths.mean():.0f} / {traj.lengths[last].mean():.0f} | "
+            f"{safe.mean():.0%} | {above.mean():.0%} | {best_safe:.2f} | {nr.max():.2f} | {nr[last].mean():.2f} | "
+            f"{seconds / 60:.1f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="DroneCircle", choices=sorted(RECIPES))
+    ap.add_argument("--steps", type=int, default=300_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--config", action="append", required=True)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--folder", type=Path, default=Path("runs/collect_probe"))
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--note", default="")
+    args = ap.parse_args()
+    configs = [parse_config(c) for c in args.config]
+    for _, params in configs:
+        settings_kwargs(params)  # a bad value fails here, before any run starts
+    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(collect, args.task, args.steps, n, p, args.folder, args.seed) for n, p in configs]
+        results = [f.result() for f in futures]
+    recipe = RECIPES[args.task]
+    command = (f"uv run --frozen --all-extras python benchmarks/collect_probe.py --task {args.task} --steps {args.steps}"
+               + (f" --seed {args.seed}" if args.seed else "") + "".join(f" --config {c}" for c in args.config))
+    lines = [
+        f"# {args.task} collection: PPO-Lagrangian settings against coverage at {args.steps // 1000}k steps", "",
+        f"`{command}` (seed {args.seed}, schedule {recipe.schedule}, one env, one torch thread per run, "
+        f"{args.workers} runs at a time).", "",
+        f"Normalized reward over DSRL's range; safe: every cost <= {'/'.join(f'{v:g}' for v in recipe.limits)}; "
+        "last quarter: the run's last quarter of episodes.", "",
+        "| config | settings | episodes | mean length (all / last quarter) | safe | task cost > 2x limit | best safe | best | mean reward, last quarter | minutes |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    lines += [row(args.task, n, p, path, s) for (n, p), (path, s) in zip(configs, results)]
+    lines += ["", f"Machine: {cpu_model()}, {os.cpu_count()} cores; {started} to "
+              f"{time.strftime('%H:%M UTC', time.gmtime())}. {args.note}"]
+    print("\n".join(lines))
+    publish(lines, args.out)
+
+
+if __name__ == "__main__":
+    main()
