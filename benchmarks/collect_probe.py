@@ -2,11 +2,11 @@
 
 Where a recipe's data miss a coverage target (DroneCircle: the drones flip before the episode
 ends), this probes what the agent's settings change at a fraction of the recipe's budget: one
-`diam collect` per config (the task's recipe schedule, seed 0, one env, one torch thread), two
+`diam collect` per config and seed (the task's recipe schedule, one env, one torch thread), two
 at a time, then the coverage of each run's episodes, overall and in its last quarter (what the
 agent has learnt by then).
 
-    uv run --frozen --all-extras python benchmarks/collect_probe.py --task DroneCircle --steps 300000 \
+    uv run --frozen --all-extras python benchmarks/collect_probe.py --task DroneCircle --steps 1000000 --seeds 0 1 \
         --config base= --config std-1=log_std_init=-1 --out benchmarks/results/collect_probe_dronecircle.md
 
 A config is NAME=key=value,...: keys that are `diam collect` settings (log_std_init,
@@ -71,20 +71,22 @@ def collect(task: str, steps: int, name: str, params: dict[str, str], folder: Pa
     return out, seconds
 
 
-def row(task: str, name: str, params: dict[str, str], path: Path, seconds: float) -> str:
+def row(task: str, label: str, params: dict[str, str], paths: list[Path], seconds: float) -> str:
+    """One table row over the episodes of ``paths`` (one run, or a config's runs merged)."""
     from diam.datasets import Trajectories, load_dataset
     from diam.wrappers import resolve_task
 
-    traj = Trajectories.from_dataset(load_dataset(path))
+    parts = [Trajectories.from_dataset(load_dataset(p)) for p in paths]
+    returns, costs, lengths = (np.concatenate([getattr(t, k) for t in parts]) for k in ("returns", "cost_returns", "lengths"))
     lo, hi = resolve_task(task).reward_range
-    nr = (traj.returns - lo) / (hi - lo)
+    nr = (returns - lo) / (hi - lo)
     limits = np.asarray(RECIPES[task].limits)
-    safe = (traj.cost_returns <= limits).all(axis=1)
-    above = traj.cost_returns[:, 0] > 2 * limits[0]
-    last = slice(3 * traj.n // 4, None)
+    safe = (costs <= limits).all(axis=1)
+    above = costs[:, 0] > 2 * limits[0]
+    last = np.concatenate([np.arange(t.n) >= 3 * t.n // 4 for t in parts])  # each run's last quarter
     best_safe = nr[safe].max() if safe.any() else float("nan")
     shown = ", ".join(f"{k}={v}" for k, v in params.items()) or "recipe's"
-    return (f"| {name} | {shown} | {traj.n} | {traj.lengths.mean():.0f} / {traj.lengths[last].mean():.0f} | "
+    return (f"| {label} | {shown} | {len(returns)} | {lengths.mean():.0f} / {lengths[last].mean():.0f} | "
             f"{safe.mean():.0%} | {above.mean():.0%} | {best_safe:.2f} | {nr.max():.2f} | {nr[last].mean():.2f} | "
             f"{seconds / 60:.1f} |")
 
@@ -93,7 +95,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="DroneCircle", choices=sorted(RECIPES))
     ap.add_argument("--steps", type=int, default=300_000)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="one run per config and seed (the recipe's runs are seeds 0, 1)")
     ap.add_argument("--config", action="append", required=True)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--folder", type=Path, default=Path("runs/collect_probe"))
@@ -103,25 +105,32 @@ def main() -> None:
     configs = [parse_config(c) for c in args.config]
     for _, params in configs:
         settings_kwargs(params)  # a bad value fails here, before any run starts
-    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    runs = [(n, p, seed) for n, p in configs for seed in args.seeds]
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(collect, args.task, args.steps, n, p, args.folder, args.seed) for n, p in configs]
-        results = [f.result() for f in futures]
+        futures = [pool.submit(collect, args.task, args.steps, n, p, args.folder, seed) for n, p, seed in runs]
+        results = dict(zip([(n, seed) for n, _, seed in runs], (f.result() for f in futures)))
     recipe = RECIPES[args.task]
     command = (f"uv run --frozen --all-extras python benchmarks/collect_probe.py --task {args.task} --steps {args.steps}"
-               + (f" --seed {args.seed}" if args.seed else "") + "".join(f" --config {c}" for c in args.config))
+               + (f" --seeds {' '.join(map(str, args.seeds))}" if args.seeds != [0] else "")
+               + "".join(f" --config {c}" for c in args.config))
     lines = [
         f"# {args.task} collection: PPO-Lagrangian settings against coverage at {args.steps // 1000}k steps", "",
-        f"`{command}` (seed {args.seed}, schedule {recipe.schedule}, one env, one torch thread per run, "
-        f"{args.workers} runs at a time).", "",
+        f"`{command}` (schedule {recipe.schedule}, one env, one torch thread per run, {args.workers} runs at a time).", "",
         f"Normalized reward over DSRL's range; safe: every cost <= {'/'.join(f'{v:g}' for v in recipe.limits)}; "
-        "last quarter: the run's last quarter of episodes.", "",
+        "last quarter: each run's last quarter of episodes; minutes: each run's own wall time (summed for merged rows).", "",
         "| config | settings | episodes | mean length (all / last quarter) | safe | task cost > 2x limit | best safe | best | mean reward, last quarter | minutes |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    lines += [row(args.task, n, p, path, s) for (n, p), (path, s) in zip(configs, results)]
-    lines += ["", f"Machine: {cpu_model()}, {os.cpu_count()} cores; {started} to "
-              f"{time.strftime('%H:%M UTC', time.gmtime())}. {args.note}"]
+    for n, p in configs:
+        for seed in args.seeds:
+            path, seconds = results[(n, seed)]
+            lines.append(row(args.task, f"{n}, seed {seed}" if len(args.seeds) > 1 else n, p, [path], seconds))
+        if len(args.seeds) > 1:
+            mine = [results[(n, seed)] for seed in args.seeds]
+            lines.append(row(args.task, f"**{n}, seeds merged**", p, [m[0] for m in mine], sum(m[1] for m in mine)))
+    ended = [time.gmtime(path.with_suffix(".done.json").stat().st_mtime) for path, _ in results.values()]
+    lines += ["", f"Machine: {cpu_model()}, {os.cpu_count()} cores; runs ended "
+              f"{time.strftime('%Y-%m-%d %H:%M', min(ended))} to {time.strftime('%H:%M UTC', max(ended))}. {args.note}"]
     print("\n".join(lines))
     publish(lines, args.out)
 
