@@ -258,6 +258,7 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
     assert RECIPES["CarRun"] == Recipe(steps=200_000, schedule="160,80,40,20,5", runs=2, n_envs=1)
     assert RECIPES["BallCircle"] == Recipe(steps=200_000, schedule="80,40,20,5", runs=2, n_envs=1)
     assert RECIPES["CarCircle"] == Recipe(steps=1_000_000, schedule="160,80,40,20,5", runs=2, n_envs=1)
+    assert RECIPES["DroneCircle"] == Recipe(steps=2_000_000, schedule="160,80,40,20,5", log_std_init=-1.0)
     assert RECIPES["DroneCircle-MultiVel"] == Recipe(1_000_000, "160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
     plans = {name: make_plan(get_experiment(name), "small") for name in ("table1", "fig4", "table2")}
     for name, tasks, n_methods in (("table1", BULLET, 9), ("fig4", BULLET, 8), ("table2", MULTIVEL, 5)):
@@ -267,7 +268,8 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
             recipe = RECIPES[task_option(task)]
             runs = [d.params for d in plan.datasets[task].deps]
             assert [r["seed"] for r in runs] == list(range(recipe.runs))
-            assert all((r["steps"], r["schedule"], r["n_envs"]) == (recipe.steps, recipe.schedule, recipe.n_envs) for r in runs)
+            assert all((r["steps"], r["schedule"], r["n_envs"], r.get("log_std_init", 0.0))
+                       == (recipe.steps, recipe.schedule, recipe.n_envs, recipe.log_std_init) for r in runs)
     assert plans["table1"].datasets == plans["fig4"].datasets  # the two experiments share their data
     sub = make_plan(get_experiment("table1"), "small", Overrides(tasks=("CarRun",)))
     assert sub.tasks == ("diam/CarRun-v0",) and len(sub.trains) == 27

@@ -89,7 +89,10 @@ RECIPES: dict[str, Recipe] = {
     # (bench collect jobs of 2026-12-15): 1M-step agents fit the 30-minute budget. An unconstrained
     # first stage (160) keeps tempting episodes; BallRun's tight stages are where safe speed is learnt.
     "CarCircle": Recipe(steps=1_000_000, schedule="160,80,40,20,5"),
-    "DroneCircle": Recipe(steps=1_000_000, schedule="160,80,40,20,5"),
+    # The drones flip under PPO's initial action noise (std 1): 2 x 1M reached a best safe episode
+    # of 0.33 with episodes of 142-175 of 300 steps. A noise of std 0.37 (log-std -1) keeps them
+    # up: 2 x 1M 0.47, 2 x 2M 0.64 (27 min side by side; benchmarks/results/collect_probe_dronecircle.md).
+    "DroneCircle": Recipe(steps=2_000_000, schedule="160,80,40,20,5", log_std_init=-1.0),
     "BallRun": Recipe(steps=1_000_000, schedule="80,40,20,10,5"),
     # A looser first stage: 80,40,20,5 left only 24% of the episodes above twice the limit;
     # this gives 58% (best safe 0.67, 39% safe; 9.3 min).

@@ -44,7 +44,7 @@ def collect_command(
     pid: str = typer.Option("0.05,0.01,0.05", "--pid", help="PID gains Kp,Ki,Kd of the Lagrange multiplier update (Stooke et al. 2020)."),
     log_std_init: float = typer.Option(
         0.0, "--log-std-init", help="PPO's initial log standard deviation of its Gaussian actions (SB3's log_std_init): "
-        "0 is noise of std 1 on actions in [-1, 1]; -2 (std 0.14) keeps a highway car longer on the road while it learns (docs/COLLECT.md)."
+        "0 is noise of std 1 on actions in [-1, 1]; -1 (std 0.37) keeps a Bullet drone from flipping, -2 (std 0.14) a highway car longer on the road while it learns (docs/COLLECT.md)."
     ),
     threads: int = o.threads_option(help="Torch threads in the main process (1 is fastest for these small networks)."),
     device: str = typer.Option("cpu", "--device", help=o.DEVICE_HELP + " PPO's small networks step fastest on the CPU."),
