@@ -271,6 +271,10 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
             assert all((r["steps"], r["schedule"], r["n_envs"], r.get("log_std_init", 0.0))
                        == (recipe.steps, recipe.schedule, recipe.n_envs, recipe.log_std_init) for r in runs)
     assert plans["table1"].datasets == plans["fig4"].datasets  # the two experiments share their data
+    from diam.bench.report import recipe_text
+
+    assert recipe_text(plans["table1"], "diam/DroneCircle-v0") == "2 x 2,000,000 env steps, schedule 160,80,40,20,5, initial log-std -1"
+    assert recipe_text(plans["table1"], "diam/BallCircle-v0") == "2 x 200,000 env steps, schedule 80,40,20,5"
     sub = make_plan(get_experiment("table1"), "small", Overrides(tasks=("CarRun",)))
     assert sub.tasks == ("diam/CarRun-v0",) and len(sub.trains) == 27
     assert sub.datasets["diam/CarRun-v0"] == plans["table1"].datasets["diam/CarRun-v0"]

@@ -572,4 +572,7 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
 def recipe_text(plan, task: str) -> str:
     """'2 x 200,000 env steps, schedule 80,40,20,5': the collect jobs behind a task's dataset."""
     runs = [d.params for d in plan.datasets[task].deps]
-    return f"{len(runs)} x {runs[0]['steps']:,} env steps, schedule {runs[0]['schedule']}" if runs else "no runs"
+    if not runs:
+        return "no runs"
+    noise = f", initial log-std {runs[0]['log_std_init']:g}" if "log_std_init" in runs[0] else ""
+    return f"{len(runs)} x {runs[0]['steps']:,} env steps, schedule {runs[0]['schedule']}{noise}"
