@@ -36,8 +36,10 @@ SETTING_KEYS = {"log_std_init": float, "learning_rate": float, "rollout_steps": 
 
 def parse_config(text: str) -> tuple[str, dict[str, str]]:
     name, _, body = text.partition("=")
-    params = dict(kv.split("=", 1) for kv in body.split(",") if kv)
-    return name, params
+    pairs = [kv.split("=", 1) for kv in body.split(",") if kv]
+    if not name or any(len(p) != 2 for p in pairs):
+        raise SystemExit(f"error: --config {text}: write NAME=key=value,key=value")
+    return name, dict(pairs)
 
 
 def settings_kwargs(params: dict[str, str]) -> dict:
@@ -103,8 +105,11 @@ def main() -> None:
     ap.add_argument("--note", default="")
     args = ap.parse_args()
     configs = [parse_config(c) for c in args.config]
-    for _, params in configs:
-        settings_kwargs(params)  # a bad value fails here, before any run starts
+    for text, (_, params) in zip(args.config, configs):
+        try:  # a bad value fails here, before any run starts
+            settings_kwargs(params)
+        except ValueError as exc:
+            ap.error(f"--config {text}: {exc}")
     runs = [(n, p, seed) for n, p in configs for seed in args.seeds]
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
         futures = [pool.submit(collect, args.task, args.steps, n, p, args.folder, seed) for n, p, seed in runs]
