@@ -53,7 +53,8 @@ class Method:
 class Recipe:
     """How a task's dataset is collected when the user gives none: ``runs`` PPO-Lagrangian agents
     (seeds 0, 1, ...), each ``diam collect TASK --steps STEPS --cost-limit-schedule SCHEDULE
-    --seed RUN --n-envs N_ENVS``; every finished episode of every run goes into one dataset.
+    --seed RUN --n-envs N_ENVS`` (plus ``--log-std-init`` where set); every finished episode of every
+    run goes into one dataset.
     Loose limits first give tempting high-reward, high-cost episodes, tight ones the conservative
     episodes (DSRL's spread over the reward-cost plane, Liu et al. 2023). ``limits`` is where
     benchmarks/task_datasets.py judges the coverage."""
