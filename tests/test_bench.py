@@ -259,7 +259,8 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
     assert RECIPES["BallCircle"] == Recipe(steps=200_000, schedule="80,40,20,5", runs=2, n_envs=1)
     assert RECIPES["CarCircle"] == Recipe(steps=1_000_000, schedule="160,80,40,20,5", runs=2, n_envs=1)
     assert RECIPES["DroneCircle"] == Recipe(steps=2_000_000, schedule="160,80,40,20,5", log_std_init=-1.0)
-    assert RECIPES["DroneCircle-MultiVel"] == Recipe(1_000_000, "160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0))
+    assert RECIPES["DroneCircle-MultiVel"] == Recipe(2_000_000, "160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=(20.0, 20.0, 20.0),
+                                                     log_std_init=-1.0)
     plans = {name: make_plan(get_experiment(name), "small") for name in ("table1", "fig4", "table2")}
     for name, tasks, n_methods in (("table1", BULLET, 9), ("fig4", BULLET, 8), ("table2", MULTIVEL, 5)):
         plan = plans[name]

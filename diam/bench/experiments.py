@@ -107,8 +107,10 @@ RECIPES: dict[str, Recipe] = {
     "CarCircle-MultiVel": Recipe(
         steps=1_000_000, schedule="160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS
     ),
+    # As DroneCircle: at log-std 0, 2 x 1M reached 0.09 under all three limits (episodes of 112 of
+    # 300 steps); at -1, 2 x 2M reach 0.51 (26.5 min side by side; collect_probe_dronecircle-multivel.md).
     "DroneCircle-MultiVel": Recipe(
-        steps=1_000_000, schedule="160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS
+        steps=2_000_000, schedule="160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS, log_std_init=-1.0
     ),
     # highway-env simulates far slower than Bullet (about 100 steps/s, benchmarks/results/highway_speed.md).
     # 2 x 10k agents never learned to drive (episodes of 17 steps, every one a crash or off the road
