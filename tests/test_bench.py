@@ -372,11 +372,11 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     out = res.stdout
     assert "(small scale): 198 jobs, 0 cached, 198 to run on 2 worker(s)" in out
     # 12 collect jobs at the default rates (per robot), 2 at a time: Ball 2 x 200k + 2 x 1M, Car 2 x 1M +
-    # 2 x 200k, Drone 2 x 1M + 2 x 400k.
+    # 2 x 200k, Drone 2 x 2M + 2 x 400k.
     rate = COLLECT_SECONDS_PER_STEP
-    seconds = 2 * (rate["Ball"] * 1_200_000 + rate["Car"] * 1_200_000 + rate["Drone"] * 1_400_000) / 2
-    assert seconds == pytest.approx(2500)
-    assert "collect    12 jobs,    0 cached,   12 to run: about 42 min from the defaults" in out
+    seconds = 2 * (rate["Ball"] * 1_200_000 + rate["Car"] * 1_200_000 + rate["Drone"] * 2_400_000) / 2
+    assert seconds == pytest.approx(3060)
+    assert "collect    12 jobs,    0 cached,   12 to run: about 51 min from the defaults" in out
     assert "train     162 jobs,    0 cached,  162 to run:" in out and "Estimated wall time: about 5 h" in out
     assert not (cache / "jobs").exists() and not (cache / "reports").exists()  # nothing ran, no report
 
