@@ -95,7 +95,8 @@ def row(task: str, label: str, params: dict[str, str], paths: list[Path], second
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--task", default="DroneCircle", choices=sorted(RECIPES))
+    # Rows normalize by DSRL's reward range, which highway has none of (highway_collect_noise.py probes it).
+    ap.add_argument("--task", default="DroneCircle", choices=sorted(t for t in RECIPES if not t.startswith("Highway")))
     ap.add_argument("--steps", type=int, default=300_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="one run per config and seed (the recipe's runs are seeds 0, 1)")
     ap.add_argument("--config", action="append", required=True)
