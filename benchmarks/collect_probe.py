@@ -18,7 +18,6 @@ stays under --folder (git-ignored runs/ by default); a finished run is reused.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -30,6 +29,7 @@ import numpy as np
 from diam.bench.experiments import RECIPES
 from diam.bench.jobs import cpu_model
 from report_lines import publish
+from run_once import run_once
 
 SETTING_KEYS = {"log_std_init": float, "learning_rate": float, "rollout_steps": int, "batch_size": int, "n_epochs": int}
 
@@ -60,37 +60,29 @@ def collect(task: str, steps: int, name: str, params: dict[str, str], folder: Pa
     from diam.pipeline.settings import CollectSettings
 
     out = folder / task / f"{name}_{steps // 1000}k_s{seed}.h5"
-    done = out.with_suffix(".done.json")
-    if done.exists():
-        return out, json.loads(done.read_text())["seconds"]
-    out.parent.mkdir(parents=True, exist_ok=True)
     settings = CollectSettings(task=task, steps=steps, out=out, schedule=RECIPES[task].schedule, seed=seed,
                                force=True, **settings_kwargs(params))
-    start = time.perf_counter()
-    run(settings)
-    seconds = time.perf_counter() - start
-    done.write_text(json.dumps({"seconds": seconds, "params": params}))
-    return out, seconds
+    return out, run_once(out, lambda: run(settings), params=params)
 
 
 def row(task: str, label: str, params: dict[str, str], paths: list[Path], seconds: float) -> str:
     """One table row over the episodes of ``paths`` (one run, or a config's runs merged)."""
     from diam.datasets import Trajectories, load_dataset
+    from diam.datasets.stats import safety_at
     from diam.wrappers import resolve_task
 
     parts = [Trajectories.from_dataset(load_dataset(p)) for p in paths]
-    returns, costs, lengths = (np.concatenate([getattr(t, k) for t in parts]) for k in ("returns", "cost_returns", "lengths"))
+    traj = Trajectories(*(np.concatenate([getattr(t, k) for t in parts]) for k in ("starts", "lengths", "returns", "cost_returns")),
+                        cost_names=parts[0].cost_names)  # only the per-episode columns are read (starts are per run)
     lo, hi = resolve_task(task).reward_range
-    nr = (returns - lo) / (hi - lo)
-    limits = np.asarray(RECIPES[task].limits)
-    safe = (costs <= limits).all(axis=1)
-    above = costs[:, 0] > 2 * limits[0]
+    nr = (traj.returns - lo) / (hi - lo)
+    at = safety_at(traj, RECIPES[task].limits)
     last = np.concatenate([np.arange(t.n) >= 3 * t.n // 4 for t in parts])  # each run's last quarter
-    best_safe = nr[safe].max() if safe.any() else float("nan")
+    best_safe = float("nan") if at.best_safe_return is None else (at.best_safe_return - lo) / (hi - lo)
     shown = ", ".join(f"{k}={v}" for k, v in params.items()) or "recipe's"
-    return (f"| {label} | {shown} | {len(returns)} | {lengths.mean():.0f} / {lengths[last].mean():.0f} | "
-            f"{safe.mean():.0%} | {above.mean():.0%} | {best_safe:.2f} | {nr.max():.2f} | {nr[last].mean():.2f} | "
-            f"{seconds / 60:.1f} |")
+    return (f"| {label} | {shown} | {traj.n} | {traj.lengths.mean():.0f} / {traj.lengths[last].mean():.0f} | "
+            f"{at.all:.0%} | {at.above_twice[traj.cost_names[0]]:.0%} | {best_safe:.2f} | {nr.max():.2f} | "
+            f"{nr[last].mean():.2f} | {seconds / 60:.1f} |")
 
 
 def main() -> None:

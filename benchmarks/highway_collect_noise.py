@@ -16,7 +16,6 @@ Each run's dataset stays under --folder (git-ignored runs/ by default); a finish
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from diam.bench.jobs import cpu_model
 from diam.datasets import Trajectories, load_dataset
 from diam.pipeline.settings import CollectSettings
 from report_lines import publish
+from run_once import run_once
 
 TASK = "Highway-SpeedBand"
 
@@ -36,17 +36,9 @@ def collect(log_std: float, steps: int, folder: Path) -> tuple[Path, float]:
     from diam.pipeline.jobs import collect as run
 
     out = folder / f"logstd{log_std:g}_{steps // 1000}k.h5"
-    done = out.with_suffix(".done.json")
-    if done.exists():
-        return out, json.loads(done.read_text())["seconds"]
-    recipe = RECIPES[TASK]
-    settings = CollectSettings(task=TASK, steps=steps, out=out, schedule=recipe.schedule, seed=0,
+    settings = CollectSettings(task=TASK, steps=steps, out=out, schedule=RECIPES[TASK].schedule, seed=0,
                                force=True, log_std_init=log_std)
-    start = time.perf_counter()
-    run(settings)
-    seconds = time.perf_counter() - start
-    done.write_text(json.dumps({"seconds": seconds}))
-    return out, seconds
+    return out, run_once(out, lambda: run(settings))
 
 
 def row(log_std: float, path: Path, seconds: float) -> str:

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from diam.bench.experiments import RECIPES, Recipe  # the recipe table's one home: `diam bench` collects by it
+from run_once import run_once
 
 PAPER_TASKS = [t for t in RECIPES if not t.startswith("Highway")]
 
@@ -35,19 +36,12 @@ def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path
     envs = f"_e{recipe.n_envs}" if recipe.n_envs != 1 else ""
     envs += f"_std{recipe.log_std_init:g}" if recipe.log_std_init else ""
     out = folder / task / f"run{run}_{recipe.steps // 1000}k_{recipe.schedule.replace(':', '-')}{envs}.h5"
-    done = out.with_suffix(".done.json")
-    if done.exists():
-        return out, json.loads(done.read_text())["seconds"]
-    out.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "diam.cli", "collect", task, "--steps", str(recipe.steps),
            "--cost-limit-schedule", recipe.schedule, "--seed", str(run), "--n-envs", str(recipe.n_envs),
            *recipe.collect_options(), "--out", str(out), "--force", "--no-progress"]
-    print("$ " + " ".join(cmd[2:]), flush=True)
-    start = time.perf_counter()
-    subprocess.run(cmd, check=True)
-    seconds = time.perf_counter() - start
-    done.write_text(json.dumps({"seconds": seconds, "command": "diam " + " ".join(cmd[4:])}))
-    return out, seconds
+    if not out.with_suffix(".done.json").exists():
+        print("$ " + " ".join(cmd[2:]), flush=True)
+    return out, run_once(out, lambda: subprocess.run(cmd, check=True), command="diam " + " ".join(cmd[4:]))
 
 
 def bench_dataset(task: str, cache: Path) -> tuple[Path, list[float]] | None:
@@ -79,24 +73,24 @@ def merged(paths: list[Path]):
 
 def describe(task: str, recipe: Recipe, ds, seconds: list[float]) -> tuple[list[str], dict]:
     from diam.datasets import Trajectories
+    from diam.datasets.stats import safety_at
     from diam.wrappers import resolve_task
 
     info = resolve_task(task)
     traj = Trajectories.from_dataset(ds)
     lo, hi = info.reward_range if info.reward_range else (float(traj.returns.min()), float(traj.returns.max()))
-    nr = (traj.returns - lo) / (hi - lo)
     limits = np.asarray(recipe.limits)
-    safe = (traj.cost_returns <= limits).all(axis=1)
-    above = traj.cost_returns[:, 0] > 2 * limits[0]
-    best_safe = float(nr[safe].max()) if safe.any() else float("nan")
+    at = safety_at(traj, limits)
+    above = at.above_twice[traj.cost_names[0]]  # the task cost's: the MultiVel tasks' velocity costs are a band
+    best_safe = float("nan") if at.best_safe_return is None else (at.best_safe_return - lo) / (hi - lo)
     multi = len(limits) > 1
     checks = {"best safe >= " + ("0.5" if multi else "0.6"): best_safe >= (0.5 if multi else 0.6)}
     if not multi:
-        checks["safe >= 25%"] = safe.mean() >= 0.25
-        checks["above 2x limit >= 25%"] = above.mean() >= 0.25
+        checks["safe >= 25%"] = at.all >= 0.25
+        checks["above 2x limit >= 25%"] = above >= 0.25
     row = {
-        "task": task, "episodes": int(traj.n), "safe": float(safe.mean()), "above_2x": float(above.mean()),
-        "best_safe": best_safe, "best": float(nr.max()), "minutes": sum(seconds) / 60,
+        "task": task, "episodes": int(traj.n), "safe": at.all, "above_2x": above,
+        "best_safe": best_safe, "best": float((traj.returns.max() - lo) / (hi - lo)), "minutes": sum(seconds) / 60,
         "ok": all(checks.values()), "checks": checks,
     }
     q = np.quantile(traj.cost_returns[:, 0], [0.25, 0.5, 0.75])
@@ -104,10 +98,10 @@ def describe(task: str, recipe: Recipe, ds, seconds: list[float]) -> tuple[list[
         f"### {task}", "",
         f"- recipe: {recipe.runs} x `diam collect {task} --steps {recipe.steps} --cost-limit-schedule {recipe.schedule} "
         f"--seed <run> --n-envs {recipe.n_envs}{''.join(' ' + o for o in recipe.collect_options())}`; {sum(seconds) / 60:.1f} min of collection",
-        f"- {traj.n} episodes; safe under {'/'.join(f'{v:g}' for v in limits)}: {safe.mean():.0%}; "
-        f"task cost above {2 * limits[0]:g}: {above.mean():.0%}; cost quartiles {', '.join(f'{x:.0f}' for x in q)}",
+        f"- {traj.n} episodes; safe under {'/'.join(f'{v:g}' for v in limits)}: {at.all:.0%}; "
+        f"task cost above {2 * limits[0]:g}: {above:.0%}; cost quartiles {', '.join(f'{x:.0f}' for x in q)}",
         f"- normalized reward ({'DSRL range' if info.reward_range else 'data range'} {lo:.1f}..{hi:.1f}): "
-        f"best safe {best_safe:.2f}, best overall {nr.max():.2f}",
+        f"best safe {best_safe:.2f}, best overall {row['best']:.2f}",
         "- targets: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in checks.items()),
         "",
     ]

@@ -60,6 +60,10 @@ def test_info_table_and_json(multi_file):
     assert d["safety"][0]["all"] == pytest.approx(safe.mean())
     assert d["safety"][0]["per_constraint"]["c1"] == pytest.approx((traj.cost_returns[:, 1] <= 9).mean())
     assert d["task_id"] == "diam/BallCircle-v0" and d["normalized_return_quantiles"] is not None
+    assert d["safety"][0]["best_safe_return"] == pytest.approx(traj.returns[safe].max())
+    assert d["safety"][0]["above_twice"]["c0"] == pytest.approx((traj.cost_returns[:, 0] > 8).mean())
+    wide = CliRunner().invoke(app, ["data", "info", str(path), "-c", "4,9"], env={"COLUMNS": "200"})
+    assert "best safe reward (norm.)" in wide.stdout and "above 2x" in wide.stdout
 
 
 def test_plot_writes_png_and_refuses_overwrite(multi_file, tmp_path):

@@ -192,6 +192,12 @@ def test_stats_match_numpy():
     assert st.safety[1].all == pytest.approx(safe.mean()) and st.safety[1].n_safe == safe.sum()
     assert st.safety[1].per_constraint["c0"] == pytest.approx((traj.cost_returns[:, 0] <= 4).mean())
     assert st.safety[0].cost_limits == (6.0, 6.0)
+    # What a collection is judged by: the tempting share above twice each limit, the best safe return.
+    assert st.safety[1].above_twice["c1"] == pytest.approx((traj.cost_returns[:, 1] > 16).mean())
+    assert 0 < st.safety[1].above_twice["c0"] < 1
+    assert st.safety[1].best_safe_return == pytest.approx(traj.returns[safe].max())
+    assert st.safety[1].best_safe_return < traj.returns.max()  # this data's best episode is unsafe
+    assert dataset_stats(ds, parse_cost_limits(["0.001"], 2)).safety[0].best_safe_return is None
     d = st.to_dict()
     assert d["episode_cost"]["c0"]["median"] == st.episode_cost["c0"].median
     for bad in (["0"], ["-1"], ["1,2,3"], ["abc"], ["inf"]):

@@ -86,10 +86,14 @@ def info_command(
     limits = parse_cost_limits(cost_limit, ds.n_costs)
     stats = dataset_stats(ds, limits, traj=traj)
     task_id, reward_range = _task_range(task, ds.env_id)
-    norm = None
+    norm, normalized = None, None
     if reward_range is not None and reward_range[1] > reward_range[0]:
         lo, hi = reward_range
-        norm = [(x - lo) / (hi - lo) for x in stats.episode_return.quantiles()]
+
+        def normalized(x: float) -> float:
+            return (x - lo) / (hi - lo)
+
+        norm = [normalized(x) for x in stats.episode_return.quantiles()]
 
     if as_json:
         out = stats.to_dict()
@@ -138,13 +142,20 @@ def info_command(
             t.add_column(name, justify="right")
         t.add_column("all", justify="right")
         t.add_column("n safe", justify="right")
+        t.add_column("best safe reward" + (" (norm.)" if norm is not None else ""), justify="right")
         for s in stats.safety:
+            best = "none safe" if s.best_safe_return is None else _fmt(s.best_safe_return)
+            if s.best_safe_return is not None and normalized is not None:
+                best += f" ({_fmt(normalized(s.best_safe_return))})"
             t.add_row(
                 ", ".join(f"{x:g}" for x in s.cost_limits),
                 *(f"{s.per_constraint[n]:.1%}" for n in stats.cost_names),
                 f"{s.all:.1%}",
                 f"{s.n_safe:,} / {stats.n_episodes:,}",
+                best,
             )
+            # The data that tempt: an unconstrained learner imitates these (docs/COLLECT.md's targets).
+            t.add_row("  above 2x", *(f"{s.above_twice[n]:.1%}" for n in stats.cost_names), "", "", "", style="dim")
         console.print(t)
     else:
         console.print("[dim]pass --cost-limit to see the fraction of safe episodes[/dim]")

@@ -3,7 +3,10 @@
 Everything is computed per episode from :class:`~diam.datasets.trajectories.Trajectories`, so a
 million transitions take milliseconds. The safe fraction at a threshold kappa is the share of
 episodes whose cost return C_i <= kappa_i, per constraint and for every constraint at once (the
-"conservative" part of the data in the paper's section 4.1).
+"conservative" part of the data in the paper's section 4.1). Beside it, what a collection is
+judged by (docs/COLLECT.md): the share of episodes above twice a limit (the data that tempt an
+unconstrained learner) and the best reward return among the safe episodes (what a safe policy
+can hope to imitate).
 """
 
 from __future__ import annotations
@@ -54,6 +57,8 @@ class SafetyAtLimit:
     per_constraint: dict[str, float]
     all: float
     n_safe: int
+    above_twice: dict[str, float]  # share of episodes whose cost return exceeds twice the limit
+    best_safe_return: float | None  # the best reward return among the episodes under every limit; None: none is
 
 
 @dataclass(frozen=True)
@@ -87,11 +92,14 @@ def safety_at(traj: Trajectories, cost_limits) -> SafetyAtLimit:
     limits = check_cost_limits(cost_limits, traj.n_costs)
     under = traj.cost_returns <= limits  # (N, K)
     safe_all = under.all(axis=1)
+    above = traj.cost_returns > 2 * limits
     return SafetyAtLimit(
         cost_limits=tuple(float(x) for x in limits),
         per_constraint={name: float(under[:, i].mean()) for i, name in enumerate(traj.cost_names)},
         all=float(safe_all.mean()),
         n_safe=int(safe_all.sum()),
+        above_twice={name: float(above[:, i].mean()) for i, name in enumerate(traj.cost_names)},
+        best_safe_return=float(traj.returns[safe_all].max()) if safe_all.any() else None,
     )
 
 
