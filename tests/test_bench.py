@@ -665,3 +665,22 @@ def test_estimate_prefers_the_closest_measured_jobs():
     assert job_seconds(ball, results) == (pytest.approx(380.0), True)
     car = JobSpec.make("collect", {"task": "diam/CarCircle-MultiVel-v0", "steps": 1_000_000})
     assert job_seconds(car, results)[1] is False
+
+
+def test_collect_estimate_follows_the_recipe_before_the_task():
+    """A drone collected at initial log-std -1 flips less, resets less and steps twice as fast per
+    env step as at 0: the new recipe of a task is timed by the same noise on the same robot, not
+    by the task's old runs (the bench's own caches: 1.8 against 0.9 ms per step, 2026-12-21)."""
+    from diam.bench.estimate import job_seconds
+    from diam.bench.jobs import JobSpec
+
+    def collect(task, seconds=None, **params):
+        p = {"task": f"diam/{task}-v0", "steps": 1_000_000, "schedule": "80,40,20,5", "seed": 0, **params}
+        return {"kind": "collect", "seconds": seconds, "status": "ok", "params": p} if seconds else JobSpec.make("collect", p)
+
+    results = [collect("DroneCircle-MultiVel", 1800.0), collect("DroneCircle", 900.0, log_std_init=-1.0)]
+    new_recipe = collect("DroneCircle-MultiVel", steps=2_000_000, log_std_init=-1.0)
+    assert job_seconds(new_recipe, results) == (pytest.approx(1800.0), True)  # DroneCircle's -1 rate x 2M
+    assert job_seconds(collect("DroneCircle-MultiVel", seed=1), results) == (pytest.approx(1800.0), True)
+    results.append(collect("DroneCircle-MultiVel", 1500.0, steps=2_000_000, log_std_init=-1.0))
+    assert job_seconds(new_recipe, results) == (pytest.approx(1500.0), True)  # the recipe itself, measured

@@ -1,8 +1,10 @@
 """How long a plan's remaining jobs will take: measured durations from the cache, else defaults.
 
 Each job's estimate comes from the stored results of the same kind in the cache (any
-experiment's), the closest that exist: collect jobs of the same task, else of the same robot
-(seconds per env step); train jobs of the same learner on the same task, else with as many
+experiment's), the closest that exist: collect jobs of the same recipe, else of the same task
+and initial action noise, else of the same robot and noise (a drone that flips under PPO's
+initial noise resets every few dozen steps, which doubles the seconds per env step), else of the
+same task, else of the same robot (seconds per env step); train jobs of the same learner on the same task, else with as many
 constraints (a MultiVel task trains three pairs of cost critics: about twice a one-cost task's
 time), else any (seconds per gradient step); weigh and dataset jobs of their kind. Where the
 cache has none, the defaults below apply. The stages run one after another and the jobs of a stage share
@@ -72,7 +74,17 @@ def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
     p = spec.params
     if spec.kind == "collect":
         robot = _robot(p["task"])
+
+        def recipe(params: dict) -> dict:
+            return {k: v for k, v in params.items() if k not in ("seed", "run")}
+
+        def noise(r: dict) -> bool:  # the initial action noise sets how often a drone crashes and resets
+            return r["params"].get("log_std_init") == p.get("log_std_init")
+
         same = _closest([r for r in results if r["kind"] == "collect"],
+                        lambda r: recipe(r["params"]) == recipe(p),
+                        lambda r: r["params"].get("task") == p["task"] and noise(r),
+                        lambda r: _robot(r["params"].get("task", "")) == robot and noise(r),
                         lambda r: r["params"].get("task") == p["task"], lambda r: _robot(r["params"].get("task", "")) == robot)
         if same:
             rate = sum(r["seconds"] for r in same) / sum(r["params"]["steps"] for r in same)
