@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from diam.bench.experiments import RECIPES, Recipe  # the recipe table's one home: `diam bench` collects by it
+from report_lines import publish
 from run_once import run_once
 
 PAPER_TASKS = [t for t in RECIPES if not t.startswith("Highway")]
@@ -115,7 +116,10 @@ def read_report(path: Path) -> tuple[dict[str, str], dict[str, list[str]]]:
     rows, sections, current = {}, {}, None
     for line in text.splitlines():
         if line.startswith("| ") and not line.startswith("| task ") and current is None:
-            rows[line.split("|")[1].strip()] = line if line.count("|") == 11 else f"{line} {dated[1] if dated else 'earlier'} |"
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            # A row has 9 cells, the last its date; a report from before the "measured" column has 8.
+            cells = cells[:9] if len(cells) >= 9 else [*cells, dated[1] if dated else "earlier"]
+            rows[cells[0]] = "| " + " | ".join(cells) + " |"
         elif line.startswith("### "):
             current = line[4:].strip()
             sections[current] = [line]
@@ -188,9 +192,7 @@ def main() -> None:
                       "core), on whatever load the machine had then; not a speed figure. Plots (`diam data plot`, reward "
                       "against cost per episode, limit drawn): `task_datasets/task_dataset_<task>.png`. What was tried "
                       "beside the recipes: docs/COLLECT.md.", "", *sections])
-    print(text)
-    if args.out:
-        args.out.write_text(text + "\n")
+    publish([text], args.out)
 
 
 if __name__ == "__main__":
