@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# Issue 12's learner ablations on the bench's own data: each RUN is WEIGHTS:NAME=key=value,... (the
+# bench's DIAM or Safe weights of TASK, and a benchmarks/lagrangian_calibration.py config of ALGO);
+# the runs train side by side (one thread each; at most two runs on a 2-core machine), then the
+# report is rebuilt from the finished runs: benchmarks/results/REPORT_intro.md, then each run's table
+# and plot. Finished runs are kept in runs/calib_REPORT, so a rerun only redraws the report.
+#   bash benchmarks/lagrangian_ablation.sh REPORT ALGO TASK "SEEDS" RUN [RUN]
+# The committed reports (each intro file says its command):
+#   bash benchmarks/lagrangian_ablation.sh bear_lag_warmup bear-lag BallCircle-MultiVel 0 \
+#     DIAM:ballmv-bear-diam=threads=1 DIAM:ballmv-bear-diam-warm=critic_warmup_steps=1000,threads=1
+#   bash benchmarks/lagrangian_ablation.sh lagrangian_multivel_critic_all bcq-lag BallCircle-MultiVel "0 1 2" \
+#     DIAM:ballmv-diam-all=critic_data=all,threads=1 Safe:ballmv-safe-all=critic_data=all,threads=1
+# A clean clone first makes the bench's data and weights of TASK (`diam bench ... --files`).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+[ $# -ge 5 ] || { echo "usage: bash $0 REPORT ALGO TASK \"SEEDS\" WEIGHTS:NAME=key=value,... [...]" >&2; exit 2; }
+REPORT=$1 ALGO=$2 TASK=$3
+read -r -a SEEDS <<<"$4"
+RUNS=("${@:5}")
+OUT=benchmarks/results/$REPORT.md
+INTRO=benchmarks/results/${REPORT}_intro.md
+[ -f "$INTRO" ] || { echo "error: $INTRO is missing: the report starts with it (what is asked, the command)" >&2; exit 2; }
+if [[ $TASK == *-MultiVel ]]; then EXPERIMENT=table2 LIMIT=20,20,20; else EXPERIMENT=table1 LIMIT=20; fi
+FOLDER=${FOLDER:-runs/calib_$REPORT}
+paths() { $PY benchmarks/bench_paths.py "$TASK" "$1" $EXPERIMENT; }
+WEIGHTS=$(printf '%s\n' "${RUNS[@]}" | cut -d: -f1 | sort -u)
+for w in $WEIGHTS; do
+  paths "$w" >/dev/null 2>&1 || ${DIAM:-.venv/bin/diam} bench $EXPERIMENT --task "$TASK" --method "$w" --files
+done
+CAL=(benchmarks/lagrangian_calibration.py --algo "$ALGO" --cost-limit $LIMIT --folder "$FOLDER" --plots benchmarks/results/lagrangian --seeds "${SEEDS[@]}")
+mkdir -p "$FOLDER"
+for run in "${RUNS[@]}"; do
+  # shellcheck disable=SC2046  # paths prints "--data PATH --weights PATH"
+  config=${run#*:}
+  $PY "${CAL[@]}" $(paths "${run%%:*}") --config "$config" >"$FOLDER/${config%%=*}.log" 2>&1 &
+  echo "started ${config%%=*} on ${run%%:*} weights (log $FOLDER/${config%%=*}.log)"
+done
+wait
+# The runs are finished: these only read them back, draw the plots and write the tables.
+cp "$INTRO" "$OUT"
+for w in $WEIGHTS; do
+  configs=()
+  for run in "${RUNS[@]}"; do [ "${run%%:*}" = "$w" ] && configs+=(--config "${run#*:}"); done
+  # shellcheck disable=SC2046
+  $PY "${CAL[@]}" $(paths "$w") "${configs[@]}" --out "$OUT" >/dev/null
+done
+echo "wrote $OUT"
