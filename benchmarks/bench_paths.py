@@ -2,8 +2,10 @@
 
     python benchmarks/bench_paths.py DroneRun DIAM     # -> --data .../dataset.h5 --weights .../weights.h5
     python benchmarks/bench_paths.py BallCircle-MultiVel Safe table2
+    python benchmarks/bench_paths.py DroneCircle DIAM table1 --models   # -> the trained seeds' model.zip files
 
-Prints `--data PATH --weights PATH` relative to the repository, for
+Prints `--data PATH --weights PATH` (or with --models the method's model files, one per seed)
+relative to the repository, for
 the small scale of the experiment (Table 1 unless named); exits non-zero when the bench has not
 made them yet or a clean clone holds only their results (run `diam bench EXPERIMENT --task TASK
 --method METHOD --files` first: it makes the files without retraining).
@@ -20,9 +22,17 @@ from diam.errors import DiamError
 from diam.wrappers import resolve_task
 
 
-def main(task: str, method: str, experiment: str = "table1") -> int:
+def main(task: str, method: str, experiment: str = "table1", models: bool = False) -> int:
     task_id = resolve_task(task).task_id
     plan = make_plan(get_experiment(experiment), "small", Overrides(tasks=(task,), methods=(method,)))
+    if models:
+        files = [job_dir(DEFAULT_CACHE, spec) / "model.zip" for (t, _, _), spec in sorted(plan.trains.items()) if t == task_id]
+        missing = [f for f in files if not f.exists()]
+        if missing or not files:
+            print(f"not trained yet: {missing[0] if missing else method} (run `diam bench {experiment} --task {task} --method {method}`)", file=sys.stderr)
+            return 1
+        print(" ".join(str(f) for f in files))
+        return 0
     data = job_dir(DEFAULT_CACHE, plan.datasets[task_id]) / "dataset.h5"
     weights = job_dir(DEFAULT_CACHE, plan.weighs[(task_id, method)]) / "weights.h5"
     if not data.exists() or not weights.exists():
@@ -33,9 +43,10 @@ def main(task: str, method: str, experiment: str = "table1") -> int:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) not in (3, 4):
+    args = [a for a in sys.argv[1:] if a != "--models"]
+    if len(args) not in (2, 3):
         sys.exit(__doc__)
     try:
-        sys.exit(main(*sys.argv[1:]))
+        sys.exit(main(*args, models="--models" in sys.argv))
     except DiamError as exc:
         sys.exit(f"error: {exc}")
