@@ -11,7 +11,9 @@ limit; for the MultiVel tasks, the best episode under all three limits at normal
 
 Finished runs are kept (a rerun skips them), so the script can be stopped and started again.
 With `--bench-cache benchmarks/bench_cache` a task whose recipe `diam bench` has already
-collected is described from the bench's own dataset (the same runs, collected once).
+collected is described from the bench's own dataset (the same runs, collected once); add
+`--no-collect` to describe only what is there (a task without data is an error, not a
+half-hour collection).
 """
 
 from __future__ import annotations
@@ -33,10 +35,14 @@ from run_once import run_once
 PAPER_TASKS = [t for t in RECIPES if not t.startswith("Highway")]
 
 
-def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path, float]:
+def collect_run_path(task: str, recipe: Recipe, run: int, folder: Path) -> Path:
     envs = f"_e{recipe.n_envs}" if recipe.n_envs != 1 else ""
     envs += f"_std{recipe.log_std_init:g}" if recipe.log_std_init else ""
-    out = folder / task / f"run{run}_{recipe.steps // 1000}k_{recipe.schedule.replace(':', '-')}{envs}.h5"
+    return folder / task / f"run{run}_{recipe.steps // 1000}k_{recipe.schedule.replace(':', '-')}{envs}.h5"
+
+
+def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path, float]:
+    out = collect_run_path(task, recipe, run, folder)
     cmd = [sys.executable, "-m", "diam.cli", "collect", task, "--steps", str(recipe.steps),
            "--cost-limit-schedule", recipe.schedule, "--seed", str(run), "--n-envs", str(recipe.n_envs),
            *recipe.collect_options(), "--out", str(out), "--force", "--no-progress"]
@@ -139,6 +145,8 @@ def main() -> None:
     parser.add_argument("--n-envs", type=int, default=None, help="try another recipe: envs per run")
     parser.add_argument("--bench-cache", type=Path, default=None,
                         help="describe the bench's dataset where `diam bench` has collected the recipe")
+    parser.add_argument("--no-collect", action="store_true",
+                        help="describe what is there (the bench's data or finished runs); a task without them is an error")
     parser.add_argument("--update", action="store_true",
                         help="replace only these tasks' rows and sections in --out, keeping the other tasks'")
     args = parser.parse_args()
@@ -160,6 +168,9 @@ def main() -> None:
             merged_path, seconds = from_bench
             ds = load_dataset(merged_path)
         else:
+            if args.no_collect and not all(collect_run_path(task, recipe, run, args.folder).with_suffix(".done.json").exists()
+                                           for run in range(recipe.runs)):
+                sys.exit(f"error: {task}: no bench dataset and no finished runs in {args.folder} (--no-collect)")
             results = [collect_run(task, recipe, run, args.folder) for run in range(recipe.runs)]
             ds, seconds = merged([p for p, _ in results]), [s for _, s in results]
             merged_path = args.folder / task / f"merged{tag}.h5"
