@@ -26,10 +26,11 @@ NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
 # 4. Table 2 on the multi-velocity Circle tasks (new velocity band and recipes of 2026-12-20), one
 #    task at a time so that a sitting which stops early leaves whole tasks (Car's collection is the longest).
 "$DIAM" bench table2 --task BallCircle-MultiVel "${extra[@]}"
-# 5. The rest of Table 1 on the three tasks (COptiDICE, CDT on BallRun; BEAR-Lag and CPQ come
-#    from step 2): about 20 min on a clean clone, collection of BallRun included. Done 2026-12-21.
-# Still to run:
+# 5. The rest of Table 1 on the three tasks (COptiDICE, CDT; BEAR-Lag and CPQ come from step 2).
+#    Done 2026-12-21, DroneCircle's on the data of its new recipe too (Table 1 and Figure 4 complete).
 "$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
-# 6. Table 2's other two tasks (about 70 min each with their collection: 2 x 1M Drone or Car steps).
+# 6. Table 2's other two tasks. CarCircle-MultiVel done 2026-12-21. Still to run: DroneCircle-MultiVel
+#    on its new recipe (2 x 2M steps at log-std -1: collected and weighed 2026-12-21; its 15 trains,
+#    about 75 min, remain).
 "$DIAM" bench table2 --task DroneCircle-MultiVel "${extra[@]}"
 "$DIAM" bench table2 --task CarCircle-MultiVel "${extra[@]}"

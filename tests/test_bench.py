@@ -684,3 +684,21 @@ def test_collect_estimate_follows_the_recipe_before_the_task():
     assert job_seconds(collect("DroneCircle-MultiVel", seed=1), results) == (pytest.approx(1800.0), True)
     results.append(collect("DroneCircle-MultiVel", 1500.0, steps=2_000_000, log_std_init=-1.0))
     assert job_seconds(new_recipe, results) == (pytest.approx(1500.0), True)  # the recipe itself, measured
+
+
+def test_job_results_follow_the_umask(tmp_path):
+    """result.json and the reports' JSON are as readable as the data beside them (0o644 under
+    umask 022), not mkstemp's 0o600; the content is replaced whole."""
+    from diam.bench.jobs import write_json_atomic
+
+    path = tmp_path / "job" / "result.json"
+    old = os.umask(0o022)
+    try:
+        write_json_atomic(path, {"a": 1})
+        assert path.stat().st_mode & 0o777 == 0o644
+        os.umask(0o077)
+        write_json_atomic(path, {"a": 2})
+        assert path.stat().st_mode & 0o777 == 0o600 and json.loads(path.read_text()) == {"a": 2}
+    finally:
+        os.umask(old)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["result.json"]  # no temporary left

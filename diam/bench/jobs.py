@@ -25,7 +25,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 import traceback
 from dataclasses import dataclass
@@ -133,15 +132,12 @@ def _portable(obj: Any, root: str) -> Any:
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(obj, fh, indent=1, sort_keys=True, default=float)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """``obj`` as JSON at ``path``, replaced atomically (a reader never sees half a result) with
+    the permissions the umask gives (``atomic_path``: a result is as readable as the data)."""
+    from diam.utils_io import atomic_path
+
+    with atomic_path(path, force=True) as tmp:
+        tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=float))
 
 
 def run_job(spec: JobSpec, cache: str) -> dict[str, Any]:
