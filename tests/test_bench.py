@@ -242,10 +242,12 @@ def _load_task_datasets():
     spec = importlib.util.spec_from_file_location("task_datasets", path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules["task_datasets"] = mod  # its dataclasses look their module up
+    sys.path.insert(0, str(path.parent))  # as `python benchmarks/task_datasets.py` runs: its helpers beside it
     try:
         spec.loader.exec_module(mod)
     finally:
         del sys.modules["task_datasets"]
+        sys.path.remove(str(path.parent))
     return mod
 
 
