@@ -3,9 +3,9 @@
 Each job's estimate comes from the stored results of the same kind in the cache (any
 experiment's), the closest that exist: collect jobs of the same recipe, else of the same task
 and initial action noise, else of the same robot and noise (a drone that flips under PPO's
-initial noise resets every few dozen steps, which doubles the seconds per env step), else of the
-same task, else of the same robot (seconds per env step); train jobs of the same learner on the same task, else with as many
-constraints (a MultiVel task trains three pairs of cost critics: about twice a one-cost task's
+initial noise resets every few dozen steps, which doubles the seconds per env step), else of
+the same task, else of the same robot (seconds per env step); train jobs of the same learner
+on the same task, else with as many constraints (a MultiVel task trains three pairs of cost critics: about twice a one-cost task's
 time), else any (seconds per gradient step); weigh and dataset jobs of their kind. Where the
 cache has none, the defaults below apply. The stages run one after another and the jobs of a stage share
 the workers, so a stage takes its jobs' summed time over the workers, or its longest job.

@@ -58,7 +58,7 @@ class SafetyAtLimit:
     all: float
     n_safe: int
     above_twice: dict[str, float]  # share of episodes whose cost return exceeds twice the limit
-    best_safe_return: float | None  # the best reward return among the episodes under every limit; None: none is
+    best_safe_return: float | None  # the best reward return among the episodes under every limit (None: no such episode)
 
 
 @dataclass(frozen=True)
