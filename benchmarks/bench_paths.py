@@ -14,6 +14,7 @@ made them yet or a clean clone holds only their results (run `diam bench EXPERIM
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from diam.bench.experiments import Overrides, get_experiment
 from diam.bench.jobs import job_dir
@@ -22,23 +23,37 @@ from diam.errors import DiamError
 from diam.wrappers import resolve_task
 
 
-def main(task: str, method: str, experiment: str = "table1", models: bool = False) -> int:
-    task_id = resolve_task(task).task_id
-    plan = make_plan(get_experiment(experiment), "small", Overrides(tasks=(task,), methods=(method,)))
-    if models:
-        files = [job_dir(DEFAULT_CACHE, spec) / "model.zip" for (t, _, _), spec in sorted(plan.trains.items()) if t == task_id]
-        missing = [f for f in files if not f.exists()]
-        if missing or not files:
-            print(f"not trained yet: {missing[0] if missing else method} (run `diam bench {experiment} --task {task} --method {method}`)", file=sys.stderr)
-            return 1
-        print(" ".join(str(f) for f in files))
-        return 0
+def _plan(task: str, method: str, experiment: str):
+    return resolve_task(task).task_id, make_plan(get_experiment(experiment), "small", Overrides(tasks=(task,), methods=(method,)))
+
+
+def data_and_weights(task: str, method: str, experiment: str = "table1") -> tuple[Path, Path]:
+    """The bench's dataset of ``task`` and ``method``'s weights file; DiamError where not made yet."""
+    task_id, plan = _plan(task, method, experiment)
     data = job_dir(DEFAULT_CACHE, plan.datasets[task_id]) / "dataset.h5"
     weights = job_dir(DEFAULT_CACHE, plan.weighs[(task_id, method)]) / "weights.h5"
-    if not data.exists() or not weights.exists():
-        print(f"not made yet: {data if not data.exists() else weights} (run `diam bench {experiment} --task {task} --method {method} --files`)", file=sys.stderr)
-        return 1
-    print(f"--data {data} --weights {weights}")
+    for path in (data, weights):
+        if not path.exists():
+            raise DiamError(f"not made yet: {path} (run `diam bench {experiment} --task {task} --method {method} --files`)")
+    return data, weights
+
+
+def model_files(task: str, method: str, experiment: str = "table1") -> list[Path]:
+    """The bench's trained model of ``method`` on ``task`` for each seed, in seed order."""
+    task_id, plan = _plan(task, method, experiment)
+    files = [job_dir(DEFAULT_CACHE, spec) / "model.zip" for (t, _, _), spec in sorted(plan.trains.items()) if t == task_id]
+    missing = [f for f in files if not f.exists()]
+    if missing or not files:
+        raise DiamError(f"not trained yet: {missing[0] if missing else method} (run `diam bench {experiment} --task {task} --method {method}`)")
+    return files
+
+
+def main(task: str, method: str, experiment: str = "table1", models: bool = False) -> int:
+    if models:
+        print(" ".join(str(f) for f in model_files(task, method, experiment)))
+    else:
+        data, weights = data_and_weights(task, method, experiment)
+        print(f"--data {data} --weights {weights}")
     return 0
 
 

@@ -29,15 +29,9 @@ import numpy as np
 
 from diam.bench.jobs import cpu_model
 from diam.wrappers import resolve_task
+from bench_paths import model_files
+from diam.errors import DiamError
 from report_lines import publish
-
-
-def bench_models(task: str, method: str, experiment: str) -> list[Path]:
-    out = subprocess.run([sys.executable, "benchmarks/bench_paths.py", task, method, experiment, "--models"],
-                         capture_output=True, text=True)
-    if out.returncode != 0:
-        sys.exit(out.stderr.strip() or f"error: no models of {method} on {task}")
-    return [Path(p) for p in out.stdout.split()]
 
 
 def main() -> None:
@@ -62,7 +56,10 @@ def main() -> None:
     start = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     full = resolve_task(args.task).max_episode_steps
     for method in args.method:
-        models = bench_models(args.task, method, args.experiment)
+        try:
+            models = model_files(args.task, method, args.experiment)
+        except DiamError as exc:
+            sys.exit(f"error: {exc}")
         out = args.folder / f"{args.task}_{method}_{args.episodes}ep.json"
         if not out.exists():
             subprocess.run([sys.executable, "-m", "diam.cli", "eval", *map(str, models), "--episodes", str(args.episodes),

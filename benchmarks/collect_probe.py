@@ -29,7 +29,7 @@ import numpy as np
 from diam.bench.experiments import RECIPES
 from diam.bench.jobs import cpu_model
 from report_lines import publish
-from run_once import run_once
+from run_once import done_file, run_once
 
 SETTING_KEYS = {"log_std_init": float, "learning_rate": float, "rollout_steps": int, "batch_size": int, "n_epochs": int}
 
@@ -126,7 +126,7 @@ def main() -> None:
         if len(args.seeds) > 1:
             mine = [results[(n, seed)] for seed in args.seeds]
             lines.append(row(args.task, f"**{n}, seeds merged**", p, [m[0] for m in mine], sum(m[1] for m in mine)))
-    ended = [time.gmtime(path.with_suffix(".done.json").stat().st_mtime) for path, _ in results.values()]
+    ended = [time.gmtime(done_file(path).stat().st_mtime) for path, _ in results.values()]
     lines += ["", f"Machine: {cpu_model()}, {os.cpu_count()} cores; runs ended "
               f"{time.strftime('%Y-%m-%d %H:%M', min(ended))} to {time.strftime('%H:%M UTC', max(ended))}. {args.note}"]
     print("\n".join(lines))

@@ -11,34 +11,33 @@ weighted data's mean episode cost from the bench's weigh job; the bench's measur
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import torch as th
 
-
-def bench_paths(*args: str) -> list[str]:
-    out = subprocess.run([sys.executable, "benchmarks/bench_paths.py", *args], capture_output=True, text=True)
-    if out.returncode != 0:
-        sys.exit(out.stderr.strip())
-    return out.stdout.split()
+from bench_paths import data_and_weights, model_files
+from diam.errors import DiamError
 
 
 def main(task: str, method: str, experiment: str = "table1") -> None:
     from diam.algos.bcq_lag.bcq_lag import BCQLag
 
     th.set_num_threads(1)
-    _, data, _, weights = bench_paths(task, method, experiment)
+    try:
+        data, weights = data_and_weights(task, method, experiment)
+        models = model_files(task, method, experiment)
+    except DiamError as exc:
+        sys.exit(f"error: {exc}")
     weighted_cost = json.loads((Path(weights).parent / "result.json").read_text())["weighted_costs"]
     print(f"{task} {method}: weighted data's mean episode cost {', '.join(f'{c:.1f}' for c in weighted_cost)}")
     print("| seed | critic's estimate (per episode) | bench's measured cost (per episode) | multiplier |")
     print("|---|---|---|---|")
-    for path in bench_paths(task, method, experiment, "--models"):
+    for path in models:
         result = json.loads((Path(path).parent / "result.json").read_text())
         model = BCQLag.load(path, device="cpu")
-        model.set_dataset(data, weights)
+        model.set_dataset(str(data), str(weights))
         with th.no_grad():
             reads = [model.estimated_episode_cost(model._candidates(model.sample_batch(2048).next_observations)[3].squeeze(-1),
                                                   model.cost_estimate, model.cost_scale) for _ in range(20)]

@@ -15,9 +15,14 @@ from pathlib import Path
 from typing import Callable
 
 
+def done_file(out: Path) -> Path:
+    """Where ``run_once`` records that ``out`` is finished (its mtime is when the run ended)."""
+    return out.with_suffix(".done.json")
+
+
 def run_once(out: Path, run: Callable[[], object], **record) -> float:
     """Seconds ``run`` took to make ``out`` (this time, or the time recorded when it ran before)."""
-    done = out.with_suffix(".done.json")
+    done = done_file(out)
     if done.exists():
         return json.loads(done.read_text())["seconds"]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -30,7 +30,7 @@ import numpy as np
 
 from diam.bench.experiments import RECIPES, Recipe  # the recipe table's one home: `diam bench` collects by it
 from report_lines import publish
-from run_once import run_once
+from run_once import done_file, run_once
 
 PAPER_TASKS = [t for t in RECIPES if not t.startswith("Highway")]
 
@@ -46,7 +46,7 @@ def collect_run(task: str, recipe: Recipe, run: int, folder: Path) -> tuple[Path
     cmd = [sys.executable, "-m", "diam.cli", "collect", task, "--steps", str(recipe.steps),
            "--cost-limit-schedule", recipe.schedule, "--seed", str(run), "--n-envs", str(recipe.n_envs),
            *recipe.collect_options(), "--out", str(out), "--force", "--no-progress"]
-    if not out.with_suffix(".done.json").exists():
+    if not done_file(out).exists():
         print("$ " + " ".join(cmd[2:]), flush=True)
     return out, run_once(out, lambda: subprocess.run(cmd, check=True), command="diam " + " ".join(cmd[4:]))
 
@@ -168,7 +168,7 @@ def main() -> None:
             merged_path, seconds = from_bench
             ds = load_dataset(merged_path)
         else:
-            if args.no_collect and not all(collect_run_path(task, recipe, run, args.folder).with_suffix(".done.json").exists()
+            if args.no_collect and not all(done_file(collect_run_path(task, recipe, run, args.folder)).exists()
                                            for run in range(recipe.runs)):
                 sys.exit(f"error: {task}: no bench dataset and no finished runs in {args.folder} (--no-collect)")
             results = [collect_run(task, recipe, run, args.folder) for run in range(recipe.runs)]
