@@ -29,8 +29,7 @@ NEW_TASKS=(--task CarCircle --task DroneCircle --task BallRun)
 # 5. The rest of Table 1 on the three tasks (COptiDICE, CDT; BEAR-Lag and CPQ come from step 2).
 #    Done 2026-12-21, DroneCircle's on the data of its new recipe too (Table 1 and Figure 4 complete).
 "$DIAM" bench table1 "${NEW_TASKS[@]}" "${extra[@]}"
-# 6. Table 2's other two tasks. CarCircle-MultiVel done 2026-12-21. Still to run: DroneCircle-MultiVel
-#    on its new recipe (2 x 2M steps at log-std -1: collected and weighed 2026-12-21; its 15 trains,
-#    about 75 min, remain).
+# 6. Table 2's other two tasks: both done 2026-12-21, DroneCircle-MultiVel on its new recipe
+#    (2 x 2M steps at log-std -1). Every job of the sweep has a committed result.
 "$DIAM" bench table2 --task DroneCircle-MultiVel "${extra[@]}"
 "$DIAM" bench table2 --task CarCircle-MultiVel "${extra[@]}"
