@@ -67,7 +67,7 @@ def collect(task: str, steps: int, name: str, params: dict[str, str], folder: Pa
 
 def row(task: str, label: str, params: dict[str, str], paths: list[Path], seconds: float) -> str:
     """One table row over the episodes of ``paths`` (one run, or a config's runs merged)."""
-    from diam.datasets import Trajectories, load_dataset
+    from diam.datasets import Trajectories, load_dataset, normalize_return
     from diam.datasets.stats import safety_at
     from diam.wrappers import resolve_task
 
@@ -75,10 +75,10 @@ def row(task: str, label: str, params: dict[str, str], paths: list[Path], second
     traj = Trajectories(*(np.concatenate([getattr(t, k) for t in parts]) for k in ("starts", "lengths", "returns", "cost_returns")),
                         cost_names=parts[0].cost_names)  # only the per-episode columns are read (starts are per run)
     lo, hi = resolve_task(task).reward_range
-    nr = (traj.returns - lo) / (hi - lo)
+    nr = normalize_return(traj.returns, lo, hi)
     at = safety_at(traj, RECIPES[task].limits)
     last = np.concatenate([np.arange(t.n) >= 3 * t.n // 4 for t in parts])  # each run's last quarter
-    best_safe = float("nan") if at.best_safe_return is None else (at.best_safe_return - lo) / (hi - lo)
+    best_safe = float("nan") if at.best_safe_return is None else float(normalize_return(at.best_safe_return, lo, hi))
     shown = ", ".join(f"{k}={v}" for k, v in params.items()) or "recipe's"
     return (f"| {label} | {shown} | {traj.n} | {traj.lengths.mean():.0f} / {traj.lengths[last].mean():.0f} | "
             f"{at.all:.0%} | {at.above_twice[traj.cost_names[0]]:.0%} | {best_safe:.2f} | {nr.max():.2f} | "

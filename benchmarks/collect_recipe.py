@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from diam.datasets.format import load_dataset
+from diam.datasets import load_dataset, normalize_return
 from report_lines import publish
 
 
@@ -41,7 +41,7 @@ def main() -> None:
     info = resolve_task(ds.env_id)
     r, c, lengths = episode_stats(ds)
     lo, hi = info.reward_range if info.reward_range else (float(r.min()), float(r.max()))
-    nr = (r - lo) / (hi - lo)
+    nr = normalize_return(r, lo, hi)
     kappa = args.threshold
     safe = c <= kappa
     lines = [f"## {args.label or Path(args.dataset).name}", ""]

@@ -38,9 +38,7 @@ def main(task: str, method: str, experiment: str = "table1") -> None:
         result = json.loads((Path(path).parent / "result.json").read_text())
         model = BCQLag.load(path, device="cpu")
         model.set_dataset(str(data), str(weights))
-        with th.no_grad():
-            reads = [model.estimated_episode_cost(model._candidates(model.sample_batch(2048).next_observations)[3].squeeze(-1),
-                                                  model.cost_estimate, model.cost_scale) for _ in range(20)]
+        reads = [model.episode_cost_at(model.sample_batch(2048).next_observations) for _ in range(20)]
         limits = result["eval"]["normalization"]["cost_limits"]
         measured = [c * lim for c, lim in zip(result["normalized_costs"], limits)]
         print(f"| {result['params']['seed']} | {', '.join(f'{x:.1f}' for x in np.mean(reads, 0))} | "

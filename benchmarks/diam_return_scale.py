@@ -22,7 +22,7 @@ import numpy as np
 from diam.bench.experiments import Overrides, get_experiment
 from diam.bench.jobs import job_dir
 from diam.bench.runner import DEFAULT_CACHE, make_plan
-from diam.datasets import Trajectories, load_dataset, safe_mask
+from diam.datasets import Trajectories, load_dataset, normalize_return, safe_mask
 from diam.weighting.solver import solve_diam
 from diam.wrappers import resolve_task
 from report_lines import publish
@@ -38,10 +38,10 @@ def rows_for(task: str, betas: list[float]) -> list[str]:
         sys.exit(f"error: no bench dataset for {task} at {path} (run `diam bench table1 --task {task}` first)")
     traj = Trajectories.from_dataset(load_dataset(path))
     lo, hi = resolve_task(task).reward_range
-    normalized = (traj.returns - lo) / (hi - lo)
+    normalized = normalize_return(traj.returns, lo, hi)
     safe = safe_mask(traj, [LIMIT])
     r_safe = traj.returns[safe]
-    over_safe = (traj.returns - r_safe.min()) / (r_safe.max() - r_safe.min())
+    over_safe = normalize_return(traj.returns, r_safe.min(), r_safe.max())
     lines = [f"| {task} | {traj.n} ({safe.sum()} safe) | best safe {normalized[safe].max():.2f}, safe mean "
              f"{normalized[safe].mean():.2f}, best {normalized.max():.2f} | | | | |"]
     for beta in betas:

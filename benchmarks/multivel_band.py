@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 import diam.wrappers  # noqa: F401  (registers the diam/ ids)
+from diam.datasets import normalize_return
 from diam.wrappers.bullet import CIRCLE_VELOCITY_LIMITS, RUN_VELOCITY_LIMITS
 from diam.wrappers.tasks import PAPER_TASKS, make_env, resolve_task
 from report_lines import publish
@@ -123,7 +124,7 @@ def ball_path_episode(env: gym.Env, v_target: float, cut: float, seed: int) -> d
         done = term or trunc
     lo, hi = resolve_task("BallCircle").reward_range
     s = np.asarray(speeds)
-    return {"v": v_target, "cut": cut, "normalized": (ret - lo) / (hi - lo), "cost": cost, "mean_speed": s.mean(),
+    return {"v": v_target, "cut": cut, "normalized": float(normalize_return(ret, lo, hi)), "cost": cost, "mean_speed": s.mean(),
             "p90_speed": np.percentile(s, 90), "rate": ret / len(s) / s.mean()}  # fmt: skip
 
 
@@ -192,7 +193,7 @@ def main() -> None:
         steps = info.max_episode_steps
 
         def cap(v: float) -> float:
-            return (rate * v * steps - lo) / (hi - lo)
+            return float(normalize_return(rate * v * steps, lo, hi))
 
         run_v, circle_v = RUN_VELOCITY_LIMITS[agent][0], CIRCLE_VELOCITY_LIMITS[agent][0]
         lines.append(

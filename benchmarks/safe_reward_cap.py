@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from diam.datasets import normalize_return
 from diam.wrappers.tasks import make_env, resolve_task
 from report_lines import publish
 
@@ -56,7 +57,7 @@ def run_episode(env, agent: str, cruise: float, sprint: int, steps: int, reward_
         if term or trunc:
             break
     lo, hi = reward_range
-    return {"cruise": cruise, "sprint": sprint, "normalized": (ret - lo) / (hi - lo), "cost": cost,
+    return {"cruise": cruise, "sprint": sprint, "normalized": float(normalize_return(ret, lo, hi)), "cost": cost,
             "mean_speed": float(np.mean(speeds))}  # fmt: skip
 
 

@@ -79,7 +79,7 @@ def merged(paths: list[Path]):
 
 
 def describe(task: str, recipe: Recipe, ds, seconds: list[float]) -> tuple[list[str], dict]:
-    from diam.datasets import Trajectories
+    from diam.datasets import Trajectories, normalize_return
     from diam.datasets.stats import safety_at
     from diam.wrappers import resolve_task
 
@@ -89,7 +89,7 @@ def describe(task: str, recipe: Recipe, ds, seconds: list[float]) -> tuple[list[
     limits = np.asarray(recipe.limits)
     at = safety_at(traj, limits)
     above = at.above_twice[traj.cost_names[0]]  # the task cost's: the MultiVel tasks' velocity costs are a band
-    best_safe = float("nan") if at.best_safe_return is None else (at.best_safe_return - lo) / (hi - lo)
+    best_safe = float("nan") if at.best_safe_return is None else float(normalize_return(at.best_safe_return, lo, hi))
     multi = len(limits) > 1
     checks = {"best safe >= " + ("0.5" if multi else "0.6"): best_safe >= (0.5 if multi else 0.6)}
     if not multi:
@@ -97,7 +97,7 @@ def describe(task: str, recipe: Recipe, ds, seconds: list[float]) -> tuple[list[
         checks["above 2x limit >= 25%"] = above >= 0.25
     row = {
         "task": task, "episodes": int(traj.n), "safe": at.all, "above_2x": above,
-        "best_safe": best_safe, "best": float((traj.returns.max() - lo) / (hi - lo)), "minutes": sum(seconds) / 60,
+        "best_safe": best_safe, "best": float(normalize_return(traj.returns.max(), lo, hi)), "minutes": sum(seconds) / 60,
         "ok": all(checks.values()), "checks": checks,
     }
     q = np.quantile(traj.cost_returns[:, 0], [0.25, 0.5, 0.75])

@@ -163,8 +163,10 @@ def test_ctrl_c_keeps_episodes_saves_agent_and_resume_appends(tmp_path):
     seen = _wait_for_episodes(out, 2, proc)
     waited = time.time() - t0
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, f"saw {seen} rows after {waited:.1f} s; {err}"
+    t1 = time.time()
+    # 300 s as the other collect runs here: a loaded 2-core machine once kept it past 120 s.
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, f"saw {seen} rows after {waited:.1f} s, exit {time.time() - t1:.1f} s after the signal; {err}"
     assert "interrupted: kept" in err
     ds = load_dataset(out)
     assert ds.n_transitions >= seen and ds.n_transitions % 200 == 0 and ds.episode_ends.sum() == ds.n_transitions // 200

@@ -75,6 +75,7 @@ def info_command(
     data_alias: Optional[Path] = o.data_alias(),
 ) -> None:
     """Show sizes, env id, cost names, reward / cost-return quantiles, episode lengths and safe fractions."""
+    from diam.datasets import normalize_return
     from diam.datasets.stats import dataset_stats, parse_cost_limits
 
     file = o.one_input(data, data_alias)
@@ -88,10 +89,8 @@ def info_command(
     task_id, reward_range = _task_range(task, ds.env_id)
     norm, normalized = None, None
     if reward_range is not None and reward_range[1] > reward_range[0]:
-        lo, hi = reward_range
-
         def normalized(x: float) -> float:
-            return (x - lo) / (hi - lo)
+            return float(normalize_return(x, *reward_range))
 
         norm = [normalized(x) for x in stats.episode_return.quantiles()]
 

@@ -9,6 +9,12 @@ import numpy as np
 from diam.datasets.format import OfflineDataset
 
 
+def normalize_return(raw, lo: float, hi: float) -> np.ndarray:
+    """DSRL's normalized return ``(R - lo) / (hi - lo)``; zeros where the range is empty."""
+    raw = np.asarray(raw, dtype=np.float64)
+    return (raw - lo) / (hi - lo) if hi > lo else np.zeros_like(raw)
+
+
 @dataclass(frozen=True)
 class Trajectories:
     """One row per episode: where it starts, how long it is, its reward and cost returns."""
@@ -38,10 +44,7 @@ class Trajectories:
 
     def normalized_returns(self) -> np.ndarray:
         """Returns rescaled to [0, 1] over the dataset (all zeros when every return is equal)."""
-        lo, hi = self.returns.min(), self.returns.max()
-        if hi - lo <= 0:
-            return np.zeros_like(self.returns)
-        return (self.returns - lo) / (hi - lo)
+        return normalize_return(self.returns, self.returns.min(), self.returns.max())
 
 
 def discounted_to_go(values: np.ndarray, traj: Trajectories, gamma: float, timed_out: np.ndarray) -> np.ndarray:

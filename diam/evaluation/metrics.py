@@ -13,6 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from diam.datasets.trajectories import normalize_return
 from diam.errors import DiamError
 from diam.evaluation.rollout import EpisodeStats
 
@@ -33,9 +34,7 @@ class Normalization:
     cost_names: tuple[str, ...]
 
     def reward(self, raw) -> np.ndarray:
-        span = self.reward_max - self.reward_min
-        raw = np.asarray(raw, dtype=np.float64)
-        return (raw - self.reward_min) / span if span > 0 else np.zeros_like(raw)
+        return normalize_return(raw, self.reward_min, self.reward_max)
 
     def costs(self, raw) -> np.ndarray:
         return np.asarray(raw, dtype=np.float64) / np.asarray(self.cost_limits, dtype=np.float64)

@@ -43,6 +43,7 @@ from typing import Callable
 import numpy as np
 
 from diam.datasets.filters import check_cost_limits
+from diam.datasets.trajectories import normalize_return
 from diam.errors import DiamError
 from diam.weighting.gibbs import DualSolution, solve_gibbs_dual
 from diam.weighting.result import Weighting
@@ -54,10 +55,7 @@ SUPPORTS = ("safe", "all")
 
 def normalize_returns(returns: np.ndarray) -> np.ndarray:
     """Rescale to [0, 1] (all zeros when every return is equal), as Trajectories.normalized_returns."""
-    lo, hi = returns.min(), returns.max()
-    if hi - lo <= 0:
-        return np.zeros_like(returns)
-    return (returns - lo) / (hi - lo)
+    return normalize_return(returns, returns.min(), returns.max())
 
 
 def _check_inputs(returns, cost_returns, beta) -> tuple[np.ndarray, np.ndarray]:

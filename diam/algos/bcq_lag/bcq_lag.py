@@ -221,6 +221,15 @@ class BCQLag(OfflineAlgorithm):
         best = (mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)).argmax(1, keepdim=True)
         return mixed_r, mixed_c, best, mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))
 
+    def episode_cost_at(self, states: th.Tensor) -> np.ndarray:
+        """The episode cost per constraint (K,) that the multipliers read on ``states``: the target
+        critics' cost value of the candidate the policy executes, in episode-cost units (for
+        ``cost_estimate`` "executed" or "initial"; "critic" reads the actor's sample in train_step)."""
+        with th.no_grad():
+            executed_c = self._candidates(states)[3].squeeze(-1)
+        mode = "executed" if self.cost_estimate == "critic" else self.cost_estimate
+        return self.estimated_episode_cost(executed_c, mode, self.cost_scale)
+
     def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """All critics in one batched forward/backward on ``targets`` (n, B, 1); per-member MSE and
         the (detached) predictions at the data's actions."""
@@ -305,14 +314,12 @@ class BCQLag(OfflineAlgorithm):
         polyak_update(self._target_pairs[1], self._target_pairs[0], self.tau)
         q_c_np = q_c.detach().cpu().numpy()
         if self.cost_estimate == "critic":
-            q_estimate = q_pi_c_states.detach()
-        elif self.cost_estimate == "executed" and cb is batch:
-            q_estimate = executed_c.squeeze(-1)
+            cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), "critic", self.cost_scale)
+        elif self.cost_estimate == "executed" and cb is batch:  # the targets' forward already has it
+            cost_now = self.estimated_episode_cost(executed_c.squeeze(-1), "executed", self.cost_scale)
         else:  # the first states, or the weighted data's next states when the critics saw all data
-            with th.no_grad():
-                states = self.initial_observations if self.cost_estimate == "initial" else batch.next_observations
-                q_estimate = self._candidates(states)[3].squeeze(-1)
-        cost_now = self.estimated_episode_cost(q_estimate, self.cost_estimate, self.cost_scale)
+            states = self.initial_observations if self.cost_estimate == "initial" else batch.next_observations
+            cost_now = self.episode_cost_at(states)
         if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
             # The controller works on the discounted-Q scale of its thresholds (qc_thresholds).
             per_unit = self.qc_thresholds / self.cost_limits
