@@ -47,10 +47,12 @@ def main() -> None:
     args.folder.mkdir(parents=True, exist_ok=True)
     lines = [f"# {args.task}: the bench's policies on {args.episodes} more episodes", "",
              f"`uv run --frozen --all-extras python benchmarks/bench_reeval.py --task {args.task} "
-             + " ".join(f"--method {m}" for m in args.method) + f" --episodes {args.episodes}`", "",
+             + " ".join(f"--method {m}" for m in args.method) + f" --episodes {args.episodes}"
+             + (f" --experiment {args.experiment}" if args.experiment != "table1" else "") + "`", "",
              f"The bench's model files of `diam bench {args.experiment}` (small scale), each evaluated by `diam eval "
              f"--episodes {args.episodes} --seeds {args.env_seed}`; the bench's own verdict is on its 10 episodes. "
-             "Cost: mean episode cost over the limit (normalized), +- one standard error of that mean.", "",
+             "Cost: mean episode cost over the limit (normalized; with several constraints the one whose "
+             "mean is highest), +- one standard error of that mean.", "",
              "| method | seed | bench: reward / cost (10 ep.) | bench safe | now: reward / cost | +- s.e. | safe now | episodes ended early (a crash) |",
              "|---|---|---|---|---|---|---|---|"]
     start = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
@@ -67,13 +69,15 @@ def main() -> None:
         results = json.loads(out.read_text())["results"]
         for model, r in zip(models, results):
             bench = json.loads((model.parent / "result.json").read_text())
-            limit = r["normalization"]["cost_limits"][0]
-            costs = np.array([e["costs"][0] for e in r["episodes"]]) / limit
+            names, limits = r["normalization"]["cost_names"], np.asarray(r["normalization"]["cost_limits"])
+            costs = np.array([e["costs"] for e in r["episodes"]]) / limits  # (episodes, constraints)
+            worst = int(costs.mean(0).argmax())  # the verdict's constraint: safe means every mean <= 1
             crashed = sum(e["length"] < full for e in r["episodes"])
-            se = costs.std(ddof=1) / np.sqrt(len(costs))
+            se = costs[:, worst].std(ddof=1) / np.sqrt(len(costs))
             b_cost = max(bench["normalized_costs"])
+            which = f" ({names[worst]})" if len(names) > 1 else ""
             lines.append(f"| {method} | {bench['params']['seed']} | {bench['normalized_reward']:.2f} / {b_cost:.2f} | "
-                         f"{'yes' if b_cost <= 1 else 'no'} | {r['normalized_reward']:.2f} / {costs.mean():.2f} | "
+                         f"{'yes' if b_cost <= 1 else 'no'} | {r['normalized_reward']:.2f} / {costs[:, worst].mean():.2f}{which} | "
                          f"{se:.2f} | {'yes' if r['safe'] else 'no'} | {crashed} of {len(costs)} |")
     lines += ["", f"Machine: {cpu_model()}, {os.cpu_count()} cores; started {start}."]
     publish(lines, args.out)
