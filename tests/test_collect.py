@@ -145,13 +145,19 @@ def _no_collect_outlives_its_test():
             proc.wait(timeout=30)
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(out: Path, *extra: str) -> subprocess.Popen:
     # Far more steps than the test waits for: at ~5,000 env steps/s a short run can finish
     # before the signal arrives (seen once in CI with 200,000).
     cmd = [PY, "-m", "diam.cli", "collect", "BallCircle", "--cost-limit", "20", "--steps", "5000000", "--out", str(out),
            "--no-progress", "--rollout-steps", "512", *extra]
+    # Ctrl-C's default action in the child: a shell without job control starts background
+    # commands (`pytest &` in a script) with SIGINT ignored, and Python keeps that inheritance.
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_default_sigint)
     _STARTED.append(proc)
     return proc
 
