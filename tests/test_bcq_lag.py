@@ -6,6 +6,7 @@ import torch as th
 from stable_baselines3.common.callbacks import EvalCallback
 
 from diam.algos.bcq_lag import BCQLag
+from diam.datasets import Trajectories
 from diam.wrappers import make_env
 from tests.helpers import make_bandit_dataset, make_random_dataset, rollout_return, sb3_episode_return
 
@@ -182,3 +183,25 @@ def test_separate_cost_targets_bound_what_any_candidate_choice_costs():
         model.learn(400)
         estimate[mode] = model._last_logs["lagrangian/cost_estimate/cost"]
     assert estimate["separate"] > 1.2 * estimate["lagrangian"] > 0, estimate
+
+
+def test_auto_targets_follow_whether_the_weighted_data_are_within_the_limit():
+    """"auto": the costliest-candidate targets where the weighted data's mean episode cost is
+    within the limit, the executed-action ones where it is not; training is then that mode's."""
+    ds = make_bandit_dataset(n=60, obs_dim=4, reward_dim=1, cost_above=0.0)
+    ds.costs[:] = (ds.actions[:, :1] > 0).astype(np.float32)
+    episode_cost = Trajectories.from_dataset(ds).cost_returns[:, 0]
+    mean = float(episode_cost.mean())
+    cheap = (episode_cost <= mean).astype(np.float64)
+    for limit, weights, expected in [(2 * mean, None, "separate"), (mean / 2, None, "lagrangian"), (mean, cheap, "separate")]:
+        model = _model(ds, cost_limit=limit, weights=weights, target_action="auto")
+        assert model.resolved_target_action == expected, (limit, model.weighted_episode_cost)
+    assert _model(ds, cost_limit=1.0, weights=cheap).weighted_episode_cost == pytest.approx([episode_cost[cheap > 0].mean()])
+    estimate = {}
+    for mode in ("auto", "lagrangian", "separate"):
+        model = _model(ds, cost_limit=mean / 2, target_action=mode)
+        model.learn(200)
+        estimate[mode] = model._last_logs["lagrangian/cost_estimate/cost"]
+    assert estimate["auto"] == estimate["lagrangian"] != estimate["separate"], estimate
+    with pytest.raises(Exception, match="target_action must be"):
+        _model(ds, cost_limit=1.0, target_action="some")

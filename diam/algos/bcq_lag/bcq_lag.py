@@ -46,7 +46,8 @@ class BCQLag(OfflineAlgorithm):
     the fp32 bench 2 of 3 on DroneRun, 1 of 3 on CarRun, where the multiplier sits at its clip
     and the critic's ranking of candidates, not the multiplier, is what fails). The price is
     over-reading on all data (BallCircle: 45 against 7, reward 0.55 where executed-action
-    targets gave 0.60). ``target_action="lagrangian"`` is that earlier default;
+    targets gave 0.60). ``target_action="lagrangian"`` is that earlier default; ``"auto"`` picks
+    one of the two by the data (see the parameter);
     ``cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
 
     :param n_action_samples: VAE actions sampled per state for the critic targets and the cost
@@ -63,7 +64,14 @@ class BCQLag(OfflineAlgorithm):
         action the VAE proposes), an upper bound on what a policy choosing among them costs.
         "lagrangian": every target at the sampled action that maximizes ``Q_r - lambda.Q_c`` (the
         action the policy executes), an unbiased evaluation on the data's states that misses what
-        leaving them costs (see above)
+        leaving them costs (see above).
+        "auto": "separate" where the weighted data's mean episode cost is within every limit (a
+        safe support, whose critics never see what leaving it costs), "lagrangian" where it is
+        not (there the costliest candidate over-reads and pins the multiplier at its clip). On
+        the bench's BallCircle data it keeps revision 1's DIAM and Safe runs and takes all data
+        from 0.537 to 0.607 reward, safe on 3 seeds of 3
+        (benchmarks/results/ballcircle_quality_bench_build2.md). The choice made is
+        ``resolved_target_action``
     :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
     :param max_multiplier: upper clip of each multiplier
     :param cost_estimate: what the multipliers compare with the limit. "critic" (OSRL's): the
@@ -129,8 +137,8 @@ class BCQLag(OfflineAlgorithm):
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
-        if target_action not in ("lagrangian", "separate"):
-            raise DiamError(f"target_action must be 'lagrangian' or 'separate', got {target_action!r}")
+        if target_action not in ("lagrangian", "separate", "auto"):
+            raise DiamError(f"target_action must be 'lagrangian', 'separate' or 'auto', got {target_action!r}")
         if cost_estimate not in ("executed", "initial", "critic"):
             raise DiamError(f"cost_estimate must be 'executed', 'initial' or 'critic', got {cost_estimate!r}")
         self.cost_estimate = cost_estimate
@@ -185,6 +193,10 @@ class BCQLag(OfflineAlgorithm):
 
     def set_dataset(self, dataset, weights=None) -> None:
         super().set_dataset(dataset, weights)
+        self.resolved_target_action = self.target_action
+        if self.target_action == "auto":
+            within = np.all(np.asarray(self.weighted_episode_cost) <= self.cost_limits)
+            self.resolved_target_action = "separate" if within else "lagrangian"
         if self.lagrangian is not None:  # a new dataset may mean a new episode length
             self.lagrangian.set_cost_limits(self.qc_thresholds)
 
@@ -279,7 +291,7 @@ class BCQLag(OfflineAlgorithm):
         # 2) every critic target from one forward of the target ensemble
         with th.no_grad():
             mixed_r, mixed_c, best, executed_c = self._candidates(cb.next_observations)
-            if self.target_action == "lagrangian":
+            if self.resolved_target_action == "lagrangian":
                 v_r = mixed_r.gather(1, best)  # (B, 1)
                 v_c = executed_c
             else:

@@ -233,6 +233,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         timed_out = ds.timeouts[traj.starts + traj.lengths - 1]
         self._value_per_cost = value_per_episode_cost(traj, self._sampler.trajectory_probabilities, self.gamma, timed_out)
         self._value_per_cost_at_start = value_per_episode_cost_at_start(traj, self.gamma, timed_out)
+        # The training distribution's mean episode cost per constraint (what the weights make of the data).
+        self.weighted_episode_cost = [float(c) for c in self._sampler.trajectory_probabilities @ traj.cost_returns]
         # Up to INITIAL_STATES first states, evenly spread over the trajectories: where an
         # "initial" cost estimate evaluates the policy (the env's start distribution).
         self._start_rows = traj.starts[np.unique(np.linspace(0, traj.n - 1, min(traj.n, INITIAL_STATES)).astype(np.int64))]
