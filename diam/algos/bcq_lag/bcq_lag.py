@@ -156,6 +156,7 @@ class BCQLag(OfflineAlgorithm):
         self.pid = tuple(float(x) for x in pid)
         self.lagrangian_update_every = int(lagrangian_update_every)
         self.target_action = target_action
+        self.resolved_target_action = target_action  # "auto" is resolved when data are attached
         self.reward_scale = float(reward_scale)
         self.cost_scale = float(cost_scale)
         self.max_multiplier = float(max_multiplier)
