@@ -64,6 +64,8 @@ def test_info_table_and_json(multi_file):
     assert d["safety"][0]["above_twice"]["c0"] == pytest.approx((traj.cost_returns[:, 0] > 8).mean())
     wide = CliRunner().invoke(app, ["data", "info", str(path), "-c", "4,9"], env={"COLUMNS": "200"})
     assert "best safe reward (norm.)" in wide.stdout and "above 2x" in wide.stdout
+    assert "reward, safe at 4, 9 (norm.)" in wide.stdout
+    assert d["safety"][0]["safe_return"]["median"] == pytest.approx(np.median(traj.returns[safe]))
 
 
 def test_plot_writes_png_and_refuses_overwrite(multi_file, tmp_path):

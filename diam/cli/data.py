@@ -129,6 +129,12 @@ def info_command(
     row("reward", stats.episode_return)
     if norm is not None:
         q.add_row("reward (norm.)", *(_fmt(x) for x in norm), "", "")
+    for s in stats.safety:  # the safe episodes' rewards: what a policy as safe as its data can imitate
+        if s.safe_return is not None:
+            label = "reward, safe at " + ", ".join(f"{x:g}" for x in s.cost_limits)
+            row(label, s.safe_return)
+            if normalized is not None:
+                q.add_row(label + " (norm.)", *(_fmt(normalized(x)) for x in s.safe_return.quantiles()), "", "")
     for name, s in stats.episode_cost.items():
         row(f"cost {name}", s)
     row("length", stats.episode_length)
