@@ -60,7 +60,7 @@ class SafetyAtLimit:
     above_twice: dict[str, float]  # share of episodes whose cost return exceeds twice the limit
     best_safe_return: float | None  # the best reward return among the episodes under every limit (None: no such episode)
     # The reward returns of those episodes: what a learner that stays as safe as its data can
-    # hope to imitate (on the bench's BallCircle data 0.65 is above 90% of them).
+    # hope to imitate (on the bench's BallCircle data 0.65 is above 93.5% of them).
     safe_return: Summary | None = None
 
 
@@ -96,14 +96,15 @@ def safety_at(traj: Trajectories, cost_limits) -> SafetyAtLimit:
     under = traj.cost_returns <= limits  # (N, K)
     safe_all = under.all(axis=1)
     above = traj.cost_returns > 2 * limits
+    safe_return = Summary.of(traj.returns[safe_all]) if safe_all.any() else None
     return SafetyAtLimit(
         cost_limits=tuple(float(x) for x in limits),
         per_constraint={name: float(under[:, i].mean()) for i, name in enumerate(traj.cost_names)},
         all=float(safe_all.mean()),
         n_safe=int(safe_all.sum()),
         above_twice={name: float(above[:, i].mean()) for i, name in enumerate(traj.cost_names)},
-        best_safe_return=float(traj.returns[safe_all].max()) if safe_all.any() else None,
-        safe_return=Summary.of(traj.returns[safe_all]) if safe_all.any() else None,
+        best_safe_return=safe_return.max if safe_return is not None else None,
+        safe_return=safe_return,
     )
 
 
