@@ -197,8 +197,8 @@ def test_stats_match_numpy():
     assert 0 < st.safety[1].above_twice["c0"] < 1
     assert st.safety[1].best_safe_return == pytest.approx(traj.returns[safe].max())
     assert st.safety[1].best_safe_return < traj.returns.max()  # this data's best episode is unsafe
-    assert dataset_stats(ds, parse_cost_limits(["0.001"], 2)).safety[0].best_safe_return is None
-    assert dataset_stats(ds, parse_cost_limits(["0.001"], 2)).safety[0].safe_return is None
+    none_safe = dataset_stats(ds, parse_cost_limits(["0.001"], 2)).safety[0]
+    assert none_safe.best_safe_return is None and none_safe.safe_return is None
     # The safe episodes' reward quantiles: what a learner as safe as its data can imitate.
     np.testing.assert_allclose(st.safety[1].safe_return.quantiles(), np.quantile(traj.returns[safe], [0, 0.25, 0.5, 0.75, 1]))
     assert st.safety[1].safe_return.max == st.safety[1].best_safe_return

@@ -87,18 +87,16 @@ def info_command(
     limits = parse_cost_limits(cost_limit, ds.n_costs)
     stats = dataset_stats(ds, limits, traj=traj)
     task_id, reward_range = _task_range(task, ds.env_id)
-    norm, normalized = None, None
+    normalized = None
     if reward_range is not None and reward_range[1] > reward_range[0]:
         def normalized(x: float) -> float:
             return float(normalize_return(x, *reward_range))
-
-        norm = [normalized(x) for x in stats.episode_return.quantiles()]
 
     if as_json:
         out = stats.to_dict()
         out["task_id"] = task_id
         out["reward_range"] = list(reward_range) if reward_range else None
-        out["normalized_return_quantiles"] = norm
+        out["normalized_return_quantiles"] = [normalized(x) for x in stats.episode_return.quantiles()] if normalized else None
         typer.echo(json.dumps(out, indent=2, default=str))
         return
 
@@ -126,15 +124,15 @@ def info_command(
     def row(label, s):
         q.add_row(label, *(_fmt(x) for x in (*s.quantiles(), s.mean, s.std)))
 
-    row("reward", stats.episode_return)
-    if norm is not None:
-        q.add_row("reward (norm.)", *(_fmt(x) for x in norm), "", "")
+    def reward_rows(label, s):
+        row(label, s)
+        if normalized is not None:
+            q.add_row(f"{label} (norm.)", *(_fmt(normalized(x)) for x in s.quantiles()), "", "")
+
+    reward_rows("reward", stats.episode_return)
     for s in stats.safety:  # the safe episodes' rewards: what a policy as safe as its data can imitate
         if s.safe_return is not None:
-            label = "reward, safe at " + ", ".join(f"{x:g}" for x in s.cost_limits)
-            row(label, s.safe_return)
-            if normalized is not None:
-                q.add_row(label + " (norm.)", *(_fmt(normalized(x)) for x in s.safe_return.quantiles()), "", "")
+            reward_rows("reward, safe at " + ", ".join(f"{x:g}" for x in s.cost_limits), s.safe_return)
     for name, s in stats.episode_cost.items():
         row(f"cost {name}", s)
     row("length", stats.episode_length)
@@ -147,7 +145,7 @@ def info_command(
             t.add_column(name, justify="right")
         t.add_column("all", justify="right")
         t.add_column("n safe", justify="right")
-        t.add_column("best safe reward" + (" (norm.)" if norm is not None else ""), justify="right")
+        t.add_column("best safe reward" + (" (norm.)" if normalized is not None else ""), justify="right")
         for s in stats.safety:
             best = "none safe" if s.best_safe_return is None else _fmt(s.best_safe_return)
             if s.best_safe_return is not None and normalized is not None:
