@@ -129,6 +129,28 @@ def pid_gains(value: Any, what: str = "--pid") -> tuple[float, float, float]:
 PRECISIONS = ("fp32", "bf16")
 
 
+LINEAR_SCHEDULE_PREFIX = "lin_"
+
+
+def learning_rate(value: Any, what: str = "learning rate") -> Any:
+    """A positive finite number, a callable schedule of the progress remaining (SB3's: 1 at the
+    start of ``learn``, 0 at its end), or ``'lin_<start>'``: rl-zoo3's linear decay from
+    ``<start>`` to 0. The string comes back stripped (the learner builds the schedule), so a
+    settings file or a job key keeps plain JSON."""
+    if callable(value):
+        return value
+    if isinstance(value, str) and value.strip().lower().startswith(LINEAR_SCHEDULE_PREFIX):
+        text = value.strip()
+        finite_float(text[len(LINEAR_SCHEDULE_PREFIX):], f"{what} '{text}': its start", 0.0)
+        return text
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            raise DiamError(f"{what} must be a number > 0 or 'lin_<start>' (linear decay to 0), got {value!r}") from None
+    return finite_float(value, what, 0.0)
+
+
 def choice(value: str, options: Sequence[str], what: str) -> str:
     if value not in options:
         raise DiamError(f"unknown {what} '{value}'; choose one of: {', '.join(options)}")

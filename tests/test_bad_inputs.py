@@ -185,6 +185,8 @@ CASES: dict[str, list[str]] = {
     "train batch_size 2.5": [*TRAIN, "--param", "batch_size=2.5", "--out", "{new}.zip"],
     "train batch_size true": [*TRAIN, "--param", "batch_size=true", "--out", "{new}.zip"],
     "train learning_rate inf": [*TRAIN, "--param", "learning_rate=inf", "--out", "{new}.zip"],
+    "train learning_rate lin_0": [*TRAIN, "--param", "learning_rate=lin_0", "--out", "{new}.zip"],
+    "train learning_rate lin_abc": [*TRAIN, "--param", "learning_rate=lin_abc", "--out", "{new}.zip"],
     "train bcq pid negative": ["train", "--algo", "bcq-lag", "--data", "{data}", "--steps", "2", "--param",
                                "pid=[0.1,-1,0]", "--out", "{new}.zip"],
     "train bcq tau 2": ["train", "--algo", "bcq-lag", "--data", "{data}", "--steps", "2", "--param", "tau=2",

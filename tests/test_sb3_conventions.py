@@ -69,3 +69,62 @@ def test_cost_eval_callback_keeps_the_best_safe_model(data_file, tmp_path):
     strict.best_safe_reward = float("inf")
     model.learn(4, callback=strict)
     assert not (tmp_path / "never.zip").exists()
+
+
+def _rates(optimizer) -> list[float]:
+    return [group["lr"] for group in optimizer.param_groups]
+
+
+def test_a_learning_rate_schedule_drives_every_optimizer_and_survives_save_load(data_file, tmp_path):
+    """SB3's convention: a callable learning_rate of the progress remaining (1 -> 0 over learn).
+    Before, the offline learners read it once at construction and kept that rate."""
+    from stable_baselines3.common.utils import LinearSchedule
+
+    kwargs = {"dataset": str(data_file), "cost_limit": 20, "seed": 0, "batch_size": 32,
+              "policy_kwargs": {**SMALL, "critic_arch": (32, 32), "vae_arch": (32, 32)}}
+    model = BCQLag("MlpPolicy", learning_rate=LinearSchedule(1e-3, 1e-4, 1.0), **kwargs)
+    optimizers = (model.policy.optimizer, model.policy.critic_optimizer, model.policy.vae_optimizer)
+    assert all(r == pytest.approx(1e-3) for o in optimizers for r in _rates(o))
+    model.learn(10)
+    # The last step ran at progress remaining 0.1: 1e-3 + 0.9 * (1e-4 - 1e-3).
+    assert all(r == pytest.approx(1.9e-4) for o in optimizers for r in _rates(o))
+    model.save(tmp_path / "m.zip")
+    loaded = BCQLag.load(tmp_path / "m.zip")
+    assert isinstance(loaded.learning_rate, LinearSchedule) and loaded.lr_schedule(0.5) == pytest.approx(5.5e-4)
+    loaded.learn(4)  # a fresh learn restarts the schedule from each optimizer's starting rate
+    assert _rates(loaded.policy.critic_optimizer)[0] == pytest.approx(1e-3 + 0.75 * (1e-4 - 1e-3))
+
+    # rl-zoo3's 'lin_<start>' (what `diam train --param learning_rate=lin_1e-3` passes): linear to 0.
+    linear = BCQLag("MlpPolicy", learning_rate="lin_2e-3", **kwargs)
+    linear.learn(4)
+    assert _rates(linear.policy.critic_optimizer)[0] == pytest.approx(2e-3 * 0.25)
+    constant = BCQLag("MlpPolicy", learning_rate=1e-3, **kwargs)
+    constant.learn(4)
+    assert _rates(constant.policy.critic_optimizer)[0] == 1e-3
+
+
+def test_a_schedule_keeps_the_ratio_between_a_learners_own_rates(data_file):
+    from diam.algos import CPQ
+
+    model = CPQ("MlpPolicy", dataset=str(data_file), cost_limit=20, seed=0, batch_size=32, learning_rate="lin_1e-3",
+                policy_kwargs={**SMALL, "critic_arch": (32, 32), "vae_arch": (32, 32)})
+    start = {name: _rates(getattr(model.policy, name))[0] for name in ("critic_optimizer", "actor_optimizer", "vae_optimizer")}
+    model.learn(4)
+    for name, rate in start.items():
+        assert _rates(getattr(model.policy, name))[0] == pytest.approx(rate * 0.25)
+
+
+@pytest.mark.parametrize("value, message", [
+    (0.0, "learning rate must be a finite number > 0"), (float("nan"), "finite number"),
+    ("lin_-1e-3", "its start must be a finite number > 0"), ("fast", "must be a number > 0 or 'lin_<start>'"),
+])
+def test_bad_learning_rates_are_one_line_errors(data_file, value, message):
+    with pytest.raises(DiamError, match=message):
+        BC("MlpPolicy", dataset=str(data_file), cost_limit=20, learning_rate=value, policy_kwargs=SMALL)
+
+
+def test_a_schedule_that_turns_negative_is_refused_when_it_does(data_file):
+    model = BC("MlpPolicy", dataset=str(data_file), cost_limit=20, seed=0, batch_size=32, policy_kwargs=SMALL,
+               learning_rate=lambda progress: 1e-3 * (2 * progress - 1))
+    with pytest.raises(DiamError, match="learning-rate schedule gave"):
+        model.learn(4)

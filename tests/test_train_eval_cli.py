@@ -163,3 +163,17 @@ def test_train_task_must_fit_the_data_and_agree_with_the_file(dsrl_file, files, 
     res = _run("train", files / "data.h5", "--algo", "bc", "--task", "CarCircle", "--steps", 1, "--out", tmp_path / "y.zip")
     assert res.exit_code == 1 and "records task diam/BallCircle-v0" in res.stderr
     assert not list(tmp_path.iterdir())
+
+
+def test_train_takes_a_linear_learning_rate_decay_and_logs_the_rate(files):
+    out = files / "lin.zip"
+    res = _run("train", "--algo", "bc", "--data", files / "data.h5", "--steps", 4, "--eval-freq", -1,
+               "--checkpoint-freq", -1, "--log-interval", 2, "--out", out, "--param", "learning_rate=lin_1e-3", *SMALL)
+    assert res.exit_code == 0, res.output
+    rows = (files / "lin_logs" / "progress.csv").read_text().splitlines()
+    column = rows[0].split(",").index("train/learning_rate")
+    # The rate of each interval's last step: steps 2 and 4 of 4 run at progress remaining 0.75 and 0.25.
+    assert [float(r.split(",")[column]) for r in rows[1:]] == pytest.approx([7.5e-4, 2.5e-4])
+    from diam.algos import BC
+
+    assert BC.load(out).train_info["params"]["learning_rate"] == "lin_1e-3"

@@ -88,6 +88,8 @@ def _strictly_positive(name: str) -> bool:
 
 def _check_param(name: str, value: Any, default: Any, algo: str) -> Any:
     what = f"{algo} parameter {name}"
+    if name == "learning_rate":  # a number or 'lin_<start>' (kept as text: settings stay JSON)
+        return checks.learning_rate(value, what)
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise DiamError(f"{what} must be true or false, got {value!r}")

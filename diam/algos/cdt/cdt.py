@@ -390,6 +390,9 @@ class CDT(OfflineAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer", "temperature_optimizer"], []
 
+    def _scheduled_optimizers(self) -> list[th.optim.Optimizer]:
+        return []  # train_step sets the policy's rate itself: the schedule times the warm-up ramp
+
     # ---------------------------------------------------------------- train
     def train_step(self, batch: SequenceBatch) -> dict[str, float]:
         p = self.policy

@@ -23,6 +23,7 @@ from stable_baselines3.common import utils
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.utils import LinearSchedule
 
 from diam import checks
 from diam.algos.common.precision import cast_network_outputs, check_precision, train_autocast
@@ -46,6 +47,16 @@ from diam.datasets import (
     load_weights,
 )
 from diam.errors import DiamError
+
+
+def learning_rate_schedule(value: Any) -> Any:
+    """A learner's ``learning_rate`` in the form SB3 takes: a number, a callable schedule, or
+    ``'lin_<start>'`` (rl-zoo3's notation, checked by :func:`diam.checks.learning_rate`) as SB3's
+    ``LinearSchedule`` from ``<start>`` to 0, which a model file stores as plain state."""
+    value = checks.learning_rate(value)
+    if isinstance(value, str):
+        return LinearSchedule(float(value[len(checks.LINEAR_SCHEDULE_PREFIX):]), 0.0, 1.0)
+    return value
 
 
 @dataclass
@@ -169,7 +180,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         super().__init__(
             policy=policy,
             env=env,
-            learning_rate=learning_rate,
+            learning_rate=learning_rate_schedule(learning_rate),
             policy_kwargs=policy_kwargs,
             tensorboard_log=tensorboard_log,
             verbose=verbose,
@@ -424,11 +435,14 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._plan_critic_warmup(total_timesteps)
         callback = self._init_offline_callback(callback, progress_bar, total_timesteps)
         callback.on_training_start(locals(), globals())
+        scheduled = self._scheduled_optimizers() if callable(self.learning_rate) else []
         self.policy.set_training_mode(True)
         sums: dict[str, float] = {}
         count = 0
         while self.num_timesteps < self._total_timesteps:
             self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+            if scheduled:
+                self._follow_learning_rate(scheduled)
             logs = self.gradient_step()
             self.num_timesteps += 1
             self._n_updates += 1
@@ -447,6 +461,38 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.policy.set_training_mode(False)
         callback.on_training_end()
         return self
+
+    def _scheduled_optimizers(self) -> list[th.optim.Optimizer]:
+        """The optimizers a ``learning_rate`` schedule drives: the policy's and every one the model
+        saves (``_get_torch_save_params``). Each keeps its starting rate as ``base_lr`` and follows
+        ``base_lr * schedule(now) / schedule(1)``, so learners whose networks start at their own
+        rates (BEAR-Lag's and CPQ's actor, VAE and multipliers) keep the ratios between them; where
+        every rate is ``learning_rate`` (BC, BCQ-Lag) this is SB3's ``_update_learning_rate``."""
+        start = self.lr_schedule(1.0)
+        if not (np.isfinite(start) and start > 0):
+            raise DiamError(f"the learning-rate schedule must start above 0 (at progress 1), got {start:g}")
+        found: dict[int, th.optim.Optimizer] = {}
+        for name in ("policy.optimizer", *self._get_torch_save_params()[0]):
+            obj: Any = self
+            for part in name.split("."):
+                obj = getattr(obj, part, None)
+            if isinstance(obj, th.optim.Optimizer):
+                found[id(obj)] = obj
+        for optimizer in found.values():
+            for group in optimizer.param_groups:
+                group.setdefault("base_lr", group["lr"])
+        return list(found.values())
+
+    def _follow_learning_rate(self, optimizers: list[th.optim.Optimizer]) -> None:
+        rate = self.lr_schedule(self._current_progress_remaining)
+        if not (np.isfinite(rate) and rate >= 0):
+            raise DiamError(f"the learning-rate schedule gave {rate:g} at progress {self._current_progress_remaining:.3g}; "
+                            "it must stay a finite number >= 0")
+        factor = rate / self.lr_schedule(1.0)
+        for optimizer in optimizers:
+            for group in optimizer.param_groups:
+                group["lr"] = group["base_lr"] * factor
+        self.logger.record("train/learning_rate", rate)
 
     def _dump(self, sums: dict[str, float], count: int) -> None:
         elapsed = max((time.time_ns() - self.start_time) / 1e9, 1e-9)
