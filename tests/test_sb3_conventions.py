@@ -128,3 +128,13 @@ def test_a_schedule_that_turns_negative_is_refused_when_it_does(data_file):
                learning_rate=lambda progress: 1e-3 * (2 * progress - 1))
     with pytest.raises(DiamError, match="learning-rate schedule gave"):
         model.learn(4)
+
+
+def test_a_lambda_schedule_trains_but_a_model_file_refuses_it(data_file, tmp_path):
+    model = BC("MlpPolicy", dataset=str(data_file), cost_limit=20, seed=0, batch_size=32, policy_kwargs=SMALL,
+               learning_rate=lambda progress: 1e-3 * progress)
+    model.learn(4)
+    assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(2.5e-4)
+    with pytest.raises(DiamError, match="cannot save attribute 'learning_rate'"):
+        model.save(tmp_path / "m.zip")
+    assert not (tmp_path / "m.zip").exists()

@@ -19,7 +19,7 @@ def train_command(
     steps: int = typer.Option(0, "--steps", help="Gradient steps to train for (0: the learner's default, sized to a few minutes on one core: BCQ-Lag 6000, BEAR-Lag and CPQ 5000, others 10000)."),
     seed: int = typer.Option(0, "--seed", help="Random seed (networks, batch sampling, eval envs)."),
     out: Path = typer.Option(Path("model.zip"), "--out", "-o", help="Where to write the trained model (written atomically)."),
-    param: Optional[list[str]] = typer.Option(None, "--param", help="Learner hyperparameter key=value, repeatable, e.g. --param batch_size=256 --param policy_kwargs.net_arch=[64,64]."),
+    param: Optional[list[str]] = typer.Option(None, "--param", help="Learner hyperparameter key=value, repeatable, e.g. --param batch_size=256 --param policy_kwargs.net_arch=[64,64]; --param learning_rate=lin_1e-3 decays the rate linearly to 0 (rl-zoo3's notation)."),
     eval_freq: int = typer.Option(0, "--eval-freq", help="Evaluate on the dataset's task every N steps, logging eval/ figures (0: every steps/5; -1: never)."),
     eval_episodes: int = typer.Option(5, "--eval-episodes", help="Episodes per periodic evaluation."),
     checkpoint_freq: int = typer.Option(0, "--checkpoint-freq", help="Save a checkpoint every N steps into <out>_checkpoints/ (0: every steps/5; -1: never)."),
