@@ -5,6 +5,7 @@ import shutil
 
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.callbacks import EvalCallback
 
 from diam.algos import BC, BCQLag
@@ -138,3 +139,12 @@ def test_a_lambda_schedule_trains_but_a_model_file_refuses_it(data_file, tmp_pat
     with pytest.raises(DiamError, match="cannot save attribute 'learning_rate'"):
         model.save(tmp_path / "m.zip")
     assert not (tmp_path / "m.zip").exists()
+
+
+def test_a_schedule_starting_at_zero_is_refused_before_training(data_file):
+    model = BC("MlpPolicy", dataset=str(data_file), cost_limit=20, seed=0, batch_size=32, policy_kwargs=SMALL,
+               learning_rate=lambda progress: 1e-3 * (1 - progress))
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    with pytest.raises(DiamError, match="must start above 0"):
+        model.learn(4)
+    assert model.num_timesteps == 0 and all(th.equal(a, b) for a, b in zip(before, model.policy.parameters()))

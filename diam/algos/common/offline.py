@@ -433,9 +433,9 @@ class OfflineAlgorithm(BaseAlgorithm):
         if not self._custom_logger:
             self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
         self._plan_critic_warmup(total_timesteps)
+        scheduled = self._scheduled_optimizers() if callable(self.learning_rate) else []  # checked before any work
         callback = self._init_offline_callback(callback, progress_bar, total_timesteps)
         callback.on_training_start(locals(), globals())
-        scheduled = self._scheduled_optimizers() if callable(self.learning_rate) else []
         self.policy.set_training_mode(True)
         sums: dict[str, float] = {}
         count = 0
