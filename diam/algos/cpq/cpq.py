@@ -15,7 +15,9 @@ Q-learning for Safe Offline Reinforcement Learning").
   only on states where every Q_ci(s, pi(s)) <= l_i, plus entropy everywhere. On the other states
   the paper's objective has no gradient but the entropy's, so an actor that has crossed the
   boundary never comes back; there this implementation descends ``unsafe_cost_weight`` times the
-  violated cost values instead (0 gives the paper's objective).
+  violated cost values instead (0 gives the paper's objective: on BallCircle's DIAM weights the
+  share of states called safe fell to 0 within 2,000 steps and the reward to 0 on every seed,
+  benchmarks/results/cpq_knobs.md).
 
 The per-state threshold is l_i = kappa_i (1 - gamma^L) / (1 - gamma) / L, as for BEAR-Lag.
 """
