@@ -390,7 +390,7 @@ class CDT(OfflineAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer", "temperature_optimizer"], []
 
-    def _scheduled_optimizers(self) -> list[th.optim.Optimizer]:
+    def _scheduled_optimizers(self) -> list[tuple[dict, float]]:
         return []  # train_step sets the policy's rate itself: the schedule times the warm-up ramp
 
     # ---------------------------------------------------------------- train

@@ -462,9 +462,10 @@ class OfflineAlgorithm(BaseAlgorithm):
         callback.on_training_end()
         return self
 
-    def _scheduled_optimizers(self) -> list[th.optim.Optimizer]:
-        """The optimizers a ``learning_rate`` schedule drives: the policy's and every one the model
-        saves (``_get_torch_save_params``). Each keeps its starting rate as ``base_lr`` and follows
+    def _scheduled_optimizers(self) -> list[tuple[dict, float]]:
+        """The parameter groups a ``learning_rate`` schedule drives, each with its rate per unit of
+        the schedule: the groups of the policy's optimizer and of every one the model saves
+        (``_get_torch_save_params``). A group keeps its starting rate as ``base_lr`` and follows
         ``base_lr * schedule(now) / schedule(1)``, so learners whose networks start at their own
         rates (BEAR-Lag's and CPQ's actor, VAE and multipliers) keep the ratios between them; where
         every rate is ``learning_rate`` (BC, BCQ-Lag) this is SB3's ``_update_learning_rate``."""
@@ -478,20 +479,16 @@ class OfflineAlgorithm(BaseAlgorithm):
                 obj = getattr(obj, part, None)
             if isinstance(obj, th.optim.Optimizer):
                 found[id(obj)] = obj
-        for optimizer in found.values():
-            for group in optimizer.param_groups:
-                group.setdefault("base_lr", group["lr"])
-        return list(found.values())
+        groups = [group for optimizer in found.values() for group in optimizer.param_groups]
+        return [(group, group.setdefault("base_lr", group["lr"]) / start) for group in groups]
 
-    def _follow_learning_rate(self, optimizers: list[th.optim.Optimizer]) -> None:
+    def _follow_learning_rate(self, groups: list[tuple[dict, float]]) -> None:
         rate = self.lr_schedule(self._current_progress_remaining)
         if not (np.isfinite(rate) and rate >= 0):
             raise DiamError(f"the learning-rate schedule gave {rate:g} at progress {self._current_progress_remaining:.3g}; "
                             "it must stay a finite number >= 0")
-        factor = rate / self.lr_schedule(1.0)
-        for optimizer in optimizers:
-            for group in optimizer.param_groups:
-                group["lr"] = group["base_lr"] * factor
+        for group, per_unit in groups:
+            group["lr"] = per_unit * rate
         self.logger.record("train/learning_rate", rate)
 
     def _dump(self, sums: dict[str, float], count: int) -> None:
