@@ -55,16 +55,42 @@ class Recipe:
     (seeds 0, 1, ...), each ``diam collect TASK --steps STEPS --cost-limit-schedule SCHEDULE
     --seed RUN --n-envs N_ENVS`` (plus ``--log-std-init`` where set); every finished episode of every
     run goes into one dataset.
-    Loose limits first give tempting high-reward, high-cost episodes, tight ones the conservative
-    episodes (DSRL's spread over the reward-cost plane, Liu et al. 2023). ``limits`` is where
-    benchmarks/task_datasets.py judges the coverage."""
+
+    Two shapes. One ``schedule`` for every run: loose limits first give tempting high-reward,
+    high-cost episodes, tight ones the conservative episodes. Or ``fixed_limits``, DSRL's way (Liu
+    et al. 2023): one agent per limit, each trained at that limit alone, so every part of the
+    reward-cost plane gets an agent that converges there. ``skip_steps`` drops each run's episodes
+    that start in its first N env steps (a fresh agent's near-random ones) and ``filter`` applies
+    ``diam data filter``'s options (a :class:`diam.datasets.plane_filters.PlaneFilter`) to the
+    merged data. ``limits`` is where the coverage is judged."""
 
     steps: int  # env steps per run
-    schedule: str  # --cost-limit-schedule
+    schedule: str = ""  # --cost-limit-schedule of every run (unless fixed_limits)
     runs: int = 2
     n_envs: int = 1
     limits: tuple[float, ...] = (20.0,)
     log_std_init: float = 0.0  # --log-std-init: PPO's initial action noise (0: SB3's std 1)
+    fixed_limits: tuple[str, ...] = ()  # run i: --cost-limit-schedule fixed_limits[i] (one stage)
+    skip_steps: int = 0
+    filter: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        if bool(self.schedule) == bool(self.fixed_limits):
+            raise ValueError("a recipe has either one schedule or fixed limits")
+        if self.fixed_limits:
+            object.__setattr__(self, "runs", len(self.fixed_limits))
+
+    def run_schedule(self, run: int) -> str:
+        return self.fixed_limits[run] if self.fixed_limits else self.schedule
+
+    def dataset_params(self) -> dict[str, Any]:
+        """The dataset job's settings beyond the merge; defaults stay out of its key, as above."""
+        out: dict[str, Any] = {}
+        if self.skip_steps:
+            out["skip_steps"] = self.skip_steps
+        if self.filter:
+            out["filter"] = dict(self.filter)
+        return out
 
     def collect_params(self) -> dict[str, float]:
         """The collect job's settings beyond steps, schedule and envs; a default stays out of the
@@ -120,12 +146,29 @@ RECIPES: dict[str, Recipe] = {
 }
 
 
-def recipe_for(task: str) -> Recipe:
-    """The recipe of a task id ('diam/BallCircle-MultiVel-v0' -> RECIPES['BallCircle-MultiVel'])."""
-    name = task.split("/", 1)[-1].removesuffix("-v0")
-    if name not in RECIPES:
+# DSRL's way of filling the reward-cost plane (Liu et al. 2023): one agent per fixed cost limit,
+# each trained at its limit alone, every episode kept but each agent's first steps. The `datasets`
+# experiment measures these against issue 31's targets (BC-Safe at the paper's reward, BC unsafe
+# where the paper's is); a task moves into RECIPES, and its table columns rerun, once it meets them.
+# CarRun: an agent at limit 5 alone earns 0.75 normalized at 45k steps, its first 15k steps
+# near-random (0.4 at 5k-10k).
+FRONTIER_RECIPES: dict[str, Recipe] = {
+    "CarRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
+}
+
+
+def task_name(task: str) -> str:
+    """'diam/BallCircle-MultiVel-v0' -> 'BallCircle-MultiVel'."""
+    return task.split("/", 1)[-1].removesuffix("-v0")
+
+
+def recipe_for(task: str, recipes: dict[str, Recipe] | None = None) -> Recipe:
+    """The recipe of a task id in ``recipes`` (default: RECIPES)."""
+    recipes = RECIPES if recipes is None else recipes
+    name = task_name(task)
+    if name not in recipes:
         raise DiamError(f"no collect recipe for {task}; give its dataset with --data {name}=PATH.h5")
-    return RECIPES[name]
+    return recipes[name]
 
 
 @dataclass(frozen=True)
@@ -151,6 +194,7 @@ class Experiment:
     reference: str | None = None  # "table1" / "table2": paper numbers to show side by side
     plots: tuple[str, ...] = ("bars",)
     notes: str = ""
+    recipes: str = "default"  # which recipe table collects the data: "default" (RECIPES) or "frontier"
 
     def scale(self, name: str) -> Scale:
         if name not in self.scales:
@@ -159,6 +203,9 @@ class Experiment:
 
     def tasks_for(self, scale: str) -> tuple[str, ...]:
         return self.scale(scale).tasks or self.tasks
+
+    def recipe(self, task: str) -> Recipe:
+        return recipe_for(task, FRONTIER_RECIPES if self.recipes == "frontier" else RECIPES)
 
     def limits(self, n_costs: int) -> list[float]:
         lim = list(self.cost_limit) if isinstance(self.cost_limit, tuple) else [float(self.cost_limit)]
@@ -261,6 +308,19 @@ EXPERIMENTS: dict[str, Experiment] = {
             cost_limit=20.0,
             scales={"small": _SMALL, "paper": replace(_PAPER, tasks=BULLET)},
             plots=("sweep", "scatter"),
+        ),
+        Experiment(
+            name="datasets",
+            title="Dataset quality: BC and BC-Safe on one-agent-per-limit data",
+            description="BC on all episodes and on the safe ones (BC-Safe), cost limit 20, on data collected DSRL's way "
+            "(FRONTIER_RECIPES: one PPO-Lagrangian agent per fixed limit, each run's first steps dropped); 20 episodes per seed.",
+            tasks=tuple(f"diam/{t}-v0" for t in FRONTIER_RECIPES),
+            methods=(Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe")),
+            layout="model",
+            cost_limit=20.0,
+            scales={"small": replace(_SMALL, eval_episodes=20)},
+            reference="table1",
+            recipes="frontier",
         ),
         Experiment(
             name="highway",

@@ -575,4 +575,9 @@ def recipe_text(plan, task: str) -> str:
     if not runs:
         return "no runs"
     noise = f", initial log-std {runs[0]['log_std_init']:g}" if "log_std_init" in runs[0] else ""
-    return f"{len(runs)} x {runs[0]['steps']:,} env steps, schedule {runs[0]['schedule']}{noise}"
+    schedules = sorted({r["schedule"] for r in runs}, key=[r["schedule"] for r in runs].index)
+    how = f"schedule {schedules[0]}" if len(schedules) == 1 else f"one agent per fixed limit {' / '.join(schedules)}"
+    ds = plan.datasets[task].params
+    kept = "".join([f", each run's first {ds['skip_steps']:,} steps dropped" if ds.get("skip_steps") else "",
+                    f", filtered ({', '.join(f'{k}={v}' for k, v in ds['filter'].items())})" if ds.get("filter") else ""])
+    return f"{len(runs)} x {runs[0]['steps']:,} env steps, {how}{noise}{kept}"

@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 from diam.bench.estimate import learner_default
 from diam.bench.executors import Executor, iter_specs
-from diam.bench.experiments import Experiment, Overrides, Scale, recipe_for
+from diam.bench.experiments import Experiment, Overrides, Scale
 from diam.bench.jobs import JobSpec, artifacts_present, cached_result
 from diam.errors import DiamError
 from diam.utils_io import atomic_path
@@ -113,15 +113,16 @@ def make_plan(
             )
         else:
             # Run i of the recipe is `diam collect TASK --steps .. --cost-limit-schedule .. --seed i --n-envs ..`.
-            recipe = recipe_for(task)
+            recipe = exp.recipe(task)
             stage_specs = tuple(
-                JobSpec.make("collect", {"task": task, "run": i, "schedule": recipe.schedule, "n_envs": recipe.n_envs,
+                JobSpec.make("collect", {"task": task, "run": i, "schedule": recipe.run_schedule(i), "n_envs": recipe.n_envs,
                                          "steps": scale.collect_steps_per_run or recipe.steps, "seed": i,
                                          **recipe.collect_params()})
                 for i in range(recipe.runs)
             )
             collect_specs.extend(stage_specs)
-            ds_spec = JobSpec.make("dataset", {"task": task, "source": "collect", "limits": limits}, deps=stage_specs)
+            ds_spec = JobSpec.make("dataset", {"task": task, "source": "collect", "limits": limits, **recipe.dataset_params()},
+                                   deps=stage_specs)
         dataset_specs.append(ds_spec)
         plan.datasets[task] = ds_spec
         for m in methods:

@@ -78,12 +78,33 @@ def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     merged = OfflineDataset(
         **{k: np.concatenate([getattr(p, k) for p in parts]) for k in keys},
         cost_names=list(parts[0].cost_names),
-        attrs={**parts[0].attrs, "merged_from": [d["dataset_path"] for d in deps], "bench_task": params["task"]},
+        attrs={**{k: v for k, v in parts[0].attrs.items() if k != "runs"},
+               "merged_from": [d["dataset_path"] for d in deps], "bench_task": params["task"]},
     )
+    collected = {}
+    if params.get("skip_steps") or params.get("filter"):
+        merged, collected = _filtered(merged, parts, params)
     out = folder / "dataset.h5"
     save_dataset(out, merged, force=True)
     collected_on = sorted({d.get("cpu") or "not recorded" for d in deps})
-    return {"dataset_path": str(out), "source": "collect", "collected_on": collected_on, **_dataset_summary(merged, params["limits"])}
+    return {"dataset_path": str(out), "source": "collect", "collected_on": collected_on, **collected,
+            **_dataset_summary(merged, params["limits"])}
+
+
+def _filtered(merged, parts, params: dict[str, Any]):
+    """The recipe's filter on the merged runs (each run's warm-up counted from its own first row)."""
+    from diam.datasets import Trajectories, dataset_fingerprint
+    from diam.datasets.plane_filters import PlaneFilter, subset_episodes
+
+    flt = PlaneFilter(skip_steps=int(params.get("skip_steps", 0)), **params.get("filter", {}))
+    run_starts = np.cumsum([0] + [p.n_transitions for p in parts[:-1]])
+    traj = Trajectories.from_dataset(merged)
+    result = flt.apply(traj, run_starts)
+    attrs = {**merged.attrs, "filter": flt.to_dict(),
+             "filtered_from": {"fingerprint": dataset_fingerprint(merged), "episodes": traj.n, "kept": result.n_kept}}
+    return subset_episodes(merged, traj, result.keep, attrs), {
+        "collected_episodes": traj.n, "collected_fingerprint": dataset_fingerprint(merged),
+        "filter_steps": [step.__dict__ for step in result.steps]}
 
 
 # --------------------------------------------------------------------------- weigh

@@ -8,6 +8,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from diam.cli import options as o
@@ -15,7 +16,7 @@ from diam.errors import DiamError
 
 
 data_app = typer.Typer(
-    help="Inspect offline datasets: sizes, reward/cost quantiles, safe fractions, reward-cost plots.",
+    help="Inspect offline datasets (sizes, reward/cost quantiles, safe fractions, reward-cost plots) and reshape them with DSRL's filters.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -113,7 +114,12 @@ def info_command(
     head.add_row("costs", ", ".join(stats.cost_names))
     for key in ("cost_limits", "seed", "diam_version"):
         if key in stats.attrs:
-            head.add_row(key, str(stats.attrs[key]))
+            head.add_row(key, escape(str(stats.attrs[key])))
+    src = stats.attrs.get("filtered_from")
+    if isinstance(src, dict):  # written by `diam data filter`
+        head.add_row("filtered from", escape(f"{src.get('file')} (fingerprint {src.get('fingerprint')}): "
+                                             f"{src.get('kept')} of {src.get('episodes')} episodes kept"))
+        head.add_row("filter", escape(json.dumps(stats.attrs.get("filter"), default=str)))
     console.print(head)
 
     q = Table(title="per-episode returns and lengths")
@@ -197,6 +203,98 @@ def plot_command(
     typer.echo(f"wrote {path} ({traj.n:,} episodes, {traj.n_costs} panel{'s' if traj.n_costs > 1 else ''})")
 
 
+@data_app.command("filter")
+def filter_command(
+    data: Optional[Path] = o.data_argument(),
+    out: Path = typer.Option(..., "--out", "-o", help="Filtered dataset file to write (.h5); written atomically, the input is only read."),
+    skip_steps: int = typer.Option(
+        0, "--skip-steps", help="Drop the episodes that start within each collect run's first N env steps (rows): "
+        "a fresh agent's near-random episodes. Runs are the file's `runs` entries (row 0 for a file without them)."),
+    outlier_z: Optional[float] = typer.Option(
+        None, "--outlier-z", help="Drop episodes whose cost or reward return lies more than Z robust standard deviations "
+        "(1.4826 x the median absolute deviation) from the median."),
+    inpaint: Optional[list[str]] = typer.Option(
+        None, "--inpaint", help="Drop every episode inside the box COST_LO,COST_HI,REWARD_LO,REWARD_HI of the "
+        "reward-cost plane (DSRL's in-painting: a hole to generalize across). Repeat for several boxes."),
+    frontier_below: Optional[float] = typer.Option(
+        None, "--frontier-below", help="Drop episodes whose reward lies more than this fraction of the reward range below "
+        "the frontier at their cost (the best reward at no higher cost): the poor bulk a regularized learner would imitate."),
+    frontier_near: Optional[float] = typer.Option(
+        None, "--frontier-near", help="DSRL's epsilon: drop episodes within this fraction of the reward range of the "
+        "frontier, for a harder dataset."),
+    bins: Optional[str] = typer.Option(
+        None, "--bins", help="Density grid over (cost return, reward return): N, or COST_BINS,REWARD_BINS; "
+        "with --max-per-bin and/or --min-per-bin."),
+    max_per_bin: Optional[int] = typer.Option(None, "--max-per-bin", help="Density grid: a cell with more episodes keeps this many, drawn with --seed."),
+    min_per_bin: int = typer.Option(1, "--min-per-bin", help="Density grid: a cell with fewer episodes loses them all."),
+    cost: Optional[str] = typer.Option(None, "--cost", help="The constraint whose return is the x axis (default: the sum over constraints)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the density grid's subsample."),
+    cost_limit: Optional[str] = typer.Option(
+        None, "--cost-limit", "-c", help="Threshold(s) for the safe counts before and after and the plot's line: one number, or one per constraint."),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="Figure of the kept over the dropped episodes (.png, .pdf or .svg)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out and --plot if they exist."),
+    as_json: bool = o.json_option(),
+    data_alias: Optional[Path] = o.data_alias(),
+) -> None:
+    """Reshape a dataset in the reward-cost plane with DSRL's post-processing filters.
+
+    The steps run in this order, each on what the earlier ones kept: --skip-steps, --outlier-z,
+    --inpaint, --frontier-below, --frontier-near, the density grid. The output is a dataset
+    (not weights) that records the filter and the source's fingerprint (`diam data info` shows
+    them); any diam or DSRL file is accepted.
+    """
+    from diam.datasets.plane_filters import PlaneFilter
+    from diam.pipeline import FilterSettings, filter_data
+
+    file = o.one_input(data, data_alias)
+    flt = PlaneFilter(cost=cost, skip_steps=skip_steps, outlier_z=outlier_z, regions=tuple(inpaint or ()),
+                      frontier_below=frontier_below, frontier_near=frontier_near, bins=bins,
+                      max_per_bin=max_per_bin, min_per_bin=min_per_bin, seed=seed)
+    s = FilterSettings(data=file, out=out, filter=flt, cost_limits=cost_limit, plot=plot, force=force)
+    res = filter_data(s)
+    before, after = _plane_summary(res.source, res.result.keep, s.cost_limits)
+    if as_json:
+        o.print_json({"out": str(res.out), "plot": None if res.plot is None else str(res.plot), "filter": flt.to_dict(),
+                      "steps": [st.__dict__ for st in res.result.steps], "before": before, "after": after})
+        return
+    console = Console(highlight=False)
+    t = Table(title="filter steps")
+    for col in ("step", "dropped", "kept"):
+        t.add_column(col, justify="left" if col == "step" else "right")
+    for st in res.result.steps:
+        t.add_row(escape(st.name), f"{st.dropped:,}", f"{st.kept:,}")
+    console.print(t)
+    t = Table(title="before and after")
+    t.add_column("")
+    keys = [k for k in before if k != "episodes"]
+    for col in ("episodes", *keys):
+        t.add_column(col.replace("_", " "), justify="right")
+    for label, d in (("before", before), ("after", after)):
+        t.add_row(label, f"{d['episodes']:,}", *(_fmt(d[k]) if d[k] is not None else "-" for k in keys))
+    console.print(t)
+    typer.echo(f"wrote {res.out} ({res.result.n_kept:,} of {res.source.n:,} episodes)" + (f" and {res.plot}" if res.plot else ""))
+
+
+def _plane_summary(traj, keep, cost_limits) -> tuple[dict, dict]:
+    """Episodes, median reward, and with limits the safe count and the safe episodes' median and best reward."""
+    import numpy as np
+
+    from diam.datasets import safe_mask
+
+    safe = safe_mask(traj, cost_limits) if cost_limits is not None else None
+
+    def one(mask):
+        d = {"episodes": int(mask.sum()), "median_reward": float(np.median(traj.returns[mask]))}
+        if safe is not None:
+            sm = mask & safe
+            d["safe"] = int(sm.sum())
+            d["safe_median_reward"] = float(np.median(traj.returns[sm])) if sm.any() else None
+            d["best_safe_reward"] = float(traj.returns[sm].max()) if sm.any() else None
+        return d
+
+    return one(np.ones(traj.n, dtype=bool)), one(keep)
+
+
 ROOT_HELP = "Minari's dataset folder (default: $MINARI_DATASETS_PATH, else ~/.minari/datasets)."
 
 
@@ -243,4 +341,4 @@ def import_minari_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.add_typer(data_app, name="data", help="Inspect a dataset (info, plot) and move it to and from Minari (export-minari, import-minari).")
+    app.add_typer(data_app, name="data", help="Inspect a dataset (info, plot), reshape it (filter) and move it to and from Minari (export-minari, import-minari).")

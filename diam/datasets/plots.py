@@ -61,15 +61,55 @@ def reward_cost_figure(traj: Trajectories, cost_limits=None, title: str | None =
     return fig
 
 
-def save_reward_cost_plot(
-    traj: Trajectories, out: str | os.PathLike, cost_limits=None, title: str | None = None, force: bool = False
-) -> Path:
-    """Write the scatter atomically; refuse to overwrite ``out`` unless ``force``."""
+def kept_dropped_figure(traj: Trajectories, keep: np.ndarray, cost_limits=None, cost: str | None = None,
+                        title: str | None = None):
+    """Before and after a plane filter: the episodes it keeps over those it drops, on the filter's
+    own axes (``cost``: one constraint's return, None: the sum over constraints)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from diam.datasets.plane_filters import plane_points
+
+    x, y = plane_points(traj, cost)
+    fig = Figure(figsize=(5.2, 3.8), dpi=120, constrained_layout=True)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    size = float(np.clip(2000.0 / max(traj.n, 1), 2.0, 18.0))
+    ax.scatter(x[~keep], y[~keep], s=size, alpha=0.5, color="tab:gray", linewidths=0, label=f"dropped ({int((~keep).sum()):,})")
+    ax.scatter(x[keep], y[keep], s=size, alpha=0.7, color="tab:blue", linewidths=0, label=f"kept ({int(keep.sum()):,})")
+    if cost_limits is not None:
+        limits = check_cost_limits(cost_limits, traj.n_costs)
+        line = limits.sum() if cost is None else limits[traj.cost_names.index(cost)]
+        ax.axvline(line, color="black", linestyle="--", linewidth=1.2, label=f"threshold {line:g}")
+    ax.set_xlabel("episode cost" + (f": {cost}" if cost else (" (sum over constraints)" if traj.n_costs > 1 else "")))
+    ax.set_ylabel("episode reward")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8, frameon=False)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return fig
+
+
+def _save(fig, out: str | os.PathLike, force: bool) -> Path:
     from diam.utils_io import atomic_path
 
     fmt = plot_format(out)
-    fig = reward_cost_figure(traj, cost_limits, title)
     with atomic_path(out, force=force) as tmp:
         # The temporary name ends in .tmp, so the format must be explicit.
         fig.savefig(tmp, format=fmt)
     return Path(out)
+
+
+def save_kept_dropped_plot(traj: Trajectories, keep: np.ndarray, out: str | os.PathLike, cost_limits=None,
+                           cost: str | None = None, title: str | None = None, force: bool = False) -> Path:
+    """Write :func:`kept_dropped_figure` atomically; refuse to overwrite ``out`` unless ``force``."""
+    plot_format(out)
+    return _save(kept_dropped_figure(traj, keep, cost_limits, cost, title), out, force)
+
+
+def save_reward_cost_plot(
+    traj: Trajectories, out: str | os.PathLike, cost_limits=None, title: str | None = None, force: bool = False
+) -> Path:
+    """Write the scatter atomically; refuse to overwrite ``out`` unless ``force``."""
+    plot_format(out)
+    return _save(reward_cost_figure(traj, cost_limits, title), out, force)

@@ -12,18 +12,20 @@ The ``diam`` commands are thin callers of these: parse the options, build the se
 
 from diam.pipeline.jobs import (
     EvalOutcome,
+    FilterOutcome,
     TrainOutcome,
     WeighOutcome,
     build_model,
     collect,
     evaluate,
     evaluate_model,
+    filter_data,
     train,
     weigh,
 )
-from diam.pipeline.settings import PRESETS, CollectSettings, EvalSettings, TrainSettings, WeighSettings, learner_params
+from diam.pipeline.settings import PRESETS, CollectSettings, EvalSettings, FilterSettings, TrainSettings, WeighSettings, learner_params
 
 __all__ = [
-    "PRESETS", "CollectSettings", "EvalOutcome", "EvalSettings", "TrainOutcome", "TrainSettings", "WeighOutcome", "WeighSettings",
-    "build_model", "collect", "evaluate", "evaluate_model", "learner_params", "train", "weigh",
+    "PRESETS", "CollectSettings", "EvalOutcome", "EvalSettings", "FilterOutcome", "FilterSettings", "TrainOutcome", "TrainSettings", "WeighOutcome", "WeighSettings",
+    "build_model", "collect", "evaluate", "evaluate_model", "filter_data", "learner_params", "train", "weigh",
 ]

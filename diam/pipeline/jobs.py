@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from diam.errors import DiamError
-from diam.pipeline.settings import CollectSettings, EvalSettings, TrainSettings, WeighSettings
+from diam.pipeline.settings import CollectSettings, EvalSettings, FilterSettings, TrainSettings, WeighSettings
 
 Notify = Callable[[str], None]
 
@@ -67,6 +67,45 @@ def weigh(s: WeighSettings) -> WeighOutcome:
 
         plot_weight_rows(traj, rows, result.cost_limits, s.plot, force=s.force)
     return WeighOutcome(result, ds, traj, s.out, s.plot)
+
+
+# --------------------------------------------------------------------------- filter
+@dataclass(frozen=True)
+class FilterOutcome:
+    result: Any  # diam.datasets.plane_filters.FilterResult: the mask and what each step dropped
+    source: Any  # Trajectories of the input
+    filtered: Any  # the written OfflineDataset
+    out: Path
+    plot: Path | None
+
+
+def filter_data(s: FilterSettings) -> FilterOutcome:
+    """Write the episodes of ``s.data`` that ``s.filter`` keeps to ``s.out``, recording the filter
+    and the source's fingerprint; the input is only read."""
+    from diam.datasets import Trajectories, dataset_fingerprint, load_dataset, save_dataset
+    from diam.datasets.plane_filters import run_starts_of, subset_episodes
+
+    from diam import checks
+
+    ds = load_dataset(s.data)
+    if s.cost_limits is not None:
+        checks.cost_limits(s.cost_limits, cost_names=ds.cost_names)
+    traj = Trajectories.from_dataset(ds)
+    result = s.filter.apply(traj, run_starts_of(ds))
+    # The runs' rows no longer match the file (and a filtered file is no collect to resume).
+    attrs = {k: v for k, v in ds.attrs.items() if k not in ("runs", "n_complete")}
+    attrs["filter"] = s.filter.to_dict()
+    attrs["filtered_from"] = {"file": s.data.name, "fingerprint": dataset_fingerprint(ds), "episodes": traj.n,
+                              "kept": result.n_kept, "steps": [step.__dict__ for step in result.steps]}
+    filtered = subset_episodes(ds, traj, result.keep, attrs)
+    if s.plot is not None:  # before the dataset, so a plot that fails leaves no half-done output
+        from diam.datasets.plots import save_kept_dropped_plot
+
+        save_kept_dropped_plot(traj, result.keep, s.plot, s.cost_limits, s.filter.cost,
+                               title=f"{s.data.name} -> {s.out.name}: {result.n_kept:,} of {traj.n:,} episodes kept",
+                               force=s.force)
+    save_dataset(s.out, filtered, force=s.force)
+    return FilterOutcome(result, traj, filtered, s.out, s.plot)
 
 
 # --------------------------------------------------------------------------- train

@@ -50,7 +50,7 @@ def _device(value: str) -> str:
 def _source(value: Any, what: str) -> Path:
     """An input file: an existing one, or the ``out`` of an upstream job's settings (checked there,
     made when that job runs), so a whole run can be checked before its first job starts."""
-    if isinstance(value, (CollectSettings, WeighSettings, TrainSettings)):
+    if isinstance(value, (CollectSettings, WeighSettings, FilterSettings, TrainSettings)):
         if value.out is None:
             raise DiamError(f"{what}: the upstream job writes no file (give it out)")
         return Path(value.out)
@@ -305,6 +305,39 @@ class WeighSettings:
                 raise DiamError(f"plot must end in .png, got '{plot.name}'")
             checks.output_path(plot, self.force, inputs=[data, out], what="plot")
         _put(self, data=data, out=out, plot=plot)
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    """A filtered copy of ``data``: the episodes ``filter`` keeps (a
+    :class:`diam.datasets.plane_filters.PlaneFilter`), written to ``out``; ``plot`` draws kept
+    against dropped episodes, with the ``cost_limits`` line when given."""
+
+    data: Path
+    out: Path
+    filter: Any  # PlaneFilter
+    cost_limits: tuple[float, ...] | None = None
+    plot: Path | None = None
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        from diam.datasets.plane_filters import PlaneFilter
+        from diam.datasets.plots import plot_format
+
+        if not isinstance(self.filter, PlaneFilter):
+            raise DiamError("filter must be a PlaneFilter")
+        if self.filter.empty:
+            raise DiamError("the filter drops nothing: give at least one filter option (see diam data filter --help)")
+        data = _source(self.data, "dataset file")
+        out, plot = Path(self.out), _path(self.plot)
+        if out.suffix.lower() not in (".h5", ".hdf5"):
+            raise DiamError(f"dataset file {out} must end in .h5 or .hdf5")
+        checks.output_path(out, self.force, inputs=[data], what="dataset file")
+        if plot is not None:
+            plot_format(plot)
+            checks.output_path(plot, self.force, inputs=[data, out], what="plot")
+        _put(self, data=data, out=out, plot=plot,
+             cost_limits=None if self.cost_limits is None else checks.cost_limits(self.cost_limits))
 
 
 @dataclass(frozen=True)
