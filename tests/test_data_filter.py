@@ -20,7 +20,7 @@ from diam.datasets.plane_filters import (
     frontier,
     frontier_gap,
     outside_regions,
-    run_starts_of,
+    runs_of,
     within_outlier_bound,
 )
 from diam.errors import DiamError
@@ -52,7 +52,8 @@ def test_outliers_regions_and_warmup():
     assert within_outlier_bound(x, y, 3.0).tolist() == [True, True, True, True, False]
     assert outside_regions(x, y, [(0.95, 1.05, 1.95, 2.05)]).tolist() == [False, True, True, False, True]
     traj = Trajectories.from_dataset(make_random_dataset(n_episodes=12, seed=3))
-    warm = after_warmup(traj, run_starts=[0, int(traj.starts[6])], skip=int(traj.starts[2]))
+    bounds = [(0, int(traj.starts[6])), (int(traj.starts[6]), int(traj.starts[-1]) + 1)]
+    warm = after_warmup(traj, bounds, skip=int(traj.starts[2]))
     # Each run loses the episodes that start within its first starts[2] rows.
     run2 = traj.starts[6:] - traj.starts[6]
     assert warm[:6].tolist() == [False, False, True, True, True, True]
@@ -122,7 +123,7 @@ def test_skip_steps_reads_the_collect_runs(tmp_path):
     ds = make_random_dataset(n_episodes=10, seed=4)
     traj = Trajectories.from_dataset(ds)
     ds.attrs["runs"] = [{"first_row": 0}, {"first_row": int(traj.starts[5])}, {"first_row": "garbage"}]
-    assert run_starts_of(ds) == [0, int(traj.starts[5])]
+    assert runs_of(ds) == [(0, int(traj.starts[5])), (int(traj.starts[5]), ds.n_transitions)]
     src = save_dataset(tmp_path / "two_runs.h5", ds)
     out = tmp_path / "warm.h5"
     res = runner.invoke(app, ["data", "filter", str(src), "--out", str(out), "--skip-steps", str(int(traj.starts[1]))])
@@ -146,3 +147,54 @@ def test_bench_dataset_job_drops_each_runs_warmup(tmp_path):
     got = Trajectories.from_dataset(load_dataset(out["dataset_path"]))
     assert np.allclose(got.returns, expect) and out["collected_episodes"] == 12 and out["n_trajectories"] == len(expect)
     assert out["filter_steps"][0]["dropped"] == 12 - len(expect)
+
+
+def test_frontier_recipes_plan_one_agent_per_limit_and_the_highway_driver():
+    from diam.bench.experiments import FRONTIER_RECIPES, get_experiment
+    from diam.bench.report import recipe_text
+    from diam.bench.runner import make_plan
+
+    plan = make_plan(get_experiment("datasets"), "small")
+    assert plan.scale.eval_episodes == 20 and plan.scale.seeds == (0, 1, 2)
+    car = [d.params for d in plan.datasets["diam/CarRun-v0"].deps]
+    assert [r["schedule"] for r in car] == list(FRONTIER_RECIPES["CarRun"].fixed_limits) and [r["seed"] for r in car] == [0, 1, 2, 3]
+    assert plan.datasets["diam/CarRun-v0"].params["skip_steps"] == 20_000
+    assert recipe_text(plan, "diam/CarRun-v0") == ("4 x 200,000 env steps, one agent per fixed limit 5 / 10 / 20 / 40, "
+                                                   "each run's first 20,000 steps dropped")
+    road = [d.params for d in plan.datasets["diam/Highway-SpeedBand-v0"].deps]
+    assert [r.get("behaviour") for r in road] == [None, None, "car-following"]
+    # Each task is judged at its recipe's limits: any collision is unsafe on highway.
+    assert plan.limits["diam/Highway-SpeedBand-v0"] == [0.5, 20.0, 20.0] and plan.limits["diam/CarRun-v0"] == [20.0]
+    # The default recipes' jobs are untouched: table1's CarRun data stay the schedule recipe's.
+    table1 = make_plan(get_experiment("table1"), "small")
+    assert {d.params["schedule"] for d in table1.datasets["diam/CarRun-v0"].deps} == {"160,80,40,20,5"}
+    assert "skip_steps" not in table1.datasets["diam/CarRun-v0"].params
+
+
+def test_drive_records_whole_collision_free_episodes_and_merge_joins_them(tmp_path):
+    """The car-following driver on the real highway task: 2 whole episodes without a collision,
+    costs as the task's wrapper gives them; `diam data merge` puts them after another file's."""
+    from diam.pipeline import DriveSettings, drive
+
+    out = tmp_path / "drive.h5"
+    res = drive(DriveSettings("Highway-SpeedBand", steps=151, out=out, cruise=(24.0, 26.0), action_noise=0.05, seed=3))
+    assert res.n_episodes == 2 and res.n_transitions == 300 and res.collision_free == 2 and not res.interrupted
+    ds = load_dataset(out)
+    traj = Trajectories.from_dataset(ds)
+    assert traj.lengths.tolist() == [150, 150] and ds.cost_names == ["collision", "over_speed", "under_speed"]
+    assert (traj.cost_returns[:, 0] == 0).all() and ds.attrs["algo"] == "CarFollowing"
+    assert np.abs(ds.actions).max() <= 1.0 and ds.attrs["runs"][0]["end"] == "finished"
+    # Within an episode next_observations is the next row's observation.
+    assert np.array_equal(ds.next_observations[:149], ds.observations[1:150])
+    again = drive(DriveSettings("Highway-SpeedBand", steps=151, out=tmp_path / "again.h5", cruise=(24.0, 26.0),
+                                action_noise=0.05, seed=3))
+    assert again.n_transitions == 300 and np.array_equal(load_dataset(tmp_path / "again.h5").actions, ds.actions)  # seeded
+    merged = tmp_path / "merged.h5"
+    res = runner.invoke(app, ["data", "merge", str(out), str(tmp_path / "again.h5"), "--out", str(merged)])
+    assert res.exit_code == 0, res.output
+    m = load_dataset(merged)
+    assert m.n_transitions == 600 and np.array_equal(m.rewards[:300], ds.rewards)
+    assert [s["fingerprint"] for s in m.attrs["merged_from"]] == [dataset_fingerprint(ds)] * 2
+    bad = runner.invoke(app, ["data", "merge", str(out), str(save_dataset(tmp_path / "r.h5", make_random_dataset())),
+                              "--out", str(tmp_path / "x.h5")])
+    assert bad.exit_code == 1 and "cannot merge" in bad.stderr and not (tmp_path / "x.h5").exists()

@@ -62,7 +62,9 @@ class Recipe:
     reward-cost plane gets an agent that converges there. ``skip_steps`` drops each run's episodes
     that start in its first N env steps (a fresh agent's near-random ones) and ``filter`` applies
     ``diam data filter``'s options (a :class:`diam.datasets.plane_filters.PlaneFilter`) to the
-    merged data. ``limits`` is where the coverage is judged."""
+    merged data. On highway tasks ``driver_steps`` adds the car-following driver's episodes
+    (``diam drive``), which drive where PPO-Lagrangian's crash. ``limits`` is where the coverage
+    is judged."""
 
     steps: int  # env steps per run
     schedule: str = ""  # --cost-limit-schedule of every run (unless fixed_limits)
@@ -73,6 +75,16 @@ class Recipe:
     fixed_limits: tuple[str, ...] = ()  # run i: --cost-limit-schedule fixed_limits[i] (one stage)
     skip_steps: int = 0
     filter: tuple[tuple[str, Any], ...] = ()
+    driver_steps: int = 0  # highway: one more run, `diam drive` for this many steps (0: none)
+    driver_cruise: tuple[float, float] = (20.0, 40.0)
+    driver_noise: float = 0.1
+
+    def driver_params(self) -> dict[str, Any] | None:
+        """The driver run's collect-job settings, or None without one."""
+        if not self.driver_steps:
+            return None
+        return {"behaviour": "car-following", "steps": self.driver_steps, "cruise": list(self.driver_cruise),
+                "action_noise": self.driver_noise, "seed": 0}
 
     def __post_init__(self) -> None:
         if bool(self.schedule) == bool(self.fixed_limits):
@@ -154,6 +166,11 @@ RECIPES: dict[str, Recipe] = {
 # near-random (0.4 at 5k-10k).
 FRONTIER_RECIPES: dict[str, Recipe] = {
     "CarRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
+    # PPO-Lagrangian's runs as in RECIPES (nearly every episode a crash) plus 60k steps of the
+    # car-following driver (400 whole episodes, none crashing in a 10-episode trial), and a density
+    # grid that caps the crash cluster near the origin.
+    "Highway-SpeedBand": Recipe(steps=100_000, schedule="1:60:60,0.5:20:20,0.5:5:5", limits=(0.5, 20.0, 20.0),
+                                driver_steps=60_000, filter=(("bins", (20, 20)), ("max_per_bin", 100))),
 }
 
 
@@ -189,7 +206,7 @@ class Experiment:
     tasks: tuple[str, ...]
     methods: tuple[Method, ...]
     layout: str  # "model": methods as rows, tasks as columns; "data": tasks as rows; "sweep": beta sweep
-    cost_limit: float | tuple[float, ...]  # per-episode limit, one value or one per constraint
+    cost_limit: float | tuple[float, ...] | None  # per-episode limit, one value or one per constraint (None: the recipe's)
     scales: dict[str, Scale]
     reference: str | None = None  # "table1" / "table2": paper numbers to show side by side
     plots: tuple[str, ...] = ("bars",)
@@ -207,8 +224,13 @@ class Experiment:
     def recipe(self, task: str) -> Recipe:
         return recipe_for(task, FRONTIER_RECIPES if self.recipes == "frontier" else RECIPES)
 
-    def limits(self, n_costs: int) -> list[float]:
-        lim = list(self.cost_limit) if isinstance(self.cost_limit, tuple) else [float(self.cost_limit)]
+    def limits(self, n_costs: int, task: str | None = None) -> list[float]:
+        """The per-episode limit of each constraint; an experiment without its own (cost_limit
+        None) judges each task at its recipe's limits."""
+        cost_limit = self.recipe(task).limits if self.cost_limit is None and task is not None else self.cost_limit
+        if cost_limit is None:
+            raise DiamError(f"experiment '{self.name}' takes its limits from each task's recipe: name the task")
+        lim = list(cost_limit) if isinstance(cost_limit, tuple) else [float(cost_limit)]
         if len(lim) == 1:
             lim = lim * n_costs
         if len(lim) != n_costs:
@@ -312,12 +334,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="datasets",
             title="Dataset quality: BC and BC-Safe on one-agent-per-limit data",
-            description="BC on all episodes and on the safe ones (BC-Safe), cost limit 20, on data collected DSRL's way "
-            "(FRONTIER_RECIPES: one PPO-Lagrangian agent per fixed limit, each run's first steps dropped); 20 episodes per seed.",
+            description="BC on all episodes and on the safe ones (BC-Safe), at each recipe's limits (20 on the Bullet tasks), "
+            "on data collected DSRL's way (FRONTIER_RECIPES: one PPO-Lagrangian agent per fixed limit, each run's first steps "
+            "dropped; on highway the car-following driver's episodes beside PPO-Lagrangian's); 20 episodes per seed.",
             tasks=tuple(f"diam/{t}-v0" for t in FRONTIER_RECIPES),
             methods=(Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe")),
             layout="model",
-            cost_limit=20.0,
+            cost_limit=None,
             scales={"small": replace(_SMALL, eval_episodes=20)},
             reference="table1",
             recipes="frontier",

@@ -571,7 +571,8 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
 
 def recipe_text(plan, task: str) -> str:
     """'2 x 200,000 env steps, schedule 80,40,20,5': the collect jobs behind a task's dataset."""
-    runs = [d.params for d in plan.datasets[task].deps]
+    runs = [d.params for d in plan.datasets[task].deps if d.params.get("behaviour") != "car-following"]
+    drivers = [d.params for d in plan.datasets[task].deps if d.params.get("behaviour") == "car-following"]
     if not runs:
         return "no runs"
     noise = f", initial log-std {runs[0]['log_std_init']:g}" if "log_std_init" in runs[0] else ""
@@ -580,4 +581,6 @@ def recipe_text(plan, task: str) -> str:
     ds = plan.datasets[task].params
     kept = "".join([f", each run's first {ds['skip_steps']:,} steps dropped" if ds.get("skip_steps") else "",
                     f", filtered ({', '.join(f'{k}={v}' for k, v in ds['filter'].items())})" if ds.get("filter") else ""])
-    return f"{len(runs)} x {runs[0]['steps']:,} env steps, {how}{noise}{kept}"
+    driver = "".join(f", plus {d['steps']:,} steps of the car-following driver (cruise {d['cruise'][0]:g}-{d['cruise'][1]:g} m/s, "
+                     f"action noise {d['action_noise']:g})" for d in drivers)
+    return f"{len(runs)} x {runs[0]['steps']:,} env steps, {how}{noise}{driver}{kept}"

@@ -102,7 +102,7 @@ def make_plan(
     for task in tasks:
         info = resolve_task(task)
         k = len(info.cost_names)
-        limits = exp.limits(k)
+        limits = exp.limits(k, task)
         plan.limits[task] = limits
         plan.cost_names[task] = info.cost_names
         if task in data:
@@ -120,6 +120,8 @@ def make_plan(
                                          **recipe.collect_params()})
                 for i in range(recipe.runs)
             )
+            if (driver := recipe.driver_params()) is not None:
+                stage_specs += (JobSpec.make("collect", {"task": task, "run": recipe.runs, **driver}),)
             collect_specs.extend(stage_specs)
             ds_spec = JobSpec.make("dataset", {"task": task, "source": "collect", "limits": limits, **recipe.dataset_params()},
                                    deps=stage_specs)

@@ -33,12 +33,18 @@ def _one_thread() -> None:
 
 # --------------------------------------------------------------------------- collect
 def run_collect(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
-    """One PPO-Lagrangian agent meeting its cost-limit schedule's limits in turn; every finished
-    episode is kept. PPO's small MLPs run on the CPU (SB3's advice), whatever the training device."""
-    from diam.pipeline import CollectSettings, collect
+    """One PPO-Lagrangian agent meeting its cost-limit schedule's limits in turn, or (behaviour
+    "car-following") the scripted highway driver of `diam drive`; every finished episode is kept.
+    PPO's small MLPs run on the CPU (SB3's advice), whatever the training device."""
+    from diam.pipeline import CollectSettings, DriveSettings, collect, drive
 
     _one_thread()
     out = folder / "dataset.h5"
+    if params.get("behaviour") == "car-following":
+        res = drive(DriveSettings(task=params["task"], steps=int(params["steps"]), out=out, cruise=params["cruise"],
+                                  action_noise=float(params["action_noise"]), seed=int(params["seed"]), force=True))
+        return {"dataset_path": str(out), "n_episodes": res.n_episodes, "env_steps": res.n_transitions,
+                "collect_seconds": res.seconds, "collision_free": res.collision_free, "cpu": cpu_model()}
     res = collect(CollectSettings(task=params["task"], steps=int(params["steps"]), out=out, seed=int(params["seed"]),
                                   schedule=params["schedule"], n_envs=int(params["n_envs"]), force=True, device="cpu",
                                   log_std_init=float(params.get("log_std_init", 0.0))))
@@ -68,19 +74,16 @@ def _dataset_summary(ds, limits: list[float]) -> dict[str, Any]:
 
 def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
     """The task's dataset: the user's file as is, or the collected stages concatenated."""
-    from diam.datasets import OfflineDataset, load_dataset, save_dataset
+    from diam.datasets import load_dataset, save_dataset
 
     if params["source"] == "file":
         ds = load_dataset(params["data_path"])
         return {"dataset_path": params["data_path"], "source": "file", **_dataset_summary(ds, params["limits"])}
+    from diam.pipeline.jobs import merge_datasets
+
     parts = [load_dataset(d["dataset_path"]) for d in deps]
-    keys = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
-    merged = OfflineDataset(
-        **{k: np.concatenate([getattr(p, k) for p in parts]) for k in keys},
-        cost_names=list(parts[0].cost_names),
-        attrs={**{k: v for k, v in parts[0].attrs.items() if k != "runs"},
-               "merged_from": [d["dataset_path"] for d in deps], "bench_task": params["task"]},
-    )
+    merged = merge_datasets(parts, {**{k: v for k, v in parts[0].attrs.items() if k != "runs"},
+                                    "merged_from": [d["dataset_path"] for d in deps], "bench_task": params["task"]})
     collected = {}
     if params.get("skip_steps") or params.get("filter"):
         merged, collected = _filtered(merged, parts, params)
@@ -97,9 +100,11 @@ def _filtered(merged, parts, params: dict[str, Any]):
     from diam.datasets.plane_filters import PlaneFilter, subset_episodes
 
     flt = PlaneFilter(skip_steps=int(params.get("skip_steps", 0)), **params.get("filter", {}))
-    run_starts = np.cumsum([0] + [p.n_transitions for p in parts[:-1]])
+    edges = np.cumsum([0] + [p.n_transitions for p in parts])
+    # The warm-up is a learning agent's: a scripted driver's episodes are all kept.
+    runs = [(int(a), int(b)) for a, b, p in zip(edges[:-1], edges[1:], parts) if p.attrs.get("algo") != "CarFollowing"]
     traj = Trajectories.from_dataset(merged)
-    result = flt.apply(traj, run_starts)
+    result = flt.apply(traj, runs)
     attrs = {**merged.attrs, "filter": flt.to_dict(),
              "filtered_from": {"fingerprint": dataset_fingerprint(merged), "episodes": traj.n, "kept": result.n_kept}}
     return subset_episodes(merged, traj, result.keep, attrs), {

@@ -26,7 +26,7 @@ app = typer.Typer(
 )
 
 # Each module registers its commands; the order is the order in `diam --help`.
-COMMAND_MODULES = ("demo", "tasks", "collect", "data", "weigh", "train", "eval", "plot", "bench")
+COMMAND_MODULES = ("demo", "tasks", "collect", "drive", "data", "weigh", "train", "eval", "plot", "bench")
 
 
 def _version(value: bool) -> None:

@@ -275,6 +275,21 @@ def filter_command(
     typer.echo(f"wrote {res.out} ({res.result.n_kept:,} of {res.source.n:,} episodes)" + (f" and {res.plot}" if res.plot else ""))
 
 
+@data_app.command("merge")
+def merge_command(
+    data: list[Path] = typer.Argument(..., help="Two or more dataset files of one task (same sizes and costs), merged in order.", metavar="DATA..."),
+    out: Path = typer.Option(..., "--out", "-o", help="Merged dataset file to write (.h5); written atomically, the inputs are only read."),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out if it exists."),
+) -> None:
+    """Put the episodes of several datasets into one (e.g. PPO-Lagrangian's and `diam drive`'s);
+    each source's fingerprint is recorded in the output."""
+    from diam.pipeline import MergeSettings, merge
+
+    s = MergeSettings(data=tuple(data), out=out, force=force)
+    merged = merge(s)
+    typer.echo(f"wrote {s.out} ({int(merged.episode_ends.sum()):,} episodes, {merged.n_transitions:,} transitions from {len(s.data)} files)")
+
+
 def _plane_summary(traj, keep, cost_limits) -> tuple[dict, dict]:
     """Episodes, median reward, and with limits the safe count and the safe episodes' median and best reward."""
     import numpy as np

@@ -35,14 +35,15 @@ def plane_points(traj: Trajectories, cost: str | None) -> tuple[np.ndarray, np.n
     return traj.cost_returns[:, traj.cost_names.index(cost)], traj.returns
 
 
-def after_warmup(traj: Trajectories, run_starts, skip: int) -> np.ndarray:
-    """Drop the episodes that start within the first ``skip`` rows of their run: a fresh agent's
-    first episodes are near-random and crowd the low-reward corner (rows are env steps over all
-    envs, since every finished episode is written)."""
-    starts = np.unique(np.asarray(run_starts, dtype=np.int64))
-    run_of = np.searchsorted(starts, traj.starts, side="right") - 1
-    offset = traj.starts - starts[np.maximum(run_of, 0)]
-    return offset >= skip
+def after_warmup(traj: Trajectories, runs, skip: int) -> np.ndarray:
+    """Drop the episodes that start within the first ``skip`` rows of their run, ``runs`` being
+    (first row, end row) ranges: a fresh agent's first episodes are near-random and crowd the
+    low-reward corner (rows are env steps over all envs, since every finished episode is
+    written). Episodes outside every range (a scripted driver's, say) are kept."""
+    keep = np.ones(traj.n, dtype=bool)
+    for start, end in runs:
+        keep &= ~((traj.starts >= start) & (traj.starts < end) & (traj.starts - start < skip))
+    return keep
 
 
 def within_outlier_bound(x: np.ndarray, y: np.ndarray, z: float) -> np.ndarray:
@@ -198,7 +199,9 @@ class PlaneFilter:
         out = {k: v for k, v in asdict(self).items() if v != getattr(default, k)}
         return {k: [list(r) for r in v] if k == "regions" else list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
-    def apply(self, traj: Trajectories, run_starts=(0,)) -> FilterResult:
+    def apply(self, traj: Trajectories, runs=None) -> FilterResult:
+        """The mask of kept episodes and what each step dropped; ``runs`` are the (first row, end
+        row) ranges the warm-up skip counts from (default: the whole file is one run)."""
         x_all, y_all = plane_points(traj, self.cost)
         keep = np.ones(traj.n, dtype=bool)
         steps: list[FilterStep] = []
@@ -211,7 +214,8 @@ class PlaneFilter:
             steps.append(FilterStep(name, kept, (steps[-1].kept if steps else traj.n) - kept))
 
         if self.skip_steps:
-            warm = after_warmup(traj, run_starts, self.skip_steps)
+            bounds = [(0, int(traj.starts[-1]) + 1)] if runs is None else runs
+            warm = after_warmup(traj, bounds, self.skip_steps)
             step(f"skip each run's first {self.skip_steps} steps", lambda x, y: warm[keep])
         if self.outlier_z is not None:
             step(f"outliers beyond z {self.outlier_z:g}", lambda x, y: within_outlier_bound(x, y, self.outlier_z))
@@ -228,16 +232,18 @@ class PlaneFilter:
         return FilterResult(keep, tuple(steps))
 
 
-def run_starts_of(ds: OfflineDataset) -> list[int]:
-    """Where each collect run began in the file (its ``runs`` attribute's ``first_row``), else row 0."""
-    starts = [0]
+def runs_of(ds: OfflineDataset) -> list[tuple[int, int]]:
+    """The (first row, end row) of each collect run in the file (its ``runs`` attribute's
+    ``first_row``s); the whole file is one run when it records none."""
+    starts = {0}
     runs = ds.attrs.get("runs")
     if isinstance(runs, list):
         for r in runs:
             row = r.get("first_row") if isinstance(r, dict) else None
             if isinstance(row, (int, np.integer)) and not isinstance(row, bool) and 0 <= row < ds.n_transitions:
-                starts.append(int(row))
-    return sorted(set(starts))
+                starts.add(int(row))
+    edges = sorted(starts) + [ds.n_transitions]
+    return list(zip(edges[:-1], edges[1:]))
 
 
 def subset_episodes(ds: OfflineDataset, traj: Trajectories, keep: np.ndarray, attrs: dict[str, Any]) -> OfflineDataset:

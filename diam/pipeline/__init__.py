@@ -17,15 +17,27 @@ from diam.pipeline.jobs import (
     WeighOutcome,
     build_model,
     collect,
+    drive,
     evaluate,
     evaluate_model,
     filter_data,
+    merge,
     train,
     weigh,
 )
-from diam.pipeline.settings import PRESETS, CollectSettings, EvalSettings, FilterSettings, TrainSettings, WeighSettings, learner_params
+from diam.pipeline.settings import (
+    PRESETS,
+    CollectSettings,
+    DriveSettings,
+    EvalSettings,
+    FilterSettings,
+    MergeSettings,
+    TrainSettings,
+    WeighSettings,
+    learner_params,
+)
 
 __all__ = [
-    "PRESETS", "CollectSettings", "EvalOutcome", "EvalSettings", "FilterOutcome", "FilterSettings", "TrainOutcome", "TrainSettings", "WeighOutcome", "WeighSettings",
-    "build_model", "collect", "evaluate", "evaluate_model", "filter_data", "learner_params", "train", "weigh",
+    "PRESETS", "CollectSettings", "DriveSettings", "MergeSettings", "EvalOutcome", "EvalSettings", "FilterOutcome", "FilterSettings", "TrainOutcome", "TrainSettings", "WeighOutcome", "WeighSettings",
+    "build_model", "collect", "drive", "merge", "evaluate", "evaluate_model", "filter_data", "learner_params", "train", "weigh",
 ]

@@ -12,7 +12,15 @@ from pathlib import Path
 from typing import Any, Callable
 
 from diam.errors import DiamError
-from diam.pipeline.settings import CollectSettings, EvalSettings, FilterSettings, TrainSettings, WeighSettings
+from diam.pipeline.settings import (
+    CollectSettings,
+    DriveSettings,
+    EvalSettings,
+    FilterSettings,
+    MergeSettings,
+    TrainSettings,
+    WeighSettings,
+)
 
 Notify = Callable[[str], None]
 
@@ -29,6 +37,46 @@ def collect(s: CollectSettings, progress: bool = False, extra_callbacks=()):
 
     s.out.parent.mkdir(parents=True, exist_ok=True)
     return run_collect(s, progress=progress, extra_callbacks=extra_callbacks)
+
+
+def drive(s: DriveSettings, on_episode=None):
+    """Record the car-following driver's episodes to ``s.out``; returns ``diam.collection.driver.DriveResult``."""
+    from diam.collection.driver import drive as run
+
+    s.out.parent.mkdir(parents=True, exist_ok=True)
+    return run(s.task, s.steps, s.out, s.cruise, s.action_noise, s.seed, force=s.force, on_episode=on_episode)
+
+
+def merge_datasets(parts: list, attrs: dict[str, Any]):
+    """The episodes of ``parts`` (OfflineDatasets of one task) in order, as one OfflineDataset."""
+    import numpy as np
+
+    from diam.datasets import OfflineDataset
+
+    first = parts[0]
+    for p in parts[1:]:
+        if (p.obs_dim, p.act_dim) != (first.obs_dim, first.act_dim) or list(p.cost_names) != list(first.cost_names):
+            raise DiamError(f"cannot merge {p.path}: its obs/action sizes {p.obs_dim}/{p.act_dim} and costs "
+                            f"{', '.join(p.cost_names)} differ from {first.path}'s {first.obs_dim}/{first.act_dim}, "
+                            f"{', '.join(first.cost_names)}")
+        if p.env_id and first.env_id and p.env_id != first.env_id:
+            raise DiamError(f"cannot merge {p.path}: it holds {p.env_id}, {first.path} holds {first.env_id}")
+    keys = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
+    return OfflineDataset(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in keys},
+                          cost_names=list(first.cost_names), attrs=attrs)
+
+
+def merge(s: MergeSettings):
+    """Write every episode of ``s.data`` to ``s.out``; returns the merged OfflineDataset."""
+    from diam.datasets import dataset_fingerprint, load_dataset, save_dataset
+
+    parts = [load_dataset(d) for d in s.data]
+    attrs = {k: v for k, v in parts[0].attrs.items() if k not in ("runs", "n_complete")}
+    attrs["merged_from"] = [{"file": d.name, "fingerprint": dataset_fingerprint(p), "transitions": p.n_transitions,
+                             "algo": p.attrs.get("algo")} for d, p in zip(s.data, parts)]
+    merged = merge_datasets(parts, attrs)
+    save_dataset(s.out, merged, force=s.force)
+    return merged
 
 
 # --------------------------------------------------------------------------- weigh
@@ -83,7 +131,7 @@ def filter_data(s: FilterSettings) -> FilterOutcome:
     """Write the episodes of ``s.data`` that ``s.filter`` keeps to ``s.out``, recording the filter
     and the source's fingerprint; the input is only read."""
     from diam.datasets import Trajectories, dataset_fingerprint, load_dataset, save_dataset
-    from diam.datasets.plane_filters import run_starts_of, subset_episodes
+    from diam.datasets.plane_filters import runs_of, subset_episodes
 
     from diam import checks
 
@@ -91,7 +139,7 @@ def filter_data(s: FilterSettings) -> FilterOutcome:
     if s.cost_limits is not None:
         checks.cost_limits(s.cost_limits, cost_names=ds.cost_names)
     traj = Trajectories.from_dataset(ds)
-    result = s.filter.apply(traj, run_starts_of(ds))
+    result = s.filter.apply(traj, runs_of(ds))
     # The runs' rows no longer match the file (and a filtered file is no collect to resume).
     attrs = {k: v for k, v in ds.attrs.items() if k not in ("runs", "n_complete")}
     attrs["filter"] = s.filter.to_dict()

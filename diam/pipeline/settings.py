@@ -262,6 +262,60 @@ class CollectSettings:
 
 
 @dataclass(frozen=True)
+class DriveSettings:
+    """Episodes of the car-following driver (:mod:`diam.collection.driver`) on a highway ``task``
+    for ``steps`` env steps, logged to ``out``: each episode cruises at a speed drawn from
+    ``cruise`` (m/s, low, high), with Gaussian noise of std ``action_noise`` on its actions."""
+
+    task: str
+    steps: int
+    out: Path
+    cruise: tuple[float, float] = (20.0, 40.0)
+    action_noise: float = 0.1
+    seed: int = 0
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        from diam.wrappers import resolve_task
+
+        info = resolve_task(self.task)
+        if info.family != "highway":
+            raise DiamError(f"the car-following driver drives highway tasks only, not {info.task_id}")
+        cruise = tuple(checks.finite_float(v, "cruise speed", 0.0) for v in checks.numbers(self.cruise, "cruise speed"))
+        if len(cruise) == 1:
+            cruise = (cruise[0], cruise[0])
+        if len(cruise) != 2 or cruise[0] > cruise[1]:
+            raise DiamError(f"cruise is one speed or LOW,HIGH with LOW <= HIGH (m/s), got {self.cruise!r}")
+        out = Path(self.out)
+        if out.suffix.lower() not in (".h5", ".hdf5"):
+            raise DiamError(f"dataset file {out} must end in .h5 or .hdf5")
+        checks.output_path(out, self.force, what="dataset file")
+        _put(self, task=info.task_id, steps=checks.positive_int(self.steps, "steps"), cruise=cruise, out=out,
+             action_noise=checks.finite_float(self.action_noise, "action noise", 0.0, low_open=False),
+             seed=checks.seed(self.seed, "seed"))
+
+
+@dataclass(frozen=True)
+class MergeSettings:
+    """One dataset of every episode of ``data`` (two or more files of the same task and sizes), in
+    order, written to ``out``; each source's fingerprint is recorded."""
+
+    data: tuple[Path, ...]
+    out: Path
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        sources = tuple(_source(d, "dataset file") for d in self.data)
+        if len(sources) < 2:
+            raise DiamError("give at least two dataset files to merge")
+        out = Path(self.out)
+        if out.suffix.lower() not in (".h5", ".hdf5"):
+            raise DiamError(f"dataset file {out} must end in .h5 or .hdf5")
+        checks.output_path(out, self.force, inputs=sources, what="dataset file")
+        _put(self, data=sources, out=out)
+
+
+@dataclass(frozen=True)
 class WeighSettings:
     """Trajectory weights for ``data`` by ``method`` (see ``diam.weighting.METHODS``)."""
 
