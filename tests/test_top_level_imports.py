@@ -30,3 +30,19 @@ def test_unknown_name_is_an_attribute_error():
 
     with pytest.raises(AttributeError, match="NoSuchLearner"):
         diam.NoSuchLearner  # noqa: B018
+
+
+@pytest.mark.parametrize("order", ["import diam\nimport gymnasium as gym", "import gymnasium as gym\nimport diam"])
+def test_gym_make_works_after_import_diam_in_either_order(order):
+    """`import diam` registers every id once gymnasium is imported, before or after it, and does
+    not import gymnasium itself (so the CLI's start-up does not pay for it)."""
+    code = (f"import sys\n{order}\n"
+            "ids = [i for i in gym.registry if i.startswith('diam/')]\n"
+            "env = gym.make('diam/BallCircle-v0')\n"
+            "obs, info = env.reset(seed=0)\n"
+            "print(len(ids), obs.shape[0], len(info['costs']), float(info['costs'].sum()))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert int(out[0]) >= 14 and out[1:] == ["8", "1", "0.0"]
+    alone = subprocess.run([sys.executable, "-c", "import sys, diam; print('gymnasium' in sys.modules, set(diam.__all__) <= set(dir(diam)), "
+                            "sorted(n for n in diam.__all__ if n[0].isupper()) == sorted(" + repr(LEARNERS) + "))"], capture_output=True, text=True, check=True)
+    assert alone.stdout.split() == ["False", "True", "True"]
