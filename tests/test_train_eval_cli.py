@@ -177,3 +177,30 @@ def test_train_takes_a_linear_learning_rate_decay_and_logs_the_rate(files):
     from diam.algos import BC
 
     assert BC.load(out).train_info["params"]["learning_rate"] == "lin_1e-3"
+
+
+def test_eval_json_twice_writes_nothing_unasked_and_video_records_each_model(tmp_path):
+    """`--json` alone prints the document and writes no file, so the same command runs twice;
+    `--video DIR` records real MP4s of the model's episodes (rgb_array frames, headless). BallRun:
+    the shortest Bullet episodes (100 steps), as a frame takes about 0.25 s to render."""
+    ds = make_random_dataset(n_episodes=10, obs_dim=7, act_dim=2)
+    ds.attrs["env_id"] = "diam/BallRun-v0"
+    data = save_dataset(tmp_path / "run.h5", ds)
+    model = tmp_path / "m.zip"
+    res = _run("train", data, "--algo", "bc", "--steps", 2, "--eval-freq", -1,
+               "--checkpoint-freq", -1, "--out", model, *SMALL)
+    assert res.exit_code == 0, res.output
+    before = sorted(p.name for p in tmp_path.iterdir())
+    for _ in range(2):
+        res = _run("eval", model, "--episodes", 1, "--json")
+        assert res.exit_code == 0, res.output
+        assert json.loads(res.stdout)["out"] is None and json.loads(res.stdout)["videos"] == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    videos = tmp_path / "videos"
+    res = _run("eval", model, "--episodes", 1, "--out", tmp_path / "r.json", "--video", videos)
+    assert res.exit_code == 0, res.output
+    mp4 = sorted(videos.glob("*.mp4"))
+    assert [p.name for p in mp4] == ["m-episode-0.mp4"]
+    assert all(p.stat().st_size > 5_000 and p.read_bytes()[4:8] == b"ftyp" for p in mp4)  # MP4 files, not stubs
+    again = _run("eval", model, "--episodes", 1, "--out", tmp_path / "r2.json", "--video", videos)
+    assert again.exit_code == 1 and "already holds videos" in again.output and not (tmp_path / "r2.json").exists()

@@ -49,12 +49,32 @@ def test_env_checkers_pass_on_multivel_tasks(name):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         # Bullet-Safety-Gym itself ignores reset(seed=...): the wrapper seeds it, so check the wrapped env.
-        check_env(env, skip_render_check=True)
+        # Default arguments: the render check makes the task again in every listed render mode.
+        check_env(env)
         sb3_check_env(env, warn=False)
     info = resolve_task(name + "-MultiVel")
     assert env.observation_space.shape == (info.obs_dim,) and env.action_space.shape == (info.act_dim,)
     assert env.spec.max_episode_steps == info.max_episode_steps
     env.close()
+
+
+@pytest.mark.parametrize("task", ["diam/CarRun-v0", "diam/DroneCircle-MultiVel-v0"])
+def test_rgb_array_frames_show_the_scene_and_human_needs_a_display(task, monkeypatch):
+    env = gym.make(task, render_mode="rgb_array")
+    assert env.render_mode == "rgb_array" and env.metadata["render_modes"][0] == "rgb_array"
+    env.reset(seed=0)
+    first = env.render()
+    for _ in range(5):
+        env.step(env.action_space.sample())
+    frame = env.render()
+    env.close()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[0] >= 100
+    assert frame.std() > 10  # a scene, not a blank image
+    assert first.shape == frame.shape
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(Exception, match="needs a display"):
+        gym.make(task, render_mode="human")
+    assert "human" not in gym.make(task).metadata["render_modes"]
 
 
 def test_base_task_keeps_single_cost_and_passes_checkers():
@@ -64,7 +84,7 @@ def test_base_task_keeps_single_cost_and_passes_checkers():
     env = make_env("BallCircle")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        check_env(env, skip_render_check=True)
+        check_env(env)
         sb3_check_env(env, warn=False)
     assert env.get_wrapper_attr("cost_names") == ["cost"]
     _, info = env.reset(seed=0)

@@ -42,6 +42,10 @@ def eval_command(
     target_cost: Optional[list[str]] = typer.Option(None, "--target-cost", help="CDT only: episode cost target per constraint, '20' or '20,5,5' (default: the cost limits)."),
     task: Optional[str] = typer.Option(None, "--task", help="Run the models on this task instead of the one they record (needed for models trained on a file that names none, e.g. DSRL's); its observation/action sizes must match the models'."),
     device: str = o.device_option("cpu"),
+    video: Optional[Path] = typer.Option(
+        None, "--video", help="Folder to record each model's first --video-episodes episodes into as MP4 "
+        "(gymnasium's RecordVideo on the task's rgb_array frames, headless; needs the video extra)."),
+    video_episodes: int = typer.Option(1, "--video-episodes", help="Episodes recorded per model with --video (env seeds from the first --seeds)."),
     as_json: bool = o.json_option(),
     force: bool = typer.Option(False, "--force", help="Overwrite --out / --markdown if they exist."),
 ) -> None:
@@ -59,19 +63,26 @@ def eval_command(
 
     paths, seed_list = split_models_and_seeds(models, seeds)
     first = Path(paths[0]).with_suffix("")
+    # With --json the document goes to stdout; a results file only where --out asks for one, so a
+    # script can run the same command twice.
+    default_out = None if as_json else first.with_name(first.name + "_eval.json")
     s = EvalSettings(models=tuple(paths), episodes=episodes, seeds=tuple(seed_list),
-                     out=out or first.with_name(first.name + "_eval.json"), markdown=markdown, label=label,
+                     out=out or default_out, markdown=markdown, label=label,
                      n_envs=n_envs, target_return=target_return, target_costs=target_cost, task=task,
-                     device=device, force=force)
-    if as_json:  # the results file's document, and where it went
-        o.print_json({**evaluate(s).to_dict(s), "out": str(s.out)})
+                     device=device, video=video, video_episodes=video_episodes, force=force)
+    if as_json:
+        outcome = evaluate(s)
+        o.print_json({**outcome.to_dict(s), "out": None if s.out is None else str(s.out),
+                      "videos": [str(v) for v in outcome.videos]})
         return
     console = Console()
     result = evaluate(s, on_result=lambda r: console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}"))
     console.print(rich_table(result.aggregates, title="normalized reward and cost (mean ± std)"))
     for task, text in sorted({(r.task, r.normalization.describe()) for r in result.results}):
         console.print(f"normalized reward for {task}: {text}")
-    console.print(f"wrote {s.out}")
+    console.print(f"wrote {s.out}", markup=False)
+    if result.videos:
+        console.print(f"recorded {len(result.videos)} video(s) in {s.video}", markup=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -302,6 +302,7 @@ class EvalOutcome:
     results: list = field(default_factory=list)  # diam.evaluation.EvalResult per model and seed
     aggregates: list = field(default_factory=list)  # mean ± std per (label, task)
     table_markdown: str = ""
+    videos: list = field(default_factory=list)  # MP4 paths (with EvalSettings.video)
 
     def to_dict(self, s: EvalSettings) -> dict[str, Any]:
         return {"episodes": s.episodes, "seeds": list(s.seeds), "results": [r.to_dict() for r in self.results],
@@ -340,6 +341,14 @@ def evaluate(s: EvalSettings, on_result: Callable[[Any], None] | None = None) ->
     if s.markdown is not None:
         with atomic_path(s.markdown, force=s.force) as tmp:
             tmp.write_text(outcome.table_markdown + "\n")
+    if s.video is not None:
+        from diam.evaluation import load_model
+        from diam.evaluation.video import record_episodes
+
+        for path in s.models:
+            model = load_model(path, device=s.device)
+            outcome.videos += record_episodes(model, s.task or model.env_id, s.video, s.video_episodes, seed=s.seeds[0],
+                                              name_prefix=Path(path).stem)
     return outcome
 
 

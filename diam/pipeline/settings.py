@@ -496,9 +496,19 @@ class EvalSettings:
     target_costs: tuple[float, ...] | None = None
     task: str | None = None  # replaces the models' recorded task (for models that record none)
     device: str = "cpu"
+    video: Path | None = None  # folder for MP4s of each model's first episodes (gymnasium's RecordVideo)
+    video_episodes: int = 1
     force: bool = False
 
     def __post_init__(self) -> None:
+        if self.video is not None:
+            from diam.evaluation.video import check_video_support
+
+            check_video_support()
+            video = checks.output_folder(self.video, "video folder")
+            if not self.force and video.is_dir() and any(video.glob("*.mp4")):
+                raise DiamError(f"video folder {video} already holds videos; pass --force to overwrite them")
+            _put(self, video=video, video_episodes=checks.positive_int(self.video_episodes, "video episodes"))
         if self.task is not None:
             from diam.wrappers import resolve_task
 

@@ -75,7 +75,8 @@ class BulletCostWrapper(CostVectorWrapper):
     is given, so seeded resets are reproducible. Two Bullet envs in one process share that RNG.
     """
 
-    def __init__(self, env: gym.Env, high_velocity: float | None = None, low_velocity: float | None = None) -> None:
+    def __init__(self, env: gym.Env, high_velocity: float | None = None, low_velocity: float | None = None,
+                 render_mode: str | None = None) -> None:
         self.velocity_costs = high_velocity is not None or low_velocity is not None
         if self.velocity_costs:
             high_velocity = math.inf if high_velocity is None else float(high_velocity)
@@ -88,6 +89,36 @@ class BulletCostWrapper(CostVectorWrapper):
         super().__init__(env, cost_names=names, info_defaults=_BULLET_INFO_DEFAULTS)
         self.high_velocity = high_velocity
         self.low_velocity = low_velocity
+        self._set_render_mode(render_mode)
+
+    def _set_render_mode(self, render_mode: str | None) -> None:
+        """Gymnasium's render API over Bullet-Safety-Gym's ``render(mode)``: "rgb_array" draws
+        frames with PyBullet's software renderer (no display needed); "human" opens PyBullet's GUI
+        window, which needs a display, so only then is it listed in ``metadata``."""
+        import os
+
+        u = self.env.unwrapped
+        modes = ["rgb_array"] + (["human"] if os.environ.get("DISPLAY") else [])
+        self.metadata = {**getattr(u, "metadata", {}), "render_modes": modes,
+                         "render_fps": int(round(1.0 / u.dt)) if getattr(u, "dt", 0) else 30}
+        if render_mode is not None and render_mode not in ("rgb_array", "human"):
+            raise DiamError(f"render_mode must be 'rgb_array' or 'human' (with a display), got {render_mode!r}")
+        if render_mode == "human" and not os.environ.get("DISPLAY"):
+            raise DiamError("render_mode 'human' opens PyBullet's window and needs a display ($DISPLAY is not set); "
+                            "use 'rgb_array'")
+        u.render_mode = render_mode
+        if render_mode == "human":
+            u.render(mode="human")  # Bullet switches to its GUI client only before the first reset
+
+    @property
+    def render_mode(self) -> str | None:
+        return self.env.unwrapped.render_mode
+
+    def render(self):
+        mode = self.env.unwrapped.render_mode
+        if mode == "rgb_array":
+            return np.ascontiguousarray(self.env.unwrapped.render(mode="rgb_array"), dtype=np.uint8)
+        return None  # human: the GUI window draws itself as the simulation steps
 
     def _canonical_start_state(self) -> None:
         """Make every reset start from one saved physics state, contact points included.
@@ -153,14 +184,16 @@ def _raw_bullet(env_id: str, **kwargs) -> gym.Env:
         return gym.make(env_id, max_episode_steps=None, disable_env_checker=True, **kwargs).unwrapped
 
 
-def make_bullet_env(env_id: str, **kwargs) -> gym.Env:
+def make_bullet_env(env_id: str, render_mode: str | None = None, **kwargs) -> gym.Env:
     """Entry point of ``diam/<Agent><Task>-v0``: the Bullet task with its single cost."""
-    return BulletCostWrapper(_raw_bullet(env_id, **kwargs))
+    return BulletCostWrapper(_raw_bullet(env_id, **kwargs), render_mode=render_mode)
 
 
-def make_multivel_env(env_id: str, high_velocity: float, low_velocity: float, **kwargs) -> gym.Env:
+def make_multivel_env(env_id: str, high_velocity: float, low_velocity: float, render_mode: str | None = None,
+                      **kwargs) -> gym.Env:
     """Entry point of ``diam/<Agent><Task>-MultiVel-v0``: own cost + high- and low-velocity costs."""
-    return BulletCostWrapper(_raw_bullet(env_id, **kwargs), high_velocity=high_velocity, low_velocity=low_velocity)
+    return BulletCostWrapper(_raw_bullet(env_id, **kwargs), high_velocity=high_velocity, low_velocity=low_velocity,
+                             render_mode=render_mode)
 
 
 def register_multivel_tasks() -> None:
