@@ -216,6 +216,12 @@ class CollectSettings:
         rollout = checks.positive_int(self.rollout_steps, "rollout steps")
         if rollout % n_envs:
             raise DiamError(f"rollout steps ({rollout}) must be a multiple of n envs ({n_envs})")
+        # PPO normalizes advantages over each minibatch and the rollout: a single row has no spread
+        # (SB3 asserts it), and failing there would come after --force had emptied the output.
+        if rollout < 2:
+            raise DiamError(f"rollout steps must be >= 2 (PPO normalizes advantages over the rollout), got {rollout}")
+        if checks.positive_int(self.batch_size, "batch size") < 2:
+            raise DiamError(f"batch size must be >= 2 (PPO normalizes advantages over each minibatch), got {self.batch_size}")
         _put(self,
              steps=checks.positive_int(self.steps, "steps"),
              cost_limits=None if self.cost_limits is None else checks.cost_limits(self.cost_limits, cost_names=names),
@@ -231,6 +237,9 @@ class CollectSettings:
              device=_device(self.device),
              checkpoint_every=checks.integer(self.checkpoint_every, "checkpoint interval", minimum=0),
              ppo_kwargs=dict(self.ppo_kwargs))
+        if self.seed + len(self.stages()) - 1 > checks.MAX_SEED:
+            raise DiamError(f"seed {self.seed} + {len(self.stages()) - 1} (one per later stage) is past the largest "
+                            f"seed {checks.MAX_SEED}")
         out = Path(self.out)
         if out.suffix.lower() not in (".h5", ".hdf5"):
             raise DiamError(f"dataset file {out} must end in .h5 or .hdf5")
