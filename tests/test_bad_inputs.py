@@ -80,6 +80,7 @@ CASES: dict[str, list[str]] = {
     "train checkpoint-freq -5": [*TRAIN, "--checkpoint-freq", "-5", "--out", "{new}.zip"],
     "train log-interval -1": [*TRAIN, "--log-interval", "-1", "--out", "{new}.zip"],
     "train threads 0": [*TRAIN, "--threads", "0", "--out", "{new}.zip"],
+    "train device cuda:7": [*TRAIN, "--device", "cuda:7", "--out", "{new}.zip"],
     "train cost limit 0": [*TRAIN, "--cost-limit", "0", "--out", "{new}.zip"],
     "train cost limit nan": [*TRAIN, "--cost-limit", "nan", "--out", "{new}.zip"],
     "train cost limit count": [*TRAIN, "--cost-limit", "20,5", "--out", "{new}.zip"],

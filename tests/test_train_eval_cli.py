@@ -136,6 +136,9 @@ def test_train_task_on_a_dsrl_file_is_recorded_so_eval_needs_nothing(dsrl_file, 
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
     assert summary["task"] == "diam/BallCircle-v0" and summary["model"] == str(model) and summary["steps"] == 2
+    import torch
+
+    assert summary["device"] == ("cuda:0" if torch.cuda.is_available() else "cpu")  # what --device auto chose
     res = _run("eval", model, "--episodes", 1, "--out", tmp_path / "r.json", "--json")
     assert res.exit_code == 0, res.output
     assert json.loads(res.stdout)["results"][0]["task"] == "diam/BallCircle-v0"

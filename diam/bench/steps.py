@@ -14,15 +14,6 @@ import numpy as np
 from diam.bench.jobs import cpu_model
 
 
-def resolve_device(device: str) -> str:
-    """'auto': the GPU when there is one, else the CPU (nothing requires a GPU)."""
-    if device != "auto":
-        return device
-    import torch
-
-    return "cuda" if torch.cuda.is_available() else "cpu"
-
-
 def _one_thread() -> None:
     # Workers run side by side on few cores: one torch thread each is fastest (DESIGN: two threads
     # on one 256x256 matmul ran 30x slower than one).
@@ -147,7 +138,9 @@ def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
     if weigh.get("status") != "ok":
         return {"status": "skipped", "reason": f"no weights: {weigh.get('message', weigh.get('status'))}"}
     _one_thread()
-    device = resolve_device(params.get("device", "auto"))
+    from diam.pipeline.settings import resolved_device
+
+    device = resolved_device(params.get("device", "auto"))
     batch = {"batch_size": int(params["batch_size"])} if params.get("batch_size") else {}
     s = TrainSettings(algo=params["algo"], data=data["dataset_path"], weights=weigh["weights_path"], task=params["task"],
                       cost_limits=params["limits"], steps=int(params["steps"]), seed=int(params["seed"]), device=device,

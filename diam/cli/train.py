@@ -58,7 +58,7 @@ def train_command(
 
         console.print(f"last evaluation: {summarize(result.last_eval)}; normalization: {result.last_eval.normalization.describe()}")
     curves = f", curves {result.curves}" if result.curves else ""
-    console.print(f"saved {out} (logs in {s.log_dir}{curves}; {result.seconds:.1f} s)")
+    console.print(f"saved {out} (logs in {s.log_dir}{curves}; {result.seconds:.1f} s on {result.model.device})", markup=False)
 
 
 def register(app: typer.Typer) -> None:

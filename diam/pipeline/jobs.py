@@ -185,6 +185,7 @@ class TrainOutcome:
         """What a script reads back (``diam train --json``): the model, its task, steps, time, last evaluation."""
         s = self.settings
         return {"model": None if self.out is None else str(self.out), "algo": s.algo, "label": s.label,
+                "device": str(self.model.device),
                 "data": str(s.data), "task": self.model.env_id, "steps": s.steps, "seconds": round(self.seconds, 3),
                 "log_dir": None if s.log_dir is None else str(s.log_dir),
                 "curves": None if self.curves is None else str(self.curves), "multipliers": self.multipliers,

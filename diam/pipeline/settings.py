@@ -41,10 +41,29 @@ def _path(value: Any) -> Path | None:
 
 
 def _device(value: str) -> str:
+    """auto, cpu, cuda or cuda:N; a CUDA device this machine lacks is refused here, before any
+    work (torch would otherwise fall back to the CPU without a word)."""
     base = str(value).split(":", 1)[0]
     if base not in DEVICES or (":" in str(value) and not str(value).split(":", 1)[1].isdigit()):
         raise DiamError(f"unknown device '{value}'; choose auto, cpu, cuda or cuda:N")
+    if base == "cuda":
+        import torch
+
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        index = int(str(value).split(":", 1)[1]) if ":" in str(value) else 0
+        if index >= count:
+            have = "no CUDA device" if count == 0 else f"{count} CUDA device(s)"
+            raise DiamError(f"device '{value}' is not available: this machine has {have}; use --device auto or cpu")
     return str(value)
+
+
+def resolved_device(value: str) -> str:
+    """The device torch will run on: 'auto' is the GPU when there is one, else the CPU."""
+    if value != "auto":
+        return value
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def _source(value: Any, what: str) -> Path:
