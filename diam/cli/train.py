@@ -19,6 +19,10 @@ def train_command(
     steps: int = typer.Option(0, "--steps", help="Gradient steps to train for (0: the learner's default, sized to a few minutes on one core: BCQ-Lag 6000, BEAR-Lag and CPQ 5000, others 10000)."),
     seed: int = typer.Option(0, "--seed", help="Random seed (networks, batch sampling, eval envs)."),
     out: Path = typer.Option(Path("model.zip"), "--out", "-o", help="Where to write the trained model (written atomically)."),
+    config: Optional[Path] = typer.Option(
+        None, "--config", help="Hyperparameter file (YAML, rl-zoo3 style): a block per task (or 'default'), a block per "
+        "learner, e.g. 'BallCircle: {bcq-lag: {batch_size: 128}}'; --param overrides it. Every run writes its resolved "
+        "hyperparameters as <log dir>/config.yaml, which --config reads back."),
     param: Optional[list[str]] = typer.Option(None, "--param", help="Learner hyperparameter key=value, repeatable, e.g. --param batch_size=256 --param policy_kwargs.net_arch=[64,64]; --param learning_rate=lin_1e-3 decays the rate linearly to 0 (rl-zoo3's notation)."),
     eval_freq: int = typer.Option(0, "--eval-freq", help="Evaluate on the dataset's task every N steps, logging eval/ figures (0: every steps/5; -1: never)."),
     eval_episodes: int = typer.Option(5, "--eval-episodes", help="Episodes per periodic evaluation."),
@@ -47,7 +51,7 @@ def train_command(
                       steps=steps or None, seed=seed, params=parse_params(param), eval_freq=eval_freq,
                       eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq,
                       log_dir=log_dir or beside(out, "logs"), log_interval=log_interval, threads=threads,
-                      device=device, precision=precision, task=task, force=force)
+                      device=device, precision=precision, task=task, config=config, force=force)
     if as_json:
         result = train(s, progress=False)
         o.print_json(result.summary())

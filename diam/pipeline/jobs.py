@@ -249,7 +249,13 @@ def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log
     if s.log_dir is not None:
         from stable_baselines3.common.logger import configure
 
+        from diam.pipeline.hyperparams import write_config
+
         model.set_logger(configure(str(s.log_dir), (["stdout"] if log_stdout else []) + ["csv", "tensorboard"]))
+        # Before training starts, so a stopped run can be repeated from it too.
+        write_config(s.log_dir / "config.yaml", model.env_id, s.algo, s.params,
+                     {"data": s.data, "weights": s.weights, "weighting": s.weighting, "steps": s.steps, "seed": s.seed,
+                      "cost_limits": list(s.cost_limits), "device": str(model.device), "precision": s.precision})
     callbacks: list[Any] = []
     if s.checkpoint_freq >= 0:
         callbacks.append(CheckpointCallback(s.every(s.checkpoint_freq), str(s.checkpoint_dir),

@@ -76,6 +76,29 @@ def _source(value: Any, what: str) -> Path:
     return checks.input_file(value, what)
 
 
+def _recorded_task(data: Any) -> str | None:
+    """The task id a dataset file records (its ``env_id``), read from its attributes alone; None for
+    a file that records none or is not there yet (an upstream job's output)."""
+    if not isinstance(data, (str, Path)) or not Path(data).is_file():
+        return None
+    import h5py
+
+    try:
+        with h5py.File(data, "r") as f:
+            value = f.attrs.get("env_id")
+    except (OSError, ValueError):
+        return None  # the load says what is wrong with the file
+    value = value.decode() if isinstance(value, bytes) else value
+    if not isinstance(value, str):
+        return None
+    from diam.wrappers import resolve_task
+
+    try:
+        return resolve_task(value).task_id
+    except DiamError:
+        return None
+
+
 def beside(out: Path, what: str) -> Path:
     """``model.zip`` -> ``model_<what>`` (``data.h5`` -> ``data_<what>``): where training and
     collect logs and checkpoints go by default."""
@@ -452,6 +475,7 @@ class TrainSettings:
     precision: str = "fp32"
     task: str | None = None
     label: str | None = None
+    config: Path | None = None  # hyperparameter file (diam.pipeline.hyperparams); ``params`` override it
     force: bool = False
 
     def __post_init__(self) -> None:
@@ -471,11 +495,21 @@ class TrainSettings:
             checks.choice(weighting, METHODS, "weighting")
         cls = algorithm_class(algo)  # unknown algorithm: one line, before any file is read
         steps = int(cls.default_train_steps) if self.steps is None else checks.positive_int(self.steps, "steps")
+        params = dict(self.params)
+        if self.config is not None:
+            from diam.pipeline.hyperparams import config_params, merge_params
+
+            task = self.task or _recorded_task(self.data)
+            # A preset (bc-safe) takes its learner's block (bc), then its own.
+            from_file = merge_params(config_params(self.config, task, algo),
+                                     config_params(self.config, task, name) if name != algo else {})
+            params = merge_params(from_file, params)
+            _put(self, config=Path(self.config))
         _put(self, algo=algo, weighting=weighting, steps=steps,
              label=self.label or DISPLAY_NAMES.get(name, name),
              cost_limits=checks.cost_limits(self.cost_limits),
              seed=checks.seed(self.seed, "seed"),
-             params=learner_params(algo, self.params),
+             params=learner_params(algo, params),
              eval_freq=checks.integer(self.eval_freq, "eval frequency", minimum=-1),
              eval_episodes=checks.positive_int(self.eval_episodes, "eval episodes"),
              checkpoint_freq=checks.integer(self.checkpoint_freq, "checkpoint frequency", minimum=-1),
