@@ -19,7 +19,8 @@ def demo_command(
     task: str = typer.Option("BallCircle", help="Task to run the demo on (see `diam tasks`)."),
     out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Folder for the dataset, weights, model and results."),
     steps: int = typer.Option(40_000, help="Environment steps of online PPO-Lagrangian data collection."),
-    train_steps: int = typer.Option(6_000, help="Gradient steps of offline BCQ-Lag training (its `diam train` default)."),
+    algo: str = typer.Option("bcq-lag", "--algo", help="Offline learner trained on the DIAM weights (any `diam train --algo`)."),
+    train_steps: int = typer.Option(0, help="Gradient steps of offline training (0: the learner's `diam train` default, BCQ-Lag 6,000)."),
     cost_limit: float = typer.Option(20.0, "--cost-limit", "-c", help="Episode cost threshold kappa."),
     beta: float = typer.Option(0.4, help="DIAM entropy temperature."),
     episodes: int = typer.Option(5, help="Evaluation episodes."),
@@ -38,7 +39,7 @@ def demo_command(
     c = CollectSettings(task=task, steps=steps, schedule=SCHEDULE, seed=seed, out=out / "data.h5", force=force)
     w = WeighSettings(data=c, method="diam", beta=beta, cost_limits=cost_limit, out=out / "weights.h5",
                       plot=out / "weights.png", force=force)
-    t = TrainSettings(algo="bcq-lag", data=c, weights=w, cost_limits=cost_limit, steps=train_steps, seed=seed,
+    t = TrainSettings(algo=algo, data=c, weights=w, cost_limits=cost_limit, steps=train_steps or None, seed=seed,
                       out=out / "model.zip", device=device, force=force)
     e = EvalSettings(models=(t,), episodes=episodes, seeds=(seed,), out=out / "results.json",
                      device="cpu" if device == "auto" else device, force=force)
@@ -51,7 +52,7 @@ def demo_command(
     console.print(f"wrote {res.n_episodes} episodes ({res.n_transitions} transitions) to {res.out}")
     console.print(Rule(f"weigh: DIAM, beta {beta:g}, cost limit {cost_limit:g}"))
     print_report(weigh(w).weighting, c.out, w.out)
-    console.print(Rule(f"train: BCQ-Lag for {t.steps} steps on the DIAM weights"))
+    console.print(Rule(f"train: {t.label} for {t.steps} steps on the DIAM weights"))
     train(t, progress=True, notify=console.print)
     console.print(Rule(f"eval: {episodes} episodes"))
     console.print(markdown_table(evaluate(e).aggregates))
