@@ -198,3 +198,18 @@ def test_drive_records_whole_collision_free_episodes_and_merge_joins_them(tmp_pa
     bad = runner.invoke(app, ["data", "merge", str(out), str(save_dataset(tmp_path / "r.h5", make_random_dataset())),
                               "--out", str(tmp_path / "x.h5")])
     assert bad.exit_code == 1 and "cannot merge" in bad.stderr and not (tmp_path / "x.h5").exists()
+
+
+def test_merge_keeps_each_runs_first_row_for_the_warmup_skip(tmp_path):
+    """merge A B, then filter --skip-steps: both parts lose their own first episodes, as the
+    bench's dataset job drops them."""
+    parts = [make_random_dataset(n_episodes=5, seed=s) for s in (7, 8)]
+    paths = [save_dataset(tmp_path / f"p{i}.h5", p) for i, p in enumerate(parts)]
+    merged, out = tmp_path / "m.h5", tmp_path / "f.h5"
+    assert runner.invoke(app, ["data", "merge", *map(str, paths), "--out", str(merged)]).exit_code == 0
+    trajs = [Trajectories.from_dataset(p) for p in parts]
+    skip = int(min(t.starts[1] for t in trajs))  # drops the first episode of each part only
+    res = runner.invoke(app, ["data", "filter", str(merged), "--skip-steps", str(skip), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    got = Trajectories.from_dataset(load_dataset(out))
+    assert np.allclose(got.returns, np.concatenate([t.returns[1:] for t in trajs]))

@@ -233,15 +233,20 @@ class PlaneFilter:
 
 
 def runs_of(ds: OfflineDataset) -> list[tuple[int, int]]:
-    """The (first row, end row) of each collect run in the file (its ``runs`` attribute's
-    ``first_row``s); the whole file is one run when it records none."""
+    """The (first row, end row) of each collect run in the file: its ``runs`` attribute's
+    ``first_row``s (a collect), or its ``merged_from`` parts' ``run_rows`` (`diam data merge`);
+    the whole file is one run when it records neither. A scripted driver's part is no run."""
+    def row_ok(row) -> bool:
+        return isinstance(row, (int, np.integer)) and not isinstance(row, bool) and 0 <= row < ds.n_transitions
+
     starts = {0}
-    runs = ds.attrs.get("runs")
-    if isinstance(runs, list):
-        for r in runs:
-            row = r.get("first_row") if isinstance(r, dict) else None
-            if isinstance(row, (int, np.integer)) and not isinstance(row, bool) and 0 <= row < ds.n_transitions:
-                starts.add(int(row))
+    runs, parts = ds.attrs.get("runs"), ds.attrs.get("merged_from")
+    for r in runs if isinstance(runs, list) else ():
+        if isinstance(r, dict) and row_ok(r.get("first_row")):
+            starts.add(int(r["first_row"]))
+    for p in parts if isinstance(parts, list) else ():
+        rows = p.get("run_rows") if isinstance(p, dict) else None
+        starts.update(int(r) for r in (rows if isinstance(rows, list) else ()) if row_ok(r))
     edges = sorted(starts) + [ds.n_transitions]
     return list(zip(edges[:-1], edges[1:]))
 

@@ -70,10 +70,18 @@ def merge(s: MergeSettings):
     """Write every episode of ``s.data`` to ``s.out``; returns the merged OfflineDataset."""
     from diam.datasets import dataset_fingerprint, load_dataset, save_dataset
 
+    from diam.datasets.plane_filters import runs_of
+
     parts = [load_dataset(d) for d in s.data]
     attrs = {k: v for k, v in parts[0].attrs.items() if k not in ("runs", "n_complete")}
+    offsets = [0]
+    for p in parts:
+        offsets.append(offsets[-1] + p.n_transitions)
+    # Each part's collect runs, as rows of the merged file: `diam data filter --skip-steps` counts
+    # every run's warm-up from its own first row.
     attrs["merged_from"] = [{"file": d.name, "fingerprint": dataset_fingerprint(p), "transitions": p.n_transitions,
-                             "algo": p.attrs.get("algo")} for d, p in zip(s.data, parts)]
+                             "algo": p.attrs.get("algo"), "run_rows": [a + off for a, _ in runs_of(p)]}
+                            for d, p, off in zip(s.data, parts, offsets)]
     merged = merge_datasets(parts, attrs)
     save_dataset(s.out, merged, force=s.force)
     return merged
