@@ -29,6 +29,9 @@ def __dir__() -> list[str]:
 
 
 def _register_tasks() -> None:
+    wrappers = _sys.modules.get("diam.wrappers")
+    if wrappers is not None and not hasattr(wrappers, "ensure_registered"):
+        return  # diam.wrappers is importing gymnasium itself, and registers once it is done
     from diam.wrappers import ensure_registered
 
     ensure_registered()

@@ -32,7 +32,9 @@ def test_unknown_name_is_an_attribute_error():
         diam.NoSuchLearner  # noqa: B018
 
 
-@pytest.mark.parametrize("order", ["import diam\nimport gymnasium as gym", "import gymnasium as gym\nimport diam"])
+@pytest.mark.parametrize("order", ["import diam\nimport gymnasium as gym", "import gymnasium as gym\nimport diam",
+                                   "import diam.wrappers\nimport gymnasium as gym",
+                                   "import diam.bench.steps, diam.pipeline\nfrom diam.wrappers import make_env\nimport gymnasium as gym"])
 def test_gym_make_works_after_import_diam_in_either_order(order):
     """`import diam` registers every id once gymnasium is imported, before or after it, and does
     not import gymnasium itself (so the CLI's start-up does not pay for it)."""
