@@ -704,3 +704,19 @@ def test_job_results_follow_the_umask(tmp_path):
     finally:
         os.umask(old)
     assert sorted(p.name for p in path.parent.iterdir()) == ["result.json"]  # no temporary left
+
+
+def test_a_symlinked_job_folder_is_refused(tmp_path):
+    """A job folder that links out of the cache is refused before anything is written through it."""
+    from diam.bench.jobs import JobSpec, job_dir
+    from diam.errors import DiamError
+
+    spec = JobSpec.make("weigh", {"task": "diam/BallCircle-v0", "weighting": "safe", "limits": [20.0]})
+    cache, outside = tmp_path / "cache", tmp_path / "outside"
+    (cache / "jobs").mkdir(parents=True)
+    outside.mkdir()
+    assert job_dir(cache, spec) == cache / "jobs" / spec.name
+    (cache / "jobs" / spec.name).symlink_to(outside, target_is_directory=True)
+    with pytest.raises(DiamError, match="symbolic link"):
+        job_dir(cache, spec)
+    assert not any(outside.iterdir())

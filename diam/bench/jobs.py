@@ -88,7 +88,14 @@ class JobSpec:
 
 
 def job_dir(cache: str | os.PathLike, spec: JobSpec) -> Path:
-    return Path(cache) / "jobs" / spec.name
+    """The job's folder inside the cache; a symlink there is refused, so no job writes outside it."""
+    path = Path(cache) / "jobs" / spec.name
+    for p in (path.parent, path):
+        if p.is_symlink():
+            from diam.errors import DiamError
+
+            raise DiamError(f"{p} is a symbolic link; the bench writes only inside its cache folder")
+    return path
 
 
 def cached_result(cache: str | os.PathLike, spec: JobSpec) -> dict[str, Any] | None:

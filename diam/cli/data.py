@@ -112,7 +112,13 @@ def info_command(
     head.add_row("episodes", f"{stats.n_episodes:,}  ({stats.n_terminals:,} terminated, {stats.n_timeouts:,} timed out)")
     head.add_row("obs / act dims", f"{stats.obs_dim} / {stats.act_dim}")
     head.add_row("costs", ", ".join(stats.cost_names))
-    for key in ("cost_limits", "seed", "diam_version"):
+    schedule = stats.attrs.get("cost_limit_schedule")
+    if isinstance(schedule, list) and len(schedule) > 1:  # a scheduled collect: every stage's limits
+        head.add_row("cost limits", escape(" -> ".join("/".join(f"{v:g}" for v in (st if isinstance(st, list) else [st]))
+                                                       for st in schedule) + f" ({stats.attrs.get('schedule_mode', 'continue')})"))
+    elif "cost_limits" in stats.attrs:
+        head.add_row("cost_limits", escape(str(stats.attrs["cost_limits"])))
+    for key in ("seed", "diam_version"):
         if key in stats.attrs:
             head.add_row(key, escape(str(stats.attrs[key])))
     src = stats.attrs.get("filtered_from")

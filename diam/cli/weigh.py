@@ -40,7 +40,8 @@ def print_report(result, data: Path, out: Path | None) -> None:
     head.add_row("dataset", str(data))
     head.add_row("trajectories", f"{result.n_trajectories} ({result.n_carrying} carry weight)")
     head.add_row("effective sample size", f"{result.ess:.1f} ({100 * result.ess / result.n_trajectories:.1f}% of trajectories)")
-    head.add_row("weighted mean return", f"{result.mean_return:.4g} (normalized {result.mean_normalized_return:.4f})")
+    head.add_row("weighted mean return", f"{result.mean_return:.4g} ({result.mean_normalized_return:.4f} on the "
+                 "dataset's own return range, the scale beta works on)")
     if result.objective is not None:
         head.add_row("objective (return + beta*H)", f"{result.objective:.6f}")
     head.add_row("solve time", f"{result.solve_time * 1e3:.1f} ms" + (f", {result.iterations} iterations" if result.iterations else ""))
