@@ -516,17 +516,19 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     if job_secs:
         md.append("- Job time (each finished job's own wall time, summed; jobs shared with other experiments included): "
                   + ", ".join(job_secs) + ".")
-    md += ["", "## Datasets", "", "| Task | source | collected on | trajectories | transitions | safe fraction | mean cost returns |",
-           "|---|---|---|---|---|---|---|"]
+    md += ["", "## Datasets", "", "| Task | source | collected on | build | trajectories | transitions | safe fraction | mean cost returns |",
+           "|---|---|---|---|---|---|---|---|"]
     for t in tasks:
         d = data_info[t]
         if d:
             costs = ", ".join(f"{c:.1f}" for c in d.get("mean_cost_returns", []))
             src = f"collected ({recipe_text(plan, t)})" if d.get("source") == "collect" else f"file {d.get('dataset_path')} (relative to the cache)"
             on = ", ".join(d.get("collected_on", [])) or "not recorded"
-            md.append(f"| {task_base(t)} | {src} | {on} | {d['n_trajectories']} | {d['n_transitions']} | {_fraction(d['safe_fraction'])} | {costs} |")
+            build = d.get("fingerprint") or "not recorded"  # the content fingerprint every train result names
+            md.append(f"| {task_base(t)} | {src} | {on} | {build} | {d['n_trajectories']} | {d['n_transitions']} | "
+                      f"{_fraction(d['safe_fraction'])} | {costs} |")
         else:
-            md.append(f"| {task_base(t)} | (not built) | | | | | |")
+            md.append(f"| {task_base(t)} | (not built) | | | | | | |")
     md += _earlier_data_notes(plan, cache, data_info)
     md += ["", "## Results", "", table, ""]
     md.append(
