@@ -101,3 +101,23 @@ def test_data_plot_takes_one_threshold_set(data, tmp_path):
     res = CliRunner().invoke(app, ["data", "plot", str(data), "-c", "20", "-o", str(tmp_path / "p.png")])
     assert res.exit_code == 0, res.output
     assert np.frombuffer((tmp_path / "p.png").read_bytes()[:8], np.uint8).tolist() == [137, 80, 78, 71, 13, 10, 26, 10]
+
+
+@pytest.mark.parametrize("args, word", [
+    (["train", "x.h5", "--algo", "bc", "--steps", "1e3"], "--steps"),
+    (["eval", "x.zip", "--episodes", "2.5"], "--episodes"),
+    (["weigh", "x.h5", "-c", "5"], "--out"),
+    (["no-such-command"], "No such command"),
+    (["data", "info", "x.h5", "--no-such-option"], "--no-such-option"),
+])
+def test_usage_errors_are_one_line_through_the_console_script(args, word):
+    """Typer's own errors (types, missing options, unknown commands) print as every other user
+    error does through `diam`: one `error:` line, exit 1, no box and no traceback."""
+    import subprocess
+    import sys
+
+    code = "import sys; from diam.cli.app import main; sys.argv = ['diam', *sys.argv[1:]]; main()"
+    res = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=120)
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert res.returncode == 1 and len(lines) == 1 and lines[0].startswith("error: ") and word in lines[0], res.stderr
+    assert res.stdout == ""

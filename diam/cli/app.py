@@ -78,16 +78,36 @@ _wrap_commands(app)
 
 def main() -> None:
     """Console entry point: user errors become one line on stderr and exit code 1."""
+    from typer import Abort
+
+    try:  # typer >= 0.20 carries its own copy of click
+        from typer._click.exceptions import ClickException, NoArgsIsHelpError, UsageError
+    except ImportError:  # pragma: no cover - older typer on click
+        from click.exceptions import ClickException, NoArgsIsHelpError, UsageError
+
     os.environ.setdefault("PYTHONWARNINGS", "ignore")
     warnings.filterwarnings("ignore")
     try:
-        app()
+        # Not standalone: click's usage errors (a missing option, '--steps 1e3') come here as
+        # exceptions and print as one line, like every other user error, instead of a box.
+        code = app(standalone_mode=False)
     except DiamError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(1)
-    except KeyboardInterrupt:
+    except NoArgsIsHelpError as exc:  # `diam` or `diam data` alone: the help, as before
+        exc.show()
+        sys.exit(2)
+    except UsageError as exc:
+        path = exc.ctx.command_path if exc.ctx is not None else "diam"
+        typer.echo(f"error: {exc.format_message()} (see {path} --help)", err=True)
+        sys.exit(1)
+    except ClickException as exc:
+        typer.echo(f"error: {exc.format_message()}", err=True)
+        sys.exit(1)
+    except (KeyboardInterrupt, Abort):
         typer.echo("interrupted", err=True)
         sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ def _sigterm_to_interrupt(signum, frame):  # noqa: ARG001
 
 
 def _list_experiments() -> None:
-    from rich.console import Console
     from rich.table import Table
 
     from diam.bench.experiments import EXPERIMENTS
@@ -28,7 +27,7 @@ def _list_experiments() -> None:
     for e in EXPERIMENTS.values():
         small = e.tasks_for("small")
         table.add_row(e.name, e.description, f"{len(e.tasks)} / {len(small)}", ", ".join(m.label for m in e.methods))
-    Console().print(table)
+    o.console().print(table)
 
 
 def bench_command(
@@ -104,12 +103,12 @@ def bench_command(
     if out is not None:
         checks.output_folder(out, "--out")
 
-    from rich.console import Console
+    from rich.text import Text
 
     from diam.bench.report import task_base
     from diam.bench.runner import RunLog, check_data_file, make_plan, parse_data_args, record_sitting, run_plan
 
-    console = Console(stderr=True)
+    console = o.console(stderr=True)
     budget = dict(seeds=seeds, train_steps=steps, eval_episodes=episodes, collect_steps=collect_steps)
     ov = Overrides(**budget, tasks=tuple(tasks) if tasks else None, methods=tuple(methods) if methods else None)
     # The report covers every task of the scale (and any other one selected) and every method, so a
@@ -120,7 +119,8 @@ def bench_command(
     report_ov = Overrides(**budget, tasks=exp.tasks_for(scale) + extra if extra else None)
     if extra:  # allowed (a task of your own), but a slip such as `table2 --task Highway-SpeedBand` should be seen
         names = ", ".join(task_base(t) for t in extra)
-        console.print(f"[yellow]note:[/] not among {exp.name}'s tasks, run with its methods and added to its report: {names}", soft_wrap=True)
+        console.print(Text.assemble(("note:", "yellow"), f" not among {exp.name}'s tasks, run with its methods and added to its report: {names}"),
+                      soft_wrap=True)
     every_task = make_plan(exp, scale, report_ov, **hw)
     data_paths = parse_data_args(data, every_task.tasks)
     for t, p in data_paths.items():
@@ -161,7 +161,7 @@ def bench_command(
                     record_sitting(cache, plan, log, workers, backend, machine, interrupted=True)  # final unless the run goes on
                     prog.advance(bars[spec.kind])
                     if result.get("status") == "failed":
-                        prog.console.print(f"[red]failed[/] {spec.describe()}: {result.get('error')}")
+                        prog.console.print(Text.assemble(("failed", "red"), f" {spec.describe()}: {result.get('error')}"))
                     elif not console.is_terminal:  # a log file gets no live bars: one line per finished job instead
                         bar = prog.tasks[bars[spec.kind]]
                         took = f" in {result['seconds'] / 60:.1f} min" if isinstance(result.get("seconds"), (int, float)) else ""
@@ -181,7 +181,7 @@ def bench_command(
     typer.echo(md.read_text())
     console.print(f"report: {md}  plots: {', '.join(str(p) for k, p in files.items() if k not in ('markdown', 'json'))}")
     if run_log is not None and run_log.failed:
-        console.print(f"[red]{len(run_log.failed)} job(s) failed[/]; rerun the same command to retry them")
+        console.print(Text.assemble((f"{len(run_log.failed)} job(s) failed", "red"), "; rerun the same command to retry them"))
         raise typer.Exit(2)
 
 

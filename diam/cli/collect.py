@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.console import Console
 
 from diam.cli import options as o
 
@@ -80,7 +79,7 @@ def collect_command(
         if result.interrupted:
             raise typer.Exit(130)
         return
-    console = Console(stderr=True)
+    console = o.console(stderr=True)
     lam = ", ".join(f"{n}={m:.3g}" for n, m in zip(result.cost_names, result.multipliers))
     console.print(
         f"{'interrupted: kept' if result.interrupted else 'wrote'} {result.n_episodes} episodes "

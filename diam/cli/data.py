@@ -7,8 +7,6 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.console import Console
-from rich.markup import escape
 from rich.table import Table
 
 from diam.cli import options as o
@@ -101,7 +99,7 @@ def info_command(
         typer.echo(json.dumps(out, indent=2, default=str))
         return
 
-    console = Console()
+    console = o.console()
     head = Table(title=f"dataset {file}", show_header=False)
     head.add_column("field", style="bold")
     head.add_column("value")
@@ -114,18 +112,18 @@ def info_command(
     head.add_row("costs", ", ".join(stats.cost_names))
     schedule = stats.attrs.get("cost_limit_schedule")
     if isinstance(schedule, list) and len(schedule) > 1:  # a scheduled collect: every stage's limits
-        head.add_row("cost limits", escape(" -> ".join("/".join(f"{v:g}" for v in (st if isinstance(st, list) else [st]))
-                                                       for st in schedule) + f" ({stats.attrs.get('schedule_mode', 'continue')})"))
+        head.add_row("cost limits", " -> ".join("/".join(f"{v:g}" for v in (st if isinstance(st, list) else [st]))
+                                                       for st in schedule) + f" ({stats.attrs.get('schedule_mode', 'continue')})")
     elif "cost_limits" in stats.attrs:
-        head.add_row("cost_limits", escape(str(stats.attrs["cost_limits"])))
+        head.add_row("cost_limits", str(stats.attrs["cost_limits"]))
     for key in ("seed", "diam_version"):
         if key in stats.attrs:
-            head.add_row(key, escape(str(stats.attrs[key])))
+            head.add_row(key, str(stats.attrs[key]))
     src = stats.attrs.get("filtered_from")
     if isinstance(src, dict):  # written by `diam data filter`
-        head.add_row("filtered from", escape(f"{src.get('file')} (fingerprint {src.get('fingerprint')}): "
-                                             f"{src.get('kept')} of {src.get('episodes')} episodes kept"))
-        head.add_row("filter", escape(json.dumps(stats.attrs.get("filter"), default=str)))
+        head.add_row("filtered from", f"{src.get('file')} (fingerprint {src.get('fingerprint')}): "
+                                      f"{src.get('kept')} of {src.get('episodes')} episodes kept")
+        head.add_row("filter", json.dumps(stats.attrs.get("filter"), default=str))
     console.print(head)
 
     q = Table(title="per-episode returns and lengths")
@@ -173,7 +171,7 @@ def info_command(
             t.add_row("  above 2x", *(f"{s.above_twice[n]:.1%}" for n in stats.cost_names), "", "", "", style="dim")
         console.print(t)
     else:
-        console.print("[dim]pass --cost-limit to see the fraction of safe episodes[/dim]")
+        console.print("pass --cost-limit to see the fraction of safe episodes", style="dim")
 
 
 @data_app.command("plot")
@@ -263,12 +261,12 @@ def filter_command(
         o.print_json({"out": str(res.out), "plot": None if res.plot is None else str(res.plot), "filter": flt.to_dict(),
                       "steps": [st.__dict__ for st in res.result.steps], "before": before, "after": after})
         return
-    console = Console(highlight=False)
+    console = o.console()
     t = Table(title="filter steps")
     for col in ("step", "dropped", "kept"):
         t.add_column(col, justify="left" if col == "step" else "right")
     for st in res.result.steps:
-        t.add_row(escape(st.name), f"{st.dropped:,}", f"{st.kept:,}")
+        t.add_row(st.name, f"{st.dropped:,}", f"{st.kept:,}")
     console.print(t)
     t = Table(title="before and after")
     t.add_column("")

@@ -6,7 +6,6 @@ import time
 from pathlib import Path
 
 import typer
-from rich.console import Console
 from rich.rule import Rule
 
 from diam.cli import options as o
@@ -43,7 +42,7 @@ def demo_command(
                       out=out / "model.zip", device=device, force=force)
     e = EvalSettings(models=(t,), episodes=episodes, seeds=(seed,), out=out / "results.json",
                      device="cpu" if device == "auto" else device, force=force)
-    console = Console()
+    console = o.console()
     start = time.time()
     console.print(Rule(f"collect: PPO-Lagrangian on {task}, {steps} env steps, cost limits {SCHEDULE}"))
     res = collect(c, progress=True)

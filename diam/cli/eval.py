@@ -56,8 +56,6 @@ def eval_command(
     episode cost / cost limit; safe means every normalized cost <= 1. Several models of the same
     algorithm and task are aggregated as mean ± std (the paper's table layout).
     """
-    from rich.console import Console
-
     from diam.evaluation import rich_table, summarize
     from diam.pipeline import EvalSettings, evaluate
 
@@ -75,7 +73,7 @@ def eval_command(
         o.print_json({**outcome.to_dict(s), "out": None if s.out is None else str(s.out),
                       "videos": [str(v) for v in outcome.videos]})
         return
-    console = Console()
+    console = o.console()
     result = evaluate(s, on_result=lambda r: console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}"))
     console.print(rich_table(result.aggregates, title="normalized reward and cost (mean ± std)"))
     for task, text in sorted({(r.task, r.normalization.describe()) for r in result.results}):

@@ -58,6 +58,19 @@ def one_input(argument: Path | None, alias: Path | None, what: str = "dataset fi
     return Path(value)
 
 
+def console(stderr: bool = False):
+    """The rich console of command output: no markup and no highlighting, so paths, labels and cost
+    names from files print as they are; not a terminal (a pipe, a log file), a fixed 200 columns
+    so tables and lines do not wrap at 80."""
+    import sys
+
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    return Console(stderr=stderr, markup=False, highlight=False, width=None if tty else 200)
+
+
 def print_json(payload: Any) -> None:
     """One JSON document on stdout (numpy numbers and paths as plain values)."""
     typer.echo(json.dumps(payload, indent=2, default=_plain))

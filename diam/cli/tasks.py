@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Optional
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from diam.cli import options as o
@@ -69,7 +68,7 @@ def tasks_command(
         if details:
             row += [", ".join(info.aliases), ", ".join(f"{k}={v}" for k, v in info.kwargs.items()), info.description]
         table.add_row(*row)
-    Console().print(table)
+    o.console().print(table)
 
 
 def register(app: typer.Typer) -> None:

@@ -41,12 +41,10 @@ def train_command(
 
     Example: diam train data.h5 --algo bcq-lag --weights w.h5 --cost-limit 20 --steps 10000 --out model.zip
     """
-    from rich.console import Console
-
     from diam.pipeline import TrainSettings, train
     from diam.pipeline.settings import beside, parse_params
 
-    console = Console(stderr=True)
+    console = o.console(stderr=True)
     s = TrainSettings(algo=algo, data=o.one_input(data, data_alias), out=out, weights=weights, cost_limits=cost_limit,
                       steps=steps or None, seed=seed, params=parse_params(param), eval_freq=eval_freq,
                       eval_episodes=eval_episodes, checkpoint_freq=checkpoint_freq,

@@ -29,10 +29,10 @@ def _fmt(v: float) -> str:
 
 def print_report(result, data: Path, out: Path | None) -> None:
     """The rich report: sizes, ESS, weighted return, per-constraint cost and ratio against the reference."""
-    from rich.console import Console
     from rich.table import Table
+    from rich.text import Text
 
-    con = Console()
+    con = o.console()
     params = ", ".join(f"{k}={v}" for k, v in result.params.items())
     head = Table(title=f"diam weigh: {result.method}" + (f" ({params})" if params else ""), show_header=False)
     head.add_column("item")
@@ -62,7 +62,8 @@ def print_report(result, data: Path, out: Path | None) -> None:
         if result.ratios is not None and result.reference_ratios is not None:
             from diam.weighting.stats import ratio_satisfied
 
-            ok = "[green]yes[/]" if ratio_satisfied(result.ratios[i : i + 1], result.reference_ratios[i : i + 1])[0] else "[red]no[/]"
+            met = ratio_satisfied(result.ratios[i : i + 1], result.reference_ratios[i : i + 1])[0]
+            ok = Text("yes", style="green") if met else Text("no", style="red")
         table.add_row(name, limit, _fmt(result.mean_costs[i]), _fmt(result.std_costs[i]), ratio, ref, ok)
     con.print(table)
 

@@ -20,13 +20,13 @@ class ProgressLine:
     def __init__(self, total: int, description: str, console: Console | None = None, refresh_s: float = 0.25) -> None:
         self.total, self.refresh_s = total, refresh_s
         self._bar = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
+            TextColumn("{task.description}", style="bold", markup=False),
+            BarColumn(bar_width=16),  # the whole line fits 80 columns
             MofNCompleteColumn(),
             TextColumn("{task.fields[rate]}"),
             TimeElapsedColumn(),
             TimeRemainingColumn(),
-            TextColumn("{task.fields[info]}"),
+            TextColumn("{task.fields[info]}", markup=False),
             console=console,
             auto_refresh=False,
         )
