@@ -104,6 +104,8 @@ CASES: dict[str, list[str]] = {
     "weigh beta -1": [*WEIGH, "--beta=-1", "--out", "{new}.h5"],
     "weigh beta inf": [*WEIGH, "--beta", "inf", "--out", "{new}.h5"],
     "weigh cost limit 0": ["weigh", "{data}", "--cost-limit", "0", "--out", "{new}.h5"],
+    "weigh softmax temperature underflows": ["weigh", "{data}", "--cost-limit", "20", "--method", "softmax",
+                                             "--temperature", "1e-320", "--out", "{new}.h5"],
     "weigh cost limit nan": ["weigh", "{data}", "--cost-limit", "nan", "--out", "{new}.h5"],
     "weigh cost limit count": ["weigh", "{data}", "--cost-limit", "20,5", "--out", "{new}.h5"],
     "weigh fraction 0": [*WEIGH, "--method", "top10", "--fraction", "0", "--out", "{new}.h5"],

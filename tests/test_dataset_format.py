@@ -91,3 +91,55 @@ def test_bad_files_raise_one_line_errors(tmp_path, problem):
     with pytest.raises(DiamError) as err:
         load_dataset(path)
     assert "\n" not in str(err.value)
+
+
+def _rewrite(src, dst, change):
+    """Copy an HDF5 dataset file array by array, letting ``change(f)`` alter the copy."""
+    import h5py
+
+    with h5py.File(src, "r") as a, h5py.File(dst, "w") as b:
+        for k in a.keys():
+            b[k] = a[k][...]
+        for k, v in a.attrs.items():
+            b.attrs[k] = v
+        change(b)
+    return dst
+
+
+def test_only_a_files_own_arrays_with_sane_values_load(tmp_path):
+    """External links and virtual datasets would read other data (or zeros) silently; negative
+    costs and episode flags other than 0/1 are nonsense: each is one DiamError naming it."""
+    import h5py
+
+    from diam.errors import DiamError
+
+    src = save_dataset(tmp_path / "src.h5", make_random_dataset(n_episodes=6, seed=2))
+    n = h5py.File(src, "r")["rewards"].shape[0]
+
+    def external(f):
+        del f["rewards"]
+        f["rewards"] = h5py.ExternalLink(str(src), "rewards")
+
+    def virtual(f):
+        del f["rewards"]
+        layout = h5py.VirtualLayout(shape=(n,), dtype="f4")
+        layout[:] = h5py.VirtualSource(str(tmp_path / "gone.h5"), "rewards", shape=(n,))
+        f.create_virtual_dataset("rewards", layout, fillvalue=0)
+
+    def negative(f):
+        c = f["costs"][...]
+        c[3] = -1.0
+        del f["costs"]
+        f["costs"] = c
+
+    def half(f):
+        t = f["terminals"][...].astype(np.float32)
+        t[2] = 0.5
+        del f["terminals"]
+        f["terminals"] = t
+
+    for change, word in ((external, "link"), (virtual, "virtual dataset"), (negative, "negative"), (half, "0 or 1")):
+        path = _rewrite(src, tmp_path / f"{change.__name__}.h5", change)
+        with pytest.raises(DiamError, match=word):
+            load_dataset(path)
+    assert load_dataset(src).n_transitions == n

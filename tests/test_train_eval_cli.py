@@ -207,3 +207,10 @@ def test_eval_json_twice_writes_nothing_unasked_and_video_records_each_model(tmp
     assert all(p.stat().st_size > 5_000 and p.read_bytes()[4:8] == b"ftyp" for p in mp4)  # MP4 files, not stubs
     again = _run("eval", model, "--episodes", 1, "--out", tmp_path / "r2.json", "--video", videos)
     assert again.exit_code == 1 and "already holds videos" in again.output and not (tmp_path / "r2.json").exists()
+
+
+def test_a_diverged_run_saves_no_model(files, tmp_path):
+    out = tmp_path / "nan.zip"
+    res = _run("train", files / "data.h5", "--algo", "bc", "--param", "learning_rate=1e30", "--steps", 30,
+               "--eval-freq", -1, "--checkpoint-freq", -1, "--out", out, *SMALL)
+    assert res.exit_code == 1 and "training diverged" in res.output and not out.exists()

@@ -111,6 +111,9 @@ class OfflineDataset:
                 bad = np.flatnonzero(~np.isfinite(arr).reshape(n, -1).all(axis=1))
                 if bad.size:  # (an all-finite float64 array can still overflow the sum)
                     raise DiamError(f"'{name}'{where} has NaN or inf values (first at row {int(bad[0])})")
+        if self.costs.min() < 0:  # a cost return is a count or an amount of violation
+            row = int(np.flatnonzero((self.costs < 0).any(axis=1))[0])
+            raise DiamError(f"'costs'{where} has negative values (first at row {row}); costs are >= 0")
         if len(self.cost_names) != self.costs.shape[1]:
             raise DiamError(f"{len(self.cost_names)} cost names{where} for {self.costs.shape[1]} cost columns")
         if not self.episode_ends[-1]:
@@ -124,9 +127,16 @@ _READ_ERRORS = (OSError, KeyError, ValueError, RuntimeError, TypeError)
 
 def _dataset(f: h5py.File, key: str, path: Path) -> h5py.Dataset:
     try:
-        ds = f[key]
+        link = f.get(key, getlink=True)
+        ds = f[key] if not isinstance(link, (h5py.ExternalLink, h5py.SoftLink)) else None
     except _READ_ERRORS as exc:
         raise DiamError(f"cannot read '{key}' from {path}: file is truncated or corrupt ({exc})") from None
+    # A dataset is read from the file itself only: a link or a virtual dataset would read another
+    # file's data (or zeros where its source is missing) without a word.
+    if ds is None:
+        raise DiamError(f"'{key}' in {path} is a link to other data; diam reads only a file's own arrays")
+    if isinstance(ds, h5py.Dataset) and ds.is_virtual:
+        raise DiamError(f"'{key}' in {path} is a virtual dataset; diam reads only a file's own arrays")
     if not isinstance(ds, h5py.Dataset):
         raise DiamError(f"'{key}' in {path} is a group, not an array")
     if ds.ndim == 0:
@@ -149,7 +159,11 @@ def _read_array(ds: h5py.Dataset, n: int, dtype, path: Path) -> np.ndarray:
             if arr.dtype != bool:
                 if arr.dtype.kind == "f" and not np.isfinite(arr).all():
                     raise DiamError(f"'{key}' in {path} has NaN or inf values")
-                arr = arr != 0
+                flags = arr != 0
+                if (flags & (arr != 1)).any():  # 0.5 or 2 is no episode end flag
+                    bad = int(np.flatnonzero(flags & (arr != 1))[0])
+                    raise DiamError(f"'{key}' in {path} must hold 0 or 1, got {float(arr.reshape(len(arr), -1)[bad][0]):g} at row {bad}")
+                arr = flags
             return arr
         out = np.empty((n, *ds.shape[1:]), dtype=dtype)
         if n == 0:

@@ -97,6 +97,17 @@ class WeighOutcome:
     plot: Path | None
 
 
+def _finite_weights(weights, s: WeighSettings) -> None:
+    """Weights that pass every range check can still overflow (a softmax temperature of 1e-320):
+    refuse them before anything is written."""
+    import numpy as np
+
+    w = np.asarray(weights, dtype=np.float64)
+    if not np.isfinite(w).all() or w.sum() <= 0:
+        hint = " (the temperature is too small for float64)" if s.method == "softmax" else ""
+        raise DiamError(f"{s.method} weights are not finite numbers summing to a positive total{hint}")
+
+
 def weigh(s: WeighSettings) -> WeighOutcome:
     """Weights for every trajectory of ``s.data``; written to ``s.out`` (and the Figure 5 plot)."""
     from diam.datasets import Trajectories, load_dataset, save_weights
@@ -106,6 +117,7 @@ def weigh(s: WeighSettings) -> WeighOutcome:
     traj = Trajectories.from_dataset(ds)
     opts = dict(beta=s.beta, support=s.support, solver=s.solver, fraction=s.fraction, temperature=s.temperature)
     result = compute(traj, s.method, s.cost_limits, **opts)
+    _finite_weights(result.weights, s)
     rows = []
     if s.plot is not None:  # every row is solved before any file is written
         if s.method == "diam":
@@ -249,6 +261,17 @@ def build_model(s: TrainSettings):
     return model
 
 
+def _finite_model(model, s: TrainSettings) -> None:
+    """A diverged run (say learning_rate=1e30) leaves NaN in the networks: say so and save nothing."""
+    import torch
+
+    for name, module in model.get_parameters().items() if hasattr(model, "get_parameters") else ():
+        tensors = module.values() if isinstance(module, dict) else ()
+        if any(isinstance(t, torch.Tensor) and t.is_floating_point() and not torch.isfinite(t).all() for t in tensors):
+            raise DiamError(f"training diverged: {name} holds NaN or inf after {s.steps} steps (a learning rate "
+                            f"too large?); nothing was saved")
+
+
 def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log_stdout: bool = False) -> TrainOutcome:
     """Build the learner, train it for ``s.steps`` gradient steps and save it to ``s.out``."""
     from stable_baselines3.common.callbacks import CheckpointCallback
@@ -290,6 +313,7 @@ def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log
     start = time.perf_counter()
     model.learn(s.steps, callback=callbacks, progress_bar=progress, log_interval=s.log_interval)
     seconds = time.perf_counter() - start
+    _finite_model(model, s)
     last = eval_cb.last if eval_cb is not None else None
     if s.out is not None:
         from diam.utils_io import atomic_path
