@@ -152,6 +152,8 @@ def test_eval_refuses_a_plain_sb3_zip_without_running_it(tmp_path):
         (lambda a: a["lagrangian"]["state"].update(update=1), "replace its method"),
         (lambda a: a.update(cost_limits={"__diam__": "ndarray", "dtype": "|O", "shape": [1], "data": [1]}), "not numeric"),
         (lambda a: a.pop("observation_space"), "no observation/action space"),
+        (lambda a: a.update(cost_limits={"__diam__": "ndarray", "dtype": "<f8", "shape": [1], "data": [-20.0]}), "cost limit"),
+        (lambda a: a.update(cost_limits={"__diam__": "ndarray", "dtype": "<f8", "shape": [1], "data": [0.0]}), "cost limit"),
         (lambda a: a["policy_kwargs"].update(no_such_arg=1), "does not build"),
     ],
 )

@@ -307,6 +307,13 @@ def load_model(cls, path, env=None, device="auto", custom_objects=None, force_re
     if shadowing:
         raise DiamError(f"{f.name} has damaged diam metadata (attribute '{shadowing[0]}' would replace a method)")
     attrs.update(custom_objects or {})
+    if "cost_limits" in attrs:  # a limit <= 0 or NaN would make every verdict of `diam eval` nonsense
+        from diam import checks
+
+        try:
+            checks.cost_limits(attrs["cost_limits"])
+        except DiamError as exc:
+            raise DiamError(f"{f.name} has damaged diam metadata ({exc})") from None
     obs_space, act_space = attrs.get("observation_space"), attrs.get("action_space")
     if not isinstance(obs_space, spaces.Space) or not isinstance(act_space, spaces.Space) or "policy_class" not in attrs:
         raise DiamError(f"{f.name} has damaged diam metadata (no observation/action space or policy class)")
