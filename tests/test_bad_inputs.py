@@ -198,6 +198,8 @@ CASES: dict[str, list[str]] = {
     "demo beta 0": [*DEMO, "--beta", "0", "--out", "{new}"],
     "demo beta nan": [*DEMO, "--beta", "nan", "--out", "{new}"],
     "demo steps 0": ["demo", "--steps", "0", "--out", "{new}"],
+    "bench workers 100000000": ["bench", "fig5", "--workers", "100000000", "--dry-run"],
+    "bench seeds 100000000": ["bench", "fig5", "--seeds", "100000000", "--dry-run"],
     "demo train-steps -1": ["demo", "--train-steps=-1", "--out", "{new}"],
     "demo unknown algo": [*DEMO, "--algo", "nope", "--out", "{new}"],
     "demo episodes 0": ["demo", "--episodes", "0", "--out", "{new}"],

@@ -9,6 +9,7 @@ from typing import List, Optional
 
 import typer
 
+from diam.cli import options as o
 from diam.errors import DiamError
 
 
@@ -31,7 +32,7 @@ def _list_experiments() -> None:
 
 
 def bench_command(
-    name: Optional[str] = typer.Argument(None, help="Experiment: table1, table2, fig4, fig5 or highway (see --list)."),
+    name: Optional[str] = typer.Argument(None, help="Experiment: table1, table2, fig4, fig5, highway or datasets (see --list)."),
     scale: str = typer.Option("small", "--scale", help="small: every task, 3 seeds, each task's collect recipe, each learner's default steps (hours on 2 cores, resumable); paper: the paper's budgets."),
     data: Optional[List[str]] = typer.Option(
         None, "--data", help="Reuse a dataset instead of collecting one: TASK=PATH.h5 (diam or DSRL HDF5). Repeat per task."
@@ -69,7 +70,7 @@ def bench_command(
         _list_experiments()
         return
     if name is None:
-        raise DiamError("give an experiment name (table1, table2, fig4, fig5, highway) or --list")
+        raise DiamError("give an experiment name (table1, table2, fig4, fig5, highway, datasets) or --list")
     from diam.bench.executors import BACKENDS
     from diam.bench.experiments import SCALES, Overrides, get_experiment
 
@@ -97,7 +98,10 @@ def bench_command(
         from diam.algos.common.precision import check_precision
 
         check_precision(precision, get_device(device))
-    checks.positive_int(workers, "--workers")
+    # Each worker is a process and each seed a column of jobs: more than these is a typo, not a plan.
+    checks.integer(workers, "--workers", minimum=1, maximum=1024)
+    if seeds is not None:
+        checks.integer(seeds, "--seeds", minimum=1, maximum=1000)
     checks.finite_float(gpus_per_job, "--gpus-per-job", 0.0, low_open=False)
     checks.output_folder(cache, "--cache")
     if out is not None:
