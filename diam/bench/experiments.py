@@ -167,6 +167,7 @@ RECIPES: dict[str, Recipe] = {
 FRONTIER_RECIPES: dict[str, Recipe] = {
     "CarRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     "BallRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
+    "BallCircle": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     # PPO-Lagrangian's runs as in RECIPES (nearly every episode a crash) plus 60k steps of the
     # car-following driver (400 whole episodes, none crashing in a 10-episode trial), and a density
     # grid that caps the crash cluster near the origin.
