@@ -49,6 +49,11 @@ class Method:
         return dict(self.algo_params)
 
 
+# The driver's gap rule (diam.collection.driver.CarFollowing's defaults: 10 m + 0.8 s), in the
+# driver job's key so a change of rule recollects its episodes.
+DRIVER_GAP = "10m+0.8s"
+
+
 @dataclass(frozen=True)
 class Recipe:
     """How a task's dataset is collected when the user gives none: ``runs`` PPO-Lagrangian agents
@@ -84,7 +89,7 @@ class Recipe:
         if not self.driver_steps:
             return None
         return {"behaviour": "car-following", "steps": self.driver_steps, "cruise": list(self.driver_cruise),
-                "action_noise": self.driver_noise, "seed": 0}
+                "action_noise": self.driver_noise, "seed": 0, "gap": DRIVER_GAP}
 
     def __post_init__(self) -> None:
         if bool(self.schedule) == bool(self.fixed_limits):

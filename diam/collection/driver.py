@@ -28,8 +28,10 @@ class CarFollowing:
     back to the lane centre; actions in [-1, 1] as the task's ContinuousAction expects."""
 
     cruise: float
-    gap: float = 25.0  # m
-    headway: float = 1.0  # s
+    # A closer gap than a cautious driver keeps: at 25 m + 1 s the driver fell back from every
+    # leader and 11% of its episodes went over 30 m/s; at 10 m + 0.8 s, 3 of 8 (none crashed).
+    gap: float = 10.0  # m
+    headway: float = 0.8  # s
     speed_gain: float = 0.5  # (m/s^2) per (m/s) of speed error
     brake: float = 5.0  # m/s^2 at zero gap
 
