@@ -67,7 +67,8 @@ def write_file(path: Path, n: int, obs_dim: int, act_dim: int, dsrl: bool, episo
             d = f.create_dataset(key, shape=(n, *tail), dtype=ftype)
             for s in range(0, n, 100_000):
                 e = min(n, s + 100_000)
-                d[s:e] = rng.standard_normal((e - s, *tail)).astype(ftype)
+                block = rng.standard_normal((e - s, *tail))
+                d[s:e] = (np.abs(block) if key == "costs" else block).astype(ftype)  # costs are >= 0
         flag = np.float32 if dsrl else bool
         f["terminals"] = np.zeros(n, dtype=flag)
         f["timeouts"] = ends.astype(flag)

@@ -720,3 +720,34 @@ def test_a_symlinked_job_folder_is_refused(tmp_path):
     with pytest.raises(DiamError, match="symbolic link"):
         job_dir(cache, spec)
     assert not any(outside.iterdir())
+
+
+def test_files_of_a_stopped_rerun_do_not_count_as_the_stored_result(tmp_path, monkeypatch):
+    """A stored result whose files a rerun was rebuilding when it stopped: the half-written files
+    must not pass for the result's (a killed collect left 747 of 3,697 episodes that looked done)."""
+    from diam.bench import jobs, steps
+    from diam.bench.jobs import RUNNING_MARK, JobSpec, artifacts_present, cached_result, job_dir, run_job
+
+    spec = JobSpec.make("weigh", {"task": "diam/BallCircle-v0", "weighting": "safe", "limits": [20.0]})
+    cache = tmp_path / "cache"
+
+    def stopped(params, deps, folder):
+        (folder / "weights.h5").write_bytes(b"half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(steps.RUNNERS, "weigh", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        run_job(spec, str(cache))
+    folder = job_dir(cache, spec)
+    (folder / "result.json").write_text('{"status": "ok", "weights_path": "jobs/%s/weights.h5"}' % spec.name)
+    assert (folder / RUNNING_MARK).exists() and not artifacts_present(cache, cached_result(cache, spec))
+
+    def whole(params, deps, folder):
+        (folder / "weights.h5").write_bytes(b"whole")
+        return {"status": "ok", "weights_path": str(folder / "weights.h5")}
+
+    monkeypatch.setitem(steps.RUNNERS, "weigh", whole)
+    assert run_job(spec, str(cache))["cached"] is False
+    assert not (folder / RUNNING_MARK).exists() and artifacts_present(cache, cached_result(cache, spec))
+    assert run_job(spec, str(cache))["cached"] is True
+    assert jobs.RUNNING_MARK == ".running"

@@ -118,7 +118,13 @@ def artifact(cache: str | os.PathLike, stored: str) -> Path:
 def artifacts_present(cache: str | os.PathLike, result: dict[str, Any]) -> bool:
     """Whether the files a result names (dataset.h5, weights.h5) exist. A result committed to git
     without them (a clean clone) still counts as done; a job that needs the files reruns it."""
-    return all(artifact(cache, v).exists() for k, v in result.items() if k.endswith("_path") and isinstance(v, str))
+    paths = [artifact(cache, v) for k, v in result.items() if k.endswith("_path") and isinstance(v, str)]
+    # A run that rebuilt the files and was stopped left them half-written beside the stored result.
+    return all(p.exists() and not (p.parent / RUNNING_MARK).exists() for p in paths)
+
+
+# Present in a job's folder while the job runs: its files are not whole until result.json is written.
+RUNNING_MARK = ".running"
 
 
 def _resolved(cache: str, result: dict[str, Any]) -> dict[str, Any]:
@@ -157,6 +163,7 @@ def run_job(spec: JobSpec, cache: str) -> dict[str, Any]:
         return {**done, "cached": True}
     folder = job_dir(root, spec)
     folder.mkdir(parents=True, exist_ok=True)
+    (folder / RUNNING_MARK).touch()  # a stopped rerun leaves it: the files beside an old result are not that result's
     t0 = time.perf_counter()
     try:
         from diam.bench import steps
@@ -179,4 +186,5 @@ def run_job(spec: JobSpec, cache: str) -> dict[str, Any]:
     result.setdefault("status", "ok")
     result = _portable(result, root)
     write_json_atomic(folder / "result.json", result)
+    (folder / RUNNING_MARK).unlink(missing_ok=True)
     return {**result, "cached": False}
