@@ -58,7 +58,7 @@ def collect_command(
     --resume continues into the same file.
     """
     from diam.pipeline import CollectSettings, collect
-    from diam.pipeline.settings import beside
+    from diam.pipeline.settings import beside, resolved_device
 
     s = CollectSettings(task=task, steps=steps, out=out, cost_limits=cost_limit or None, schedule=cost_limit_schedule,
                         schedule_mode=schedule_mode, n_envs=n_envs, seed=seed, resume=resume, force=force,
@@ -74,7 +74,7 @@ def collect_command(
     if as_json:
         from dataclasses import asdict
 
-        o.print_json({**asdict(result), "steps_per_second": result.steps_per_second,
+        o.print_json({**asdict(result), "steps_per_second": result.steps_per_second, "device": resolved_device(s.device),
                       "log_dir": None if s.log_dir is None else str(s.log_dir)})
         if result.interrupted:
             raise typer.Exit(130)
@@ -84,7 +84,7 @@ def collect_command(
     console.print(
         f"{'interrupted: kept' if result.interrupted else 'wrote'} {result.n_episodes} episodes "
         f"({result.n_transitions} transitions) to {result.out}; agent {result.agent_path}; "
-        f"{result.env_steps} env steps in {result.seconds:.1f} s ({result.steps_per_second:,.0f}/s); multipliers {lam}; logs in {s.log_dir}"
+        f"{result.env_steps} env steps in {result.seconds:.1f} s ({result.steps_per_second:,.0f}/s) on {resolved_device(s.device)}; multipliers {lam}; logs in {s.log_dir}"
     )
     if result.interrupted:
         raise typer.Exit(130)

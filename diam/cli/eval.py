@@ -78,7 +78,9 @@ def eval_command(
     console.print(rich_table(result.aggregates, title="normalized reward and cost (mean ± std)"))
     for task, text in sorted({(r.task, r.normalization.describe()) for r in result.results}):
         console.print(f"normalized reward for {task}: {text}")
-    console.print(f"wrote {s.out}", markup=False)
+    from diam.pipeline.settings import resolved_device
+
+    console.print(f"wrote {s.out} (policies ran on {resolved_device(s.device)})")
     if result.videos:
         console.print(f"recorded {len(result.videos)} video(s) in {s.video}", markup=False)
 

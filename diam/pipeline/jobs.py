@@ -344,7 +344,10 @@ class EvalOutcome:
     videos: list = field(default_factory=list)  # MP4 paths (with EvalSettings.video)
 
     def to_dict(self, s: EvalSettings) -> dict[str, Any]:
-        return {"episodes": s.episodes, "seeds": list(s.seeds), "results": [r.to_dict() for r in self.results],
+        from diam.pipeline.settings import resolved_device
+
+        return {"episodes": s.episodes, "seeds": list(s.seeds), "device": resolved_device(s.device),
+                "results": [r.to_dict() for r in self.results],
                 "aggregates": [a.to_dict() for a in self.aggregates], "table_markdown": self.table_markdown}
 
 
