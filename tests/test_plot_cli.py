@@ -34,3 +34,26 @@ def test_plot_draws_a_real_training_log(tmp_path):
     assert again.exit_code == 1 and "already exists" in again.stderr
     missing = CliRunner().invoke(app, ["plot", str(tmp_path / "nothing.zip"), "--out", str(tmp_path / "x.png")])
     assert missing.exit_code == 1 and missing.stderr.count("error:") == 1
+
+
+def test_train_and_collect_logs_get_their_own_axes(tmp_path):
+    """Gradient steps and env steps, normalized and raw reward, never share an axis: one column
+    of labelled panels per kind of log (the PNG is twice as wide with both)."""
+    import struct
+
+    from diam.evaluation.curves import plot_training_curves
+
+    train, collect = tmp_path / "train_logs", tmp_path / "collect_logs"
+    train.mkdir()
+    collect.mkdir()
+    (train / "progress.csv").write_text("time/gradient_steps,eval/normalized_reward,eval/cost/cost,lagrangian/multiplier/cost\n"
+                                        "100,0.2,30,0.5\n200,0.4,18,1.0\n")
+    (collect / "progress.csv").write_text("time/total_timesteps,rollout/ep_rew_mean,rollout/ep_cost_mean_cost,lagrangian/multiplier/cost\n"
+                                          "2048,12.0,40,0.1\n4096,300.0,22,0.6\n")
+
+    def width(path):
+        return struct.unpack(">I", path.read_bytes()[16:20])[0]
+
+    one = plot_training_curves({"t": train}, tmp_path / "one.png", cost_limits={"cost": 20.0})
+    both = plot_training_curves({"t": train, "c": collect}, tmp_path / "both.png", cost_limits={"cost": 20.0})
+    assert width(both) == 2 * width(one)

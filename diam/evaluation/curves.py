@@ -79,24 +79,16 @@ def _panels(columns: dict) -> tuple:
     return PANELS if has_eval or "rollout/ep_rew_mean" not in columns else ROLLOUT_PANELS
 
 
-def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathLike,
-                         cost_limits: dict[str, float] | None = None, title: str | None = None) -> Path:
-    """Draw ``runs`` (label -> progress.csv or log folder) into one PNG/PDF/SVG at ``out``."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+# The y axis of each panel row, per kind of log.
+Y_LABELS = {id(PANELS): ("normalized reward", "episode cost", "multiplier"),
+            id(ROLLOUT_PANELS): ("episode reward", "episode cost", "multiplier")}
 
-    from diam.datasets.plots import plot_format
-    from diam.utils_io import atomic_path
 
-    fmt = plot_format(out)
-    logs = {label: read_progress(p) for label, p in runs.items()}
-    fig = Figure(figsize=(8, 9), constrained_layout=True)
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(len(PANELS), 1, sharex=True)
+def _draw_column(axes, logs: dict, kinds: dict, cost_limits: dict[str, float] | None) -> int:
+    """One column of panels (one kind of log: the same x axis); returns the lines drawn."""
     colors = [f"C{i}" for i in range(10)]
     drawn = 0
     cost_names: dict[str, int] = {"": 0}  # cost name -> its color (one run) or marker (several)
-    kinds = {label: _panels(columns) for label, columns in logs.items()}
     several = len(logs) > 1
     for row, ax in enumerate(axes):
         titles: list[str] = []
@@ -135,13 +127,39 @@ def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathL
             for limit, names in by_value.items():
                 ax.axhline(limit, color="k", lw=0.8, ls=":", label=f"limit {', '.join(names)} {limit:g}")
         ax.set_title(panel, fontsize=10)
+        ax.set_ylabel(Y_LABELS[id(kinds[next(iter(logs))])][row])
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, loc="best")
+    return drawn
+
+
+def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathLike,
+                         cost_limits: dict[str, float] | None = None, title: str | None = None) -> Path:
+    """Draw ``runs`` (label -> progress.csv or log folder) into one PNG/PDF/SVG at ``out``.
+
+    Training logs (against gradient steps, normalized reward) and collect logs (against env
+    steps, raw rollout reward) never share an axis: each kind gets its own column of panels."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from diam.datasets.plots import plot_format
+    from diam.utils_io import atomic_path
+
+    fmt = plot_format(out)
+    logs = {label: read_progress(p) for label, p in runs.items()}
+    kinds = {label: _panels(columns) for label, columns in logs.items()}
+    groups = [g for g in (PANELS, ROLLOUT_PANELS) if any(k is g for k in kinds.values())]
+    fig = Figure(figsize=(8 * len(groups), 9), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    grid = fig.subplots(len(PANELS), len(groups), sharex="col", squeeze=False)
+    drawn = 0
+    for col, group in enumerate(groups):
+        members = {label: columns for label, columns in logs.items() if kinds[label] is group}
+        drawn += _draw_column(grid[:, col], members, kinds, cost_limits)
+        grid[-1, col].set_xlabel("env steps (collect)" if group is ROLLOUT_PANELS else "gradient steps (train)")
     if not drawn:
         raise DiamError("the logs hold none of the plotted figures (eval/..., lagrangian/..., rollout/...)")
-    rollouts = {kinds[label] is ROLLOUT_PANELS for label in logs}
-    axes[-1].set_xlabel("steps" if len(rollouts) > 1 else "env steps" if True in rollouts else "gradient steps")
     if title:
         fig.suptitle(title, fontsize=9)
     out = Path(out)
