@@ -74,7 +74,19 @@ def eval_command(
                       "videos": [str(v) for v in outcome.videos]})
         return
     console = o.console()
-    result = evaluate(s, on_result=lambda r: console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}"))
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    # One step per (model, env seed), each --episodes episodes; each result prints above the bar.
+    with Progress(TextColumn("eval"), BarColumn(bar_width=24), MofNCompleteColumn(), TextColumn(f"x {s.episodes} episodes"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=True,
+                  disable=not console.is_terminal) as bar:
+        job = bar.add_task("eval", total=len(s.models) * len(s.seeds))
+
+        def done(r) -> None:
+            bar.console.print(f"{Path(r.model_path).name} seed {r.seed}: {summarize(r)}")
+            bar.advance(job)
+
+        result = evaluate(s, on_result=done)
     console.print(rich_table(result.aggregates, title="normalized reward and cost (mean ± std)"))
     for task, text in sorted({(r.task, r.normalization.describe()) for r in result.results}):
         console.print(f"normalized reward for {task}: {text}")
@@ -82,7 +94,7 @@ def eval_command(
 
     console.print(f"wrote {s.out} (policies ran on {resolved_device(s.device)})")
     if result.videos:
-        console.print(f"recorded {len(result.videos)} video(s) in {s.video}", markup=False)
+        console.print(f"recorded {len(result.videos)} video(s) in {s.video}")
 
 
 def register(app: typer.Typer) -> None:
