@@ -25,17 +25,20 @@ def test_registered_tasks_and_episode_length_match_the_config():
     assert resolve_task("Highway-SpeedLimit").kwargs["low_velocity"] is None
 
 
-def test_env_checkers_pass():
+@pytest.mark.parametrize("task_id", ["diam/Highway-SpeedBand-v0", "diam/Highway-SpeedLimit-v0"])
+def test_env_checkers_pass(task_id, monkeypatch):
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    env = gym.make("diam/Highway-SpeedBand-v0")
-    assert env.observation_space.dtype == np.float32 and env.observation_space.shape == (resolve_task("Highway-SpeedBand").obs_dim,)
+    # Default arguments: the render check opens highway-env's pygame window, on SDL's dummy display here.
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    env = gym.make(task_id)
+    assert env.observation_space.dtype == np.float32 and env.observation_space.shape == (resolve_task(task_id).obs_dim,)
     assert isinstance(env.action_space, gym.spaces.Box) and env.action_space.shape == (2,)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        check_env(env.unwrapped, skip_render_check=True)  # highway-env seeds itself: check the raw env too
-        check_env(env, skip_render_check=True)
+        check_env(env.unwrapped)  # highway-env seeds itself: check the raw env too
+        check_env(env)
         sb3_check_env(env, warn=False)
     env.close()
 

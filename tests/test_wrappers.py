@@ -77,11 +77,12 @@ def test_rgb_array_frames_show_the_scene_and_human_needs_a_display(task, monkeyp
     assert "human" not in gym.make(task).metadata["render_modes"]
 
 
-def test_base_task_keeps_single_cost_and_passes_checkers():
+@pytest.mark.parametrize("name", PAPER_TASKS)
+def test_base_task_keeps_single_cost_and_passes_checkers(name):
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    env = make_env("BallCircle")
+    env = make_env(name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         check_env(env)
