@@ -173,7 +173,7 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     "CarRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     "BallRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     "BallCircle": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
-    # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, 5.7% of them without a collision) plus
+    # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
     # 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density
     # grid that caps the crash cluster near the origin: 25 per cell of 20 x 20 leaves about a third
     # of the episodes collision-free (a cap of 100: 17%).
