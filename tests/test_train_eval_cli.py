@@ -202,6 +202,7 @@ def test_eval_json_twice_writes_nothing_unasked_and_video_records_each_model(tmp
     videos = tmp_path / "videos"
     res = _run("eval", model, "--episodes", 1, "--out", tmp_path / "r.json", "--video", videos)
     assert res.exit_code == 0, res.output
+    assert "[green]" not in res.output and "[red]" not in res.output  # styled cells, not markup printed as text
     mp4 = sorted(videos.glob("*.mp4"))
     assert [p.name for p in mp4] == ["m-episode-0.mp4"]
     assert all(p.stat().st_size > 5_000 and p.read_bytes()[4:8] == b"ftyp" for p in mp4)  # MP4 files, not stubs

@@ -88,6 +88,7 @@ def markdown_table(aggregates: Sequence[Aggregate]) -> str:
 def rich_table(aggregates: Sequence[Aggregate], title: str | None = None):
     """The same layout as a rich Table (unsafe cells red, safe ones green)."""
     from rich.table import Table
+    from rich.text import Text
 
     tasks, rows = table_rows(aggregates)
     table = Table(title=title)
@@ -105,6 +106,7 @@ def rich_table(aggregates: Sequence[Aggregate], title: str | None = None):
             else:
                 style = "green" if a.safe else "red"
                 mark = "" if a.safe else f" {UNSAFE_MARK}"
-                cells.append(f"[{style}]{_cell(v[0], v[1], a.safe, markdown=False)}{mark}[/{style}]")
+                # A styled Text, not markup: the CLI's console prints text from files as it is.
+                cells.append(Text(f"{_cell(v[0], v[1], a.safe, markdown=False)}{mark}", style=style))
         table.add_row(label, stat, *cells)
     return table
