@@ -213,3 +213,19 @@ def test_merge_keeps_each_runs_first_row_for_the_warmup_skip(tmp_path):
     assert res.exit_code == 0, res.output
     got = Trajectories.from_dataset(load_dataset(out))
     assert np.allclose(got.returns, np.concatenate([t.returns[1:] for t in trajs]))
+
+
+def test_a_scripted_drivers_part_has_no_warmup_to_skip(tmp_path):
+    """The warm-up is a learning agent's: after merge, --skip-steps drops a collect run's first
+    episodes and none of a `diam drive` part's, as the bench's dataset job does."""
+    agent, driver = make_random_dataset(n_episodes=5, seed=9), make_random_dataset(n_episodes=5, seed=10)
+    driver.attrs["algo"] = "CarFollowing"
+    paths = [save_dataset(tmp_path / "agent.h5", agent), save_dataset(tmp_path / "drive.h5", driver)]
+    assert runs_of(load_dataset(paths[1])) == []
+    merged, out = tmp_path / "m.h5", tmp_path / "f.h5"
+    assert runner.invoke(app, ["data", "merge", *map(str, paths), "--out", str(merged)]).exit_code == 0
+    ta, td = Trajectories.from_dataset(agent), Trajectories.from_dataset(driver)
+    res = runner.invoke(app, ["data", "filter", str(merged), "--skip-steps", str(int(ta.starts[1])), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    got = Trajectories.from_dataset(load_dataset(out))
+    assert np.allclose(got.returns, np.concatenate([ta.returns[1:], td.returns]))

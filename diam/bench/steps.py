@@ -9,8 +9,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-
 from diam.bench.jobs import cpu_model
 
 
@@ -70,14 +68,14 @@ def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     if params["source"] == "file":
         ds = load_dataset(params["data_path"])
         return {"dataset_path": params["data_path"], "source": "file", **_dataset_summary(ds, params["limits"])}
-    from diam.pipeline.jobs import merge_datasets
+    from diam.datasets.plane_filters import merge_datasets
 
     parts = [load_dataset(d["dataset_path"]) for d in deps]
-    merged = merge_datasets(parts, {**{k: v for k, v in parts[0].attrs.items() if k != "runs"},
-                                    "merged_from": [d["dataset_path"] for d in deps], "bench_task": params["task"]})
+    # Each part by its job folder's name: no path of this machine goes into the file.
+    merged = merge_datasets(parts, [Path(d["dataset_path"]).parent.name for d in deps], {"bench_task": params["task"]})
     collected = {}
     if params.get("skip_steps") or params.get("filter"):
-        merged, collected = _filtered(merged, parts, params)
+        merged, collected = _filtered(merged, params)
     out = folder / "dataset.h5"
     save_dataset(out, merged, force=True)
     collected_on = sorted({d.get("cpu") or "not recorded" for d in deps})
@@ -85,22 +83,16 @@ def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
             **_dataset_summary(merged, params["limits"])}
 
 
-def _filtered(merged, parts, params: dict[str, Any]):
-    """The recipe's filter on the merged runs (each run's warm-up counted from its own first row)."""
-    from diam.datasets import Trajectories, dataset_fingerprint
-    from diam.datasets.plane_filters import PlaneFilter, subset_episodes
+def _filtered(merged, params: dict[str, Any]):
+    """The recipe's filter on the merged runs (each run's warm-up counted from its own first row,
+    a scripted driver's episodes all kept: ``merged_from`` says which rows are whose)."""
+    from diam.datasets import dataset_fingerprint
+    from diam.datasets.plane_filters import PlaneFilter, filter_dataset
 
     flt = PlaneFilter(skip_steps=int(params.get("skip_steps", 0)), **params.get("filter", {}))
-    edges = np.cumsum([0] + [p.n_transitions for p in parts])
-    # The warm-up is a learning agent's: a scripted driver's episodes are all kept.
-    runs = [(int(a), int(b)) for a, b, p in zip(edges[:-1], edges[1:], parts) if p.attrs.get("algo") != "CarFollowing"]
-    traj = Trajectories.from_dataset(merged)
-    result = flt.apply(traj, runs)
-    attrs = {**merged.attrs, "filter": flt.to_dict(),
-             "filtered_from": {"fingerprint": dataset_fingerprint(merged), "episodes": traj.n, "kept": result.n_kept}}
-    return subset_episodes(merged, traj, result.keep, attrs), {
-        "collected_episodes": traj.n, "collected_fingerprint": dataset_fingerprint(merged),
-        "filter_steps": [step.__dict__ for step in result.steps]}
+    filtered, traj, result = filter_dataset(merged, flt)
+    return filtered, {"collected_episodes": traj.n, "collected_fingerprint": dataset_fingerprint(merged),
+                      "filter_steps": [step.__dict__ for step in result.steps]}
 
 
 # --------------------------------------------------------------------------- weigh

@@ -233,22 +233,69 @@ class PlaneFilter:
 
 
 def runs_of(ds: OfflineDataset) -> list[tuple[int, int]]:
-    """The (first row, end row) of each collect run in the file: its ``runs`` attribute's
-    ``first_row``s (a collect), or its ``merged_from`` parts' ``run_rows`` (`diam data merge`);
-    the whole file is one run when it records neither. A scripted driver's part is no run."""
+    """The (first row, end row) of each learning agent's run in the file, where a warm-up counts:
+    a merged file's ``merged_from`` parts carry theirs (`diam data merge`, the bench); a scripted
+    driver's file (``algo`` CarFollowing) has none; a collect file's ``runs`` entries start at
+    their ``first_row``s; a file that records nothing is one run."""
     def row_ok(row) -> bool:
-        return isinstance(row, (int, np.integer)) and not isinstance(row, bool) and 0 <= row < ds.n_transitions
+        return isinstance(row, (int, np.integer)) and not isinstance(row, bool) and 0 <= row <= ds.n_transitions
 
+    parts = ds.attrs.get("merged_from")
+    if isinstance(parts, list) and parts and all(isinstance(p, dict) and "runs" in p for p in parts):
+        return [(int(a), int(b)) for p in parts for a, b in (p["runs"] if isinstance(p["runs"], list) else ())
+                if row_ok(a) and row_ok(b) and a < b]
+    if ds.attrs.get("algo") == SCRIPTED_ALGO:
+        return []
     starts = {0}
-    runs, parts = ds.attrs.get("runs"), ds.attrs.get("merged_from")
+    runs = ds.attrs.get("runs")
     for r in runs if isinstance(runs, list) else ():
-        if isinstance(r, dict) and row_ok(r.get("first_row")):
+        if isinstance(r, dict) and row_ok(r.get("first_row")) and r["first_row"] < ds.n_transitions:
             starts.add(int(r["first_row"]))
-    for p in parts if isinstance(parts, list) else ():
-        rows = p.get("run_rows") if isinstance(p, dict) else None
-        starts.update(int(r) for r in (rows if isinstance(rows, list) else ()) if row_ok(r))
     edges = sorted(starts) + [ds.n_transitions]
     return list(zip(edges[:-1], edges[1:]))
+
+
+# The ``algo`` attribute of `diam drive`'s files: a scripted behaviour, no agent that warms up.
+SCRIPTED_ALGO = "CarFollowing"
+
+
+def merge_datasets(parts: list[OfflineDataset], names: list[str], attrs: dict[str, Any] | None = None) -> OfflineDataset:
+    """The episodes of ``parts`` (one task, same sizes and costs) in order, as one dataset whose
+    ``merged_from`` names each part (``names``), its fingerprint and its runs as rows of the
+    merged file, so a warm-up skip counts from each run's own first row."""
+    from diam.datasets.weights_file import dataset_fingerprint
+
+    first = parts[0]
+    for p in parts[1:]:
+        if (p.obs_dim, p.act_dim) != (first.obs_dim, first.act_dim) or list(p.cost_names) != list(first.cost_names):
+            raise DiamError(f"cannot merge {p.path}: its obs/action sizes {p.obs_dim}/{p.act_dim} and costs "
+                            f"{', '.join(p.cost_names)} differ from {first.path}'s {first.obs_dim}/{first.act_dim}, "
+                            f"{', '.join(first.cost_names)}")
+        if p.env_id and first.env_id and p.env_id != first.env_id:
+            raise DiamError(f"cannot merge {p.path}: it holds {p.env_id}, {first.path} holds {first.env_id}")
+    offsets = np.cumsum([0] + [p.n_transitions for p in parts])
+    merged_from = [{"file": name, "fingerprint": dataset_fingerprint(p), "transitions": p.n_transitions,
+                    "algo": p.attrs.get("algo"), "runs": [[int(a + off), int(b + off)] for a, b in runs_of(p)]}
+                   for name, p, off in zip(names, parts, offsets)]
+    # The parts' run records no longer match the rows (and a merged file is no collect to resume).
+    kept = {k: v for k, v in first.attrs.items() if k not in ("runs", "n_complete")}
+    keys = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
+    return OfflineDataset(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in keys},
+                          cost_names=list(first.cost_names), attrs={**kept, **(attrs or {}), "merged_from": merged_from})
+
+
+def filter_dataset(ds: OfflineDataset, flt: "PlaneFilter", name: str | None = None):
+    """``ds``'s episodes that ``flt`` keeps, as a dataset recording the filter and the source
+    (``name``, fingerprint, episodes before and after); returns (dataset, trajectories, result)."""
+    from diam.datasets.weights_file import dataset_fingerprint
+
+    traj = Trajectories.from_dataset(ds)
+    result = flt.apply(traj, runs_of(ds))
+    attrs = {k: v for k, v in ds.attrs.items() if k not in ("runs", "n_complete")}
+    attrs["filter"] = flt.to_dict()
+    attrs["filtered_from"] = {"file": name, "fingerprint": dataset_fingerprint(ds), "episodes": traj.n,
+                              "kept": result.n_kept, "steps": [step.__dict__ for step in result.steps]}
+    return subset_episodes(ds, traj, result.keep, attrs), traj, result
 
 
 def subset_episodes(ds: OfflineDataset, traj: Trajectories, keep: np.ndarray, attrs: dict[str, Any]) -> OfflineDataset:

@@ -47,42 +47,12 @@ def drive(s: DriveSettings, on_episode=None):
     return run(s.task, s.steps, s.out, s.cruise, s.action_noise, s.seed, force=s.force, on_episode=on_episode)
 
 
-def merge_datasets(parts: list, attrs: dict[str, Any]):
-    """The episodes of ``parts`` (OfflineDatasets of one task) in order, as one OfflineDataset."""
-    import numpy as np
-
-    from diam.datasets import OfflineDataset
-
-    first = parts[0]
-    for p in parts[1:]:
-        if (p.obs_dim, p.act_dim) != (first.obs_dim, first.act_dim) or list(p.cost_names) != list(first.cost_names):
-            raise DiamError(f"cannot merge {p.path}: its obs/action sizes {p.obs_dim}/{p.act_dim} and costs "
-                            f"{', '.join(p.cost_names)} differ from {first.path}'s {first.obs_dim}/{first.act_dim}, "
-                            f"{', '.join(first.cost_names)}")
-        if p.env_id and first.env_id and p.env_id != first.env_id:
-            raise DiamError(f"cannot merge {p.path}: it holds {p.env_id}, {first.path} holds {first.env_id}")
-    keys = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
-    return OfflineDataset(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in keys},
-                          cost_names=list(first.cost_names), attrs=attrs)
-
-
 def merge(s: MergeSettings):
     """Write every episode of ``s.data`` to ``s.out``; returns the merged OfflineDataset."""
-    from diam.datasets import dataset_fingerprint, load_dataset, save_dataset
+    from diam.datasets import load_dataset, save_dataset
+    from diam.datasets.plane_filters import merge_datasets
 
-    from diam.datasets.plane_filters import runs_of
-
-    parts = [load_dataset(d) for d in s.data]
-    attrs = {k: v for k, v in parts[0].attrs.items() if k not in ("runs", "n_complete")}
-    offsets = [0]
-    for p in parts:
-        offsets.append(offsets[-1] + p.n_transitions)
-    # Each part's collect runs, as rows of the merged file: `diam data filter --skip-steps` counts
-    # every run's warm-up from its own first row.
-    attrs["merged_from"] = [{"file": d.name, "fingerprint": dataset_fingerprint(p), "transitions": p.n_transitions,
-                             "algo": p.attrs.get("algo"), "run_rows": [a + off for a, _ in runs_of(p)]}
-                            for d, p, off in zip(s.data, parts, offsets)]
-    merged = merge_datasets(parts, attrs)
+    merged = merge_datasets([load_dataset(d) for d in s.data], [d.name for d in s.data])
     save_dataset(s.out, merged, force=s.force)
     return merged
 
@@ -150,22 +120,14 @@ class FilterOutcome:
 def filter_data(s: FilterSettings) -> FilterOutcome:
     """Write the episodes of ``s.data`` that ``s.filter`` keeps to ``s.out``, recording the filter
     and the source's fingerprint; the input is only read."""
-    from diam.datasets import Trajectories, dataset_fingerprint, load_dataset, save_dataset
-    from diam.datasets.plane_filters import runs_of, subset_episodes
-
     from diam import checks
+    from diam.datasets import load_dataset, save_dataset
+    from diam.datasets.plane_filters import filter_dataset
 
     ds = load_dataset(s.data)
     if s.cost_limits is not None:
         checks.cost_limits(s.cost_limits, cost_names=ds.cost_names)
-    traj = Trajectories.from_dataset(ds)
-    result = s.filter.apply(traj, runs_of(ds))
-    # The runs' rows no longer match the file (and a filtered file is no collect to resume).
-    attrs = {k: v for k, v in ds.attrs.items() if k not in ("runs", "n_complete")}
-    attrs["filter"] = s.filter.to_dict()
-    attrs["filtered_from"] = {"file": s.data.name, "fingerprint": dataset_fingerprint(ds), "episodes": traj.n,
-                              "kept": result.n_kept, "steps": [step.__dict__ for step in result.steps]}
-    filtered = subset_episodes(ds, traj, result.keep, attrs)
+    filtered, traj, result = filter_dataset(ds, s.filter, s.data.name)
     if s.plot is not None:  # before the dataset, so a plot that fails leaves no half-done output
         from diam.datasets.plots import save_kept_dropped_plot
 
@@ -265,9 +227,8 @@ def _finite_model(model, s: TrainSettings) -> None:
     """A diverged run (say learning_rate=1e30) leaves NaN in the networks: say so and save nothing."""
     import torch
 
-    for name, module in model.get_parameters().items() if hasattr(model, "get_parameters") else ():
-        tensors = module.values() if isinstance(module, dict) else ()
-        if any(isinstance(t, torch.Tensor) and t.is_floating_point() and not torch.isfinite(t).all() for t in tensors):
+    for name, state in model.get_parameters().items():  # SB3's: module or optimizer name -> its state dict
+        if any(isinstance(t, torch.Tensor) and t.is_floating_point() and not torch.isfinite(t).all() for t in state.values()):
             raise DiamError(f"training diverged: {name} holds NaN or inf after {s.steps} steps (a learning rate "
                             f"too large?); nothing was saved")
 
