@@ -118,13 +118,16 @@ def test_multiplier_settles_between_zero_and_clip_where_the_limit_binds():
     ds = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=2000, obs_dim=8,
                              reward_dim=1, cost_above=0.0)
     settled = {}
-    for mode in ("executed", "initial", "critic"):
-        model = _model(ds, cost_limit=0.3, cost_estimate=mode, pid=(0.5, 0.05, 0.0))
+    for mode in ("executed", "initial", "relative", "critic"):
+        model = _model(ds, cost_limit=0.3, cost_estimate=mode, pid=(0.5, 0.05, 0.0),
+                       target_action="lagrangian" if mode == "relative" else "separate")
         model.learn(1000)
         settled[mode] = float(model.lagrangian.multipliers[0])
     assert 0.3 < settled["executed"] < 5.0, settled
     # One-step episodes: every state is a first state, so "initial" measures the same thing.
     assert 0.3 < settled["initial"] < 5.0, settled
+    # The data's own episode cost (0.5) plus the critic's gap between the executed and the data's action.
+    assert 0.3 < settled["relative"] < 5.0, settled
     assert settled["critic"] > 3 * settled["executed"], settled
 
 

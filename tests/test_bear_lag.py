@@ -145,3 +145,22 @@ def test_critic_warmup_fits_monte_carlo_returns_then_hands_over_to_td():
         assert th.equal(a, b)
     warm.learn(20, reset_num_timesteps=False)  # TD from here on: the targets move away from the critics
     assert not all(th.equal(a, b) for a, b in zip(warm.policy.critic_target.parameters(), warm.policy.critic.parameters()))
+
+
+def test_relative_estimate_starts_from_the_weighted_data_cost_and_prices_the_actor_gap():
+    """"relative": the weighted data's episode cost (here 0 on the cost-free half, 1 on the costly
+    one) plus the critic's gap between the actor's sample and the data's action. On the costly
+    half alone the data cost 1 under a limit of 0.1, so the estimate starts far above the limit
+    and the multiplier rises; on the cost-free half it reads near 0 and the multiplier stays put."""
+    ds = bandit_dataset()
+    costly = (ds.costs[:, 0] > 0).astype(np.float64)  # one transition per trajectory
+    multipliers, estimates = {}, {}
+    for name, weights in (("costly", costly), ("free", 1.0 - costly)):
+        model = BEARLag("MlpPolicy", dataset=ds, weights=weights, seed=0, cost_limit=0.1, episode_len=1, batch_size=128,
+                        warmup_steps=50, cost_estimate="relative", policy_kwargs=SMALL)
+        assert model.weighted_episode_cost == pytest.approx([1.0 if name == "costly" else 0.0])
+        model.learn(200)
+        multipliers[name] = float(model.lagrangian.multipliers[0])
+        estimates[name] = model._last_logs["lagrangian/cost_estimate/cost"]
+    assert estimates["costly"] > 0.5 > 0.3 > estimates["free"], estimates
+    assert multipliers["costly"] > 0.1 and multipliers["free"] < multipliers["costly"] / 2, multipliers

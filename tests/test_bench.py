@@ -159,6 +159,19 @@ def test_table_marks_unsafe_entries():
     assert data.splitlines()[2].count(UNSAFE_MARK) == 1
 
 
+def test_estimates_table_sets_each_learners_estimate_beside_the_measured_cost():
+    from diam.bench.report import estimates_table
+
+    rows = [_row("Lag", 0, 0.5, 0.8), _row("Lag", 1, 0.5, 0.0), _row("BC", 0, 0.5, 0.5)]
+    rows[0].update(cost_estimates=[12.0], multipliers=[2.5], multipliers_at_clip=[])
+    rows[1].update(cost_estimates=[30.0], multipliers=[100.0], multipliers_at_clip=["cost"])
+    lines = estimates_table(rows, [TASK], ["Lag", "BC"])
+    assert len(lines) == 3  # header, rule, one line for the one Lagrangian method (BC has no estimate)
+    # Measured 8 and 0 (normalized 0.8 and 0 of the limit 10): ratio 1.5, and 30 read against nothing.
+    assert "| Lag | cost | 21.0 | 4.0 | 1.50, (30.0 / 0) | 2.5, 1e+02 | 1/2 |" in lines[2]
+    assert estimates_table(rows[2:], [TASK], ["BC"]) == []
+
+
 def test_claims_table_checks_the_papers_claims():
     from diam.bench.report import UNSAFE_MARK, aggregate, claims_table
 

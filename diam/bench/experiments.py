@@ -292,6 +292,19 @@ WITH_WITHOUT = tuple(
 
 BETAS = (0.2, 0.4, 0.6, 0.8, 1.0)
 
+# BCQ-Lag on DIAM weights with each way of reading its policy's cost (the `cost_estimate`,
+# `target_action` and `critic_data` parameters), so the report's "what the Lagrangian learners
+# read" table sets each estimate beside the cost measured in evaluation.
+_EXECUTED_TARGETS = (("target_action", "lagrangian"),)
+COST_ESTIMATES = (
+    Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
+    Method("DIAM relative", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
+    Method("DIAM relative all-critics", "bcq-lag", "diam", _beta(DEFAULT_BETA),
+           (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
+    Method("DIAM initial all-critics", "bcq-lag", "diam", _beta(DEFAULT_BETA),
+           (("cost_estimate", "initial"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
+)
+
 EXPERIMENTS: dict[str, Experiment] = {
     e.name: e
     for e in (
@@ -351,6 +364,20 @@ EXPERIMENTS: dict[str, Experiment] = {
             cost_limit=None,
             scales={"small": replace(_SMALL, eval_episodes=20)},
             reference="table1",
+            recipes="frontier",
+        ),
+        Experiment(
+            name="estimates",
+            title="Cost estimates: does BCQ-Lag read its own policy's cost?",
+            description="BCQ-Lag on DIAM weights with four ways of estimating its policy's episode cost (the default: "
+            "the executed candidate's value under costliest-candidate targets; 'relative': the weighted data's exact cost "
+            "plus the critic's gap between the executed and the data's action; 'initial': the value at the first states; "
+            "'all-critics': critics on every transition), on the one-agent-per-limit data, 20 episodes per seed.",
+            tasks=tuple(f"diam/{t}-v0" for t in ("CarRun", "BallCircle", "BallRun")),
+            methods=COST_ESTIMATES,
+            layout="model",
+            cost_limit=None,
+            scales={"small": replace(_SMALL, eval_episodes=20)},
             recipes="frontier",
         ),
         Experiment(

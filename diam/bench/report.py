@@ -417,6 +417,30 @@ def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
     return out
 
 
+def estimates_table(rows: list[dict[str, Any]], tasks, methods) -> list[str]:
+    """Per Lagrangian method, task and constraint: the episode cost the multiplier last read
+    (the learner's estimate), the cost ``diam eval`` measured, their ratio, and the multiplier,
+    over the seeds that finished. A ratio near 1 means the learner reads its own policy's cost;
+    a multiplier at its clip means no action it can find is judged within the limit."""
+    lines = []
+    for t in tasks:
+        for m in methods:
+            done = [r for r in rows if r["task"] == t and r["method"] == m and r.get("status") == "ok"
+                    and r.get("cost_estimates") is not None and r.get("eval")]
+            for i, name in enumerate(done[0]["cost_names"] if done else []):
+                est = np.array([r["cost_estimates"][i] for r in done])
+                measured = np.array([np.mean([e["costs"][i] for e in r["eval"]["episodes"]]) for r in done])
+                lam = np.array([r["multipliers"][i] for r in done])
+                clipped = sum(name in (r.get("multipliers_at_clip") or []) for r in done)
+                ratios = ", ".join(f"{a / b:.2f}" if b else f"({a:.1f} / 0)" for a, b in zip(est, measured))
+                lines.append(f"| {task_base(t)} | {m} | {name} | {est.mean():.1f} | {measured.mean():.1f} | {ratios} | "
+                             f"{', '.join(f'{x:.2g}' for x in lam)} | {clipped}/{len(done)} |")
+    if not lines:
+        return []
+    return ["| Task | Method | Cost | estimate (mean) | measured (mean) | estimate / measured, per seed | multiplier, per seed | at clip |",
+            "|---|---|---|---|---|---|---|---|", *lines]
+
+
 def claims_table(agg, tasks, methods) -> list[str]:
     """The paper's claims checked per task from the results: DIAM safe on every seed and above
     the safe-data baselines (Tables 1 and 2), and DIAM improving each learner (Figure 4)."""
@@ -541,6 +565,11 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
                "Safe: every mean normalized cost <= 1 (DIAM's row counts seeds). \"Improves\": safe beats unsafe; "
                "between two safe policies the more rewarding wins, between two unsafe ones the lower worst cost "
                "(reward/worst cost, without -> with DIAM)."]
+    estimates = estimates_table(rows, tasks, methods)
+    if estimates:
+        md += ["", "## What the Lagrangian learners read", "", *estimates, "",
+               "Estimate: the episode cost the multiplier compared with the limit, mean over the last 1,000 gradient steps; "
+               "measured: the evaluation's mean episode cost. Target ratio 0.8-1.5."]
     infeasible = [k for k, v in weigh_info.items() if v.get("status") == "infeasible"]
     if infeasible:
         md.append("")

@@ -322,6 +322,9 @@ def collect_rows(plan: Plan, cache: str | os.PathLike) -> list[dict[str, Any]]:
                 "cost_names": list(plan.cost_names[task]),
                 "seconds": r.get("seconds"),
                 "device": r.get("device"),
+                "multipliers": r.get("multipliers"),
+                "cost_estimates": r.get("cost_estimates"),
+                "multipliers_at_clip": r.get("multipliers_at_clip"),
             }
         )
     return rows

@@ -145,6 +145,7 @@ def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
                        reward_range=(data["return_min"], data["return_max"]))
     return {"status": "ok", "device": device, "eval": r.to_dict(), "normalized_reward": r.normalized_reward,
             "normalized_costs": r.normalized_costs.tolist(), "multipliers": outcome.multipliers,
+            "cost_estimates": outcome.cost_estimates, "multipliers_at_clip": outcome.multipliers_at_clip,
             "dataset_fingerprint": model.dataset_fingerprint}
 
 

@@ -155,6 +155,17 @@ class TrainOutcome:
         return None if lag is None else [float(m) for m in lag.multipliers]
 
     @property
+    def cost_estimates(self) -> list[float] | None:
+        """The episode cost per constraint that the multipliers last compared with the limit
+        (mean over the last log interval), beside which ``diam eval`` measures the real one;
+        None for a learner without a Lagrangian."""
+        means = getattr(self.model, "logged_means", None) or {}
+        names = [f"lagrangian/cost_estimate/{n}" for n in getattr(self.model, "cost_names", [])]
+        if self.multipliers is None or not names or not all(n in means for n in names):
+            return None
+        return [float(means[n]) for n in names]
+
+    @property
     def multipliers_at_clip(self) -> list[str]:
         """Constraints whose multiplier ended at its upper clip: the cost critic could not find
         actions it judges safe enough, so the policy's cost is not under the constraint's control."""
@@ -171,7 +182,7 @@ class TrainOutcome:
                 "data": str(s.data), "task": self.model.env_id, "steps": s.steps, "seconds": round(self.seconds, 3),
                 "log_dir": None if s.log_dir is None else str(s.log_dir),
                 "curves": None if self.curves is None else str(self.curves), "multipliers": self.multipliers,
-                "multipliers_at_clip": self.multipliers_at_clip,
+                "cost_estimates": self.cost_estimates, "multipliers_at_clip": self.multipliers_at_clip,
                 "last_eval": None if self.last_eval is None else self.last_eval.to_dict()}
 
 

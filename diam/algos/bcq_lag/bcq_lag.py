@@ -81,7 +81,11 @@ class BCQLag(OfflineAlgorithm):
         turned into episode cost units (``OfflineAlgorithm.estimated_episode_cost``). "initial":
         the same executed-candidate cost value at the episodes' first states
         (``initial_observations``): the policy's own trajectory from the start, where
-        "executed" averages over the data's states, which differ from the policy's.
+        "executed" averages over the data's states, which differ from the policy's. "relative":
+        the weighted data's exact episode cost plus the critics' cost gap between the executed
+        candidate and the data's action on the weighted batch's states (the
+        performance-difference identity, ``OfflineAlgorithm.relative_episode_cost``): only a
+        difference of two actions at the data's own states is read from the critic.
     :param pessimistic_cost_mix: the cost critics' soft clipped double Q puts ``lmbda`` on the max
         of the pair (pessimistic for a cost) instead of the min (BCQ's mix, pessimistic for a
         reward, optimistic for a cost)
@@ -139,8 +143,8 @@ class BCQLag(OfflineAlgorithm):
     ) -> None:
         if target_action not in ("lagrangian", "separate", "auto"):
             raise DiamError(f"target_action must be 'lagrangian', 'separate' or 'auto', got {target_action!r}")
-        if cost_estimate not in ("executed", "initial", "critic"):
-            raise DiamError(f"cost_estimate must be 'executed', 'initial' or 'critic', got {cost_estimate!r}")
+        if cost_estimate not in ("executed", "initial", "critic", "relative"):
+            raise DiamError(f"cost_estimate must be 'executed', 'initial', 'critic' or 'relative', got {cost_estimate!r}")
         self.cost_estimate = cost_estimate
         if critic_data not in ("weighted", "all"):
             raise DiamError(f"critic_data must be 'weighted' or 'all', got {critic_data!r}")
@@ -243,6 +247,17 @@ class BCQLag(OfflineAlgorithm):
         mode = "executed" if self.cost_estimate == "critic" else self.cost_estimate
         return self.estimated_episode_cost(executed_c, mode, self.cost_scale)
 
+    def _relative_cost(self, batch: OfflineBatch, unit_actions: th.Tensor) -> np.ndarray:
+        """The "relative" estimate: the weighted data's episode cost plus the target critics' cost
+        gap between the executed candidate and the data's action at the batch's states
+        (``OfflineAlgorithm.relative_episode_cost``), both through the same mix."""
+        pol = self.policy
+        with th.no_grad():
+            executed_c = self._candidates(batch.observations)[3].squeeze(-1)  # (K, B)
+            _, q_c = pol.split_q(pol.critic_target(batch.observations, unit_actions))
+            data_c = th.stack([self._mix(q, self.pessimistic_cost_mix).squeeze(-1) for q in q_c])  # (K, B)
+        return self.relative_episode_cost(executed_c, data_c, batch.episode_length, self.cost_scale)
+
     def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """All critics in one batched forward/backward on ``targets`` (n, B, 1); per-member MSE and
         the (detached) predictions at the data's actions."""
@@ -328,6 +343,8 @@ class BCQLag(OfflineAlgorithm):
         q_c_np = q_c.detach().cpu().numpy()
         if self.cost_estimate == "critic":
             cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), "critic", self.cost_scale)
+        elif self.cost_estimate == "relative":
+            cost_now = self._relative_cost(batch, unit_actions)
         elif self.cost_estimate == "executed" and cb is batch:  # the targets' forward already has it
             cost_now = self.estimated_episode_cost(executed_c.squeeze(-1), "executed", self.cost_scale)
         else:  # the first states, or the weighted data's next states when the critics saw all data

@@ -86,7 +86,9 @@ class BEARLag(OfflineAlgorithm):
     :param max_multiplier: upper bound of each multiplier
     :param cost_estimate: what the multipliers compare with the limit: "critic" (OSRL's) the cost
         value of the actor's sample against qc_thres; "executed" the same value in episode-cost
-        units of the data's own horizon (``OfflineAlgorithm.estimated_episode_cost``)
+        units of the data's own horizon (``OfflineAlgorithm.estimated_episode_cost``); "relative"
+        the weighted data's exact episode cost plus the critic's cost gap between the actor's
+        sample and the data's action (``OfflineAlgorithm.relative_episode_cost``)
     :param critic_warmup_steps: the first gradient steps fit every critic to the data's
         discounted Monte-Carlo returns-to-go before TD learning (the actor follows only the MMD
         term, the multipliers wait), as BCQ-Lag's (None: 1,000, or a sixth of a shorter first
@@ -139,8 +141,8 @@ class BEARLag(OfflineAlgorithm):
     ) -> None:
         if kernel not in ("laplacian", "gaussian"):
             raise DiamError(f"kernel must be 'laplacian' or 'gaussian', got {kernel!r}")
-        if cost_estimate not in ("executed", "critic"):
-            raise DiamError(f"cost_estimate must be 'executed' or 'critic', got {cost_estimate!r}")
+        if cost_estimate not in ("executed", "critic", "relative"):
+            raise DiamError(f"cost_estimate must be 'executed', 'critic' or 'relative', got {cost_estimate!r}")
         self.cost_estimate = cost_estimate
         self.critic_warmup_steps = self._check_critic_warmup(critic_warmup_steps)
         if n_mmd_samples < 2:
@@ -236,7 +238,10 @@ class BEARLag(OfflineAlgorithm):
         # What the multiplier compares with the limit (see OfflineAlgorithm.estimated_episode_cost);
         # the controller works on the discounted-Q scale of qc_thresholds.
         q_cost = vc_pi.mean(1).detach().cpu().numpy()
-        cost_now = self.estimated_episode_cost(vc_pi.detach(), self.cost_estimate)
+        if self.cost_estimate == "relative":
+            cost_now = self.relative_episode_cost(vc_pi.detach(), qc.detach().max(1).values, batch.episode_length)
+        else:
+            cost_now = self.estimated_episode_cost(vc_pi.detach(), self.cost_estimate)
         if not self.warming_up:  # the warm-up's fitted critics become the targets at its end
             self.lagrangian.update(q_cost if self.cost_estimate == "critic" else cost_now * self.qc_thresholds / self.cost_limits)
             polyak_update(p.critic.parameters(), p.critic_target.parameters(), self.tau)

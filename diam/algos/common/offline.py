@@ -73,6 +73,8 @@ class OfflineBatch:
     # (``uses_returns_to_go``): (B, 1) and (B, K).
     reward_to_go: th.Tensor | None = None
     cost_to_go: th.Tensor | None = None
+    # Length (B, 1) of each row's episode, present when the learner asks (``uses_episode_lengths``).
+    episode_length: th.Tensor | None = None
 
 
 def spaces_for_dataset(ds: OfflineDataset) -> tuple[spaces.Box, spaces.Box]:
@@ -133,6 +135,11 @@ class OfflineAlgorithm(BaseAlgorithm):
     # ``reward_to_go`` and ``cost_to_go`` and leaves the actor and multipliers alone.
     critic_warmup_steps: int | None = 0
     _warmup_until: int = 0
+
+    @property
+    def uses_episode_lengths(self) -> bool:
+        """Every batch carries ``episode_length`` (for the "relative" cost estimate)."""
+        return getattr(self, "cost_estimate", None) == "relative"
 
     @property
     def uses_returns_to_go(self) -> bool:
@@ -271,6 +278,22 @@ class OfflineAlgorithm(BaseAlgorithm):
             per_unit = np.full(self.n_costs, self._value_per_cost * cost_scale)
         return q_cost.mean(1).cpu().numpy() / per_unit
 
+    def relative_episode_cost(self, q_policy: th.Tensor, q_data: th.Tensor, lengths: th.Tensor, cost_scale: float = 1.0) -> np.ndarray:
+        """The policy's episode cost per constraint (K,) anchored on the weighted data's own.
+
+        The performance-difference identity (Kakade and Langford, ICML 2002) holds for any
+        trajectory distribution of the environment, so for the weighted data's:
+        ``J_c(pi) = J_c(data) + E_data[sum_t Q_c(s_t, pi(s_t)) - Q_c(s_t, a_t)]``, with ``Q_c``
+        the policy's own cost value (executed-action targets). ``J_c(data)`` is exact
+        (``weighted_episode_cost``); the critic enters only as a difference between two actions
+        at the data's states, so an error in its level, shared by both, cancels, and nothing is
+        read at states the data do not hold. A batch row of an L-step episode stands for L of
+        its steps (the sampler draws a trajectory, then a step inside it). ``q_policy`` and
+        ``q_data`` are (K, B) at the batch's states, ``lengths`` the batch's ``episode_length``.
+        """
+        gap = ((q_policy - q_data) * lengths.T).mean(1).cpu().numpy() / cost_scale
+        return np.asarray(self.weighted_episode_cost) + gap
+
     def _dataset_tensors(self) -> dict[str, th.Tensor]:
         if self._tensors is None:
             ds = self.dataset
@@ -290,6 +313,12 @@ class OfflineAlgorithm(BaseAlgorithm):
                 cut = ds.timeouts[traj.starts + traj.lengths - 1]
                 self._tensors["reward_to_go"] = as_t(discounted_to_go(ds.rewards, traj, self.gamma, cut)[:, None])
                 self._tensors["cost_to_go"] = as_t(discounted_to_go(ds.costs, traj, self.gamma, cut))
+            if self.uses_episode_lengths:
+                traj = Trajectories.from_dataset(ds)
+                lengths = np.zeros(len(ds.rewards), dtype=np.float32)
+                for start, length in zip(traj.starts, traj.lengths):
+                    lengths[start:start + length] = length
+                self._tensors["episode_length"] = as_t(lengths[:, None])
         return self._tensors
 
     @property
@@ -336,7 +365,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         # The dataset stays on disk; its path, fingerprint and env id are kept for `diam eval`.
         return [*super()._excluded_save_params(), "dataset", "_sampler", "_uniform_sampler", "_tensors", "_trajectory_weights",
-                "_initial_observations", "_start_rows"]
+                "_initial_observations", "_start_rows", "logged_means"]
 
     def save(self, path, exclude=None, include=None) -> None:
         """SB3's ``save``, plus the plain-JSON metadata that :meth:`load` reads instead of pickles."""
@@ -493,6 +522,9 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     def _dump(self, sums: dict[str, float], count: int) -> None:
         elapsed = max((time.time_ns() - self.start_time) / 1e9, 1e-9)
+        # The last log interval's means: what `diam train` and the bench report as the learner's
+        # final cost estimate (one batch's estimate is noisy).
+        self.logged_means = {k: v / count for k, v in sums.items()}
         for k, v in sums.items():
             # Multipliers and cost estimates share one key scheme across learners (lagrangian/...).
             self.logger.record(k if k.startswith("lagrangian/") else f"train/{k}", v / count)
