@@ -65,6 +65,7 @@ CASES: dict[str, list[str]] = {
     "collect out unwritable": [*COLLECT, "--out", UNWRITABLE + "/x.h5"],
     "collect out exists": [*COLLECT, "--out", "{data}"],
     "collect resume onto weights": [*COLLECT, "--resume", "--out", "{weights}"],
+    "collect resume n_complete past the rows": [*COLLECT, "--resume", "--out", "{overcount}"],
     # train
     "train seed -1": [*TRAIN, "--seed=-1", "--out", "{new}.zip"],
     "train steps -1": ["train", "--algo", "bc", "--data", "{data}", "--steps=-1", "--out", "{new}.zip"],
@@ -349,7 +350,14 @@ def files(tmp_path_factory) -> dict[str, Path]:
     with h5py.File(nocost / "data" / "main_data.hdf5", "a") as f:
         for name in f:
             del f[name]["infos"]["costs"], f[name]["infos"]["cost"]
-    return {"dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
+    # A collect file whose n_complete counts 3,000 rows more than it holds (resume would splice zeros).
+    from diam.datasets.format import _encode_attr
+
+    save_dataset(d / "overcount.h5", ds)
+    with h5py.File(d / "overcount.h5", "a") as f:
+        f.attrs["n_complete"] = f["rewards"].shape[0] + 3000
+        f.attrs["runs"] = _encode_attr([{}])
+    return {"overcount": d / "overcount.h5", "dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
             "garbage": d / "garbage.bin", "folder": d / "folder", "new": d / "not_there_yet"}
 
 

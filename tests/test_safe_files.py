@@ -246,6 +246,15 @@ def test_weights_files_from_elsewhere(files, tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith("warning:") and "no dataset fingerprint" in err[0] and ".h5" in err[0]
 
+    # An .h5 whose fingerprint attribute was deleted warns as .npy does; weights near the float
+    # limit neither overflow nor "sum to 0".
+    with h5py.File(tmp_path / "nofp.h5", "w") as f:
+        f["weights"] = np.full(n, 1e308)
+    weights, _ = load_weights(tmp_path / "nofp.h5", ds)
+    np.testing.assert_allclose(weights, 1.0 / n)
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("warning:") and "dataset_fingerprint attribute gone" in err[0]
+
     marker = tmp_path / "ran"
     np.save(tmp_path / "p.npy", np.array([_Touch(marker)] * n, dtype=object), allow_pickle=True)
     with pytest.raises(DiamError, match="cannot read weights"):

@@ -303,6 +303,10 @@ COST_ESTIMATES = (
            (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
     Method("DIAM initial all-critics", "bcq-lag", "diam", _beta(DEFAULT_BETA),
            (("cost_estimate", "initial"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
+    # The paper's data flow (section 4.3): Gibbs weights on every trajectory, the regularizer drawn
+    # by them, the critics on the full support.
+    Method("DIAM full-support relative all-critics", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")),
+           (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {

@@ -10,19 +10,24 @@ from rich.rule import Rule
 
 from diam.cli import options as o
 
-# A schedule from tempting to conservative limits gives both kinds of trajectory to reweigh.
-SCHEDULE = "60,30,10"
+# One fresh agent per limit, DSRL's way of filling the reward-cost plane (Liu et al. 2023): the
+# agent at 10 gives conservative episodes, the one at 40 tempting ones, the one at 20 the frontier
+# between them. On 40k steps of one agent (60,30,10) the best safe episode reached 0.33 normalized
+# and every learner stood still; these 240k steps reach 0.68 (docs/RESULTS.md, the demo).
+SCHEDULE = "10,20,40"
+SCHEDULE_MODE = "restart"
+N_ENVS = 2
 
 
 def demo_command(
     task: str = typer.Option("BallCircle", help="Task to run the demo on (see `diam tasks`)."),
     out: Path = typer.Option(Path("demo_out"), "--out", "-o", help="Folder for the dataset, weights, model and results."),
-    steps: int = typer.Option(40_000, help="Environment steps of online PPO-Lagrangian data collection."),
+    steps: int = typer.Option(240_000, help="Environment steps of online PPO-Lagrangian data collection, over all three agents."),
     algo: str = typer.Option("bcq-lag", "--algo", help="Offline learner trained on the DIAM weights (any `diam train --algo`)."),
     train_steps: int = typer.Option(0, help="Gradient steps of offline training (0: the learner's `diam train` default, BCQ-Lag 6,000)."),
     cost_limit: float = typer.Option(20.0, "--cost-limit", "-c", help="Episode cost threshold kappa."),
     beta: float = typer.Option(0.4, help="DIAM entropy temperature."),
-    episodes: int = typer.Option(5, help="Evaluation episodes."),
+    episodes: int = typer.Option(20, help="Evaluation episodes (20: a safe/unsafe verdict outside the evaluation noise)."),
     seed: int = typer.Option(0, help="Seed for every step."),
     device: str = typer.Option("auto", "--device", help=o.DEVICE_HELP + " Used by training and evaluation; collection's PPO stays on the CPU."),
     force: bool = typer.Option(False, "--force", help="Overwrite earlier demo outputs."),
@@ -35,7 +40,8 @@ def demo_command(
 
     output_folder(out, "demo folder")
     # Every job's settings are built (and so checked) before the first job starts.
-    c = CollectSettings(task=task, steps=steps, schedule=SCHEDULE, seed=seed, out=out / "data.h5", force=force)
+    c = CollectSettings(task=task, steps=steps, schedule=SCHEDULE, schedule_mode=SCHEDULE_MODE, n_envs=N_ENVS, seed=seed,
+                        out=out / "data.h5", force=force)
     w = WeighSettings(data=c, method="diam", beta=beta, cost_limits=cost_limit, out=out / "weights.h5",
                       plot=out / "weights.png", force=force)
     t = TrainSettings(algo=algo, data=c, weights=w, cost_limits=cost_limit, steps=train_steps or None, seed=seed,
@@ -44,7 +50,7 @@ def demo_command(
                      device="cpu" if device == "auto" else device, force=force)
     console = o.console()
     start = time.time()
-    console.print(Rule(f"collect: PPO-Lagrangian on {task}, {steps} env steps, cost limits {SCHEDULE}"))
+    console.print(Rule(f"collect: PPO-Lagrangian on {task}, {steps} env steps, one agent per cost limit {SCHEDULE}"))
     res = collect(c, progress=True)
     if res.interrupted:
         raise typer.Exit(130)

@@ -111,11 +111,14 @@ def plan_resume(out: Path, agent: Path, env_id: str, stage_steps: list[int]) -> 
         with h5py.File(out, "r") as f:
             attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
             n_rows = int(attrs.get("n_complete", -1))
+            n_stored = f["rewards"].shape[0]
             ends = (f["terminals"][: max(n_rows, 0)] | f["timeouts"][: max(n_rows, 0)]) if n_rows > 0 else np.zeros(0, bool)
     except (OSError, KeyError, ValueError) as exc:
         raise DiamError(f"cannot resume {out}: cannot read it ({exc})") from None
     if n_rows < 0 or not isinstance(attrs.get("runs"), list):
         raise DiamError(f"cannot resume {out}: it was not written by diam collect (no n_complete / runs attributes)")
+    if n_rows > n_stored:
+        raise DiamError(f"cannot resume {out}: attribute n_complete says {n_rows} rows but it holds {n_stored}: file is corrupt")
     if attrs.get("env_id") != env_id:
         raise DiamError(f"cannot resume {out}: it holds {attrs.get('env_id')}, not {env_id}")
     n_episodes = int(np.count_nonzero(ends))

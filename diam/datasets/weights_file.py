@@ -70,6 +70,7 @@ def load_weights(path: str | os.PathLike, ds: OfflineDataset) -> tuple[np.ndarra
         except (OSError, ValueError, EOFError) as exc:
             raise DiamError(f"cannot read weights {path}: {exc}") from None
         meta: dict[str, Any] = {}
+        fp = None
     else:
         try:
             with h5py.File(path, "r") as f:
@@ -88,9 +89,14 @@ def load_weights(path: str | os.PathLike, ds: OfflineDataset) -> tuple[np.ndarra
         raise DiamError(f"weights {path} must be numbers, got dtype {weights.dtype}")
     if weights.shape != (n_traj,):
         raise DiamError(f"weights {path} have shape {weights.shape}, the dataset has {n_traj} trajectories")
-    if not np.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:
+    if not np.isfinite(weights).all() or (weights < 0).any():
         raise DiamError(f"weights {path} must be finite, >= 0 and not all 0")
-    if path.suffix == ".npy":  # (after the checks, so a refused file gives its error line alone)
-        print(f"warning: weights {path} (.npy) have no dataset fingerprint, so nothing checks they were made for "
+    # Scaled by the largest first, so weights near the float limit neither overflow nor "sum to 0".
+    scaled = weights / weights.max() if weights.max() > 0 else weights
+    if scaled.sum() <= 0:
+        raise DiamError(f"weights {path} must be finite, >= 0 and not all 0")
+    if fp is None:  # (after the checks, so a refused file gives its error line alone)
+        kind = "(.npy) have" if path.suffix == ".npy" else "(.h5, its dataset_fingerprint attribute gone) have"
+        print(f"warning: weights {path} {kind} no dataset fingerprint, so nothing checks they were made for "
               f"{ds.path or 'this dataset'}; save them as .h5 to have them checked", file=sys.stderr)
-    return weights / weights.sum(), meta
+    return scaled / scaled.sum(), meta
