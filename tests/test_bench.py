@@ -126,6 +126,25 @@ def test_cache_resume_and_backends_agree(tiny_dataset, tmp_path):
         assert _metrics(cached_result(cache_r, spec)) == _metrics(cached_result(cache_p, spec))
 
 
+def test_a_rebuilt_dataset_reruns_its_column(tiny_dataset, tmp_path):
+    """Weigh and train results name the build (content fingerprint) of the dataset they were made
+    on; once the dataset job's stored build differs, they are rerun, so no table mixes builds."""
+    from diam.bench.executors import SerialExecutor
+    from diam.bench.jobs import job_dir
+    from diam.bench.runner import make_plan, run_plan, to_run
+
+    plan = make_plan(_tiny_experiment(limit=5.0), "small", data={TASK: tiny_dataset}, device="cpu")
+    run_plan(plan, SerialExecutor(), tmp_path)
+    assert to_run(plan, tmp_path) == {}
+    data_spec = plan.datasets[TASK]
+    result_file = job_dir(tmp_path, data_spec) / "result.json"
+    stored = json.loads(result_file.read_text())
+    result_file.write_text(json.dumps({**stored, "fingerprint": "0123456789abcdef"}))  # as a rebuild on another CPU
+    need = to_run(plan, tmp_path)
+    assert set(need.values()) == {"earlier build"}
+    assert set(need) == {s.key for s in (*plan.weighs.values(), *plan.trains.values())}
+
+
 def _row(method, seed, reward, cost, status="ok"):
     """A train row as the runner reads it: normalized reward = raw reward (range 0..1), limit 10."""
     ev = None
@@ -516,9 +535,13 @@ def test_report_only_from_committed_results_and_rerun_for_missing_files(tmp_path
     runner.invoke(app, ["bench", "tiny", "--report-only", "--cache", "clone"], catch_exceptions=False)
     assert "earlier build" not in (clone / "reports" / "bench_tiny.md").read_text()
     bc_result = clone / "jobs" / bc_spec.name / "result.json"
-    bc_result.write_text(bc_result.read_text().replace(new_data["fingerprint"], "0" * 16))
+    made_on_this_build = bc_result.read_text()
+    bc_result.write_text(made_on_this_build.replace(new_data["fingerprint"], "0" * 16))
     runner.invoke(app, ["bench", "tiny", "--report-only", "--cache", "clone"], catch_exceptions=False)
     assert "1 of 2 results were trained on an earlier build" in (clone / "reports" / "bench_tiny.md").read_text()
+    # ... and the next run retrains it (remaking its weights file, which the clone no longer has).
+    assert to_run(plan, "clone") == {bc_spec.key: "earlier build", plan.weighs[(TASK, "BC")].key: "files missing"}
+    bc_result.write_text(made_on_this_build)
 
     # --files: BC's weights file (which no job needed) is made again, nothing is retrained.
     bc_weigh = plan.weighs[(TASK, "BC")]

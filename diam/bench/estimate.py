@@ -115,6 +115,7 @@ class KindLine:
     files_missing: int  # of to_run: stored results rerun for their files
     seconds: float  # wall time of this stage over the workers
     measured: int  # of to_run: estimates from measured results
+    earlier_build: int = 0  # of to_run: stored results made on another build of their dataset
 
 
 @dataclass
@@ -147,7 +148,8 @@ def estimate(plan, cache: str | os.PathLike, workers: int) -> Estimate:
         secs = [e for e, _ in est]
         wall = max(sum(secs) / workers, max(secs)) if secs else 0.0
         lines.append(KindLine(kind, len(specs), len(specs) - len(todo), len(todo),
-                              sum(need[s.key] == "files missing" for s in todo), wall, sum(m for _, m in est)))
+                              sum(need[s.key] == "files missing" for s in todo), wall, sum(m for _, m in est),
+                              sum(need[s.key] == "earlier build" for s in todo)))
     return Estimate(lines, workers)
 
 
@@ -168,6 +170,8 @@ def format_estimate(title: str, est: Estimate) -> str:
     out = [f"{title}: {est.jobs} jobs, {est.jobs - est.to_run} cached, {est.to_run} to run on {est.workers} worker(s)"]
     for k in est.lines:
         extra = f" ({k.files_missing} cached but rerun for their missing files)" if k.files_missing else ""
+        if k.earlier_build:
+            extra += f" ({k.earlier_build} cached but made on an earlier build of their dataset)"
         source = "" if not k.to_run else (" from measured results" if k.measured == k.to_run else
                                            " from the defaults" if not k.measured else f" ({k.measured} measured, {k.to_run - k.measured} defaults)")
         out.append(f"  {k.kind:8s} {k.jobs:4d} jobs, {k.done:4d} cached, {k.to_run:4d} to run{extra}: {duration(k.seconds)}{source}")

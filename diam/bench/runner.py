@@ -180,10 +180,22 @@ class RunLog:
     started: float = field(default_factory=time.perf_counter)
 
 
+def _earlier_build(cache: str | os.PathLike, spec: JobSpec, result: dict) -> bool:
+    """A weigh or train result made on another build of its dataset than the stored one (its
+    first dependency): a rebuilt dataset reruns its whole column, so no table mixes builds.
+    Results from before jobs recorded the fingerprint are not judged."""
+    made_on = result.get("dataset_fingerprint")
+    if made_on is None or not spec.deps or spec.deps[0].kind != "dataset":
+        return False
+    current = (cached_result(cache, spec.deps[0]) or {}).get("fingerprint")
+    return current is not None and made_on != current
+
+
 def to_run(plan: Plan, cache: str | os.PathLike) -> dict[str, str]:
-    """The jobs a run must do, key -> why: "new" (no stored result) or "files missing" (a stored
+    """The jobs a run must do, key -> why: "new" (no stored result), "files missing" (a stored
     result whose dataset or weights file is gone, e.g. in a clean clone, that a job which runs
-    needs). A stored result whose files nobody needs counts as done, unless the plan rebuilds
+    needs) or "earlier build" (a weigh or train result made on another build of its dataset).
+    A stored result whose files nobody needs counts as done, unless the plan rebuilds
     files (``rebuild_files``): then every dataset and weights file is wanted, none retrained."""
     need: dict[str, str] = {}
     wanted: set[str] = set()  # jobs whose files a job that runs reads
@@ -194,6 +206,8 @@ def to_run(plan: Plan, cache: str | os.PathLike) -> dict[str, str]:
             r = cached_result(cache, s)
             if r is None:
                 need[s.key] = "new"
+            elif _earlier_build(cache, s, r):
+                need[s.key] = "earlier build"
             elif s.key in wanted and not artifacts_present(cache, r):
                 need[s.key] = "files missing"
             else:
@@ -223,9 +237,11 @@ def run_plan(
 
 
 def _run_stages(plan, executor, cache, log, on_done, on_stage) -> None:
-    need = to_run(plan, cache)
     failed_keys: set[str] = set()
     for name, specs in zip(STAGE_NAMES, plan.stages):
+        # Asked again at every stage: a dataset rebuilt by this run makes the results of its
+        # earlier build stale.
+        need = to_run(plan, cache)
         todo = [s for s in specs if s.key in need]
         log.cached += len(specs) - len(todo)
         # A job whose dependency failed cannot run; report it, don't submit it.

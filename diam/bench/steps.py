@@ -115,7 +115,7 @@ def run_weigh(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
         w = weigh(s).weighting
     except DiamError as exc:
         return {"status": "infeasible", "weights_path": None, "message": str(exc)}
-    return {"status": "ok", "weights_path": str(s.out), "n_support": w.n_carrying, "ess": float(w.ess),
+    return {"status": "ok", "weights_path": str(s.out), "dataset_fingerprint": deps[0].get("fingerprint"), "n_support": w.n_carrying, "ess": float(w.ess),
             "weighted_return": float(w.mean_return), "weighted_costs": [float(c) for c in w.mean_costs],
             "message": w.message, "solver_status": w.status, "iterations": w.iterations, "weighting_params": w.params}
 
