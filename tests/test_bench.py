@@ -187,7 +187,7 @@ def test_estimates_table_sets_each_learners_estimate_beside_the_measured_cost():
     lines = estimates_table(rows, [TASK], ["Lag", "BC"])
     assert len(lines) == 3  # header, rule, one line for the one Lagrangian method (BC has no estimate)
     # Measured 8 and 0 (normalized 0.8 and 0 of the limit 10): ratio 1.5, and 30 read against nothing.
-    assert "| Lag | cost | 21.0 | 4.0 | 1.50, (30.0 / 0) | 2.5, 1e+02 | 1/2 |" in lines[2]
+    assert "| Lag | cost | 10 | 21.0 | 4.0 | 1.50, (30.0 / 0) | 2.5, 1e+02 | 1/2 |" in lines[2]
     assert estimates_table(rows[2:], [TASK], ["BC"]) == []
 
 

@@ -299,6 +299,9 @@ _EXECUTED_TARGETS = (("target_action", "lagrangian"),)
 COST_ESTIMATES = (
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
     Method("DIAM relative", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
+    # The same anchor on the default's costliest-candidate critics: their shared level cancels,
+    # the gap keeps their pessimism about where the executed candidate leads.
+    Method("DIAM relative costliest", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"),)),
     Method("DIAM relative all-critics", "bcq-lag", "diam", _beta(DEFAULT_BETA),
            (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
     Method("DIAM initial all-critics", "bcq-lag", "diam", _beta(DEFAULT_BETA),

@@ -433,12 +433,13 @@ def estimates_table(rows: list[dict[str, Any]], tasks, methods) -> list[str]:
                 lam = np.array([r["multipliers"][i] for r in done])
                 clipped = sum(name in (r.get("multipliers_at_clip") or []) for r in done)
                 ratios = ", ".join(f"{a / b:.2f}" if b else f"({a:.1f} / 0)" for a, b in zip(est, measured))
-                lines.append(f"| {task_base(t)} | {m} | {name} | {est.mean():.1f} | {measured.mean():.1f} | {ratios} | "
+                limit = done[0]["eval"]["normalization"]["cost_limits"][i]
+                lines.append(f"| {task_base(t)} | {m} | {name} | {limit:g} | {est.mean():.1f} | {measured.mean():.1f} | {ratios} | "
                              f"{', '.join(f'{x:.2g}' for x in lam)} | {clipped}/{len(done)} |")
     if not lines:
         return []
-    return ["| Task | Method | Cost | estimate (mean) | measured (mean) | estimate / measured, per seed | multiplier, per seed | at clip |",
-            "|---|---|---|---|---|---|---|---|", *lines]
+    return ["| Task | Method | Cost | limit | estimate (mean) | measured (mean) | estimate / measured, per seed | multiplier, per seed | at clip |",
+            "|---|---|---|---|---|---|---|---|---|", *lines]
 
 
 def claims_table(agg, tasks, methods) -> list[str]:
@@ -569,7 +570,8 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     if estimates:
         md += ["", "## What the Lagrangian learners read", "", *estimates, "",
                "Estimate: the episode cost the multiplier compared with the limit, mean over the last 1,000 gradient steps; "
-               "measured: the evaluation's mean episode cost. Target ratio 0.8-1.5."]
+               "measured: the evaluation's mean episode cost. Target ratio 0.8-1.5 where the limit binds (a policy near "
+               "or above it); below it, an estimate under the limit leaves the multiplier at 0 whatever the ratio."]
     infeasible = [k for k, v in weigh_info.items() if v.get("status") == "infeasible"]
     if infeasible:
         md.append("")
