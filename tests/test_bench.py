@@ -128,7 +128,7 @@ def test_cache_resume_and_backends_agree(tiny_dataset, tmp_path):
 
 def test_a_rebuilt_dataset_reruns_its_column(tiny_dataset, tmp_path):
     """Weigh and train results name the build (content fingerprint) of the dataset they were made
-    on; once the dataset job's stored build differs, they are rerun, so no table mixes builds."""
+    on; once it differs from the dataset job's stored build they are rerun, so no table mixes builds."""
     from diam.bench.executors import SerialExecutor
     from diam.bench.jobs import job_dir
     from diam.bench.runner import make_plan, run_plan, to_run
@@ -136,13 +136,14 @@ def test_a_rebuilt_dataset_reruns_its_column(tiny_dataset, tmp_path):
     plan = make_plan(_tiny_experiment(limit=5.0), "small", data={TASK: tiny_dataset}, device="cpu")
     run_plan(plan, SerialExecutor(), tmp_path)
     assert to_run(plan, tmp_path) == {}
-    data_spec = plan.datasets[TASK]
-    result_file = job_dir(tmp_path, data_spec) / "result.json"
-    stored = json.loads(result_file.read_text())
-    result_file.write_text(json.dumps({**stored, "fingerprint": "0123456789abcdef"}))  # as a rebuild on another CPU
+    made_on_data = [*plan.weighs.values(), *plan.trains.values()]
+    for spec in made_on_data:  # as if made on a build of the dataset collected on another CPU
+        path = job_dir(tmp_path, spec) / "result.json"
+        path.write_text(json.dumps({**json.loads(path.read_text()), "dataset_fingerprint": "0123456789abcdef"}))
     need = to_run(plan, tmp_path)
-    assert set(need.values()) == {"earlier build"}
-    assert set(need) == {s.key for s in (*plan.weighs.values(), *plan.trains.values())}
+    assert need == {s.key: "earlier build" for s in made_on_data}
+    log = run_plan(plan, SerialExecutor(), tmp_path)
+    assert log.ran == len(made_on_data) and to_run(plan, tmp_path) == {}
 
 
 def _row(method, seed, reward, cost, status="ok"):

@@ -153,13 +153,24 @@ def write_json_atomic(path: Path, obj: Any) -> None:
         tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=float))
 
 
+def earlier_build(cache: str | os.PathLike, spec: JobSpec, result: dict) -> bool:
+    """A weigh or train result made on another build of its dataset than the stored one (its
+    first dependency): a rebuilt dataset reruns its whole column, so no table mixes builds.
+    Results from before jobs recorded the fingerprint are not judged."""
+    made_on = result.get("dataset_fingerprint")
+    if made_on is None or not spec.deps or spec.deps[0].kind != "dataset":
+        return False
+    current = (cached_result(cache, spec.deps[0]) or {}).get("fingerprint")
+    return current is not None and made_on != current
+
+
 def run_job(spec: JobSpec, cache: str) -> dict[str, Any]:
     """Run one job (or return its stored result when its files are there too). Never raises:
     failures come back as a result with ``status: failed`` and are not stored, so a rerun tries
     again. A job that ran again over a stored result (its files were missing) replaces it."""
     root = str(Path(cache).resolve())
     done = cached_result(root, spec)
-    if done is not None and artifacts_present(root, done):
+    if done is not None and artifacts_present(root, done) and not earlier_build(root, spec, done):
         return {**done, "cached": True}
     folder = job_dir(root, spec)
     folder.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,7 @@ from typing import Any, Callable
 from diam.bench.estimate import learner_default
 from diam.bench.executors import Executor, iter_specs
 from diam.bench.experiments import Experiment, Overrides, Scale
-from diam.bench.jobs import JobSpec, artifacts_present, cached_result
+from diam.bench.jobs import JobSpec, artifacts_present, cached_result, earlier_build
 from diam.errors import DiamError
 from diam.utils_io import atomic_path
 
@@ -180,17 +180,6 @@ class RunLog:
     started: float = field(default_factory=time.perf_counter)
 
 
-def _earlier_build(cache: str | os.PathLike, spec: JobSpec, result: dict) -> bool:
-    """A weigh or train result made on another build of its dataset than the stored one (its
-    first dependency): a rebuilt dataset reruns its whole column, so no table mixes builds.
-    Results from before jobs recorded the fingerprint are not judged."""
-    made_on = result.get("dataset_fingerprint")
-    if made_on is None or not spec.deps or spec.deps[0].kind != "dataset":
-        return False
-    current = (cached_result(cache, spec.deps[0]) or {}).get("fingerprint")
-    return current is not None and made_on != current
-
-
 def to_run(plan: Plan, cache: str | os.PathLike) -> dict[str, str]:
     """The jobs a run must do, key -> why: "new" (no stored result), "files missing" (a stored
     result whose dataset or weights file is gone, e.g. in a clean clone, that a job which runs
@@ -206,7 +195,7 @@ def to_run(plan: Plan, cache: str | os.PathLike) -> dict[str, str]:
             r = cached_result(cache, s)
             if r is None:
                 need[s.key] = "new"
-            elif _earlier_build(cache, s, r):
+            elif earlier_build(cache, s, r):
                 need[s.key] = "earlier build"
             elif s.key in wanted and not artifacts_present(cache, r):
                 need[s.key] = "files missing"
