@@ -35,6 +35,19 @@ def test_bc_learns_save_load_and_evaluate(tmp_path, ball_dataset):
         rollout_return(model, "diam/BallCircle-v0", seed=3), rel=1e-6)
 
 
+def test_learn_leaves_no_folder_in_the_temp_directory(tmp_path, monkeypatch, ball_dataset, capsys):
+    """SB3's default logger makes an empty SB3-<time> folder in the temp directory on every
+    ``learn`` (one per bench job); the offline learners' default logger has no folder. Verbose
+    still prints SB3's table."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    BC("MlpPolicy", dataset=ball_dataset, seed=0).learn(20, log_interval=10)
+    BC("MlpPolicy", dataset=ball_dataset, seed=0, verbose=1).learn(20, log_interval=10)
+    assert list(tmp_path.iterdir()) == []
+    assert "gradient_steps" in capsys.readouterr().out
+
+
 def test_callbacks_and_early_stop(tmp_path, ball_dataset):
     model = BC("MlpPolicy", env=make_env("diam/BallCircle-v0"), dataset=ball_dataset, seed=0)
     eval_cb = EvalCallback(make_env("diam/BallCircle-v0"), eval_freq=20, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)

@@ -12,6 +12,7 @@ every saved attribute must be JSON-able or one of the kinds that module stores.
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -460,7 +461,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._num_timesteps_at_start = self.num_timesteps
         self._total_timesteps = self.num_timesteps + total_timesteps
         if not self._custom_logger:
-            self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+            self._logger = self._default_logger(tb_log_name, reset_num_timesteps)
         self._plan_critic_warmup(total_timesteps)
         scheduled = self._scheduled_optimizers() if callable(self.learning_rate) else []  # checked before any work
         callback = self._init_offline_callback(callback, progress_bar, total_timesteps)
@@ -490,6 +491,16 @@ class OfflineAlgorithm(BaseAlgorithm):
         self.policy.set_training_mode(False)
         callback.on_training_end()
         return self
+
+    def _default_logger(self, tb_log_name: str, reset_num_timesteps: bool):
+        """SB3's logger for ``learn`` without one set: stdout when verbose, TensorBoard when asked.
+        Without TensorBoard SB3's ``configure`` makes an empty ``SB3-<time>`` folder in the temp
+        directory on every call (one per bench job); this logger has no folder."""
+        if self.tensorboard_log is not None:
+            return utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        from stable_baselines3.common.logger import HumanOutputFormat, Logger
+
+        return Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if self.verbose >= 1 else [])
 
     def _scheduled_optimizers(self) -> list[tuple[dict, float]]:
         """The parameter groups a ``learning_rate`` schedule drives, each with its rate per unit of
