@@ -351,7 +351,7 @@ def run_command(plan, cache, tasks=None) -> str:
 
 
 def _remaining(plan, cache) -> list[str]:
-    """Which jobs have no result yet, per task, and the command that runs them."""
+    """Which jobs are to run, per task, and the command that runs them."""
     from diam.bench.estimate import duration, estimate
     from diam.bench.runner import STAGE_NAMES, to_run
 
@@ -364,7 +364,14 @@ def _remaining(plan, cache) -> list[str]:
             if spec.key in need:
                 counts = per_task.setdefault(spec.params["task"], dict.fromkeys(STAGE_NAMES, 0))
                 counts[kind] += 1
-    lines = [f"{len(need)} of {plan.n_jobs} jobs have no result yet:", "",
+    reasons = list(need.values())
+    if set(reasons) == {"new"}:
+        head = f"{len(need)} of {plan.n_jobs} jobs have no result yet:"
+    else:  # stored results rerun too: say why, so an earlier build does not read as a gap
+        head = (f"{len(need)} of {plan.n_jobs} jobs are to run ({reasons.count('new')} without a result, "
+                f"{reasons.count('files missing')} for their missing files, {reasons.count('earlier build')} made on an "
+                "earlier build of their dataset):")
+    lines = [head, "",
              "| Task | " + " | ".join(STAGE_NAMES) + " |", "|---|" + "---|" * len(STAGE_NAMES)]
     lines += [f"| {task_base(t)} | " + " | ".join(str(c[k]) for k in STAGE_NAMES) + " |" for t, c in per_task.items()]
     tasks = [t for t in plan.tasks if t in per_task]
@@ -454,6 +461,11 @@ def claims_table(agg, tasks, methods) -> list[str]:
         cells = [per_task[t][i][1] for t in tasks]
         lines.append(f"| {name} | " + " | ".join("n/a" if c is None else f"{'yes' if c[0] else '**no**'} ({c[1]})" for c in cells) + " |")
     return lines
+
+
+def _section(title: str, table: list[str], note: str) -> list[str]:
+    """A report section: its heading, table lines and the note under them; nothing without a table."""
+    return ["", f"## {title}", "", *table, "", note] if table else []
 
 
 def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
@@ -560,18 +572,14 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
         f"Normalized reward and cost, mean ± std over seeds. **Bold**: safe (every mean normalized cost <= 1); "
         f"{UNSAFE_MARK}: unsafe; (k/n safe) after a reward: only k of the n seeds were safe on their own." + (" [x]: the paper's number." if reference else "")
     )
-    claims = claims_table(agg, tasks, methods)
-    if claims:
-        md += ["", "## The paper's claims, checked", "", *claims, "",
-               "Safe: every mean normalized cost <= 1 (DIAM's row counts seeds). \"Improves\": safe beats unsafe; "
-               "between two safe policies the more rewarding wins, between two unsafe ones the lower worst cost "
-               "(reward/worst cost, without -> with DIAM)."]
-    estimates = estimates_table(rows, tasks, methods)
-    if estimates:
-        md += ["", "## What the Lagrangian learners read", "", *estimates, "",
-               "Estimate: the episode cost the multiplier compared with the limit, mean over the last 1,000 gradient steps; "
-               "measured: the evaluation's mean episode cost. Target ratio 0.8-1.5 where the limit binds (a policy near "
-               "or above it); below it, an estimate under the limit leaves the multiplier at 0 whatever the ratio."]
+    md += _section("The paper's claims, checked", claims_table(agg, tasks, methods),
+                   "Safe: every mean normalized cost <= 1 (DIAM's row counts seeds). \"Improves\": safe beats unsafe; "
+                   "between two safe policies the more rewarding wins, between two unsafe ones the lower worst cost "
+                   "(reward/worst cost, without -> with DIAM).")
+    md += _section("What the Lagrangian learners read", estimates_table(rows, tasks, methods),
+                   "Estimate: the episode cost the multiplier compared with the limit, mean over the last 1,000 gradient steps; "
+                   "measured: the evaluation's mean episode cost. Target ratio 0.8-1.5 where the limit binds (a policy near "
+                   "or above it); below it, an estimate under the limit leaves the multiplier at 0 whatever the ratio.")
     infeasible = [k for k, v in weigh_info.items() if v.get("status") == "infeasible"]
     if infeasible:
         md.append("")

@@ -89,12 +89,10 @@ def load_weights(path: str | os.PathLike, ds: OfflineDataset) -> tuple[np.ndarra
         raise DiamError(f"weights {path} must be numbers, got dtype {weights.dtype}")
     if weights.shape != (n_traj,):
         raise DiamError(f"weights {path} have shape {weights.shape}, the dataset has {n_traj} trajectories")
-    if not np.isfinite(weights).all() or (weights < 0).any():
+    if not np.isfinite(weights).all() or (weights < 0).any() or weights.max() <= 0:
         raise DiamError(f"weights {path} must be finite, >= 0 and not all 0")
     # Scaled by the largest first, so weights near the float limit neither overflow nor "sum to 0".
-    scaled = weights / weights.max() if weights.max() > 0 else weights
-    if scaled.sum() <= 0:
-        raise DiamError(f"weights {path} must be finite, >= 0 and not all 0")
+    scaled = weights / weights.max()
     if fp is None:  # (after the checks, so a refused file gives its error line alone)
         kind = "(.npy) have" if path.suffix == ".npy" else "(.h5, its dataset_fingerprint attribute gone) have"
         print(f"warning: weights {path} {kind} no dataset fingerprint, so nothing checks they were made for "

@@ -309,17 +309,13 @@ class OfflineAlgorithm(BaseAlgorithm):
                 "dones": as_t(dones),
             }
             self._initial_observations = as_t(ds.observations[self._start_rows])
+            traj = Trajectories.from_dataset(ds) if self.uses_returns_to_go or self.uses_episode_lengths else None
             if self.uses_returns_to_go:
-                traj = Trajectories.from_dataset(ds)
                 cut = ds.timeouts[traj.starts + traj.lengths - 1]
                 self._tensors["reward_to_go"] = as_t(discounted_to_go(ds.rewards, traj, self.gamma, cut)[:, None])
                 self._tensors["cost_to_go"] = as_t(discounted_to_go(ds.costs, traj, self.gamma, cut))
-            if self.uses_episode_lengths:
-                traj = Trajectories.from_dataset(ds)
-                lengths = np.zeros(len(ds.rewards), dtype=np.float32)
-                for start, length in zip(traj.starts, traj.lengths):
-                    lengths[start:start + length] = length
-                self._tensors["episode_length"] = as_t(lengths[:, None])
+            if self.uses_episode_lengths:  # trajectories are consecutive runs of rows, in order
+                self._tensors["episode_length"] = as_t(np.repeat(traj.lengths, traj.lengths)[:, None])
         return self._tensors
 
     @property
