@@ -173,6 +173,11 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     "CarRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     "BallRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     "BallCircle": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
+    # The schedule recipes' budgets per task (RECIPES) spread over four agents: CarCircle's and
+    # DroneRun's agents learned slowest at 200k steps, the drones flip at PPO's initial noise.
+    "CarCircle": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000),
+    "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000, log_std_init=-1.0),
+    "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
     # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
     # 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density
     # grid that caps the crash cluster near the origin: 25 per cell of 20 x 20 leaves about a third
