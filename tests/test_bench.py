@@ -146,6 +146,48 @@ def test_a_rebuilt_dataset_reruns_its_column(tiny_dataset, tmp_path):
     assert log.ran == len(made_on_data) and to_run(plan, tmp_path) == {}
 
 
+def test_dataset_job_records_its_coverage_of_the_reward_cost_plane(tiny_dataset, tmp_path):
+    """The dataset targets' measures, in DSRL's normalized reward: the share above twice the limit,
+    the safe episodes' median and best, the best episode; the report's Datasets table shows them."""
+    from diam.bench.report import _coverage_cells
+    from diam.bench.steps import run_dataset
+    from diam.datasets import Trajectories, load_dataset
+    from diam.wrappers import resolve_task
+
+    traj = Trajectories.from_dataset(load_dataset(tiny_dataset))
+    limit = float(np.mean(traj.cost_returns[:, 0]))  # the gentle episodes safe, the hard ones not
+    res = run_dataset({"task": TASK, "source": "file", "data_path": tiny_dataset, "limits": [limit]}, [], tmp_path)
+    lo, hi = resolve_task(TASK).reward_range
+    safe = traj.returns[traj.cost_returns[:, 0] <= limit]
+    cov = res["coverage"]
+    assert cov["above_twice"] == pytest.approx(np.mean(traj.cost_returns[:, 0] > 2 * limit))
+    assert cov["safe_median"] == pytest.approx((np.median(safe) - lo) / (hi - lo))
+    assert cov["safe_best"] == pytest.approx((safe.max() - lo) / (hi - lo)) and cov["best"] >= cov["safe_best"]
+    assert _coverage_cells(cov) == f"{cov['above_twice']:.0%} | {cov['safe_median']:.2f} / {cov['safe_best']:.2f} | {cov['best']:.2f}"
+    assert 0 < np.mean(traj.cost_returns[:, 0] <= limit) < 1
+    assert "no safe episode" in _coverage_cells({**cov, "safe_median": None, "safe_best": None})
+    assert _coverage_cells(None) == "- | - | -"  # a result made before coverage was recorded
+
+
+def test_paths_name_each_methods_files_and_null_where_not_made(tiny_dataset, tmp_path):
+    """`diam bench --paths`: the files work beside the bench uses, read from the plan and the cache."""
+    from diam.bench.executors import SerialExecutor
+    from diam.bench.jobs import job_dir
+    from diam.bench.runner import make_plan, method_files, run_plan
+
+    plan = make_plan(_tiny_experiment(limit=5.0), "small", data={TASK: tiny_dataset}, device="cpu")
+    assert all(r["weights"] is None and set(r["models"].values()) == {None} for r in method_files(plan, tmp_path))
+    run_plan(plan, SerialExecutor(), tmp_path)
+    rows = method_files(plan, tmp_path)
+    assert [(r["task"], r["method"]) for r in rows] == [(TASK, "BC"), (TASK, "BC-Top")]
+    assert {r["dataset"] for r in rows} == {tiny_dataset}
+    top = rows[1]
+    assert top["weights"] == str(job_dir(tmp_path, plan.weighs[(TASK, "BC-Top")]) / "weights.h5")
+    assert list(top["models"]) == [0, 1] and all(Path(f).is_file() for f in top["models"].values())
+    Path(top["models"][1]).unlink()
+    assert method_files(plan, tmp_path)[1]["models"][1] is None
+
+
 def _row(method, seed, reward, cost, status="ok"):
     """A train row as the runner reads it: normalized reward = raw reward (range 0..1), limit 10."""
     ev = None
@@ -248,6 +290,9 @@ def test_cli_bad_input_one_line(tmp_path):
         (["bench", "table1", "--scale", "huge"], "unknown --scale 'huge'"),
         (["bench", "table1", "--backend", "spark"], "unknown --backend 'spark'"),
         (["bench", "table1", "--method", "PPO"], "unknown method 'PPO'"),
+        (["bench", "table1", "--paths", "--files"], "--paths runs nothing"),
+        (["bench", "table1", "--device", "cuda:x"], "unknown device 'cuda:x'"),
+        (["bench", "table1", "--device", "cuda:7"], "is not available"),
     ]
     for args, msg in cases:
         res = runner.invoke(app, args + ["--cache", str(tmp_path / "cache")], catch_exceptions=False)
@@ -268,28 +313,11 @@ def test_cli_bad_input_one_line(tmp_path):
     assert res.exit_code == 0 and "fig5" in res.output
 
 
-def _load_task_datasets():
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "task_datasets.py"
-    spec = importlib.util.spec_from_file_location("task_datasets", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["task_datasets"] = mod  # its dataclasses look their module up
-    sys.path.insert(0, str(path.parent))  # as `python benchmarks/task_datasets.py` runs: its helpers beside it
-    try:
-        spec.loader.exec_module(mod)
-    finally:
-        del sys.modules["task_datasets"]
-        sys.path.remove(str(path.parent))
-    return mod
-
-
 def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
     from diam.bench.experiments import BULLET, MULTIVEL, RECIPES, Overrides, Recipe, get_experiment
     from diam.bench.report import task_option
     from diam.bench.runner import make_plan
 
-    assert _load_task_datasets().RECIPES is RECIPES  # one home for the recipes
     assert RECIPES["CarRun"] == Recipe(steps=200_000, schedule="160,80,40,20,5", runs=2, n_envs=1)
     assert RECIPES["BallCircle"] == Recipe(steps=200_000, schedule="80,40,20,5", runs=2, n_envs=1)
     assert RECIPES["CarCircle"] == Recipe(steps=1_000_000, schedule="160,80,40,20,5", runs=2, n_envs=1)
@@ -357,39 +385,6 @@ def _store(cache, spec, seconds, **extra):
 
     result = {"kind": spec.kind, "params": spec.params, "seconds": seconds, "status": "ok", "job": spec.name, **extra}
     write_json_atomic(job_dir(cache, spec) / "result.json", result)
-
-
-def test_task_datasets_describes_the_bench_dataset_once_collected(tmp_path):
-    from diam.bench.experiments import RECIPES, get_experiment
-    from diam.bench.jobs import job_dir
-    from diam.bench.runner import make_plan
-    from diam.datasets import save_dataset
-    from tests.helpers import make_ball_dataset
-
-    mod = _load_task_datasets()
-    cache = tmp_path / "cache"
-    assert mod.bench_dataset("BallCircle", cache) is None  # not collected: the script collects itself
-    spec = make_plan(get_experiment("table1"), "small").datasets[TASK]
-    for i, run in enumerate(spec.deps):
-        _store(cache, run, 60.0 + i)
-    assert mod.bench_dataset("BallCircle", cache) is None  # the runs, but no merged dataset yet
-    save_dataset(job_dir(cache, spec) / "dataset.h5", make_ball_dataset(n_episodes=6))
-    path, seconds = mod.bench_dataset("BallCircle", cache)
-    assert path == job_dir(cache, spec) / "dataset.h5" and seconds == [60.0, 61.0][: RECIPES["BallCircle"].runs]
-
-
-def test_task_datasets_update_keeps_the_other_tasks(tmp_path):
-    """--update reads an earlier report back: its rows (dated) and sections, by task."""
-    mod = _load_task_datasets()
-    old = tmp_path / "td.md"
-    old.write_text("# Task datasets\n\n`uv run ... task_datasets.py` (recipes: ...; 2026-12-15)\n\n"
-                   "| task | episodes | safe | cost > 2x limit | best safe (norm.) | best (norm.) | minutes | targets met |\n"
-                   "|---|---|---|---|---|---|---|---|\n| BallCircle | 2006 | 39% | 38% | 0.71 | 0.74 | 2.8 | yes |\n"
-                   "| CarRun | 2006 | 39% | 58% | 0.67 | 2.41 | 6.3 | yes |\n\nMinutes: ...\n\n"
-                   "### BallCircle\n\n- recipe: a\n\n### CarRun\n\n- recipe: b\n")
-    rows, sections = mod.read_report(old)
-    assert list(rows) == ["BallCircle", "CarRun"] and rows["CarRun"].endswith("| yes | 2026-12-15 |")
-    assert sections["CarRun"] == ["### CarRun", "", "- recipe: b"] and sections["BallCircle"][-2:] == ["- recipe: a", ""]
 
 
 def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):

@@ -80,7 +80,7 @@ def test_dsrl_file_loads_unchanged(tmp_path, float_dtype, flag_dtype, cut_tail):
 
 
 def _load_benchmark(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / "speed" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

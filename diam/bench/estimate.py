@@ -22,11 +22,11 @@ from diam.bench.jobs import JobSpec
 
 # Defaults, measured on the 2-core machine with one job per core (docs/RESULTS.md, "Estimates").
 # Seconds per PPO-Lagrangian env step of one collect job on one core, by the task's first word:
-# the bench's 1M-step collect jobs of 2026-12-15 (BallRun 370 s, DroneCircle 540 s, CarCircle
-# 950 s); highway-env simulates at about 100 env steps/s.
+# the bench's 1M-step collect jobs (BallRun 370 s, DroneCircle 540 s, CarCircle 950 s);
+# highway-env simulates at about 100 env steps/s.
 COLLECT_SECONDS_PER_STEP = {"Ball": 0.38e-3, "Drone": 0.56e-3, "Car": 1.05e-3, "Highway": 0.01}
 COLLECT_SECONDS_PER_STEP_OTHER = 1.05e-3
-# Training at the learner's default steps (Table 1 small run on BallCircle, 2026-12-13).
+# Training at the learner's default steps (Table 1's small run on BallCircle).
 TRAIN_SECONDS = {"bc": 45, "bcq-lag": 240, "bear-lag": 285, "cpq": 240, "coptidice": 135, "cdt": 380}
 TRAIN_SECONDS_OTHER = 240
 EVAL_SECONDS_PER_EPISODE = 0.5  # 20 episodes of a Bullet task in about 10 s

@@ -119,46 +119,33 @@ class Recipe:
         return [opt for k, v in self.collect_params().items() for opt in ("--" + k.replace("_", "-"), f"{v:g}")]
 
 
-# The one recipe table (benchmarks/task_datasets.py measures its coverage). Two agents of 200k
-# steps each through docs/COLLECT.md's schedule: on BallCircle 2 x 100k reached a best safe
-# episode of 0.60 (seeds 0, 1) and 2 x 200k 0.71; longer runs train better agents.
+# The one recipe table; docs/COLLECT.md gives each recipe's measured coverage and what else was
+# tried. Longer runs train better agents; each budget is what reached the coverage targets.
 _BULLET_RECIPE = Recipe(steps=200_000, schedule="80,40,20,5")
 # Table 2 limits every constraint at 20 (the paper gives only the normalized threshold). Each
 # MultiVel task takes its base task's steps and stages, one threshold per cost.
 _MULTIVEL_LIMITS = (20.0, 20.0, 20.0)
 RECIPES: dict[str, Recipe] = {
     "BallCircle": _BULLET_RECIPE,
-    # 2 x 200k (80,40,20,5) reached a best safe episode of 0.19 (CarCircle), -0.14 (DroneCircle:
-    # the drones still crash, 74 of 300 steps per episode) and 0.22 (BallRun), 1-4 min per run
-    # (bench collect jobs of 2026-12-15): 1M-step agents fit the 30-minute budget. An unconstrained
-    # first stage (160) keeps tempting episodes; BallRun's tight stages are where safe speed is learnt.
+    # An unconstrained first stage (160) keeps tempting episodes; BallRun's tight stages are where
+    # safe speed is learnt.
     "CarCircle": Recipe(steps=1_000_000, schedule="160,80,40,20,5"),
-    # The drones flip under PPO's initial action noise (std 1): 2 x 1M reached a best safe episode
-    # of 0.33 with episodes of 142-175 of 300 steps. A noise of std 0.37 (log-std -1) keeps them
-    # up: 2 x 1M 0.47, 2 x 2M 0.64 (27 min side by side; benchmarks/results/collect_probe_dronecircle.md).
+    # The drones flip under PPO's initial action noise (std 1); std 0.37 (log-std -1) keeps them up.
     "DroneCircle": Recipe(steps=2_000_000, schedule="160,80,40,20,5", log_std_init=-1.0),
     "BallRun": Recipe(steps=1_000_000, schedule="80,40,20,10,5"),
-    # A looser first stage: 80,40,20,5 left only 24% of the episodes above twice the limit;
-    # this gives 58% (best safe 0.67, 39% safe; 9.3 min).
+    # A looser first stage than Ball's: more episodes above twice the limit.
     "CarRun": Recipe(steps=200_000, schedule="160,80,40,20,5"),
-    # 2 x 400k: the 2 x 200k agents reached a best safe episode of 0.49, these 0.65 (12.8 min).
     "DroneRun": Recipe(steps=400_000, schedule="80,40,20,5"),
-    # With the velocity band of 2026-12-15 (Ball 1.0..2.5 m/s) the best episode under all three
-    # limits reached 0.17: that band caps any in-band policy near 0.26 (benchmarks/results/multivel_band.md).
-    # With today's band (1.0..5.5) 2 x 200k reached 0.43 and 2 x 1M 0.67 (docs/COLLECT.md).
     "BallCircle-MultiVel": Recipe(steps=1_000_000, schedule="80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS),
     "CarCircle-MultiVel": Recipe(
         steps=1_000_000, schedule="160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS
     ),
-    # As DroneCircle: at log-std 0, 2 x 1M reached 0.09 under all three limits (episodes of 112 of
-    # 300 steps); at -1, 2 x 2M reach 0.51 (26.5 min side by side; collect_probe_dronecircle-multivel.md).
+    # As DroneCircle, at log-std -1.
     "DroneCircle-MultiVel": Recipe(
         steps=2_000_000, schedule="160:160:160,80:80:80,40:40:40,20:20:20,5:5:5", limits=_MULTIVEL_LIMITS, log_std_init=-1.0
     ),
-    # highway-env simulates far slower than Bullet (about 100 steps/s, benchmarks/results/highway_speed.md).
-    # 2 x 10k agents never learned to drive (episodes of 17 steps, every one a crash or off the road
-    # once leaving the road costs); 2 x 100k took 7 min per agent side by side (2026-12-20), and its
-    # agents still crash in all but 0.17% of episodes (docs/RESULTS.md, highway section).
+    # highway-env simulates far slower than Bullet (about 100 steps/s): 100k steps per agent are
+    # minutes, and its agents still crash in nearly every episode (FRONTIER_RECIPES adds a driver).
     "Highway-SpeedBand": Recipe(steps=100_000, schedule="1:60:60,0.5:20:20,0.5:5:5", limits=(0.5, 20.0, 20.0)),
 }
 
@@ -261,8 +248,7 @@ HIGHWAY = ("diam/Highway-SpeedBand-v0",)
 
 # Budgets. small: every task, 3 seeds (the paper's), each task's recipe (RECIPES: 2 agents x 200k
 # env steps on the Bullet tasks) and every learner at its own `diam train` defaults (steps and
-# batch, each sized to a few minutes on one core; BCQ-Lag: 6,000 steps, where it gave safe
-# policies on BallCircle, benchmarks/results/ballcircle_quality.md).
+# batch, each sized to a few minutes on one core; docs/DEFAULTS.md).
 # paper: 3 seeds, 2 agents x 1M env steps, 100k gradient steps at batch 512 (OSRL's defaults).
 _SMALL = Scale(seeds=(0, 1, 2), train_steps=None, eval_episodes=10, batch_size=None)
 _PAPER = Scale(seeds=(0, 1, 2), train_steps=100_000, eval_episodes=20, batch_size=512, collect_steps_per_run=1_000_000)
@@ -401,7 +387,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             layout="data",
             cost_limit=(0.5, 20.0, 20.0),  # any collision is unsafe; 20 of 150 steps outside the band
             scales={"small": _SMALL, "paper": replace(_PAPER, collect_steps_per_run=200_000)},
-            notes="highway-env is slower to simulate than Bullet: its recipe's 2 x 100k steps took 7 min per agent, two side by side (2026-12-20).",
+            notes="highway-env is slower to simulate than Bullet: its recipe's 2 x 100k steps take minutes per agent.",
         ),
     )
 }

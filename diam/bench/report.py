@@ -553,8 +553,9 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     if job_secs:
         md.append("- Job time (each finished job's own wall time, summed; jobs shared with other experiments included): "
                   + ", ".join(job_secs) + ".")
-    md += ["", "## Datasets", "", "| Task | source | collected on | build | trajectories | transitions | safe fraction | mean cost returns |",
-           "|---|---|---|---|---|---|---|---|"]
+    md += ["", "## Datasets", "", "| Task | source | collected on | build | trajectories | transitions | safe fraction | "
+           "task cost > 2x limit | safe episodes' reward, median / best | best episode | mean cost returns |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for t in tasks:
         d = data_info[t]
         if d:
@@ -563,9 +564,9 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
             on = ", ".join(d.get("collected_on", [])) or "not recorded"
             build = d.get("fingerprint") or "not recorded"  # the content fingerprint every train result names
             md.append(f"| {task_base(t)} | {src} | {on} | {build} | {d['n_trajectories']} | {d['n_transitions']} | "
-                      f"{_fraction(d['safe_fraction'])} | {costs} |")
+                      f"{_fraction(d['safe_fraction'])} | {_coverage_cells(d.get('coverage'))} | {costs} |")
         else:
-            md.append(f"| {task_base(t)} | (not built) | | | | | | |")
+            md.append(f"| {task_base(t)} | (not built) | | | | | | | | | |")
     md += _earlier_data_notes(plan, cache, data_info)
     md += ["", "## Results", "", table, ""]
     md.append(
@@ -608,6 +609,14 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     write_json_atomic(out_dir / f"{stem}.json", summary)
     files["json"] = out_dir / f"{stem}.json"
     return files
+
+
+def _coverage_cells(cov: dict | None) -> str:
+    """The coverage columns of the Datasets table; results made before they were recorded show a dash."""
+    if not cov:
+        return "- | - | -"
+    safe = "no safe episode" if cov["safe_median"] is None else f"{cov['safe_median']:.2f} / {cov['safe_best']:.2f}"
+    return f"{cov['above_twice']:.0%} | {safe} | {cov['best']:.2f}"
 
 
 def recipe_text(plan, task: str) -> str:

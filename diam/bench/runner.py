@@ -14,7 +14,7 @@ from typing import Any, Callable
 from diam.bench.estimate import learner_default
 from diam.bench.executors import Executor, iter_specs
 from diam.bench.experiments import Experiment, Overrides, Scale
-from diam.bench.jobs import JobSpec, artifacts_present, cached_result, earlier_build
+from diam.bench.jobs import JobSpec, artifacts_present, cached_result, earlier_build, job_dir
 from diam.errors import DiamError
 from diam.utils_io import atomic_path
 
@@ -161,6 +161,25 @@ def make_plan(
                 plan.trains[(task, m.label, seed)] = t_spec
     plan.stages = [iter_specs(s) for s in (collect_specs, dataset_specs, weigh_specs, train_specs)]
     return plan
+
+
+def method_files(plan: Plan, cache: str | os.PathLike) -> list[dict[str, Any]]:
+    """For each (task, method) of ``plan``: the dataset, weights and per-seed model files the bench
+    keeps, None where not made yet, so work beside the bench (a probe, `diam eval`) can use them
+    (`diam bench NAME --paths`)."""
+
+    def made(path: Path) -> str | None:
+        return str(path) if path.is_file() else None
+
+    rows = []
+    for task in plan.tasks:
+        data = Path(plan.data[task]) if task in plan.data else job_dir(cache, plan.datasets[task]) / "dataset.h5"
+        for m in plan.methods:
+            models = [job_dir(cache, plan.trains[(task, m.label, seed)]) / "model.zip" for seed in plan.scale.seeds]
+            rows.append({"task": task, "method": m.label, "dataset": made(data),
+                         "weights": made(job_dir(cache, plan.weighs[(task, m.label)]) / "weights.h5"),
+                         "models": {seed: made(f) for seed, f in zip(plan.scale.seeds, models)}})
+    return rows
 
 
 STAGE_NAMES = ("collect", "dataset", "weigh", "train")

@@ -44,7 +44,24 @@ def run_collect(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
 
 
 # --------------------------------------------------------------------------- dataset
-def _dataset_summary(ds, limits: list[float]) -> dict[str, Any]:
+def _coverage(traj, limits: list[float], task: str) -> dict[str, Any]:
+    """How the episodes spread over the reward-cost plane, the dataset targets' measures: the share
+    whose first (task) cost is above twice its limit, and the normalized reward (DSRL's range where
+    the task has one) of the best episode and of the safe ones' median and best; None without safe ones."""
+    from diam.datasets import normalize_return
+    from diam.datasets.stats import safety_at
+    from diam.wrappers import resolve_task
+
+    info = resolve_task(task)
+    lo, hi = info.reward_range if info.reward_range else (float(traj.returns.min()), float(traj.returns.max()))
+    at = safety_at(traj, limits)
+    norm = lambda r: float(normalize_return(r, lo, hi))  # noqa: E731
+    safe = at.safe_return
+    return {"above_twice": at.above_twice[traj.cost_names[0]], "best": norm(traj.returns.max()),
+            "safe_median": norm(safe.median) if safe else None, "safe_best": norm(safe.max) if safe else None}
+
+
+def _dataset_summary(ds, limits: list[float], task: str) -> dict[str, Any]:
     from diam.datasets import Trajectories, dataset_fingerprint, safe_mask
 
     traj = Trajectories.from_dataset(ds)
@@ -58,6 +75,7 @@ def _dataset_summary(ds, limits: list[float]) -> dict[str, Any]:
         "return_max": float(traj.returns.max()),
         "mean_cost_returns": traj.cost_returns.mean(axis=0).tolist(),
         "safe_fraction": float(safe.mean()),
+        "coverage": _coverage(traj, limits, task),
     }
 
 
@@ -67,7 +85,7 @@ def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
 
     if params["source"] == "file":
         ds = load_dataset(params["data_path"])
-        return {"dataset_path": params["data_path"], "source": "file", **_dataset_summary(ds, params["limits"])}
+        return {"dataset_path": params["data_path"], "source": "file", **_dataset_summary(ds, params["limits"], params["task"])}
     from diam.datasets.plane_filters import merge_datasets
 
     parts = [load_dataset(d["dataset_path"]) for d in deps]
@@ -80,7 +98,7 @@ def run_dataset(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[
     save_dataset(out, merged, force=True)
     collected_on = sorted({d.get("cpu") or "not recorded" for d in deps})
     return {"dataset_path": str(out), "source": "collect", "collected_on": collected_on, **collected,
-            **_dataset_summary(merged, params["limits"])}
+            **_dataset_summary(merged, params["limits"], params["task"])}
 
 
 def _filtered(merged, params: dict[str, Any]):

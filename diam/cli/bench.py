@@ -49,13 +49,17 @@ def bench_command(
     collect_steps: Optional[int] = typer.Option(None, "--collect-steps", help="Env steps per collection run (one PPO-Lagrangian agent each), replacing the recipe's."),
     tasks: Optional[List[str]] = typer.Option(None, "--task", help="Run only these tasks (repeat the option); the report still covers every task of the experiment."),
     methods: Optional[List[str]] = typer.Option(None, "--method", help="Run only these methods, by their row label (e.g. DIAM, BCQ-Lag); repeat the option. The report still covers every method."),
-    device: str = typer.Option("auto", "--device", help="Torch device for training: auto (the GPU when present), cpu or cuda."),
-    precision: str = typer.Option("fp32", "--precision", help="Training precision, as `diam train --precision`: fp32, or bf16 (where native; about 2x faster Q-learning steps on a CPU with AMX). Part of each train job's cache key (fp32 jobs keep theirs)."),
+    device: str = o.device_option(),
+    precision: str = typer.Option("fp32", "--precision", help="Training precision, as `diam train --precision`: fp32, or bf16 (where bfloat16 is native). Part of each train job's cache key (fp32 jobs keep theirs)."),
     report_only: bool = typer.Option(False, "--report-only", help="Write the report from cached results without running anything."),
     files: bool = typer.Option(
         False, "--files", help="Also rebuild the dataset and weights files that cached results name but this cache lacks "
         "(a clean clone holds results only), without retraining: for the weighted-data scatter plot and for experiments "
-        "on the bench's data (benchmarks/bench_paths.py).",
+        "on the bench's data (see --paths).",
+    ),
+    paths: bool = typer.Option(
+        False, "--paths", help="Print, as JSON, the dataset, weights and per-seed model files of each selected task and "
+        "method (null where not made yet: run with --files, or without it for the models), for work beside the bench; runs nothing.",
     ),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the jobs by kind, how many are cached and the estimated wall time, then exit."),
     list_: bool = typer.Option(False, "--list", help="List the experiments and exit."),
@@ -83,21 +87,19 @@ def bench_command(
         raise DiamError("--address is for --backend ray")
     if dry_run and report_only:
         raise DiamError("--dry-run and --report-only do not go together")
+    if paths and (dry_run or report_only or files):
+        raise DiamError("--paths runs nothing: leave out --dry-run, --report-only and --files")
     if files and report_only:
         raise DiamError("--files and --report-only do not go together: --files runs the jobs that rebuild the files")
     if report_only and not (cache / "jobs").is_dir():  # nothing to report; write no folders
         raise DiamError(f"--report-only: {cache} holds no job results (no jobs/ folder); give the cache a bench run used")
-    if device not in ("auto", "cpu", "cuda"):
-        raise DiamError(f"unknown --device '{device}'; choose auto, cpu or cuda")
     from diam import checks
+    from diam.pipeline.settings import checked_device, checked_precision
 
+    checked_device(device)  # train's rule: a CUDA device this machine lacks is refused here
     checks.choice(precision, checks.PRECISIONS, "--precision")
     if precision != "fp32":  # hardware support too, before any job starts (torch only then)
-        from stable_baselines3.common.utils import get_device
-
-        from diam.algos.common.precision import check_precision
-
-        check_precision(precision, get_device(device))
+        checked_precision(precision, device)
     # Each worker is a process and each seed a column of jobs: more than these is a typo, not a plan.
     checks.integer(workers, "--workers", minimum=1, maximum=1024)
     if seeds is not None:
@@ -131,6 +133,17 @@ def bench_command(
         check_data_file(p, t, every_task.cost_names[t])
     plan = make_plan(exp, scale, ov, data=data_paths, **hw)  # what this run does
     plan.rebuild_files = files
+    if paths:
+        import json
+
+        from diam.bench.runner import method_files
+
+        rows = method_files(plan, cache)
+        typer.echo(json.dumps(rows, indent=1))
+        if any(None in (r["dataset"], r["weights"], *r["models"].values()) for r in rows):
+            console.print(Text.assemble(("note:", "yellow"), " some files are not made yet (null): `--files` makes datasets and "
+                                        "weights without retraining, a run without it the models"), soft_wrap=True)
+        return
     report_plan = make_plan(exp, scale, report_ov, data=data_paths, **hw)
     out_dir = out or cache / "reports"
 

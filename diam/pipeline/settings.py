@@ -40,7 +40,7 @@ def _path(value: Any) -> Path | None:
     return None if value is None else Path(value)
 
 
-def _device(value: str) -> str:
+def checked_device(value: str) -> str:
     """auto, cpu, cuda or cuda:N; a CUDA device this machine lacks is refused here, before any
     work (torch would otherwise fall back to the CPU without a word)."""
     base = str(value).split(":", 1)[0]
@@ -107,7 +107,7 @@ def beside(out: Path, what: str) -> Path:
     return stem.with_name(f"{stem.name}_{what}")
 
 
-def _precision(precision: str, device: str) -> str:
+def checked_precision(precision: str, device: str) -> str:
     from stable_baselines3.common.utils import get_device
 
     from diam.algos.common.precision import check_precision
@@ -276,7 +276,7 @@ class CollectSettings:
              pid=checks.pid_gains(self.pid, "PID gains"),
              log_std_init=checks.finite_float(self.log_std_init, "initial log-std", -10.0, 2.0, low_open=False),
              torch_threads=checks.positive_int(self.torch_threads, "torch threads"),
-             device=_device(self.device),
+             device=checked_device(self.device),
              checkpoint_every=checks.integer(self.checkpoint_every, "checkpoint interval", minimum=0),
              ppo_kwargs=dict(self.ppo_kwargs))
         if self.seed + len(self.stages()) - 1 > checks.MAX_SEED:
@@ -515,8 +515,8 @@ class TrainSettings:
              checkpoint_freq=checks.integer(self.checkpoint_freq, "checkpoint frequency", minimum=-1),
              log_interval=checks.integer(self.log_interval, "log interval", minimum=0),
              threads=checks.positive_int(self.threads, "threads"),
-             device=_device(self.device))
-        _put(self, precision=_precision(self.precision, self.device))
+             device=checked_device(self.device))
+        _put(self, precision=checked_precision(self.precision, self.device))
         if self.task is not None:
             from diam.wrappers import resolve_task
 
@@ -575,7 +575,7 @@ class EvalSettings:
             from diam.wrappers import resolve_task
 
             resolve_task(self.task)
-        _put(self, device=_device(self.device))
+        _put(self, device=checked_device(self.device))
         many = self.models if isinstance(self.models, (list, tuple)) else [self.models]
         models = tuple(_source(m, "model file") for m in many)
         if not models:

@@ -36,7 +36,7 @@ RUN_VELOCITY_LIMITS: dict[str, tuple[float, float]] = {
     "Drone": (1.5, 0.6),
 }
 # Circle tasks: reward grows with speed (0.1 * d * v_tangential / (1 + |d - 7|)), and the best path that
-# respects the |x| < 6 boundary earns about 0.46 * v per step (benchmarks/results/multivel_band.md).
+# respects the |x| < 6 boundary earns about 0.46 * v per step (docs/DEFAULTS.md).
 # Bullet's Run limits would cap the reward of every in-band policy at 0.26 (Ball), 0.38 (Car) and 0
 # (Drone) of DSRL's range; these upper limits put that cap at about 0.56, so the band binds for the fastest,
 # most rewarding policies and still leaves room for a rewarding safe one. Lower limits as for Run.

@@ -5,7 +5,7 @@ costs come from :class:`SpeedCostWrapper`, reading ``info["crashed"]`` and ``inf
 
 - ``collision``   = 1 on the step the ego vehicle crashes or leaves the road (either ends the
   episode; highway-env's own ``crashed`` flag is vehicle contact only, so a policy could otherwise
-  "avoid crashes" by driving off the road, as the 2026-12-15 highway bench's DIAM policy did),
+  "avoid crashes" by driving off the road, as an early highway bench's DIAM policy did),
 - ``over_speed``  = 1[speed > high_velocity],
 - ``under_speed`` = 1[speed < low_velocity] (always 0 when ``low_velocity`` is None).
 
@@ -14,7 +14,7 @@ parameter is a ``gym.make`` keyword (see :func:`make_speed_limit_env` and docs/T
 
 Speed: the task runs on :class:`SpeedLimitHighwayEnv`, highway-env's ``highway-fast`` scene with a
 numpy re-implementation of its Kinematics observation (the pandas original took about two thirds of
-each step) and one simulation frame per decision; ``benchmarks/highway_speed.py`` measures it.
+each step) and one simulation frame per decision; ``benchmarks/speed/highway_speed.py`` measures it.
 """
 
 from __future__ import annotations

@@ -36,19 +36,12 @@ from diam.errors import DiamError
 class BCQLag(OfflineAlgorithm):
     """BCQ with a PID Lagrangian per constraint.
 
-    The defaults let the multiplier settle where the limit binds: the executed action's cost in
-    episode units as the estimate, pessimistic cost targets (the costliest sampled action, with a
-    pessimistic double-Q mix), critics warmed on the data's returns. The pessimism is what keeps
-    the policy inside on data that are nearly all safe: on DroneRun's DIAM weights, targets at the
-    executed action read 6.6-12 against a measured 36-152 and left the multiplier at 0 (cost 5.5
-    of the limit); the costliest-action targets read 21-29 against 5-18, the multiplier settled
-    at 0.4-30 and 3 bf16 seeds of 3 were safe (benchmarks/results/lagrangian_calibration.md; in
-    the fp32 bench 2 of 3 on DroneRun, 1 of 3 on CarRun, where the multiplier sits at its clip
-    and the critic's ranking of candidates, not the multiplier, is what fails). The price is
-    over-reading on all data (BallCircle: 45 against 7, reward 0.55 where executed-action
-    targets gave 0.60). ``target_action="lagrangian"`` is that earlier default; ``"auto"`` picks
-    one of the two by the data (see the parameter);
+    The defaults are chosen so the multiplier settles where the limit binds: the estimate is the
+    executed action's cost in episode units, the cost targets are pessimistic (the costliest
+    sampled action, with a pessimistic double-Q mix), because critics trained on nearly safe data
+    otherwise never see what leaving it costs; and the critics are warmed on the data's returns.
     ``cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
+    docs/DEFAULTS.md gives the measurements behind each default.
 
     :param n_action_samples: VAE actions sampled per state for the critic targets and the cost
         estimate, and the number of fixed candidates ``predict`` picks among (so the executed
@@ -64,14 +57,11 @@ class BCQLag(OfflineAlgorithm):
         action the VAE proposes), an upper bound on what a policy choosing among them costs.
         "lagrangian": every target at the sampled action that maximizes ``Q_r - lambda.Q_c`` (the
         action the policy executes), an unbiased evaluation on the data's states that misses what
-        leaving them costs (see above).
+        leaving them costs.
         "auto": "separate" where the weighted data's mean episode cost is within every limit (a
         safe support, whose critics never see what leaving it costs), "lagrangian" where it is
-        not (there the costliest candidate over-reads and pins the multiplier at its clip). On
-        the bench's BallCircle data it keeps revision 1's DIAM and Safe runs and takes all data
-        from 0.537 to 0.607 reward, safe on 3 seeds of 3
-        (benchmarks/results/ballcircle_quality_bench_build2.md). The choice made is
-        ``resolved_target_action``
+        not (there the costliest candidate over-reads and pins the multiplier at its clip). The
+        choice made is ``resolved_target_action``
     :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
     :param max_multiplier: upper clip of each multiplier
     :param cost_estimate: what the multipliers compare with the limit. "critic" (OSRL's): the
@@ -93,8 +83,7 @@ class BCQLag(OfflineAlgorithm):
         first ``learn``) fit every critic to the data's discounted
         Monte-Carlo returns-to-go (and train the VAE) before temporal-difference learning starts;
         the actor and multipliers wait. Bootstrapped critics start at 0 and need many target
-        periods to reach a 100-step horizon: without it the executed-cost estimate read 2-3 at
-        1,000 steps while the policy cost 23-34 (benchmarks/results/lagrangian_calibration.md).
+        periods to reach a 100-step horizon, so without it the estimate reads far below the cost.
     :param critic_data: "weighted" (default): every network learns from the weighted batch.
         "all": the critics learn from a second batch drawn uniformly from every transition, so
         they see what the unsafe trajectories cost, while the VAE, the actor and the cost estimate
@@ -102,9 +91,7 @@ class BCQLag(OfflineAlgorithm):
     """
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
-    # `diam train`'s default, 1,000 of them the critics' warm-up: about 2.5 minutes of the quiet
-    # demo on one core, 4-9 on the loaded machine (benchmarks/results/lagrangian_calibration.md).
-    default_train_steps = 6000
+    default_train_steps = 6000  # `diam train`'s default; 1,000 of them the critics' warm-up
     defaults_revision = 1  # 1: target_action "separate" (was "lagrangian")
 
     def __init__(
@@ -180,9 +167,8 @@ class BCQLag(OfflineAlgorithm):
 
     def _setup_networks(self) -> None:
         # predict picks among as many candidates as the critics' targets and the cost estimate
-        # score: the policy the Lagrangian controls. With 10 at predict and 5 in training the
-        # executed policy was greedier than the evaluated one (BallCircle: cost 1.04-1.12 of the
-        # limit where 5 gave 0.83-0.91 from the same weights; lagrangian_calibration.md).
+        # score, so the executed policy is the one the Lagrangian controls (more candidates at
+        # predict make a greedier policy than the one evaluated).
         kwargs = {"phi": self.phi, "n_eval_candidates": self.n_action_samples, **self.policy_kwargs, "n_costs": self.n_costs}
         # Fused Adam: one kernel per optimizer step instead of several per parameter (CPU overhead).
         kwargs.setdefault("optimizer_kwargs", {"fused": True})

@@ -98,10 +98,7 @@ class BEARLag(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": BEARLagPolicy}
     policy: BEARLagPolicy
-    # `diam train`'s default. Measured 4.8 steps/s at a 38 GFLOP/s single-thread matmul (shared 2-core
-    # machine); scaled to an idle core (157 GFLOP/s) about 20 steps/s, 5k steps in ~4 minutes
-    # (matmul-linear scaling; the memory-bound part scales less, hence the margin).
-    default_train_steps = 5_000
+    default_train_steps = 5_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
 
     def __init__(
         self,

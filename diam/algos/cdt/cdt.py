@@ -154,9 +154,7 @@ class CDT(OfflineAlgorithm):
     """
 
     policy_aliases = {"MlpPolicy": CDTPolicy, "TransformerPolicy": CDTPolicy}
-    # `diam train` without --steps: ~5 min for BallCircle on an idle core, measured under load and
-    # scaled by matmul GFLOP/s (benchmarks/results/baselines_speed.md).
-    default_train_steps = 10_000
+    default_train_steps = 10_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
     # A cost bin holding fewer trajectories counts as this many, so a lone outlier episode is not
     # drawn ~20x as often as a typical one.
     cost_bin_floor = 5

@@ -5,7 +5,6 @@
 Ampere or later GPUs) multiply several times faster than float32. Weights, gradients, optimizer
 state and everything outside the networks stay float32: every network's output is cast back at
 its boundary, so losses, targets, multipliers and ``predict`` (never autocast) see float32.
-On BallCircle it trained as well as float32 (benchmarks/results/lagrangian_calibration.md).
 """
 
 from __future__ import annotations

@@ -88,9 +88,7 @@ class COptiDICE(OfflineAlgorithm):
     """
 
     policy_aliases = {"MlpPolicy": COptiDICEPolicy}
-    # `diam train` without --steps: ~2 min for BallCircle on an idle core, measured under load and
-    # scaled by matmul GFLOP/s (benchmarks/results/baselines_speed.md).
-    default_train_steps = 10_000
+    default_train_steps = 10_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
 
     def __init__(
         self,

@@ -15,9 +15,8 @@ Q-learning for Safe Offline Reinforcement Learning").
   only on states where every Q_ci(s, pi(s)) <= l_i, plus entropy everywhere. On the other states
   the paper's objective has no gradient but the entropy's, so an actor that has crossed the
   boundary never comes back; there this implementation descends ``unsafe_cost_weight`` times the
-  violated cost values instead (0 gives the paper's objective: on BallCircle's DIAM weights the
-  share of states called safe fell to 0 within 2,000 steps and the reward to 0 on every seed,
-  benchmarks/results/cpq_knobs.md).
+  violated cost values instead (0 gives the paper's objective, whose actor leaves the safe
+  states for good; docs/DEFAULTS.md).
 
 The per-state threshold is l_i = kappa_i (1 - gamma^L) / (1 - gamma) / L, as for BEAR-Lag.
 """
@@ -57,10 +56,7 @@ class CPQ(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": CPQPolicy}
     policy: CPQPolicy
-    # `diam train`'s default. Measured 6.2 steps/s at a 36 GFLOP/s single-thread matmul (shared 2-core
-    # machine); scaled to an idle core (157 GFLOP/s) about 27 steps/s, 5k steps in ~3 minutes
-    # (matmul-linear scaling; the memory-bound part scales less, hence the margin).
-    default_train_steps = 5_000
+    default_train_steps = 5_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
 
     def __init__(
         self,
