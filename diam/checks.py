@@ -194,10 +194,15 @@ def writable_folder(folder: str | os.PathLike, what: str = "folder", target: Pat
 def output_path(path: str | os.PathLike, force: bool = False, inputs: Iterable[str | os.PathLike | None] = (),
                 what: str = "output") -> Path:
     """A file the run may write: not a folder, not one of its inputs, absent unless ``force``,
-    in a folder that takes files."""
+    in a folder that takes files. Only a regular file is ever replaced: a symbolic link (whose
+    target a write would follow or replace) and a device, pipe or socket are refused."""
     path = Path(path)
+    if path.is_symlink():
+        raise DiamError(f"{what} {path} is a symbolic link; give the path of a regular file (nothing is written through a link)")
     if path.is_dir():
         raise DiamError(f"{what} {path} is a folder; give a file name")
+    if path.exists() and not path.is_file():
+        raise DiamError(f"{what} {path} is not a regular file (a device, pipe or socket); give a file name")
     for inp in inputs:
         if inp is not None and same_file(path, inp):
             raise DiamError(f"{what} {path} is also an input; write it to another file")

@@ -314,6 +314,14 @@ CASES: dict[str, list[str]] = {
     "tasks unknown family --json": ["tasks", "--family", "nope", "--json"],
     "demo device tpu": [*DEMO, "--device", "tpu", "--out", "{new}"],
     "plot -c nan": ["plot", "{dir}/logs", "-c", "nan", "--out", "{new}.png"],
+    # --out through a symbolic link or onto a device or pipe: refused, even with --force (the link's
+    # target here is the input dataset, which a write through it would change)
+    "collect out is a symlink": [*COLLECT, "--force", "--out", "{link}"],
+    "weigh out is a symlink": [*WEIGH, "--force", "--out", "{link}"],
+    "train out is a symlink": [*TRAIN, "--force", "--out", "{link_zip}"],
+    "data filter out is a fifo": ["data", "filter", "{data}", "--bins", "4", "--max-per-bin", "2", "-c", "20", "--force",
+                                  "--out", "{fifo}"],
+    "data merge out is a symlink": ["data", "merge", "{data}", "{data}", "--force", "--out", "{link}"],
 }
 
 
@@ -357,7 +365,11 @@ def files(tmp_path_factory) -> dict[str, Path]:
     with h5py.File(d / "overcount.h5", "a") as f:
         f.attrs["n_complete"] = f["rewards"].shape[0] + 3000
         f.attrs["runs"] = _encode_attr([{}])
-    return {"overcount": d / "overcount.h5", "dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
+    (d / "link.h5").symlink_to(d / "data.h5")
+    (d / "link.zip").symlink_to(d / "model.zip")
+    os.mkfifo(d / "fifo.h5")
+    return {"link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
+            "overcount": d / "overcount.h5", "dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
             "garbage": d / "garbage.bin", "folder": d / "folder", "new": d / "not_there_yet"}
 
 
