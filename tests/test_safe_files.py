@@ -290,3 +290,31 @@ def test_collect_resume_with_a_crafted_agent_runs_nothing(tmp_path):
     _rewrite(agent, agent, truncate)
     res = _collect(out, 4096, "--resume")  # (more than the 2048 steps so far, so there is something to resume)
     assert res.returncode == 1 and "policy.pth is truncated or corrupt" in _one_error_line(res.stderr)
+
+
+def test_a_zip_bomb_and_oversized_layers_are_refused_before_any_allocation(files, tmp_path):
+    """Bounded resources: an entry declaring far more bytes than its file can hold as tensors is
+    refused before it is read, and layer sizes in diam.json the tensors cannot hold before any
+    network is built (``net_arch=[40000, 40000]`` would allocate 6 GB)."""
+    import resource
+
+    with zipfile.ZipFile(files / "bc.zip") as zf:
+        entries = {n: zf.read(n) for n in zf.namelist()}
+    bomb = tmp_path / "bomb.zip"
+    with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, blob in entries.items():
+            zf.writestr(name, blob)
+        zf.writestr("extra.pth", bytes(200 * 2**20))  # 200 MiB of zeros, about 200 KB deflated
+    assert bomb.stat().st_size < 2**20
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(DiamError, match="MiB unpacked") as exc:
+        BC.load(bomb)
+    assert "\n" not in str(exc.value)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak < 100 * 1024  # KiB: the entry was never read
+
+    wide = _edit_meta(files / "bc.zip", tmp_path / "wide.zip", lambda a: a["policy_kwargs"].update(net_arch=[40000, 40000]))
+    res = _run("eval", wide, "--episodes", 1, "--out", tmp_path / "r.json")
+    assert res.exit_code == 1 and "layer sizes [40000, 40000] need" in _one_error_line(res.output)
+    assert not (tmp_path / "r.json").exists()
+    for name in ("bc.zip", "bcq.zip"):  # the real models pass both checks
+        assert (BC if name == "bc.zip" else BCQLag).load(files / name) is not None

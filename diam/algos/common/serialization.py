@@ -237,6 +237,43 @@ def _resolve(path) -> Path:
     return path
 
 
+# A model's tensors hardly compress (deflate gives float weights about 1.1x), so an entry that
+# unpacks to many times its file is a zip bomb, not a model; small files get a fixed allowance.
+_MAX_UNPACK_RATIO, _UNPACK_ALLOWANCE = 20, 64 * 2**20
+
+
+def _check_entry_sizes(zf: zipfile.ZipFile, name: str, source) -> None:
+    """Refuse, before reading, entries whose declared sizes a model file of this size cannot hold
+    (zipfile reads no more than an entry declares, so the declared sizes bound the memory used)."""
+    size = os.path.getsize(source) if isinstance(source, (str, os.PathLike)) else sum(i.compress_size for i in zf.infolist())
+    unpacked = sum(i.file_size for i in zf.infolist() if i.filename == META_ENTRY or i.filename.endswith(".pth"))
+    if unpacked > _UNPACK_ALLOWANCE + _MAX_UNPACK_RATIO * size:
+        raise DiamError(f"cannot read {name} as a model file: its entries declare {unpacked / 2**20:.0f} MiB unpacked "
+                        f"from a {size / 2**20:.1f} MiB file (a model's tensors do not compress like that)")
+
+
+def _check_layer_sizes(f: "ModelFile", policy_kwargs: Any) -> None:
+    """Refuse network sizes the file's tensors cannot hold before any network is built: two
+    consecutive widths a, b of a layer list mean an a x b weight matrix, 4 bytes a number, which
+    the file's ``.pth`` entries must contain (``net_arch=[40000, 40000]`` would allocate 6 GB)."""
+    held = sum(len(b) for b in f.entries.values())
+
+    def widths(value) -> list[list[int]]:
+        if isinstance(value, dict):
+            return [w for v in value.values() for w in widths(v)]
+        if isinstance(value, (list, tuple)):
+            if all(isinstance(x, int) and not isinstance(x, bool) for x in value):
+                return [list(value)]
+            return [w for v in value for w in widths(v)]
+        return []
+
+    for layer in widths(policy_kwargs):
+        need = max((4 * a * b for a, b in zip(layer, layer[1:])), default=0)
+        if need > held:
+            raise DiamError(f"{f.name} has damaged diam metadata (layer sizes {layer} need {need / 2**20:.0f} MiB of "
+                            f"weights; its tensors hold {held / 2**20:.1f} MiB)")
+
+
 def read_model_file(path) -> ModelFile:
     """Open a model zip (path or binary file object) and check its diam metadata."""
     if isinstance(path, (str, os.PathLike)):
@@ -250,6 +287,7 @@ def read_model_file(path) -> ModelFile:
             if META_ENTRY not in names:
                 raise DiamError(f"{name} is not a diam model file (no {META_ENTRY}: made by another program or "
                                 "an older diam; retrain it)")
+            _check_entry_sizes(zf, name, source)
             meta = json.loads(zf.read(META_ENTRY))
             entries = {n: zf.read(n) for n in names if n.endswith(".pth")}
     except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, OSError, EOFError, ValueError, NotImplementedError,
@@ -314,6 +352,7 @@ def load_model(cls, path, env=None, device="auto", custom_objects=None, force_re
             checks.cost_limits(attrs["cost_limits"])
         except DiamError as exc:
             raise DiamError(f"{f.name} has damaged diam metadata ({exc})") from None
+    _check_layer_sizes(f, attrs.get("policy_kwargs"))
     obs_space, act_space = attrs.get("observation_space"), attrs.get("action_space")
     if not isinstance(obs_space, spaces.Space) or not isinstance(act_space, spaces.Space) or "policy_class" not in attrs:
         raise DiamError(f"{f.name} has damaged diam metadata (no observation/action space or policy class)")
