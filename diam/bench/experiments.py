@@ -367,11 +367,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="estimates",
             title="Cost estimates: does BCQ-Lag read its own policy's cost?",
-            description="BCQ-Lag on DIAM weights with four ways of estimating its policy's episode cost (the default: "
+            description="BCQ-Lag on DIAM weights with six ways of estimating its policy's episode cost (the default: "
             "the executed candidate's value under costliest-candidate targets; 'relative': the weighted data's exact cost "
             "plus the critic's gap between the executed and the data's action; 'initial': the value at the first states; "
-            "'all-critics': critics on every transition), on the one-agent-per-limit data, 20 episodes per seed.",
-            tasks=tuple(f"diam/{t}-v0" for t in ("CarRun", "BallCircle", "BallRun")),
+            "'all-critics': critics on every transition; 'full-support': the paper's data flow, Gibbs weights on every "
+            "trajectory), on the one-agent-per-limit data, 20 episodes per seed.",
+            tasks=BULLET,
             methods=COST_ESTIMATES,
             layout="model",
             cost_limit=None,
