@@ -6,67 +6,11 @@ round trip restores it through the policy's state dict.
 
 from __future__ import annotations
 
-import math
-
 import torch as th
-import torch.nn.functional as F
-from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
-from diam.algos.common.networks import VAE, ActionScaler, EnsembleCritic, mlp
-
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
-
-
-class TanhGaussianActor(nn.Module):
-    """pi(a|s) = tanh(N(mu(s), sigma(s))), in the unit box [-1, 1]^d (Haarnoja et al. 2018)."""
-
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (256, 256)) -> None:
-        super().__init__()
-        self.act_dim = act_dim
-        self.net = mlp(obs_dim, 2 * act_dim, hidden)
-
-    def distribution(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        mean, log_std = self.net(obs).chunk(2, dim=-1)
-        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
-
-    def deterministic(self, obs: th.Tensor) -> th.Tensor:
-        return th.tanh(self.distribution(obs)[0])
-
-    def sample(self, obs: th.Tensor, n: int | None = None, with_log_prob: bool = True):
-        """Reparameterized unit actions and their log-probabilities.
-
-        ``n`` draws per state give shape (B, n, d) (log-prob (B, n)); without ``n``: (B, d), (B,).
-        """
-        mean, log_std = self.distribution(obs)
-        if n is not None:
-            mean, log_std = mean.unsqueeze(1), log_std.unsqueeze(1)
-            shape = (*mean.shape[:1], n, mean.shape[-1])
-        else:
-            shape = mean.shape
-        std = log_std.exp()
-        noise = th.randn(shape, device=obs.device)
-        pre_tanh = mean + std * noise
-        action = th.tanh(pre_tanh)
-        if not with_log_prob:
-            return action, None
-        # Gaussian log-density minus the tanh Jacobian, log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)).
-        log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        log_prob = log_prob - (2 * (math.log(2) - pre_tanh - F.softplus(-2 * pre_tanh))).sum(-1)
-        return action, log_prob
-
-
-class TanhGaussianActorPolicy(BasePolicy):
-    """Acts with ``self.actor`` (a TanhGaussianActor) scaled by ``self.scaler``: the tanh mean when
-    deterministic, a sample otherwise. Shared by BEAR-Lag and CPQ."""
-
-    def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        return self._predict(obs, deterministic)
-
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        obs = observation.float()  # VecEnvs may hand over float64
-        unit = self.actor.deterministic(obs) if deterministic else self.actor.sample(obs, with_log_prob=False)[0]
-        return self.scaler(unit)
+from diam.algos.common.actors import TanhGaussianActor, TanhGaussianActorPolicy
+from diam.algos.common.networks import VAE, ActionScaler, EnsembleCritic
 
 
 class BEARLagPolicy(TanhGaussianActorPolicy):
@@ -86,8 +30,6 @@ class BEARLagPolicy(TanhGaussianActorPolicy):
                  critic_arch: tuple[int, ...] = (256, 256), vae_arch: tuple[int, ...] = (256, 256), n_costs: int = 1,
                  n_reward_critics: int = 2, n_cost_critics: int = 2, actor_lr: float = 1e-4, vae_lr: float = 1e-3,
                  alpha_lr: float = 1e-2, init_log_alpha: float = 0.0, **kwargs) -> None:
-        if kwargs.get("optimizer_class", th.optim.Adam) is th.optim.Adam and not kwargs.get("optimizer_kwargs"):
-            kwargs["optimizer_kwargs"] = {"fused": True}  # one kernel per step: ~4x faster Adam on CPU
         super().__init__(observation_space, action_space, **kwargs)
         self.net_arch, self.critic_arch, self.vae_arch = tuple(net_arch), tuple(critic_arch), tuple(vae_arch)
         self.n_costs, self.n_reward_critics, self.n_cost_critics = int(n_costs), int(n_reward_critics), int(n_cost_critics)

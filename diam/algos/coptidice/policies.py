@@ -9,39 +9,8 @@ import torch.nn.functional as F
 from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
+from diam.algos.common.actors import TanhGaussianActor
 from diam.algos.common.networks import ActionScaler, mlp
-
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
-# Dataset actions on the box edge would give atanh = inf; the actor's targets are kept inside.
-ACTION_EDGE = 1.0 - 1e-3
-
-
-class TanhGaussianActor(nn.Module):
-    """pi(a|s) = tanh(N(mu(s), sigma(s)^2)) on unit actions, trained by weighted log-likelihood."""
-
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
-        super().__init__()
-        self.net = mlp(obs_dim, 2 * act_dim, hidden)
-
-    def forward(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        mean, log_std = self.net(obs).chunk(2, dim=-1)
-        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
-
-    def log_prob(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
-        """log pi(a|s) summed over action dimensions, (B,)."""
-        mean, log_std = self(obs)
-        a = unit_actions.clamp(-ACTION_EDGE, ACTION_EDGE)
-        u = th.atanh(a)
-        normal = -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
-        # change of variables a = tanh(u): log |da/du| = log(1 - a^2)
-        return (normal - th.log1p(-a.pow(2))).sum(-1)
-
-    def act(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        mean, log_std = self(obs)
-        if deterministic:
-            return th.tanh(mean)
-        return th.tanh(mean + log_std.exp() * th.randn_like(mean))
-
 
 class COptiDICEPolicy(BasePolicy):
     """All COptiDICE parameters, so one state dict saves them.

@@ -7,7 +7,7 @@ from __future__ import annotations
 import torch as th
 from torch import nn
 
-from diam.algos.bear_lag.policies import TanhGaussianActor, TanhGaussianActorPolicy
+from diam.algos.common.actors import TanhGaussianActor, TanhGaussianActorPolicy
 from diam.algos.common.networks import VAE, ActionScaler, EnsembleCritic
 
 
@@ -26,8 +26,6 @@ class CPQPolicy(TanhGaussianActorPolicy):
                  critic_arch: tuple[int, ...] = (256, 256), vae_arch: tuple[int, ...] = (256, 256), n_costs: int = 1,
                  n_reward_critics: int = 2, actor_lr: float = 1e-4, vae_lr: float = 1e-3, alpha_lr: float = 1e-3,
                  ent_lr: float = 3e-4, init_ent_coef: float = 0.1, **kwargs) -> None:
-        if kwargs.get("optimizer_class", th.optim.Adam) is th.optim.Adam and not kwargs.get("optimizer_kwargs"):
-            kwargs["optimizer_kwargs"] = {"fused": True}  # one kernel per step: ~4x faster Adam on CPU
         super().__init__(observation_space, action_space, **kwargs)
         self.net_arch, self.critic_arch, self.vae_arch = tuple(net_arch), tuple(critic_arch), tuple(vae_arch)
         self.n_costs, self.n_reward_critics = int(n_costs), int(n_reward_critics)
