@@ -783,3 +783,24 @@ def test_files_of_a_stopped_rerun_do_not_count_as_the_stored_result(tmp_path, mo
     assert not (folder / RUNNING_MARK).exists() and artifacts_present(cache, cached_result(cache, spec))
     assert run_job(spec, str(cache))["cached"] is True
     assert jobs.RUNNING_MARK == ".running"
+
+
+def test_bench_settings_are_checked_once_and_the_run_is_library_calls(tmp_path):
+    """`diam bench` is a thin caller of BenchSettings -> prepare -> execute -> write; the cache's
+    default location is a setting (DIAM_BENCH_CACHE)."""
+    from diam.bench import BenchSettings, prepare
+    from diam.errors import DiamError
+
+    s = BenchSettings("fig5", cache=str(tmp_path / "cache"), seeds=2.0, tasks=["BallCircle"], device="cpu")
+    assert s.seeds == 2 and isinstance(s.cache, Path) and s.tasks == ("BallCircle",)
+    run = prepare(s)
+    assert run.plan.scale.seeds == (0, 1) and run.plan.tasks == ("diam/BallCircle-v0",) and not run.extra_tasks
+    assert "Figure 5" in run.estimate_text() and not (tmp_path / "cache").exists()  # planning writes nothing
+    for bad, msg in [({"workers": 0}, "--workers must be >= 1"), ({"seeds": 2.5}, "--seeds must be an integer"),
+                     ({"backend": "spark"}, "--backend"), ({"address": "auto"}, "--address is for --backend ray")]:
+        with pytest.raises(DiamError, match=msg):
+            BenchSettings("fig5", **bad)
+    env = {**os.environ, "DIAM_BENCH_CACHE": str(tmp_path / "mine")}
+    out = subprocess.run([sys.executable, "-c", "from diam.bench.settings import BenchSettings as B; print(B('fig5').cache)"],
+                         env=env, capture_output=True, text=True, check=True).stdout.strip()
+    assert out == str(tmp_path / "mine")

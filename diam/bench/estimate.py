@@ -18,6 +18,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from diam.bench.experiments import learner_default
 from diam.bench.jobs import JobSpec
 
 # Defaults, measured on the 2-core machine with one job per core (docs/RESULTS.md, "Estimates").
@@ -45,13 +46,6 @@ def measured(cache: str | os.PathLike) -> list[dict]:
         if isinstance(r.get("seconds"), (int, float)) and r.get("kind") and r.get("status") == "ok":
             out.append(r)
     return out
-
-
-def learner_default(algo: str, name: str) -> int:
-    """A learner class's ``default_train_steps`` or ``defaults_revision``."""
-    from diam.algos.registry import algorithm_class
-
-    return int(getattr(algorithm_class(algo), name))
 
 
 def _robot(task: str) -> str:

@@ -26,6 +26,13 @@ SCALES = ("small", "paper")
 DEFAULT_BETA = 0.4
 
 
+def learner_default(algo: str, name: str) -> int:
+    """A learner class's ``default_train_steps`` or ``defaults_revision``."""
+    from diam.algos.registry import algorithm_class
+
+    return int(getattr(algorithm_class(algo), name))
+
+
 @dataclass(frozen=True)
 class Method:
     """One row (or column) of a report: ``algo`` trained on trajectories weighted by ``weighting``."""

@@ -35,21 +35,6 @@ JOB_FORMAT = 2  # bump when a job's meaning changes, so stale cached results are
 KINDS = ("collect", "dataset", "weigh", "train")
 
 
-def cpu_model() -> str:
-    """The CPU's model name ('AMD EPYC'), where the OS says it; else the architecture. Results record
-    it because PyTorch's kernels round differently across CPU types, so a long seeded PPO run
-    (a collect job) repeats bit for bit only on the same kind of CPU."""
-    import platform
-
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _canonical(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
 

@@ -292,7 +292,7 @@ def machine_line() -> str:
             gpu = torch.cuda.get_device_name(0)
     except ImportError:
         pass
-    from diam.bench.jobs import cpu_model
+    from diam.bench.steps import cpu_model
 
     return f"{cpu_model()}, {os.cpu_count()} cores, {gpu}, Python {platform.python_version()}"
 
@@ -330,7 +330,7 @@ def _shown(path: str | os.PathLike) -> str:
 
 def run_command(plan, cache, tasks=None) -> str:
     """The `diam bench` command that runs ``plan`` (or only ``tasks`` of it); it skips what is done."""
-    from diam.bench.runner import DEFAULT_CACHE
+    from diam.bench.settings import DEFAULT_CACHE
 
     ov = plan.overrides
     parts = ["diam", "bench", plan.experiment.name]

@@ -11,10 +11,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from diam.bench.estimate import learner_default
 from diam.bench.executors import Executor, iter_specs
-from diam.bench.experiments import Experiment, Overrides, Scale
+from diam.bench.experiments import Experiment, Overrides, Scale, learner_default
 from diam.bench.jobs import JobSpec, artifacts_present, cached_result, earlier_build, job_dir
+from diam.bench.settings import DEFAULT_CACHE  # noqa: F401  (the one home, re-exported)
 from diam.errors import DiamError
 from diam.utils_io import atomic_path
 
@@ -183,7 +183,6 @@ def method_files(plan: Plan, cache: str | os.PathLike) -> list[dict[str, Any]]:
 
 
 STAGE_NAMES = ("collect", "dataset", "weigh", "train")
-DEFAULT_CACHE = Path("benchmarks/bench_cache")  # committed: result.json files, sittings, reports; artifacts git-ignored
 
 
 @dataclass

@@ -6,10 +6,22 @@ own folder, and returns a JSON-able dict; ``jobs.run_job`` adds bookkeeping and 
 
 from __future__ import annotations
 
+import platform
 from pathlib import Path
 from typing import Any, Callable
 
-from diam.bench.jobs import cpu_model
+
+def cpu_model() -> str:
+    """The CPU's model name ('AMD EPYC'), where the OS says it; else the architecture. Results record
+    it because PyTorch's kernels round differently across CPU types, so a long seeded PPO run
+    (a collect job) repeats bit for bit only on the same kind of CPU."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _one_thread() -> None:

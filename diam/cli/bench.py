@@ -9,6 +9,7 @@ from typing import List, Optional
 
 import typer
 
+from diam.bench.settings import DEFAULT_CACHE
 from diam.cli import options as o
 from diam.errors import DiamError
 
@@ -41,7 +42,7 @@ def bench_command(
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster to join ('auto', 'ray://host:10001'); without it --backend ray starts a local Ray."),
     workers: int = typer.Option(2, "--workers", help="Parallel jobs (process pool size, or CPUs of a local Ray instance). One torch thread per job."),
     gpus_per_job: float = typer.Option(0.0, "--gpus-per-job", help="Ray only: fraction of a GPU reserved per job (e.g. 0.25 packs 4 jobs on a GPU)."),
-    cache: Path = typer.Option(Path("benchmarks/bench_cache"), "--cache", help="Cache folder: one subfolder per job, so a rerun skips finished ones (resume). Shared by all experiments; the default's result files are committed, its datasets and models git-ignored."),
+    cache: Optional[Path] = typer.Option(None, "--cache", help="Cache folder: one subfolder per job, so a rerun skips finished ones (resume). Shared by all experiments. Default: $DIAM_BENCH_CACHE, else benchmarks/bench_cache (the repository's: its result files are committed, its datasets and models git-ignored).", show_default=False),
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for the report (bench_NAME.md, .json, PNG plots). Default: CACHE/reports."),
     seeds: Optional[int] = typer.Option(None, "--seeds", help="Number of seeds (0..N-1), replacing the scale's."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Gradient steps per training run, replacing the scale's."),
@@ -75,97 +76,42 @@ def bench_command(
         return
     if name is None:
         raise DiamError("give an experiment name (table1, table2, fig4, fig5, highway, datasets) or --list")
-    from diam.bench.executors import BACKENDS
-    from diam.bench.experiments import SCALES, Overrides, get_experiment
+    from diam.bench.session import execute, prepare, write
+    from diam.bench.settings import BenchSettings
 
-    exp = get_experiment(name)
-    if scale not in SCALES:
-        raise DiamError(f"unknown --scale '{scale}'; choose one of: {', '.join(SCALES)}")
-    if backend not in BACKENDS:
-        raise DiamError(f"unknown --backend '{backend}'; choose one of: {', '.join(BACKENDS)}")
-    if address and backend != "ray":
-        raise DiamError("--address is for --backend ray")
-    if dry_run and report_only:
-        raise DiamError("--dry-run and --report-only do not go together")
-    if paths and (dry_run or report_only or files):
-        raise DiamError("--paths runs nothing: leave out --dry-run, --report-only and --files")
-    if files and report_only:
-        raise DiamError("--files and --report-only do not go together: --files runs the jobs that rebuild the files")
-    if report_only and not (cache / "jobs").is_dir():  # nothing to report; write no folders
-        raise DiamError(f"--report-only: {cache} holds no job results (no jobs/ folder); give the cache a bench run used")
-    from diam import checks
-    from diam.pipeline.settings import checked_device, checked_precision
-
-    checked_device(device)  # train's rule: a CUDA device this machine lacks is refused here
-    checks.choice(precision, checks.PRECISIONS, "--precision")
-    if precision != "fp32":  # hardware support too, before any job starts (torch only then)
-        checked_precision(precision, device)
-    # Each worker is a process and each seed a column of jobs: more than these is a typo, not a plan.
-    checks.integer(workers, "--workers", minimum=1, maximum=1024)
-    if seeds is not None:
-        checks.integer(seeds, "--seeds", minimum=1, maximum=1000)
-    checks.finite_float(gpus_per_job, "--gpus-per-job", 0.0, low_open=False)
-    checks.output_folder(cache, "--cache")
-    if out is not None:
-        checks.output_folder(out, "--out")
-
+    settings = BenchSettings(
+        experiment=name, scale=scale, data=tuple(data or ()), backend=backend, address=address, workers=workers,
+        gpus_per_job=gpus_per_job, cache=cache if cache is not None else DEFAULT_CACHE, out=out, seeds=seeds,
+        steps=steps, episodes=episodes, collect_steps=collect_steps, tasks=tuple(tasks or ()),
+        methods=tuple(methods or ()), device=device, precision=precision, report_only=report_only, files=files,
+        paths=paths, dry_run=dry_run)
     from rich.text import Text
 
     from diam.bench.report import task_base
-    from diam.bench.runner import RunLog, check_data_file, make_plan, parse_data_args, record_sitting, run_plan
 
     console = o.console(stderr=True)
-    budget = dict(seeds=seeds, train_steps=steps, eval_episodes=episodes, collect_steps=collect_steps)
-    ov = Overrides(**budget, tasks=tuple(tasks) if tasks else None, methods=tuple(methods) if methods else None)
-    # The report covers every task of the scale (and any other one selected) and every method, so a
-    # sitting that runs a few tasks does not shrink the experiment's report to them.
-    hw = dict(device=device, precision=precision)
-    selected = make_plan(exp, scale, ov, **hw).tasks  # --task names resolved
-    extra = tuple(t for t in selected if t not in exp.tasks_for(scale))
-    report_ov = Overrides(**budget, tasks=exp.tasks_for(scale) + extra if extra else None)
-    if extra:  # allowed (a task of your own), but a slip such as `table2 --task Highway-SpeedBand` should be seen
-        names = ", ".join(task_base(t) for t in extra)
-        console.print(Text.assemble(("note:", "yellow"), f" not among {exp.name}'s tasks, run with its methods and added to its report: {names}"),
+    run = prepare(settings)
+    if run.extra_tasks:  # allowed (a task of your own), but a slip such as `table2 --task Highway-SpeedBand` should be seen
+        names = ", ".join(task_base(t) for t in run.extra_tasks)
+        console.print(Text.assemble(("note:", "yellow"), f" not among {name}'s tasks, run with its methods and added to its report: {names}"),
                       soft_wrap=True)
-    every_task = make_plan(exp, scale, report_ov, **hw)
-    data_paths = parse_data_args(data, every_task.tasks)
-    for t, p in data_paths.items():
-        check_data_file(p, t, every_task.cost_names[t])
-    plan = make_plan(exp, scale, ov, data=data_paths, **hw)  # what this run does
-    plan.rebuild_files = files
     if paths:
         import json
 
-        from diam.bench.runner import method_files
-
-        rows = method_files(plan, cache)
+        rows = run.files()
         typer.echo(json.dumps(rows, indent=1))
         if any(None in (r["dataset"], r["weights"], *r["models"].values()) for r in rows):
             console.print(Text.assemble(("note:", "yellow"), " some files are not made yet (null): `--files` makes datasets and "
                                         "weights without retraining, a run without it the models"), soft_wrap=True)
         return
-    report_plan = make_plan(exp, scale, report_ov, data=data_paths, **hw)
-    out_dir = out or cache / "reports"
-
     run_log = None
     if not report_only:
-        from diam.bench.estimate import estimate, format_estimate
-
-        scope = "" if (plan.tasks, plan.methods) == (report_plan.tasks, report_plan.methods) else f", {len(plan.tasks)} task(s) x {len(plan.methods)} method(s) of it"
-        text = format_estimate(f"{exp.title} ({scale} scale{scope})", estimate(plan, cache, workers))
+        text = run.estimate_text()
         if dry_run:
             typer.echo(text)
             return
-
-        from diam.bench.executors import make_executor
-        from diam.bench.report import machine_line
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-        executor = make_executor(backend, workers=workers, address=address, gpus_per_job=gpus_per_job)  # a bad --address: one line
-        typer.echo(f"{text}\nStarting: cache {cache}, backend {backend}.", err=True)
-        log = RunLog()
-        machine = machine_line()
-        finished = False
         previous = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)  # `kill` records the sitting too
         try:
             with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console) as prog:
@@ -175,7 +121,6 @@ def bench_command(
                     bars[stage] = prog.add_task(f"{stage:8s} ({n_all - n_run} cached)", total=max(n_run, 1) if n_run else 1, completed=0 if n_run else 1)
 
                 def on_done(spec, result) -> None:
-                    record_sitting(cache, plan, log, workers, backend, machine, interrupted=True)  # final unless the run goes on
                     prog.advance(bars[spec.kind])
                     if result.get("status") == "failed":
                         prog.console.print(Text.assemble(("failed", "red"), f" {spec.describe()}: {result.get('error')}"))
@@ -184,19 +129,16 @@ def bench_command(
                         took = f" in {result['seconds'] / 60:.1f} min" if isinstance(result.get("seconds"), (int, float)) else ""
                         prog.console.print(f"{time.strftime('%H:%M:%S')} {bar.completed:.0f}/{bar.total:.0f} {spec.describe()} done{took}")
 
-                run_log = run_plan(plan, executor, cache, on_done=on_done, on_stage=on_stage, log=log)
-            finished = True
+                def on_start() -> None:
+                    typer.echo(f"{text}\nStarting: cache {settings.cache}, backend {backend}.", err=True)
+
+                run_log = execute(run, on_stage=on_stage, on_done=on_done, on_start=on_start)
         finally:
             signal.signal(signal.SIGTERM, previous)
-            executor.close()
-            record_sitting(cache, plan, log, workers, backend, machine, interrupted=not finished)
-
-    from diam.bench.report import write_report
-
-    files = write_report(report_plan, cache, out_dir, run_log=run_log)
-    md = files["markdown"]
+    files_written = write(run, run_log)
+    md = files_written["markdown"]
     typer.echo(md.read_text())
-    console.print(f"report: {md}  plots: {', '.join(str(p) for k, p in files.items() if k not in ('markdown', 'json'))}")
+    console.print(f"report: {md}  plots: {', '.join(str(p) for k, p in files_written.items() if k not in ('markdown', 'json'))}")
     if run_log is not None and run_log.failed:
         console.print(Text.assemble((f"{len(run_log.failed)} job(s) failed", "red"), "; rerun the same command to retry them"))
         raise typer.Exit(2)
