@@ -25,6 +25,14 @@ from typing import Any, Mapping
 from diam import checks
 from diam.errors import DiamError
 
+# A learner name that means "this learner on these weights" (paper Table 1's BC-Safe): the one
+# place that says so, for `diam train`, the bench and Python alike.
+PRESETS: dict[str, tuple[str, str]] = {"bc-safe": ("bc", "safe")}
+
+# Constructor arguments the settings themselves supply.
+RESERVED_PARAMS = {"self", "policy", "env", "dataset", "weights", "cost_limit", "seed", "device", "torch_threads",
+                   "precision", "tensorboard_log", "verbose", "_init_setup_model"}
+
 DEFAULT_BLOCK = "default"
 
 
@@ -41,7 +49,6 @@ def read_config(path: str | Path) -> dict[str, dict[str, dict[str, Any]]]:
     import yaml
 
     from diam.algos.registry import ALGORITHMS
-    from diam.pipeline.settings import PRESETS
     from diam.wrappers import resolve_task
 
     path = checks.input_file(path, "config file")
@@ -92,11 +99,10 @@ def merge_params(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[s
 def resolved_params(algo: str, params: Mapping[str, Any]) -> dict[str, Any]:
     """Every constructor hyperparameter of the learner: its default, or the value given."""
     from diam.algos.registry import algorithm_class
-    from diam.pipeline.settings import _RESERVED
 
     signature = inspect.signature(algorithm_class(algo).__init__).parameters
     out = {k: p.default for k, p in signature.items()
-           if k not in _RESERVED and p.default is not inspect.Parameter.empty and _plain(p.default)
+           if k not in RESERVED_PARAMS and p.default is not inspect.Parameter.empty and _plain(p.default)
            and not (k == "policy_kwargs" and p.default is None)}  # None: the policy's own defaults
     return merge_params(out, params)
 

@@ -20,10 +20,8 @@ from typing import Any, Mapping
 
 from diam import checks
 from diam.errors import DiamError
+from diam.pipeline.hyperparams import PRESETS, RESERVED_PARAMS, config_params, merge_params
 
-# A learner name that means "this learner on these weights" (paper Table 1's BC-Safe): the one
-# place that says so, for `diam train`, the bench and Python alike.
-PRESETS: dict[str, tuple[str, str]] = {"bc-safe": ("bc", "safe")}
 
 DEVICES = ("auto", "cpu", "cuda")
 # Each env is a process or a simulator instance: more than this is a typo, not a plan.
@@ -116,9 +114,6 @@ def checked_precision(precision: str, device: str) -> str:
 
 
 # --------------------------------------------------------------------------- learner parameters
-# Constructor arguments the settings themselves supply.
-_RESERVED = {"self", "policy", "env", "dataset", "weights", "cost_limit", "seed", "device", "torch_threads",
-             "precision", "tensorboard_log", "verbose", "_init_setup_model"}
 # Discounts and mixing rates live in [0, 1].
 _UNIT = {"gamma", "tau", "lmbda", "ood_fraction", "cost_gamma"}
 
@@ -189,7 +184,7 @@ def learner_params(algo: str, params: Mapping[str, Any] | None) -> dict[str, Any
     from diam.algos.registry import algorithm_class
 
     signature = inspect.signature(algorithm_class(algo).__init__).parameters
-    known = {k: p.default for k, p in signature.items() if k not in _RESERVED}
+    known = {k: p.default for k, p in signature.items() if k not in RESERVED_PARAMS}
     out: dict[str, Any] = {}
     for key, value in (params or {}).items():
         if key == "policy_kwargs":
@@ -497,8 +492,6 @@ class TrainSettings:
         steps = int(cls.default_train_steps) if self.steps is None else checks.positive_int(self.steps, "steps")
         params = dict(self.params)
         if self.config is not None:
-            from diam.pipeline.hyperparams import config_params, merge_params
-
             task = self.task or _recorded_task(self.data)
             # A preset (bc-safe) takes its learner's block (bc), then its own.
             from_file = merge_params(config_params(self.config, task, algo),
