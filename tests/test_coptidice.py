@@ -70,5 +70,5 @@ def test_coptidice_multi_cost_weights_file_save_load_and_evaluate(tmp_path):
         rollout_return(loaded, "diam/BallCircle-v0", seed=3), rel=1e-6)
     with pytest.raises(DiamError):
         COptiDICE("MlpPolicy", dataset=ds, cost_limit=[5, 6])
-    with pytest.raises(DiamError, match="f-divergence"):
+    with pytest.raises(DiamError, match="f_divergence must be one of"):
         COptiDICE("MlpPolicy", dataset=ds, f_divergence="tv")

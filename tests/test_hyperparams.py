@@ -83,3 +83,40 @@ def test_bad_configs_are_one_line_before_any_work(tmp_path, data, doc, word):
 def test_missing_config_file(tmp_path, data):
     with pytest.raises(DiamError, match="does not exist"):
         TrainSettings("bc", data, config=tmp_path / "nope.yml")
+
+
+def test_each_learner_declares_its_rules_for_its_own_arguments_and_both_paths_apply_them():
+    """One validator: a learner's declared rules (``param_rules``) name only its constructor's
+    arguments, and `--param` (learner_params) and a Python call refuse the same value alike."""
+    import inspect
+
+    from diam.algos.common.params import RESERVED_PARAMS, check_params
+    from diam.algos.registry import ALGORITHMS, algorithm_class
+    from diam.errors import DiamError
+    from diam.pipeline.settings import learner_params
+    from tests.helpers import make_ball_dataset
+
+    from diam.algos.common.offline import OfflineAlgorithm
+
+    def args(cls):
+        return set(inspect.signature(cls.__init__).parameters) - RESERVED_PARAMS
+
+    base = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule}
+    assert set(OfflineAlgorithm.param_rules) <= args(OfflineAlgorithm)
+    for algo in ALGORITHMS:
+        cls = algorithm_class(algo)
+        own = set(cls.param_rules) - set(base)  # a misspelt name would be a rule that never applies
+        assert own <= args(cls), (algo, own - args(cls))
+        defaults = {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items() if k in cls.param_rules}
+        check_params(cls, defaults)  # every default passes its own rule
+    ds = make_ball_dataset(n_episodes=3)
+    for algo, key, bad, msg in [("bcq-lag", "tau", 1.5, r"must be a finite number in \[0, 1\]"),
+                                ("bcq-lag", "cost_estimate", "guess", "must be one of"),
+                                ("bear-lag", "n_mmd_samples", 1, "must be >= 2"),
+                                ("cpq", "ood_fraction", 0.0, r"must be a finite number in \(0, 1\]"),
+                                ("cdt", "relabel_fraction", 1.0, r"must be a finite number in \[0, 1\)"),
+                                ("coptidice", "reward_scale", "big", "must be a number or 'auto'")]:
+        with pytest.raises(DiamError, match=f"{key} {msg}"):
+            learner_params(algo, {key: bad})
+        with pytest.raises(DiamError, match=f"{key} {msg}"):
+            algorithm_class(algo)("MlpPolicy", dataset=ds, **{key: bad})

@@ -46,7 +46,7 @@ def test_settings_are_checked_when_built_and_frozen(tmp_path):
     (tmp_path / "dir.h5").mkdir()
     bad = [
         (lambda: p.TrainSettings("bc", tmp_path / "d.h5", seed=-1), "seed must be >= 0"),
-        (lambda: p.TrainSettings("bc", tmp_path / "d.h5", params={"batch_size": -3}), "batch_size must be a finite number > 0"),
+        (lambda: p.TrainSettings("bc", tmp_path / "d.h5", params={"batch_size": -3}), "batch_size must be >= 1"),
         (lambda: p.TrainSettings("bc", tmp_path / "d.h5", params={"learning_rate": "abc"}), "must be a number"),
         (lambda: p.TrainSettings("bc", tmp_path / "d.h5", out=tmp_path / "d.h5", force=True), "is also an input"),
         (lambda: p.WeighSettings(tmp_path / "d.h5", plot=tmp_path / "f.png", plot_betas="0.4,nan"), "plot beta"),

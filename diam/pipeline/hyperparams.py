@@ -23,15 +23,13 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from diam import checks
+from diam.algos.common.params import RESERVED_PARAMS
 from diam.errors import DiamError
 
 # A learner name that means "this learner on these weights" (paper Table 1's BC-Safe): the one
 # place that says so, for `diam train`, the bench and Python alike.
 PRESETS: dict[str, tuple[str, str]] = {"bc-safe": ("bc", "safe")}
 
-# Constructor arguments the settings themselves supply.
-RESERVED_PARAMS = {"self", "policy", "env", "dataset", "weights", "cost_limit", "seed", "device", "torch_threads",
-                   "precision", "tensorboard_log", "verbose", "_init_setup_model"}
 
 DEFAULT_BLOCK = "default"
 

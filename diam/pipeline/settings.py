@@ -12,7 +12,6 @@ An input (``data``, ``weights``, a model) may also be the settings of the job th
 
 from __future__ import annotations
 
-import inspect
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +19,7 @@ from typing import Any, Mapping
 
 from diam import checks
 from diam.errors import DiamError
-from diam.pipeline.hyperparams import PRESETS, RESERVED_PARAMS, config_params, merge_params
+from diam.pipeline.hyperparams import PRESETS, config_params, merge_params
 
 
 DEVICES = ("auto", "cpu", "cuda")
@@ -114,41 +113,6 @@ def checked_precision(precision: str, device: str) -> str:
 
 
 # --------------------------------------------------------------------------- learner parameters
-# Discounts and mixing rates live in [0, 1].
-_UNIT = {"gamma", "tau", "lmbda", "ood_fraction", "cost_gamma"}
-
-
-def _strictly_positive(name: str) -> bool:
-    return ("learning_rate" in name or name.startswith("n_") or name.endswith(("_len", "_size", "_every", "_sigma"))
-            or name in {"max_multiplier", "temperature"})
-
-
-def _check_param(name: str, value: Any, default: Any, algo: str) -> Any:
-    what = f"{algo} parameter {name}"
-    if name == "learning_rate":  # a number or 'lin_<start>' (kept as text: settings stay JSON)
-        return checks.learning_rate(value, what)
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise DiamError(f"{what} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, tuple) and name == "pid":
-        return checks.pid_gains(value, what)
-    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if isinstance(default, (int, float)) and not isinstance(default, bool) and not is_number:
-        raise DiamError(f"{what} must be a number, got {value!r}")
-    if not is_number:
-        return value  # strings ('auto', kernel names) and lists are the learner's to check
-    if isinstance(default, int) and not isinstance(value, int):
-        raise DiamError(f"{what} must be an integer, got {value!r}")
-    if name in _UNIT:
-        return checks.finite_float(value, what, 0.0, 1.0, low_open=False)
-    if "log" in name or name.startswith("target_"):  # log-scale bounds, return and entropy targets: any sign
-        checks.finite_float(value, what)
-    else:
-        checks.finite_float(value, what, 0.0, low_open=_strictly_positive(name))
-    return value
-
-
 def _parse_value(text: str) -> Any:
     """'3' -> 3, '1e-3' -> 0.001, 'true' -> True, '[64,64]' -> [64, 64], 'none' -> None, else the text."""
     low = text.strip().lower()
@@ -180,23 +144,12 @@ def parse_params(items: list[str] | None) -> dict[str, Any]:
 
 
 def learner_params(algo: str, params: Mapping[str, Any] | None) -> dict[str, Any]:
-    """Check constructor keyword arguments for a learner: known name, the default's type, sign."""
+    """Check constructor keyword arguments for a learner by the rules it declares
+    (``param_rules``, :func:`diam.algos.common.params.check_params`): known name, range, type."""
+    from diam.algos.common.params import check_params
     from diam.algos.registry import algorithm_class
 
-    signature = inspect.signature(algorithm_class(algo).__init__).parameters
-    known = {k: p.default for k, p in signature.items() if k not in RESERVED_PARAMS}
-    out: dict[str, Any] = {}
-    for key, value in (params or {}).items():
-        if key == "policy_kwargs":
-            if not isinstance(value, Mapping):
-                raise DiamError(f"policy_kwargs must be a mapping, got {value!r}")
-            out[key] = dict(value)
-            continue
-        if key not in known:
-            raise DiamError(f"unknown parameter '{key}' for {algo}; known: {', '.join(sorted(known))}")
-        default = known[key]
-        out[key] = _check_param(key, value, None if default is inspect.Parameter.empty else default, algo)
-    return out
+    return check_params(algorithm_class(algo), params or {}, algo)
 
 
 # --------------------------------------------------------------------------- settings

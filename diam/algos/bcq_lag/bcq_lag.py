@@ -29,8 +29,8 @@ from stable_baselines3.common.utils import polyak_update
 from diam.algos.bcq_lag.policies import BCQLagPolicy
 from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
+from diam.algos.common.params import COUNT, NONNEGATIVE, POSITIVE, UNIT, check_args, choice
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
-from diam.errors import DiamError
 
 
 class BCQLag(OfflineAlgorithm):
@@ -92,6 +92,12 @@ class BCQLag(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
     default_train_steps = 6000  # `diam train`'s default; 1,000 of them the critics' warm-up
+    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule, "n_action_samples": COUNT, "phi": NONNEGATIVE, "lmbda": UNIT,
+                   "tau": UNIT, "vae_beta": NONNEGATIVE, "lagrangian_update_every": COUNT,
+                   "target_action": choice("separate", "lagrangian", "auto"), "reward_scale": POSITIVE,
+                   "cost_scale": POSITIVE, "max_multiplier": POSITIVE,
+                   "cost_estimate": choice("executed", "initial", "critic", "relative"),
+                   "critic_data": choice("weighted", "all")}
     defaults_revision = 1  # 1: target_action "separate" (was "lagrangian")
 
     def __init__(
@@ -128,17 +134,10 @@ class BCQLag(OfflineAlgorithm):
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
-        if target_action not in ("lagrangian", "separate", "auto"):
-            raise DiamError(f"target_action must be 'lagrangian', 'separate' or 'auto', got {target_action!r}")
-        if cost_estimate not in ("executed", "initial", "critic", "relative"):
-            raise DiamError(f"cost_estimate must be 'executed', 'initial', 'critic' or 'relative', got {cost_estimate!r}")
+        check_args(BCQLag, locals())
         self.cost_estimate = cost_estimate
-        if critic_data not in ("weighted", "all"):
-            raise DiamError(f"critic_data must be 'weighted' or 'all', got {critic_data!r}")
         self.critic_data = critic_data
         self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
-        if n_action_samples < 1:
-            raise DiamError(f"n_action_samples must be >= 1, got {n_action_samples}")
         self.n_action_samples = int(n_action_samples)
         self.phi = float(phi)
         self.lmbda = float(lmbda)

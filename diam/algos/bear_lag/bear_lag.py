@@ -43,8 +43,8 @@ from stable_baselines3.common.utils import polyak_update
 
 from diam.algos.bear_lag.policies import BEARLagPolicy
 from diam.algos.common import OfflineAlgorithm, OfflineBatch, PIDLagrangian
+from diam.algos.common.params import ANY, COUNT, NONNEGATIVE, OPTIONAL, POSITIVE, STEPS, UNIT, Rule, check_args, choice
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
-from diam.errors import DiamError
 
 
 def mmd_squared(x: th.Tensor, y: th.Tensor, kernel: str = "laplacian", sigma: float = 0.5) -> th.Tensor:
@@ -99,6 +99,12 @@ class BEARLag(OfflineAlgorithm):
     policy_aliases = {"MlpPolicy": BEARLagPolicy}
     policy: BEARLagPolicy
     default_train_steps = 5_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
+    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule, "tau": UNIT, "lmbda": UNIT, "n_target_samples": COUNT,
+                   "n_mmd_samples": Rule(2, integer=True),  # the unbiased MMD estimate needs two
+                   "kernel": choice("laplacian", "gaussian"), "mmd_sigma": POSITIVE, "mmd_epsilon": NONNEGATIVE,
+                   "max_log_alpha": ANY, "warmup_steps": STEPS, "episode_len": COUNT | OPTIONAL, "pid_kp": NONNEGATIVE,
+                   "pid_ki": NONNEGATIVE, "pid_kd": NONNEGATIVE, "max_multiplier": POSITIVE,
+                   "cost_estimate": choice("critic", "executed", "relative")}
 
     def __init__(
         self,
@@ -136,14 +142,9 @@ class BEARLag(OfflineAlgorithm):
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
-        if kernel not in ("laplacian", "gaussian"):
-            raise DiamError(f"kernel must be 'laplacian' or 'gaussian', got {kernel!r}")
-        if cost_estimate not in ("executed", "critic", "relative"):
-            raise DiamError(f"cost_estimate must be 'executed', 'critic' or 'relative', got {cost_estimate!r}")
+        check_args(BEARLag, locals())
         self.cost_estimate = cost_estimate
         self.critic_warmup_steps = self._check_critic_warmup(critic_warmup_steps)
-        if n_mmd_samples < 2:
-            raise DiamError("n_mmd_samples must be >= 2 for the unbiased MMD estimate")
         self.tau, self.lmbda = tau, lmbda
         self.n_target_samples, self.n_mmd_samples = n_target_samples, n_mmd_samples
         self.kernel, self.mmd_sigma, self.mmd_epsilon, self.max_log_alpha = kernel, mmd_sigma, mmd_epsilon, max_log_alpha

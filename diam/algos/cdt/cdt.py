@@ -53,6 +53,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from diam.algos.cdt.policies import CDTPolicy
 from diam.algos.common.offline import OfflineAlgorithm
+from diam.algos.common.params import ANY, COUNT, NONNEGATIVE, OPTIONAL, POSITIVE, STEPS, Rule, check_args
 from diam.algos.common.targets import longest_episode
 from diam.datasets import OfflineDataset, Trajectories, WeightedTransitionSampler
 from diam.errors import DiamError
@@ -155,6 +156,11 @@ class CDT(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": CDTPolicy, "TransformerPolicy": CDTPolicy}
     default_train_steps = 10_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
+    param_rules = {**OfflineAlgorithm.param_rules, "context_len": COUNT, "weight_decay": NONNEGATIVE,
+                   "max_grad_norm": POSITIVE, "warmup_steps": STEPS, "target_entropy": ANY | OPTIONAL,
+                   "target_return": ANY | OPTIONAL, "episode_len": COUNT | OPTIONAL,
+                   "relabel_fraction": Rule(0.0, 1.0, high_open=True), "cost_loss_weight": NONNEGATIVE,
+                   "cost_bins": COUNT}
     # A cost bin holding fewer trajectories counts as this many, so a lone outlier episode is not
     # drawn ~20x as often as a typical one.
     cost_bin_floor = 5
@@ -190,15 +196,8 @@ class CDT(OfflineAlgorithm):
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
-        if context_len < 1:
-            raise DiamError(f"context_len must be >= 1, got {context_len}")
+        check_args(CDT, locals())
         self.context_len = int(context_len)
-        if not 0.0 <= relabel_fraction < 1.0:
-            raise DiamError(f"relabel_fraction must be in [0, 1), got {relabel_fraction}")
-        if cost_loss_weight < 0:
-            raise DiamError(f"cost_loss_weight must be >= 0, got {cost_loss_weight}")
-        if cost_bins < 1:
-            raise DiamError(f"cost_bins must be >= 1, got {cost_bins}")
         self.relabel_fraction = float(relabel_fraction)
         self.cost_loss_weight = float(cost_loss_weight)
         self.cost_sampling = bool(cost_sampling)

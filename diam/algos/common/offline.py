@@ -27,6 +27,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import LinearSchedule
 
 from diam import checks
+from diam.algos.common.params import COUNT, OPTIONAL, STEPS, UNIT, Rule, check_args
 from diam.algos.common.precision import cast_network_outputs, check_precision, train_autocast
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
@@ -136,6 +137,11 @@ class OfflineAlgorithm(BaseAlgorithm):
     # ``reward_to_go`` and ``cost_to_go`` and leaves the actor and multipliers alone.
     critic_warmup_steps: int | None = 0
     _warmup_until: int = 0
+    # Each learner's hyperparameter rules, beside its constructor (diam.algos.common.params): the
+    # one check for `diam train --param`, the bench and a Python call.
+    param_rules: dict[str, Rule] = {"batch_size": COUNT, "gamma": UNIT}
+    # The rule of ``critic_warmup_steps`` for the learners that take it.
+    warmup_rule = {"critic_warmup_steps": STEPS | OPTIONAL}
 
     @property
     def uses_episode_lengths(self) -> bool:
@@ -152,9 +158,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         return self._n_updates < self._warmup_until
 
     def _check_critic_warmup(self, steps: int | None) -> int | None:
-        if steps is not None and steps < 0:
-            raise DiamError(f"critic_warmup_steps must be >= 0, got {steps}")
-        return None if steps is None else int(steps)
+        return STEPS.check(steps, "critic_warmup_steps") if steps is not None else None
 
     def _plan_critic_warmup(self, total_timesteps: int) -> None:
         # A fresh model warms its critics first (a sixth of a short first run at most, so the
@@ -185,6 +189,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
+        check_args(OfflineAlgorithm, locals())
         super().__init__(
             policy=policy,
             env=env,

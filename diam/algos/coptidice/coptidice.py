@@ -41,6 +41,7 @@ import torch as th
 import torch.nn.functional as F
 
 from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
+from diam.algos.common.params import COUNT, NONNEGATIVE, OPTIONAL, POSITIVE, Rule, check_args, choice
 from diam.algos.common.targets import longest_episode
 from diam.algos.coptidice.policies import COptiDICEPolicy
 from diam.datasets import OfflineDataset, Trajectories
@@ -89,6 +90,9 @@ class COptiDICE(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": COptiDICEPolicy}
     default_train_steps = 10_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
+    param_rules = {**OfflineAlgorithm.param_rules, "alpha": POSITIVE, "f_divergence": choice("softchi", "chi2", "kl"),
+                   "cost_ub_epsilon": NONNEGATIVE, "reward_scale": Rule(0.0, low_open=True, words=("auto",)),
+                   "episode_len": COUNT | OPTIONAL}
 
     def __init__(
         self,
@@ -117,11 +121,7 @@ class COptiDICE(OfflineAlgorithm):
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
-        if alpha <= 0:
-            raise DiamError(f"alpha must be > 0, got {alpha}")
-        if cost_ub_epsilon < 0:
-            raise DiamError(f"cost_ub_epsilon must be >= 0, got {cost_ub_epsilon}")
-        f_divergence_functions(f_divergence)  # fail early on an unknown name
+        check_args(COptiDICE, locals())
         self.alpha = alpha
         self.f_divergence = f_divergence
         self.cost_ub_epsilon = cost_ub_epsilon

@@ -31,6 +31,7 @@ import torch as th
 from stable_baselines3.common.utils import polyak_update
 
 from diam.algos.common import OfflineAlgorithm, OfflineBatch
+from diam.algos.common.params import ANY, COUNT, NONNEGATIVE, OPTIONAL, POSITIVE, STEPS, UNIT, Rule, check_args
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 from diam.algos.cpq.policies import CPQPolicy
 from diam.errors import DiamError
@@ -57,6 +58,10 @@ class CPQ(OfflineAlgorithm):
     policy_aliases = {"MlpPolicy": CPQPolicy}
     policy: CPQPolicy
     default_train_steps = 5_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
+    param_rules = {**OfflineAlgorithm.param_rules, "tau": UNIT, "n_ood_policy": STEPS, "n_ood_uniform": STEPS,
+                   "ood_fraction": Rule(0.0, 1.0, low_open=True), "ood_threshold_scale": POSITIVE, "max_log_alpha": ANY,
+                   "unsafe_cost_weight": NONNEGATIVE, "target_entropy": Rule(words=("auto",)),
+                   "episode_len": COUNT | OPTIONAL}
 
     def __init__(
         self,
@@ -86,8 +91,7 @@ class CPQ(OfflineAlgorithm):
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
-        if not 0 < ood_fraction <= 1:
-            raise DiamError(f"ood_fraction must be in (0, 1], got {ood_fraction}")
+        check_args(CPQ, locals())
         if n_ood_policy + n_ood_uniform < 1:
             raise DiamError("CPQ needs at least one OOD candidate per state")
         self.tau = tau
