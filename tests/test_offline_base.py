@@ -103,3 +103,24 @@ def test_mlp_is_linear_relu_layers_with_torch_default_init(hidden, squash):
         assert th.equal(net.state_dict()[key], value), key
     x = th.randn(4, 5)
     assert th.equal(net(x), ref(x))
+
+
+@pytest.mark.parametrize("width", [80, 120])
+def test_the_progress_line_keeps_its_counts_and_times_whole_at_80_columns(width):
+    """Description, steps, steps/s, elapsed and remaining stay readable; only the live figures
+    are cut (rich squeezed every column to an ellipsis before)."""
+    import io
+    import re
+
+    from rich.console import Console
+
+    from diam.algos.common.progress import ProgressLine
+
+    buf = io.StringIO()
+    line = ProgressLine(6000, "BCQLag", console=Console(width=width, file=buf, force_terminal=True, color_system=None))
+    line.start()
+    line.update(1234, "actor_loss=-0.225 critic_loss=0.581 lambda=0.00 cost_estimate=12.3 multiplier=0.5")
+    line.stop()
+    last = re.sub(r"\x1b\[[0-9;?]*[a-zA-Z]", "", buf.getvalue()).split("\r")[-1].strip()
+    assert re.match(r"BCQLag ━+ +1234/6000 [\d,]+ steps/s \d:\d\d:\d\d [-\d]:[-\d]{2}:[-\d]{2} actor_loss=", last), last
+    assert len(last) <= width and last.endswith("…")

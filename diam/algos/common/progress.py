@@ -45,9 +45,17 @@ class ProgressLine:
     def update(self, done: int, info: str = "") -> None:
         now = time.perf_counter()
         self._next = now + self.refresh_s
-        rate = done / max(now - self._t0, 1e-9)
-        self._bar.update(self._task, completed=min(done, self.total), rate=f"{rate:,.0f} steps/s", info=info)
+        rate = f"{done / max(now - self._t0, 1e-9):,.0f} steps/s"
+        self._bar.update(self._task, completed=min(done, self.total), rate=rate, info=self._fit(info, rate))
         self._bar.refresh()
+
+    def _fit(self, info: str, rate: str) -> str:
+        """The live figures cut to what the line leaves them (rich would otherwise squeeze the
+        description, counts and times to ellipses on an 80-column terminal)."""
+        steps = 2 * len(f"{self.total}") + 1
+        used = len(self._bar.tasks[0].description) + 16 + steps + len(rate) + 2 * 7 + 6  # 6 column gaps
+        room = self._bar.console.width - used - 1
+        return info if len(info) <= room else (info[: room - 1] + "…" if room > 1 else "")
 
     def stop(self) -> None:
         self._bar.stop()
