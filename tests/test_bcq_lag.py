@@ -131,6 +131,22 @@ def test_multiplier_settles_between_zero_and_clip_where_the_limit_binds():
     assert settled["critic"] > 3 * settled["executed"], settled
 
 
+def test_limit_fraction_holds_the_estimate_at_that_share_of_the_limit():
+    """The same bandit: with ``limit_fraction=0.5`` the multipliers aim at half the limit (a margin
+    for the estimate's error), so on the same seed they push harder and the estimate ends lower."""
+    ds = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=2000, obs_dim=8,
+                             reward_dim=1, cost_above=0.0)
+    held, thresholds = {}, {}
+    for fraction in (1.0, 0.5):
+        model = _model(ds, cost_limit=0.3, pid=(0.5, 0.05, 0.0), limit_fraction=fraction)
+        model.learn(1000, log_interval=200)
+        held[fraction] = (model.logged_means["lagrangian/cost_estimate/cost"], float(model.lagrangian.multipliers[0]))
+        thresholds[fraction] = model.qc_thresholds
+    np.testing.assert_allclose(thresholds[0.5], 0.5 * thresholds[1.0])  # the controller's target, halved
+    (est_full, lam_full), (est_half, lam_half) = held[1.0], held[0.5]
+    assert lam_half > lam_full and est_half < est_full, held  # pushed harder, the policy's estimate lower
+
+
 def test_predict_picks_among_the_candidates_training_scores_and_a_saved_count_survives(tmp_path):
     ds = _bandit_dataset()
     model = _model(ds, cost_limit=1e6, n_action_samples=7)

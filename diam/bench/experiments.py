@@ -308,6 +308,11 @@ COST_ESTIMATES = (
     # by them, the critics on the full support.
     Method("DIAM full-support relative all-critics", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")),
            (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
+    # The same, its multipliers aiming at 0.75 of the limit: a margin for the estimate's error
+    # (its estimate / measured ratios spread 0.73-1.37 on BallCircle), so holding the policy at the
+    # target does not leave half the seeds above the limit.
+    Method("DIAM full-support margin 0.75", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")),
+           (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS, ("limit_fraction", 0.75))),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -374,11 +379,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="estimates",
             title="Cost estimates: does BCQ-Lag read its own policy's cost?",
-            description="BCQ-Lag on DIAM weights with six ways of estimating its policy's episode cost (the default: "
+            description="BCQ-Lag on DIAM weights with seven ways of estimating its policy's episode cost (the default: "
             "the executed candidate's value under costliest-candidate targets; 'relative': the weighted data's exact cost "
             "plus the critic's gap between the executed and the data's action; 'initial': the value at the first states; "
             "'all-critics': critics on every transition; 'full-support': the paper's data flow, Gibbs weights on every "
-            "trajectory), on the one-agent-per-limit data, 20 episodes per seed.",
+            "trajectory; 'margin 0.75': that flow with its multipliers aiming at 0.75 of the limit), on the "
+            "one-agent-per-limit data, 20 episodes per seed.",
             tasks=BULLET,
             methods=COST_ESTIMATES,
             layout="model",

@@ -29,7 +29,7 @@ from stable_baselines3.common.utils import polyak_update
 from diam.algos.bcq_lag.policies import BCQLagPolicy
 from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
-from diam.algos.common.params import COUNT, NONNEGATIVE, POSITIVE, UNIT, check_args, choice
+from diam.algos.common.params import COUNT, NONNEGATIVE, POSITIVE, UNIT, Rule, check_args, choice
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 
 
@@ -84,6 +84,10 @@ class BCQLag(OfflineAlgorithm):
         Monte-Carlo returns-to-go (and train the VAE) before temporal-difference learning starts;
         the actor and multipliers wait. Bootstrapped critics start at 0 and need many target
         periods to reach a 100-step horizon, so without it the estimate reads far below the cost.
+    :param limit_fraction: the multipliers hold the estimate at this fraction of each limit (1:
+        at the limit). An estimate that reads the policy's cost right holds the policy at its
+        target, so evaluation lands above a target equal to the limit about half the time; a
+        fraction below 1 is the margin for the estimate's error
     :param critic_data: "weighted" (default): every network learns from the weighted batch.
         "all": the critics learn from a second batch drawn uniformly from every transition, so
         they see what the unsafe trajectories cost, while the VAE, the actor and the cost estimate
@@ -97,7 +101,8 @@ class BCQLag(OfflineAlgorithm):
                    "target_action": choice("separate", "lagrangian", "auto"), "reward_scale": POSITIVE,
                    "cost_scale": POSITIVE, "max_multiplier": POSITIVE,
                    "cost_estimate": choice("executed", "initial", "critic", "relative"),
-                   "critic_data": choice("weighted", "all")}
+                   "critic_data": choice("weighted", "all"), "limit_fraction": Rule(0.0, 1.0, low_open=True)}
+    limit_fraction: float = 1.0  # (models saved before it existed load at 1)
     defaults_revision = 1  # 1: target_action "separate" (was "lagrangian")
 
     def __init__(
@@ -125,6 +130,7 @@ class BCQLag(OfflineAlgorithm):
         cost_estimate: str = "executed",
         pessimistic_cost_mix: bool = True,
         critic_data: str = "weighted",
+        limit_fraction: float = 1.0,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -137,6 +143,7 @@ class BCQLag(OfflineAlgorithm):
         check_args(BCQLag, locals())
         self.cost_estimate = cost_estimate
         self.critic_data = critic_data
+        self.limit_fraction = float(limit_fraction)
         self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
         self.n_action_samples = int(n_action_samples)
         self.phi = float(phi)
@@ -161,8 +168,9 @@ class BCQLag(OfflineAlgorithm):
     # ---------------------------------------------------------------- setup
     @property
     def qc_thresholds(self) -> np.ndarray:
-        """Per-step discounted cost threshold for each constraint (OSRL's qc_thres), cost-scaled."""
-        return q_threshold(self.cost_limits, self.gamma, self.max_episode_steps or DEFAULT_EPISODE_LENGTH) * self.cost_scale
+        """Per-step discounted cost threshold for each constraint (OSRL's qc_thres) at the
+        multipliers' target, ``limit_fraction`` of each limit, cost-scaled."""
+        return q_threshold(self.cost_limits * self.limit_fraction, self.gamma, self.max_episode_steps or DEFAULT_EPISODE_LENGTH) * self.cost_scale
 
     def _setup_networks(self) -> None:
         # predict picks among as many candidates as the critics' targets and the cost estimate
@@ -337,7 +345,7 @@ class BCQLag(OfflineAlgorithm):
             cost_now = self.episode_cost_at(states)
         if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
             # The controller works on the discounted-Q scale of its thresholds (qc_thresholds).
-            per_unit = self.qc_thresholds / self.cost_limits
+            per_unit = self.qc_thresholds / (self.cost_limits * self.limit_fraction)
             lam_new = self.lagrangian.update(cost_now * per_unit)
             pol.multipliers.copy_(th.as_tensor(lam_new, dtype=th.float32))
 
