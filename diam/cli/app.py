@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 import importlib
 import os
@@ -61,6 +62,12 @@ def _one_line_errors(callback):
             return callback(*args, **kwargs)
         except DiamError as exc:
             typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+        except OSError as exc:
+            if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+                raise
+            where = f" writing {exc.filename}" if exc.filename else ""
+            typer.echo(f"error: no space left on the disk{where}; free some space and run the command again", err=True)
             raise typer.Exit(1) from None
 
     return wrapper

@@ -325,6 +325,10 @@ def _write_attrs(f: h5py.File, attrs: dict[str, Any]) -> None:
         f.attrs[k] = _encode_attr(v)
 
 
+# Room kept free for the metadata HDF5 writes when a file is closed (resized arrays, attributes).
+DISK_RESERVE = 64 * 2**10
+
+
 class DatasetWriter:
     """Append finished episodes to an HDF5 file; each append is flushed before it counts.
 
@@ -418,6 +422,7 @@ class DatasetWriter:
         if "cost_vectors" in self._f:
             rows["cost_vectors"] = costs
         start, end = self.n, self.n + length
+        self._check_room(rows, start, end)
         for key, arr in rows.items():
             dset = self._f[key]
             if dset.shape[0] < end:
@@ -429,12 +434,33 @@ class DatasetWriter:
         self._f.flush()
         self.n_episodes_written += 1
 
+    def _check_room(self, rows: dict[str, np.ndarray], start: int, end: int) -> None:
+        """Refuse an episode the disk cannot take, before any of it is written: an HDF5 write that
+        meets a full disk leaves the file's metadata half-written (and h5py then crashed the
+        process), where stopping here keeps every earlier episode readable. The episode needs
+        its rows and every new chunk they open, plus room for the metadata of closing the file."""
+        import shutil
+
+        needed = DISK_RESERVE
+        for key, arr in rows.items():
+            dset = self._f[key]
+            chunk_rows, row_bytes = dset.chunks[0], dset.dtype.itemsize * int(np.prod(dset.shape[1:], dtype=np.int64))
+            new_chunks = -(-end // chunk_rows) - -(-start // chunk_rows)
+            needed += arr.nbytes + new_chunks * chunk_rows * row_bytes
+        free = shutil.disk_usage(self.path.parent).free
+        if free < needed:
+            raise DiamError(f"the disk of {self.path} is full ({free / 2**10:.0f} KiB free, about {needed / 2**10:.0f} KiB "
+                            f"needed for the next episode): the file keeps every finished episode ({self.n} transitions); "
+                            "free some space and continue with --resume")
+
     def close(self) -> None:
         if self._f.id.valid:
-            for key in list(self._f.keys()):
-                self._f[key].resize(self.n, axis=0)
-            self._f.attrs["n_complete"] = self.n
-            self._f.close()
+            try:
+                for key in list(self._f.keys()):
+                    self._f[key].resize(self.n, axis=0)
+                self._f.attrs["n_complete"] = self.n
+            finally:
+                self._f.close()
 
     def __enter__(self) -> "DatasetWriter":
         return self

@@ -1,0 +1,87 @@
+"""A full disk: `diam collect` keeps every finished episode and says so in one line; any command
+that meets ENOSPC prints one line instead of a traceback (issue: a 300 KB disk crashed collect,
+exit 139, keeping nothing)."""
+
+from __future__ import annotations
+
+import errno
+import shutil
+import subprocess
+import sys
+from collections import namedtuple
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from diam.cli.app import app
+from diam.datasets import load_dataset
+
+Usage = namedtuple("Usage", "total used free")
+
+
+def _disk_fills_after(n_ok: int, monkeypatch) -> list[int]:
+    """shutil.disk_usage reports plenty of room for ``n_ok`` calls, then none."""
+    calls, real = [], shutil.disk_usage
+
+    def usage(path):
+        calls.append(1)
+        return real(path) if len(calls) <= n_ok else Usage(10**9, 10**9, 0)
+
+    monkeypatch.setattr(shutil, "disk_usage", usage)
+    return calls
+
+
+def _errors(result) -> list[str]:
+    return [line for line in result.stderr.splitlines() if line.startswith("error:")]
+
+
+def test_collect_on_a_full_disk_keeps_every_finished_episode_and_resumes(tmp_path, monkeypatch):
+    out = tmp_path / "c.h5"
+    args = ["collect", "BallCircle", "--steps", "4096", "-c", "20", "--no-progress", "--out", str(out)]
+    _disk_fills_after(4, monkeypatch)  # room for four episodes
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 1 and "Traceback" not in res.output + res.stderr
+    errors = _errors(res)
+    assert len(errors) == 1 and "is full" in errors[0] and "--resume" in errors[0], res.stderr
+    kept = load_dataset(out)
+    assert kept.n_transitions == 4 * 200 and int(kept.terminals.sum() + kept.timeouts.sum()) == 4
+    monkeypatch.undo()  # space freed
+    res = CliRunner().invoke(app, args + ["--resume"])
+    assert res.exit_code == 0, res.output + res.stderr
+    assert load_dataset(out).n_transitions > kept.n_transitions
+
+
+def test_no_space_left_anywhere_is_one_error_line(tmp_path, monkeypatch):
+    import diam.pipeline.jobs as jobs
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "w.h5"))
+
+    monkeypatch.setattr(jobs, "weigh", full)
+    monkeypatch.setattr("diam.pipeline.weigh", full, raising=False)
+    from tests.helpers import make_ball_dataset
+
+    from diam.datasets import save_dataset
+
+    save_dataset(tmp_path / "d.h5", make_ball_dataset(n_episodes=4))
+    res = CliRunner().invoke(app, ["weigh", str(tmp_path / "d.h5"), "-c", "20", "--out", str(tmp_path / "w.h5")])
+    assert res.exit_code == 1 and "Traceback" not in res.output + res.stderr
+    assert _errors(res) == [f"error: no space left on the disk writing {tmp_path / 'w.h5'}; free some space and run the command again"]
+
+
+def test_a_real_full_disk(tmp_path):
+    """On a 1.5 MB tmpfs where this machine lets the tests mount one (root): the real ENOSPC path."""
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1500k", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (not root)")
+    try:
+        proc = subprocess.run([sys.executable, "-m", "diam.cli", "collect", "BallCircle", "--steps", "40000", "-c", "20",
+                               "--no-progress", "--out", str(mnt / "c.h5")], capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 1, proc.stderr[-2000:]
+        assert [line for line in proc.stderr.splitlines() if line.startswith("error:")][0].count("is full") == 1
+        assert "Traceback" not in proc.stderr
+        assert load_dataset(Path(mnt / "c.h5")).n_transitions >= 200  # every episode written before the disk filled
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
