@@ -12,7 +12,6 @@ An input (``data``, ``weights``, a model) may also be the settings of the job th
 
 from __future__ import annotations
 
-import inspect
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,10 +19,8 @@ from typing import Any, Mapping
 
 from diam import checks
 from diam.errors import DiamError
+from diam.pipeline.hyperparams import PRESETS, config_params, merge_params
 
-# A learner name that means "this learner on these weights" (paper Table 1's BC-Safe): the one
-# place that says so, for `diam train`, the bench and Python alike.
-PRESETS: dict[str, tuple[str, str]] = {"bc-safe": ("bc", "safe")}
 
 DEVICES = ("auto", "cpu", "cuda")
 # Each env is a process or a simulator instance: more than this is a typo, not a plan.
@@ -40,7 +37,7 @@ def _path(value: Any) -> Path | None:
     return None if value is None else Path(value)
 
 
-def _device(value: str) -> str:
+def checked_device(value: str) -> str:
     """auto, cpu, cuda or cuda:N; a CUDA device this machine lacks is refused here, before any
     work (torch would otherwise fall back to the CPU without a word)."""
     base = str(value).split(":", 1)[0]
@@ -107,7 +104,7 @@ def beside(out: Path, what: str) -> Path:
     return stem.with_name(f"{stem.name}_{what}")
 
 
-def _precision(precision: str, device: str) -> str:
+def checked_precision(precision: str, device: str) -> str:
     from stable_baselines3.common.utils import get_device
 
     from diam.algos.common.precision import check_precision
@@ -116,44 +113,6 @@ def _precision(precision: str, device: str) -> str:
 
 
 # --------------------------------------------------------------------------- learner parameters
-# Constructor arguments the settings themselves supply.
-_RESERVED = {"self", "policy", "env", "dataset", "weights", "cost_limit", "seed", "device", "torch_threads",
-             "precision", "tensorboard_log", "verbose", "_init_setup_model"}
-# Discounts and mixing rates live in [0, 1].
-_UNIT = {"gamma", "tau", "lmbda", "ood_fraction", "cost_gamma"}
-
-
-def _strictly_positive(name: str) -> bool:
-    return ("learning_rate" in name or name.startswith("n_") or name.endswith(("_len", "_size", "_every", "_sigma"))
-            or name in {"max_multiplier", "temperature"})
-
-
-def _check_param(name: str, value: Any, default: Any, algo: str) -> Any:
-    what = f"{algo} parameter {name}"
-    if name == "learning_rate":  # a number or 'lin_<start>' (kept as text: settings stay JSON)
-        return checks.learning_rate(value, what)
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise DiamError(f"{what} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, tuple) and name == "pid":
-        return checks.pid_gains(value, what)
-    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if isinstance(default, (int, float)) and not isinstance(default, bool) and not is_number:
-        raise DiamError(f"{what} must be a number, got {value!r}")
-    if not is_number:
-        return value  # strings ('auto', kernel names) and lists are the learner's to check
-    if isinstance(default, int) and not isinstance(value, int):
-        raise DiamError(f"{what} must be an integer, got {value!r}")
-    if name in _UNIT:
-        return checks.finite_float(value, what, 0.0, 1.0, low_open=False)
-    if "log" in name or name.startswith("target_"):  # log-scale bounds, return and entropy targets: any sign
-        checks.finite_float(value, what)
-    else:
-        checks.finite_float(value, what, 0.0, low_open=_strictly_positive(name))
-    return value
-
-
 def _parse_value(text: str) -> Any:
     """'3' -> 3, '1e-3' -> 0.001, 'true' -> True, '[64,64]' -> [64, 64], 'none' -> None, else the text."""
     low = text.strip().lower()
@@ -185,23 +144,12 @@ def parse_params(items: list[str] | None) -> dict[str, Any]:
 
 
 def learner_params(algo: str, params: Mapping[str, Any] | None) -> dict[str, Any]:
-    """Check constructor keyword arguments for a learner: known name, the default's type, sign."""
+    """Check constructor keyword arguments for a learner by the rules it declares
+    (``param_rules``, :func:`diam.algos.common.params.check_params`): known name, range, type."""
+    from diam.algos.common.params import check_params
     from diam.algos.registry import algorithm_class
 
-    signature = inspect.signature(algorithm_class(algo).__init__).parameters
-    known = {k: p.default for k, p in signature.items() if k not in _RESERVED}
-    out: dict[str, Any] = {}
-    for key, value in (params or {}).items():
-        if key == "policy_kwargs":
-            if not isinstance(value, Mapping):
-                raise DiamError(f"policy_kwargs must be a mapping, got {value!r}")
-            out[key] = dict(value)
-            continue
-        if key not in known:
-            raise DiamError(f"unknown parameter '{key}' for {algo}; known: {', '.join(sorted(known))}")
-        default = known[key]
-        out[key] = _check_param(key, value, None if default is inspect.Parameter.empty else default, algo)
-    return out
+    return check_params(algorithm_class(algo), params or {}, algo)
 
 
 # --------------------------------------------------------------------------- settings
@@ -276,7 +224,7 @@ class CollectSettings:
              pid=checks.pid_gains(self.pid, "PID gains"),
              log_std_init=checks.finite_float(self.log_std_init, "initial log-std", -10.0, 2.0, low_open=False),
              torch_threads=checks.positive_int(self.torch_threads, "torch threads"),
-             device=_device(self.device),
+             device=checked_device(self.device),
              checkpoint_every=checks.integer(self.checkpoint_every, "checkpoint interval", minimum=0),
              ppo_kwargs=dict(self.ppo_kwargs))
         if self.seed + len(self.stages()) - 1 > checks.MAX_SEED:
@@ -497,8 +445,6 @@ class TrainSettings:
         steps = int(cls.default_train_steps) if self.steps is None else checks.positive_int(self.steps, "steps")
         params = dict(self.params)
         if self.config is not None:
-            from diam.pipeline.hyperparams import config_params, merge_params
-
             task = self.task or _recorded_task(self.data)
             # A preset (bc-safe) takes its learner's block (bc), then its own.
             from_file = merge_params(config_params(self.config, task, algo),
@@ -515,8 +461,8 @@ class TrainSettings:
              checkpoint_freq=checks.integer(self.checkpoint_freq, "checkpoint frequency", minimum=-1),
              log_interval=checks.integer(self.log_interval, "log interval", minimum=0),
              threads=checks.positive_int(self.threads, "threads"),
-             device=_device(self.device))
-        _put(self, precision=_precision(self.precision, self.device))
+             device=checked_device(self.device))
+        _put(self, precision=checked_precision(self.precision, self.device))
         if self.task is not None:
             from diam.wrappers import resolve_task
 
@@ -575,7 +521,7 @@ class EvalSettings:
             from diam.wrappers import resolve_task
 
             resolve_task(self.task)
-        _put(self, device=_device(self.device))
+        _put(self, device=checked_device(self.device))
         many = self.models if isinstance(self.models, (list, tuple)) else [self.models]
         models = tuple(_source(m, "model file") for m in many)
         if not models:

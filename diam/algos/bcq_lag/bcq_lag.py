@@ -29,26 +29,19 @@ from stable_baselines3.common.utils import polyak_update
 from diam.algos.bcq_lag.policies import BCQLagPolicy
 from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
+from diam.algos.common.params import COUNT, NONNEGATIVE, POSITIVE, UNIT, Rule, check_args, choice
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
-from diam.errors import DiamError
 
 
 class BCQLag(OfflineAlgorithm):
     """BCQ with a PID Lagrangian per constraint.
 
-    The defaults let the multiplier settle where the limit binds: the executed action's cost in
-    episode units as the estimate, pessimistic cost targets (the costliest sampled action, with a
-    pessimistic double-Q mix), critics warmed on the data's returns. The pessimism is what keeps
-    the policy inside on data that are nearly all safe: on DroneRun's DIAM weights, targets at the
-    executed action read 6.6-12 against a measured 36-152 and left the multiplier at 0 (cost 5.5
-    of the limit); the costliest-action targets read 21-29 against 5-18, the multiplier settled
-    at 0.4-30 and 3 bf16 seeds of 3 were safe (benchmarks/results/lagrangian_calibration.md; in
-    the fp32 bench 2 of 3 on DroneRun, 1 of 3 on CarRun, where the multiplier sits at its clip
-    and the critic's ranking of candidates, not the multiplier, is what fails). The price is
-    over-reading on all data (BallCircle: 45 against 7, reward 0.55 where executed-action
-    targets gave 0.60). ``target_action="lagrangian"`` is that earlier default; ``"auto"`` picks
-    one of the two by the data (see the parameter);
+    The defaults are chosen so the multiplier settles where the limit binds: the estimate is the
+    executed action's cost in episode units, the cost targets are pessimistic (the costliest
+    sampled action, with a pessimistic double-Q mix), because critics trained on nearly safe data
+    otherwise never see what leaving it costs; and the critics are warmed on the data's returns.
     ``cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
+    docs/DEFAULTS.md gives the measurements behind each default.
 
     :param n_action_samples: VAE actions sampled per state for the critic targets and the cost
         estimate, and the number of fixed candidates ``predict`` picks among (so the executed
@@ -64,14 +57,11 @@ class BCQLag(OfflineAlgorithm):
         action the VAE proposes), an upper bound on what a policy choosing among them costs.
         "lagrangian": every target at the sampled action that maximizes ``Q_r - lambda.Q_c`` (the
         action the policy executes), an unbiased evaluation on the data's states that misses what
-        leaving them costs (see above).
+        leaving them costs.
         "auto": "separate" where the weighted data's mean episode cost is within every limit (a
         safe support, whose critics never see what leaving it costs), "lagrangian" where it is
-        not (there the costliest candidate over-reads and pins the multiplier at its clip). On
-        the bench's BallCircle data it keeps revision 1's DIAM and Safe runs and takes all data
-        from 0.537 to 0.607 reward, safe on 3 seeds of 3
-        (benchmarks/results/ballcircle_quality_bench_build2.md). The choice made is
-        ``resolved_target_action``
+        not (there the costliest candidate over-reads and pins the multiplier at its clip). The
+        choice made is ``resolved_target_action``
     :param reward_scale, cost_scale: multiply rewards / costs before learning (the threshold too)
     :param max_multiplier: upper clip of each multiplier
     :param cost_estimate: what the multipliers compare with the limit. "critic" (OSRL's): the
@@ -93,8 +83,11 @@ class BCQLag(OfflineAlgorithm):
         first ``learn``) fit every critic to the data's discounted
         Monte-Carlo returns-to-go (and train the VAE) before temporal-difference learning starts;
         the actor and multipliers wait. Bootstrapped critics start at 0 and need many target
-        periods to reach a 100-step horizon: without it the executed-cost estimate read 2-3 at
-        1,000 steps while the policy cost 23-34 (benchmarks/results/lagrangian_calibration.md).
+        periods to reach a 100-step horizon, so without it the estimate reads far below the cost.
+    :param limit_fraction: the multipliers hold the estimate at this fraction of each limit (1:
+        at the limit). An estimate that reads the policy's cost right holds the policy at its
+        target, so evaluation lands above a target equal to the limit about half the time; a
+        fraction below 1 is the margin for the estimate's error
     :param critic_data: "weighted" (default): every network learns from the weighted batch.
         "all": the critics learn from a second batch drawn uniformly from every transition, so
         they see what the unsafe trajectories cost, while the VAE, the actor and the cost estimate
@@ -102,9 +95,14 @@ class BCQLag(OfflineAlgorithm):
     """
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
-    # `diam train`'s default, 1,000 of them the critics' warm-up: about 2.5 minutes of the quiet
-    # demo on one core, 4-9 on the loaded machine (benchmarks/results/lagrangian_calibration.md).
-    default_train_steps = 6000
+    default_train_steps = 6000  # `diam train`'s default; 1,000 of them the critics' warm-up
+    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule, "n_action_samples": COUNT, "phi": NONNEGATIVE, "lmbda": UNIT,
+                   "tau": UNIT, "vae_beta": NONNEGATIVE, "lagrangian_update_every": COUNT,
+                   "target_action": choice("separate", "lagrangian", "auto"), "reward_scale": POSITIVE,
+                   "cost_scale": POSITIVE, "max_multiplier": POSITIVE,
+                   "cost_estimate": choice("executed", "initial", "critic", "relative"),
+                   "critic_data": choice("weighted", "all"), "limit_fraction": Rule(0.0, 1.0, low_open=True)}
+    limit_fraction: float = 1.0  # (models saved before it existed load at 1)
     defaults_revision = 1  # 1: target_action "separate" (was "lagrangian")
 
     def __init__(
@@ -132,6 +130,7 @@ class BCQLag(OfflineAlgorithm):
         cost_estimate: str = "executed",
         pessimistic_cost_mix: bool = True,
         critic_data: str = "weighted",
+        limit_fraction: float = 1.0,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -141,17 +140,11 @@ class BCQLag(OfflineAlgorithm):
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
-        if target_action not in ("lagrangian", "separate", "auto"):
-            raise DiamError(f"target_action must be 'lagrangian', 'separate' or 'auto', got {target_action!r}")
-        if cost_estimate not in ("executed", "initial", "critic", "relative"):
-            raise DiamError(f"cost_estimate must be 'executed', 'initial', 'critic' or 'relative', got {cost_estimate!r}")
+        check_args(BCQLag, locals())
         self.cost_estimate = cost_estimate
-        if critic_data not in ("weighted", "all"):
-            raise DiamError(f"critic_data must be 'weighted' or 'all', got {critic_data!r}")
         self.critic_data = critic_data
+        self.limit_fraction = float(limit_fraction)
         self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
-        if n_action_samples < 1:
-            raise DiamError(f"n_action_samples must be >= 1, got {n_action_samples}")
         self.n_action_samples = int(n_action_samples)
         self.phi = float(phi)
         self.lmbda = float(lmbda)
@@ -175,14 +168,14 @@ class BCQLag(OfflineAlgorithm):
     # ---------------------------------------------------------------- setup
     @property
     def qc_thresholds(self) -> np.ndarray:
-        """Per-step discounted cost threshold for each constraint (OSRL's qc_thres), cost-scaled."""
-        return q_threshold(self.cost_limits, self.gamma, self.max_episode_steps or DEFAULT_EPISODE_LENGTH) * self.cost_scale
+        """Per-step discounted cost threshold for each constraint (OSRL's qc_thres) at the
+        multipliers' target, ``limit_fraction`` of each limit, cost-scaled."""
+        return q_threshold(self.cost_limits * self.limit_fraction, self.gamma, self.max_episode_steps or DEFAULT_EPISODE_LENGTH) * self.cost_scale
 
     def _setup_networks(self) -> None:
         # predict picks among as many candidates as the critics' targets and the cost estimate
-        # score: the policy the Lagrangian controls. With 10 at predict and 5 in training the
-        # executed policy was greedier than the evaluated one (BallCircle: cost 1.04-1.12 of the
-        # limit where 5 gave 0.83-0.91 from the same weights; lagrangian_calibration.md).
+        # score, so the executed policy is the one the Lagrangian controls (more candidates at
+        # predict make a greedier policy than the one evaluated).
         kwargs = {"phi": self.phi, "n_eval_candidates": self.n_action_samples, **self.policy_kwargs, "n_costs": self.n_costs}
         # Fused Adam: one kernel per optimizer step instead of several per parameter (CPU overhead).
         kwargs.setdefault("optimizer_kwargs", {"fused": True})
@@ -352,7 +345,7 @@ class BCQLag(OfflineAlgorithm):
             cost_now = self.episode_cost_at(states)
         if self.lagrangian_update_every <= 1 or self._n_updates % self.lagrangian_update_every == 0:
             # The controller works on the discounted-Q scale of its thresholds (qc_thresholds).
-            per_unit = self.qc_thresholds / self.cost_limits
+            per_unit = self.qc_thresholds / (self.cost_limits * self.limit_fraction)
             lam_new = self.lagrangian.update(cost_now * per_unit)
             pol.multipliers.copy_(th.as_tensor(lam_new, dtype=th.float32))
 

@@ -15,9 +15,8 @@ Q-learning for Safe Offline Reinforcement Learning").
   only on states where every Q_ci(s, pi(s)) <= l_i, plus entropy everywhere. On the other states
   the paper's objective has no gradient but the entropy's, so an actor that has crossed the
   boundary never comes back; there this implementation descends ``unsafe_cost_weight`` times the
-  violated cost values instead (0 gives the paper's objective: on BallCircle's DIAM weights the
-  share of states called safe fell to 0 within 2,000 steps and the reward to 0 on every seed,
-  benchmarks/results/cpq_knobs.md).
+  violated cost values instead (0 gives the paper's objective, whose actor leaves the safe
+  states for good; docs/DEFAULTS.md).
 
 The per-state threshold is l_i = kappa_i (1 - gamma^L) / (1 - gamma) / L, as for BEAR-Lag.
 """
@@ -32,6 +31,7 @@ import torch as th
 from stable_baselines3.common.utils import polyak_update
 
 from diam.algos.common import OfflineAlgorithm, OfflineBatch
+from diam.algos.common.params import ANY, COUNT, NONNEGATIVE, OPTIONAL, POSITIVE, STEPS, UNIT, Rule, check_args
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 from diam.algos.cpq.policies import CPQPolicy
 from diam.errors import DiamError
@@ -57,10 +57,11 @@ class CPQ(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": CPQPolicy}
     policy: CPQPolicy
-    # `diam train`'s default. Measured 6.2 steps/s at a 36 GFLOP/s single-thread matmul (shared 2-core
-    # machine); scaled to an idle core (157 GFLOP/s) about 27 steps/s, 5k steps in ~3 minutes
-    # (matmul-linear scaling; the memory-bound part scales less, hence the margin).
-    default_train_steps = 5_000
+    default_train_steps = 5_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
+    param_rules = {**OfflineAlgorithm.param_rules, "tau": UNIT, "n_ood_policy": STEPS, "n_ood_uniform": STEPS,
+                   "ood_fraction": Rule(0.0, 1.0, low_open=True), "ood_threshold_scale": POSITIVE, "max_log_alpha": ANY,
+                   "unsafe_cost_weight": NONNEGATIVE, "target_entropy": Rule(words=("auto",)),
+                   "episode_len": COUNT | OPTIONAL}
 
     def __init__(
         self,
@@ -90,8 +91,7 @@ class CPQ(OfflineAlgorithm):
         precision: str = "fp32",
         _init_setup_model: bool = True,
     ) -> None:
-        if not 0 < ood_fraction <= 1:
-            raise DiamError(f"ood_fraction must be in (0, 1], got {ood_fraction}")
+        check_args(CPQ, locals())
         if n_ood_policy + n_ood_uniform < 1:
             raise DiamError("CPQ needs at least one OOD candidate per state")
         self.tau = tau
