@@ -167,8 +167,9 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     "CarRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     "BallRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     "BallCircle": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
-    # The schedule recipes' budgets per task (RECIPES) spread over four agents: CarCircle's and
-    # DroneRun's agents learned slowest at 200k steps, the drones flip at PPO's initial noise.
+    # The schedule recipes' budgets per task (RECIPES) spread over four agents; the drones at the
+    # lower initial noise. These three fall short of the targets (docs/RESULTS.md, "Datasets"):
+    # an agent held at a tight limit from its first step learns to stay still first.
     "CarCircle": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000),
     "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000, log_std_init=-1.0),
     "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
