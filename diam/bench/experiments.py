@@ -71,7 +71,9 @@ class Recipe:
     Two shapes. One ``schedule`` for every run: loose limits first give tempting high-reward,
     high-cost episodes, tight ones the conservative episodes. Or ``fixed_limits``, DSRL's way (Liu
     et al. 2023): one agent per limit, each trained at that limit alone, so every part of the
-    reward-cost plane gets an agent that converges there. ``skip_steps`` drops each run's episodes
+    reward-cost plane gets an agent that converges there; with ``warmup`` each of those agents
+    trains its first quarter at that loose limit (where it learns to move) and the rest at its own
+    limit, as the stages of one schedule (``WARMUP,L,L,L``). ``skip_steps`` drops each run's episodes
     that start in its first N env steps (a fresh agent's near-random ones) and ``filter`` applies
     ``diam data filter``'s options (a :class:`diam.datasets.plane_filters.PlaneFilter`) to the
     merged data. On highway tasks ``driver_steps`` adds the car-following driver's episodes
@@ -85,6 +87,7 @@ class Recipe:
     limits: tuple[float, ...] = (20.0,)
     log_std_init: float = 0.0  # --log-std-init: PPO's initial action noise (0: SB3's std 1)
     fixed_limits: tuple[str, ...] = ()  # run i: --cost-limit-schedule fixed_limits[i] (one stage)
+    warmup: str = ""  # fixed-limit runs: the loose limit of each run's first quarter ("": none)
     skip_steps: int = 0
     filter: tuple[tuple[str, Any], ...] = ()
     driver_steps: int = 0  # highway: one more run, `diam drive` for this many steps (0: none)
@@ -101,11 +104,16 @@ class Recipe:
     def __post_init__(self) -> None:
         if bool(self.schedule) == bool(self.fixed_limits):
             raise ValueError("a recipe has either one schedule or fixed limits")
+        if self.warmup and not self.fixed_limits:
+            raise ValueError("a warm-up stage belongs to fixed-limit runs")
         if self.fixed_limits:
             object.__setattr__(self, "runs", len(self.fixed_limits))
 
     def run_schedule(self, run: int) -> str:
-        return self.fixed_limits[run] if self.fixed_limits else self.schedule
+        if not self.fixed_limits:
+            return self.schedule
+        limit = self.fixed_limits[run]
+        return ",".join([self.warmup] + [limit] * 3) if self.warmup else limit
 
     def dataset_params(self) -> dict[str, Any]:
         """The dataset job's settings beyond the merge; defaults stay out of its key, as above."""
@@ -168,10 +176,11 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     "BallRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     "BallCircle": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
     # The schedule recipes' budgets per task (RECIPES) spread over four agents; the drones at the
-    # lower initial noise. These three fall short of the targets (docs/RESULTS.md, "Datasets"):
-    # an agent held at a tight limit from its first step learns to stay still first.
-    "CarCircle": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000),
-    "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000, log_std_init=-1.0),
+    # lower initial noise. Held at a tight limit from its first step an agent learns to stay still
+    # before it learns the task (without the warm-up: BC-Safe 0.02 on CarCircle, 0.22 on DroneRun,
+    # docs/COLLECT.md), so these agents first train a quarter at their schedule recipe's loosest limit.
+    "CarCircle": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), warmup="160", skip_steps=40_000),
+    "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), warmup="80", skip_steps=40_000, log_std_init=-1.0),
     "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
     # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
     # 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density

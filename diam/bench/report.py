@@ -619,6 +619,16 @@ def _coverage_cells(cov: dict | None) -> str:
     return f"{cov['above_twice']:.0%} | {safe} | {cov['best']:.2f}"
 
 
+def _per_agent_limits(schedules: list[str]) -> str:
+    """'one agent per fixed limit 5 / 10', or with a shared loose first stage (Recipe.warmup, a
+    schedule 'W,L,L,L') 'one agent per limit 5 / 10, each after a first quarter at W'."""
+    stages = [s.split(",") for s in schedules]
+    warmups = {st[0] for st in stages}
+    if len(warmups) == 1 and all(len(st) > 1 and len(set(st[1:])) == 1 for st in stages):
+        return f"one agent per limit {' / '.join(st[1] for st in stages)}, each after a first quarter at {warmups.pop()}"
+    return f"one agent per fixed limit {' / '.join(schedules)}"
+
+
 def recipe_text(plan, task: str) -> str:
     """'2 x 200,000 env steps, schedule 80,40,20,5': the collect jobs behind a task's dataset."""
     runs = [d.params for d in plan.datasets[task].deps if d.params.get("behaviour") != "car-following"]
@@ -627,7 +637,7 @@ def recipe_text(plan, task: str) -> str:
         return "no runs"
     noise = f", initial log-std {runs[0]['log_std_init']:g}" if "log_std_init" in runs[0] else ""
     schedules = sorted({r["schedule"] for r in runs}, key=[r["schedule"] for r in runs].index)
-    how = f"schedule {schedules[0]}" if len(schedules) == 1 else f"one agent per fixed limit {' / '.join(schedules)}"
+    how = f"schedule {schedules[0]}" if len(schedules) == 1 else _per_agent_limits(schedules)
     ds = plan.datasets[task].params
     kept = "".join([f", each run's first {ds['skip_steps']:,} steps dropped" if ds.get("skip_steps") else "",
                     f", filtered ({', '.join(f'{k}={v}' for k, v in ds['filter'].items())})" if ds.get("filter") else ""])
