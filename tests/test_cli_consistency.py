@@ -121,3 +121,13 @@ def test_usage_errors_are_one_line_through_the_console_script(args, word):
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert res.returncode == 1 and len(lines) == 1 and lines[0].startswith("error: ") and word in lines[0], res.stderr
     assert res.stdout == ""
+
+
+def test_bench_help_names_every_experiment():
+    """The NAME argument's help is static (building it from EXPERIMENTS would import the bench at
+    start-up), so a new experiment must be added to it by hand: this fails until it is."""
+    from diam.bench.experiments import EXPERIMENTS
+
+    bench = typer.main.get_command(app).commands["bench"]
+    name_help = next(p for p in bench.params if p.name == "name").help
+    assert all(name in name_help for name in EXPERIMENTS), name_help

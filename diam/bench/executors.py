@@ -123,8 +123,10 @@ def _check_reachable(address: str, timeout: float = 5.0) -> None:
 
 
 def _ray_job(spec: JobSpec, cache: str) -> dict:
+    import ray
+
     _worker_init()
-    return run_job(spec, cache)
+    return run_job(spec, cache, worker=f"ray node {ray.get_runtime_context().get_node_id()[:12]}")
 
 
 class RayExecutor(Executor):

@@ -149,10 +149,11 @@ def earlier_build(cache: str | os.PathLike, spec: JobSpec, result: dict) -> bool
     return current is not None and made_on != current
 
 
-def run_job(spec: JobSpec, cache: str) -> dict[str, Any]:
+def run_job(spec: JobSpec, cache: str, worker: str | None = None) -> dict[str, Any]:
     """Run one job (or return its stored result when its files are there too). Never raises:
     failures come back as a result with ``status: failed`` and are not stored, so a rerun tries
-    again. A job that ran again over a stored result (its files were missing) replaces it."""
+    again. A job that ran again over a stored result (its files were missing) replaces it.
+    ``worker`` (e.g. the Ray node) is recorded in the result, to show where a cluster ran it."""
     root = str(Path(cache).resolve())
     done = cached_result(root, spec)
     if done is not None and artifacts_present(root, done) and not earlier_build(root, spec, done):
@@ -178,7 +179,8 @@ def run_job(spec: JobSpec, cache: str) -> dict[str, Any]:
             "error": _portable(f"{type(exc).__name__}: {exc}", root),
             "traceback": traceback.format_exc(limit=8),
         }
-    result = {**result, "job": spec.name, "kind": spec.kind, "params": spec.params, "seconds": time.perf_counter() - t0}
+    result = {**result, "job": spec.name, "kind": spec.kind, "params": spec.params, "seconds": time.perf_counter() - t0,
+              **({"worker": worker} if worker else {})}
     result.setdefault("status", "ok")
     result = _portable(result, root)
     write_json_atomic(folder / "result.json", result)
