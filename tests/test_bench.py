@@ -344,6 +344,31 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
     assert sub.datasets["diam/CarRun-v0"] == plans["table1"].datasets["diam/CarRun-v0"]
 
 
+def test_claims_share_jobs_with_datasets_and_estimates_and_drones_get_50_episodes():
+    """`claims` screens issue 32's targets: its BC-Safe jobs are the datasets experiment's and its
+    DIAM the estimates experiment's margin row (one result each, not two), except on the drone
+    tasks, which evaluate 50 episodes per seed; the warm-up recipes train W,L,L,L per agent."""
+    from diam.bench.experiments import CRASHING, FRONTIER_RECIPES, Overrides, get_experiment
+    from diam.bench.report import recipe_text
+    from diam.bench.runner import make_plan
+
+    claims, datasets, estimates = (make_plan(get_experiment(n), "small") for n in ("claims", "datasets", "estimates"))
+    for task in claims.tasks:
+        episodes = {s.params["episodes"] for s in claims.trains.values() if s.params["task"] == task}
+        assert episodes == ({50} if task in CRASHING else {20}), task
+        same_bc = claims.trains[(task, "BC-Safe", 0)].key == datasets.trains[(task, "BC-Safe", 0)].key
+        same_diam = claims.trains[(task, "DIAM", 0)].key == estimates.trains[(task, "DIAM full-support margin 0.75", 0)].key
+        assert same_bc == same_diam == (task not in CRASHING), task
+        assert claims.datasets[task] == datasets.datasets[task]
+    safe, diam = claims.trains[("diam/CarRun-v0", "BCQ-Lag-Safe", 0)], claims.trains[("diam/CarRun-v0", "DIAM", 0)]
+    assert safe.params["aparams"] == diam.params["aparams"] and safe.params["weighting"] == "safe"
+    assert make_plan(get_experiment("claims"), "small", Overrides(eval_episodes=7)).scale.episodes("diam/DroneRun-v0") == 7
+    runs = [d.params["schedule"] for d in claims.datasets["diam/CarCircle-v0"].deps]
+    assert runs == ["160,5,5,5", "160,10,10,10", "160,20,20,20", "160,40,40,40"] and FRONTIER_RECIPES["CarCircle"].warmup == "160"
+    assert "one agent per limit 5 / 10 / 20 / 40, each after a first quarter at 160" in recipe_text(claims, "diam/CarCircle-v0")
+    assert "one agent per fixed limit 5 / 10 / 20 / 40" in recipe_text(claims, "diam/CarRun-v0")
+
+
 @pytest.mark.parametrize("log_std_init", [0.0, -1.0])
 def test_bench_collect_job_writes_what_diam_collect_writes(tmp_path, monkeypatch, log_std_init):
     """Same recipe and seed, tiny steps: the bench's collect job and `diam collect` give the same

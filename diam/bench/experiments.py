@@ -213,6 +213,14 @@ class Scale:
     batch_size: int | None  # None: each learner's own default batch size
     collect_steps_per_run: int | None = None  # None: the task's recipe (RECIPES)
     tasks: tuple[str, ...] | None = None  # None: every task of the experiment
+    # Tasks whose episodes end early (a drone that flips) evaluate with more episodes, so that a
+    # seed's mean cost has the same standard error as elsewhere; --episodes replaces both.
+    crash_episodes: int | None = None
+    crash_tasks: tuple[str, ...] = ()
+
+    def episodes(self, task: str) -> int:
+        """Evaluation episodes per seed on ``task``."""
+        return self.crash_episodes if self.crash_episodes and task in self.crash_tasks else self.eval_episodes
 
 
 @dataclass(frozen=True)
@@ -262,6 +270,9 @@ def _beta(beta: float) -> tuple[tuple[str, Any], ...]:
 BULLET = tuple(f"diam/{a}{t}-v0" for t in ("Circle", "Run") for a in ("Ball", "Car", "Drone"))
 MULTIVEL = tuple(f"diam/{a}Circle-MultiVel-v0" for a in ("Ball", "Car", "Drone"))
 HIGHWAY = ("diam/Highway-SpeedBand-v0",)
+# The tasks whose episodes crash (a drone flips and its episode ends): issue 32 asks 50
+# evaluation episodes per seed there, 20 elsewhere, for a verdict outside the noise.
+CRASHING = ("diam/DroneCircle-v0", "diam/DroneRun-v0", "diam/DroneCircle-MultiVel-v0")
 
 # Budgets. small: every task, 3 seeds (the paper's), each task's recipe (RECIPES: 2 agents x 200k
 # env steps on the Bullet tasks) and every learner at its own `diam train` defaults (steps and
@@ -304,6 +315,10 @@ BETAS = (0.2, 0.4, 0.6, 0.8, 1.0)
 # `target_action` and `critic_data` parameters), so the report's "what the Lagrangian learners
 # read" table sets each estimate beside the cost measured in evaluation.
 _EXECUTED_TARGETS = (("target_action", "lagrangian"),)
+# BCQ-Lag as the paper's data flow has it (section 4.3): critics on every transition, the cost
+# read relative to the weighted data's, executed-action targets, the multipliers aiming at 0.75
+# of the limit (the estimates experiment measures each part).
+_PAPER_FLOW = (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS, ("limit_fraction", 0.75))
 COST_ESTIMATES = (
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
     Method("DIAM relative", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
@@ -321,8 +336,7 @@ COST_ESTIMATES = (
     # The same, its multipliers aiming at 0.75 of the limit: a margin for the estimate's error
     # (its estimate / measured ratios spread 0.73-1.37 on BallCircle), so holding the policy at the
     # target does not leave half the seeds above the limit.
-    Method("DIAM full-support margin 0.75", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")),
-           (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS, ("limit_fraction", 0.75))),
+    Method("DIAM full-support margin 0.75", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")), _PAPER_FLOW),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -403,6 +417,23 @@ EXPERIMENTS: dict[str, Experiment] = {
             recipes="frontier",
         ),
         Experiment(
+            name="claims",
+            title="The paper's claims on the one-agent-per-limit data",
+            description="DIAM (BCQ-Lag on Gibbs weights over every trajectory, the paper's data flow with its multipliers "
+            "at 0.75 of the limit) against BC-Safe and against BCQ-Lag-Safe (the same learner settings on the safe "
+            "trajectories: only the regularizer's data differ), on the data collected DSRL's way, cost limit 20; "
+            "20 episodes per seed, 50 on the drone tasks. The screen for issue 32's targets before Table 1 reruns.",
+            tasks=BULLET,
+            methods=(Method("BC-Safe", "bc", "safe"),
+                     Method("BCQ-Lag-Safe", "bcq-lag", "safe", (), _PAPER_FLOW),
+                     Method("DIAM", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")), _PAPER_FLOW)),
+            layout="model",
+            cost_limit=20.0,
+            scales={"small": replace(_SMALL, eval_episodes=20, crash_episodes=50, crash_tasks=CRASHING)},
+            reference="table1",
+            recipes="frontier",
+        ),
+        Experiment(
             name="highway",
             title="Highway speed band: data-centric baselines on BCQ-Lag",
             description="highway-env continuous driving with collision, over-speed (> 30 m/s) and under-speed (< 20 m/s) costs.",
@@ -448,7 +479,7 @@ class Overrides:
         if self.eval_episodes is not None:
             if self.eval_episodes < 1:
                 raise DiamError(f"--episodes must be >= 1, got {self.eval_episodes}")
-            out = replace(out, eval_episodes=self.eval_episodes)
+            out = replace(out, eval_episodes=self.eval_episodes, crash_episodes=None)
         if self.collect_steps is not None:
             if self.collect_steps < 1:
                 raise DiamError(f"--collect-steps must be >= 1, got {self.collect_steps}")

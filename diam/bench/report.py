@@ -531,7 +531,9 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
         f"- Scale: {plan.scale_name}: seeds {list(s.seeds)}, "
         + (f"{s.train_steps} gradient steps" if s.train_steps else "each learner's default gradient steps")
         + (f" (batch {s.batch_size}), " if s.batch_size else " and batch size, ")
-        + f"{s.eval_episodes} evaluation episodes per seed.",
+        + f"{s.eval_episodes} evaluation episodes per seed"
+        + (f" ({s.crash_episodes} on {', '.join(task_base(t) for t in s.crash_tasks if t in tasks)}, whose episodes crash)."
+           if s.crash_episodes and any(t in tasks for t in s.crash_tasks) else "."),
         "- Cost limits: " + "; ".join(f"{task_base(t)} {dict(zip(cost_names[t], plan.limits[t]))}" for t in tasks),
     ]
     if sittings:

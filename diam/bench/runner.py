@@ -147,7 +147,7 @@ def make_plan(
                         "weighting": m.weighting,
                         "steps": scale.train_steps or learner_default(m.algo, "default_train_steps"),
                         "batch_size": scale.batch_size,
-                        "episodes": scale.eval_episodes,
+                        "episodes": scale.episodes(task),
                         "seed": seed,
                         "limits": limits,
                         "device": device,
