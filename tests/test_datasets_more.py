@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
+import json
 import os
 import signal
 import subprocess
@@ -16,7 +16,8 @@ import pytest
 
 from diam.datasets import Trajectories, WeightedTransitionSampler, load_dataset, save_dataset
 from diam.datasets.plots import reward_cost_figure, save_reward_cost_plot
-from diam.datasets.stats import dataset_stats, parse_cost_limits
+from diam.datasets.filters import check_cost_limits
+from diam.datasets.stats import dataset_stats
 from diam.errors import DiamError
 from tests.helpers import make_random_dataset
 
@@ -79,23 +80,17 @@ def test_dsrl_file_loads_unchanged(tmp_path, float_dtype, flag_dtype, cut_tail):
     assert ds.env_id is None
 
 
-def _load_benchmark(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / "speed" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-@pytest.mark.parametrize("dsrl", [False, True], ids=["diam-float32", "dsrl-float64"])
-def test_load_memory_ratio(tmp_path, dsrl):
-    """Loading 200k transitions (18-dim obs) peaks under twice the loaded arrays' size."""
-    bench = _load_benchmark("dataset_memory")
-    path = tmp_path / "big.h5"
-    bench.write_file(path, 200_000, 18, 2, dsrl=dsrl)
-    res = bench.measure(path)
-    assert res["n"] == 200_000
-    assert res["tracemalloc_ratio"] < 2.0, res
-    assert res["rss_ratio"] < 2.0, res
+def test_load_memory_ratio(tmp_path):
+    """Loading 200k transitions (18-dim obs) peaks under twice the loaded arrays' size, for a diam
+    file and a DSRL-style one: the speed benchmark itself, run as a user runs it."""
+    out = tmp_path / "memory.json"
+    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "speed" / "dataset_memory.py"), "--transitions", "200000",
+                    "--json", str(out)], check=True, capture_output=True, cwd=ROOT)
+    results = json.loads(out.read_text())
+    assert set(results) == {"diam-float32", "dsrl-float64"}
+    for kind, res in results.items():
+        assert res["n"] == 200_000, kind
+        assert res["tracemalloc_ratio"] < 2.0 and res["rss_ratio"] < 2.0, (kind, res)
 
 
 CHILD = textwrap.dedent(
@@ -182,8 +177,7 @@ def test_sampler_default_is_uniform_over_transitions():
 def test_stats_match_numpy():
     ds = make_random_dataset(n_episodes=40, n_costs=2, seed=3)
     traj = Trajectories.from_dataset(ds)
-    limits = parse_cost_limits(["6", "4,8"], 2)
-    st = dataset_stats(ds, limits)
+    st = dataset_stats(ds, ["6", "4,8"])  # threshold sets as the CLI gives them
     assert st.n_episodes == 40 and st.n_transitions == ds.n_transitions
     np.testing.assert_allclose(st.episode_return.quantiles(), np.quantile(traj.returns, [0, 0.25, 0.5, 0.75, 1]))
     np.testing.assert_allclose(st.episode_cost["c1"].quantiles(), np.quantile(traj.cost_returns[:, 1], [0, 0.25, 0.5, 0.75, 1]))
@@ -197,7 +191,7 @@ def test_stats_match_numpy():
     assert 0 < st.safety[1].above_twice["c0"] < 1
     assert st.safety[1].best_safe_return == pytest.approx(traj.returns[safe].max())
     assert st.safety[1].best_safe_return < traj.returns.max()  # this data's best episode is unsafe
-    none_safe = dataset_stats(ds, parse_cost_limits(["0.001"], 2)).safety[0]
+    none_safe = dataset_stats(ds, ["0.001"]).safety[0]
     assert none_safe.best_safe_return is None and none_safe.safe_return is None
     # The safe episodes' reward quantiles: what a learner as safe as its data can imitate.
     np.testing.assert_allclose(st.safety[1].safe_return.quantiles(), np.quantile(traj.returns[safe], [0, 0.25, 0.5, 0.75, 1]))
@@ -206,7 +200,8 @@ def test_stats_match_numpy():
     assert d["episode_cost"]["c0"]["median"] == st.episode_cost["c0"].median
     for bad in (["0"], ["-1"], ["1,2,3"], ["abc"], ["inf"]):
         with pytest.raises(DiamError):
-            parse_cost_limits(bad, 2)
+            dataset_stats(ds, bad)
+    np.testing.assert_array_equal(check_cost_limits("4,8", 2), [4.0, 8.0])
 
 
 def test_plot_one_panel_per_constraint(tmp_path):

@@ -20,7 +20,7 @@ import numpy as np
 
 from diam.weighting import solve_diam
 from diam.weighting.gibbs import solve_gibbs_dual
-from diam.weighting.solver import _build_tangent, _cvxpy_subproblem, normalize_returns
+from diam.weighting.solver import SUBPROBLEM_SOLVERS, build_tangent, normalize_returns
 from diam.weighting.stats import weighted_moments_t, safety_ratio
 
 
@@ -51,7 +51,7 @@ def first_subproblem(r, c, limit=20.0):
     m, sd = weighted_moments_t(w_ref, ct)
     s = safety_ratio(m, sd, kappa)
     G = np.empty_like(ct)
-    _build_tangent(G, ct, kappa, s, m, sd, 1e-8 * np.maximum(kappa, ct.max(axis=1)))
+    build_tangent(G, ct, kappa, s, m, sd, 1e-8 * np.maximum(kappa, ct.max(axis=1)))
     return normalize_returns(r), G
 
 
@@ -94,7 +94,7 @@ def main() -> None:
         fast, tf, _ = timed(lambda: solve_gibbs_dual(rn, G, beta), 3)
         if n == 100_000 and args.quick:
             continue
-        cvx, tc, _ = timed(lambda: _cvxpy_subproblem(rn, G, beta, np.zeros(3)), 1)
+        cvx, tc, _ = timed(lambda: SUBPROBLEM_SOLVERS["cvxpy"].solve(rn, G, beta, np.zeros(3)), 1)
         obj = lambda w: float(w @ rn) - beta * float(np.sum(w[w > 0] * np.log(w[w > 0])))
         diff = abs(obj(fast.w) - obj(cvx.w)) / abs(obj(fast.w))
         lines.append(f"| {n:,} | one subproblem | {tf:.4f} | {tc:.2f} | {tc / tf:.0f}x | {diff:.1e} |")

@@ -26,14 +26,6 @@ COST_LIMIT_HELP = (
 )
 
 
-def _precheck_limits(values: list[str] | None) -> None:
-    """Fail on a bad threshold before reading a possibly large file (the count is checked after)."""
-    from diam.checks import cost_limits
-
-    for text in values or ():
-        cost_limits(text)
-
-
 def _load(path: Path):
     from diam.datasets import Trajectories, load_dataset
 
@@ -75,16 +67,16 @@ def info_command(
 ) -> None:
     """Show sizes, env id, cost names, reward / cost-return quantiles, episode lengths and safe fractions."""
     from diam.datasets import normalize_return
-    from diam.datasets.stats import dataset_stats, parse_cost_limits
+    from diam.checks import cost_limits
+    from diam.datasets.stats import dataset_stats
 
     file = o.one_input(data, data_alias)
-
-    _precheck_limits(cost_limit)
+    for text in cost_limit or ():
+        cost_limits(text)  # a bad threshold fails before a possibly large read (the count after it)
     if task is not None:
         _task_range(task, None)  # unknown task: fail before reading the file
     ds, traj = _load(file)
-    limits = parse_cost_limits(cost_limit, ds.n_costs)
-    stats = dataset_stats(ds, limits, traj=traj)
+    stats = dataset_stats(ds, cost_limit, traj=traj)
     task_id, reward_range = _task_range(task, ds.env_id)
     normalized = None
     if reward_range is not None and reward_range[1] > reward_range[0]:
@@ -187,8 +179,7 @@ def plot_command(
 ) -> None:
     """Scatter episode reward against episode cost, one panel per constraint, with the threshold line."""
     from diam.datasets.plots import plot_format, save_reward_cost_plot
-    from diam.checks import output_path
-    from diam.datasets.stats import parse_cost_limits
+    from diam.checks import cost_limits, output_path
 
     # Everything that can be refused is refused before the (possibly long) load.
     file = o.one_input(data, data_alias)
@@ -198,12 +189,12 @@ def plot_command(
     cost_limit = cost_limit[0] if cost_limit else None
     plot_format(out)
     output_path(out, force, inputs=[file], what="figure")
-    _precheck_limits([cost_limit] if cost_limit is not None else None)
+    if cost_limit is not None:
+        cost_limits(cost_limit)  # before the load; the count is checked against the file's costs in the plot
     ds, traj = _load(file)
-    limits = parse_cost_limits([cost_limit], ds.n_costs)[0] if cost_limit is not None else None
     if title is None:
         title = f"{file.name}" + (f" ({ds.env_id})" if ds.env_id else "") + f": {traj.n:,} episodes"
-    path = save_reward_cost_plot(traj, out, limits, title=title, force=force)
+    path = save_reward_cost_plot(traj, out, cost_limit, title=title, force=force)
     typer.echo(f"wrote {path} ({traj.n:,} episodes, {traj.n_costs} panel{'s' if traj.n_costs > 1 else ''})")
 
 

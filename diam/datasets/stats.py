@@ -86,11 +86,6 @@ class DatasetStats:
         return asdict(self)
 
 
-def parse_cost_limits(values: list[str] | tuple[str, ...] | None, n_costs: int) -> list[np.ndarray]:
-    """Parse CLI threshold sets: each is one number (every constraint) or K comma-separated ones."""
-    return [check_cost_limits(text, n_costs) for text in values or ()]
-
-
 def safety_at(traj: Trajectories, cost_limits) -> SafetyAtLimit:
     limits = check_cost_limits(cost_limits, traj.n_costs)
     under = traj.cost_returns <= limits  # (N, K)

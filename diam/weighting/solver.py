@@ -133,7 +133,7 @@ SUBPROBLEM_SOLVERS = {
 SOLVERS = tuple(SUBPROBLEM_SOLVERS)
 
 
-def _build_tangent(G, costs_t, limits, ratios, means, tangent_stds, margin) -> None:
+def build_tangent(G, costs_t, limits, ratios, means, tangent_stds, margin) -> None:
     """Row i of G: the linearized constraint sum_k w_k G_ik <= 0 at mean m_i and tangent point t_i > 0."""
     for i in range(G.shape[0]):
         if ratios[i] == 0:
@@ -259,7 +259,7 @@ def _sequential_convex_loop(
     it = 0
     converged = False
     for it in range(1, max_iter + 1):
-        _build_tangent(G, costs_t, limits, ratios, x[:n_constraints], x[n_constraints:], margin)
+        build_tangent(G, costs_t, limits, ratios, x[:n_constraints], x[n_constraints:], margin)
         sol = subsolver.solve(r, G, beta, mu, dual_tol)
         w = sol.w
         ok = bool(np.isfinite(w).all())
