@@ -249,6 +249,13 @@ def test_claims_table_checks_the_papers_claims():
     assert lines[6].startswith("| DIAM improves CPQ | yes")  # both unsafe: the lower cost wins
     assert lines[7].startswith("| DIAM improves BEAR | **no**")  # both safe: the reward fell
     assert claims_table(aggregate(rows), [TASK], ["BC", "CPQ"]) == []  # nothing to check
+    # A variant of DIAM is checked against its own variant of a baseline where there is one.
+    flow = [_row("DIAM (flow)", 0, 0.6, 0.5), _row("BCQ-Lag-Safe (flow)", 0, 0.7, 0.2), _row("BCQ-Lag-Safe", 0, 0.1, 0.2)]
+    lines = claims_table(aggregate(rows + flow), [TASK], ["BC-Safe", "BCQ-Lag-Safe", "DIAM", "BCQ-Lag-Safe (flow)", "DIAM (flow)"])
+    assert [line.split(" | ")[0] for line in lines[2:]] == [
+        "| DIAM safe on every seed", "| DIAM reward above BC-Safe", "| DIAM reward above BCQ-Lag-Safe",
+        "| DIAM (flow) safe on every seed", "| DIAM (flow) reward above BC-Safe", "| DIAM (flow) reward above BCQ-Lag-Safe (flow)"]
+    assert lines[-1].endswith("| **no** (0.60 vs 0.70) |") and lines[5].endswith("| yes (1/1) |")
 
 
 def test_claims_table_counts_episodes_without_a_collision():
@@ -357,11 +364,13 @@ def test_claims_share_jobs_with_datasets_and_estimates_and_drones_get_50_episode
         episodes = {s.params["episodes"] for s in claims.trains.values() if s.params["task"] == task}
         assert episodes == ({50} if task in CRASHING else {20}), task
         same_bc = claims.trains[(task, "BC-Safe", 0)].key == datasets.trains[(task, "BC-Safe", 0)].key
-        same_diam = claims.trains[(task, "DIAM", 0)].key == estimates.trains[(task, "DIAM full-support margin 0.75", 0)].key
-        assert same_bc == same_diam == (task not in CRASHING), task
+        same_diam = claims.trains[(task, "DIAM", 0)].key == estimates.trains[(task, "DIAM", 0)].key
+        same_flow = claims.trains[(task, "DIAM (paper flow)", 0)].key == estimates.trains[(task, "DIAM full-support margin 0.75", 0)].key
+        assert same_bc == same_diam == same_flow == (task not in CRASHING), task
         assert claims.datasets[task] == datasets.datasets[task]
-    safe, diam = claims.trains[("diam/CarRun-v0", "BCQ-Lag-Safe", 0)], claims.trains[("diam/CarRun-v0", "DIAM", 0)]
-    assert safe.params["aparams"] == diam.params["aparams"] and safe.params["weighting"] == "safe"
+    for variant in ("", " (paper flow)"):
+        safe, diam = (claims.trains[("diam/CarRun-v0", m + variant, 0)] for m in ("BCQ-Lag-Safe", "DIAM"))
+        assert safe.params["aparams"] == diam.params["aparams"] and safe.params["weighting"] == "safe"
     assert make_plan(get_experiment("claims"), "small", Overrides(eval_episodes=7)).scale.episodes("diam/DroneRun-v0") == 7
     runs = [d.params["schedule"] for d in claims.datasets["diam/CarCircle-v0"].deps]
     assert runs == ["160,5,5,5", "160,10,10,10", "160,20,20,20", "160,40,40,40"] and FRONTIER_RECIPES["CarCircle"].warmup == "160"

@@ -419,14 +419,17 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="claims",
             title="The paper's claims on the one-agent-per-limit data",
-            description="DIAM (BCQ-Lag on Gibbs weights over every trajectory, the paper's data flow with its multipliers "
-            "at 0.75 of the limit) against BC-Safe and against BCQ-Lag-Safe (the same learner settings on the safe "
-            "trajectories: only the regularizer's data differ), on the data collected DSRL's way, cost limit 20; "
-            "20 episodes per seed, 50 on the drone tasks. The screen for issue 32's targets before Table 1 reruns.",
+            description="DIAM and BCQ-Lag-Safe as Table 1 runs them (BCQ-Lag's defaults, DIAM's weights on the safe "
+            "support), and both again on the paper's data flow (Gibbs weights over every trajectory, critics on every "
+            "transition, the multipliers aiming at 0.75 of the limit: only the regularizer's data differ between the "
+            "two), beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
+            "drone tasks. The screen for issue 32's targets before Table 1 reruns.",
             tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
-                     Method("BCQ-Lag-Safe", "bcq-lag", "safe", (), _PAPER_FLOW),
-                     Method("DIAM", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")), _PAPER_FLOW)),
+                     Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
+                     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
+                     Method("BCQ-Lag-Safe (paper flow)", "bcq-lag", "safe", (), _PAPER_FLOW),
+                     Method("DIAM (paper flow)", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")), _PAPER_FLOW)),
             layout="model",
             cost_limit=20.0,
             scales={"small": replace(_SMALL, eval_episodes=20, crash_episodes=50, crash_tasks=CRASHING)},

@@ -402,15 +402,19 @@ def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
     """(claim, (holds, numbers) or None without results) for one task."""
     got = {m: agg[(t, m)] for m in methods if (agg.get((t, m)) or {}).get("safe") is not None}
     out: list[tuple[str, tuple[bool, str] | None]] = []
-    if "DIAM" in methods:
-        d = got.get("DIAM")
-        out.append(("DIAM safe on every seed", None if d is None else
+    # "DIAM", and variants such as "DIAM (paper flow)" beside their own "BCQ-Lag-Safe (paper flow)".
+    for label in (m for m in methods if m == "DIAM" or m.startswith("DIAM (")):
+        variant = label.removeprefix("DIAM")
+        d = got.get(label)
+        out.append((f"{label} safe on every seed", None if d is None else
                     (d["n_safe_seeds"] == d["n_planned"], f"{d['n_safe_seeds']}/{d['n_planned']}")))
-        for base in (b for b in DIAM_BASELINES if b in methods):
+        for base in (b + variant if b + variant in methods else b for b in DIAM_BASELINES):
+            if base not in methods:
+                continue
             b = got.get(base)
-            out.append((f"DIAM reward above {base}", None if d is None or b is None else
+            out.append((f"{label} reward above {base}", None if d is None or b is None else
                         (d["reward_mean"] > b["reward_mean"], f"{d['reward_mean']:.2f} vs {b['reward_mean']:.2f}")))
-        if CRASH_COST in agg.get((t, "DIAM"), {}).get("cost_names", []):
+        if CRASH_COST in agg.get((t, label), {}).get("cost_names", []):
             # highway (issue 13): a safe mean can hide crashes; count the episodes without one
             crash_free = None
             if d is not None:
