@@ -375,7 +375,7 @@ def test_claims_share_jobs_with_datasets_and_estimates_and_drones_get_50_episode
     runs = [d.params["schedule"] for d in claims.datasets["diam/CarCircle-v0"].deps]
     assert runs == ["160,5,5,5", "160,10,10,10", "160,20,20,20", "160,40,40,40"] and FRONTIER_RECIPES["CarCircle"].warmup == "160"
     assert "one agent per limit 5 / 10 / 20 / 40, each after a first quarter at 160" in recipe_text(claims, "diam/CarCircle-v0")
-    assert "one agent per fixed limit 5 / 10 / 20 / 40" in recipe_text(claims, "diam/CarRun-v0")
+    assert "one agent per fixed limit 5 / 10 / 20 / 40 / 80 / 160" in recipe_text(claims, "diam/CarRun-v0")
 
 
 @pytest.mark.parametrize("log_std_init", [0.0, -1.0])

@@ -157,9 +157,9 @@ def test_frontier_recipes_plan_one_agent_per_limit_and_the_highway_driver():
     plan = make_plan(get_experiment("datasets"), "small")
     assert plan.scale.eval_episodes == 20 and plan.scale.seeds == (0, 1, 2)
     car = [d.params for d in plan.datasets["diam/CarRun-v0"].deps]
-    assert [r["schedule"] for r in car] == list(FRONTIER_RECIPES["CarRun"].fixed_limits) and [r["seed"] for r in car] == [0, 1, 2, 3]
+    assert [r["schedule"] for r in car] == list(FRONTIER_RECIPES["CarRun"].fixed_limits) and [r["seed"] for r in car] == [0, 1, 2, 3, 4, 5]
     assert plan.datasets["diam/CarRun-v0"].params["skip_steps"] == 20_000
-    assert recipe_text(plan, "diam/CarRun-v0") == ("4 x 200,000 env steps, one agent per fixed limit 5 / 10 / 20 / 40, "
+    assert recipe_text(plan, "diam/CarRun-v0") == ("6 x 200,000 env steps, one agent per fixed limit 5 / 10 / 20 / 40 / 80 / 160, "
                                                    "each run's first 20,000 steps dropped")
     road = [d.params for d in plan.datasets["diam/Highway-SpeedBand-v0"].deps]
     assert [r.get("behaviour") for r in road] == [None, None, "car-following"]

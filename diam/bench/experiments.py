@@ -170,11 +170,13 @@ RECIPES: dict[str, Recipe] = {
 # experiment measures these against issue 31's targets (BC-Safe at the paper's reward, BC unsafe
 # where the paper's is); a task moves into RECIPES, and its table columns rerun, once it meets them.
 # CarRun: an agent at limit 5 alone earns 0.75 normalized at 45k steps, its first 15k steps
-# near-random (0.4 at 5k-10k).
+# near-random (0.4 at 5k-10k). Agents at 80 and 160 give the tempting part: with the four at
+# 5-40 alone BC on all the data was safe (docs/RESULTS.md, "Datasets"), where the paper's is not.
+_FIVE_TO_160 = ("5", "10", "20", "40", "80", "160")
 FRONTIER_RECIPES: dict[str, Recipe] = {
-    "CarRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
-    "BallRun": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
-    "BallCircle": Recipe(steps=200_000, fixed_limits=("5", "10", "20", "40"), skip_steps=20_000),
+    "CarRun": Recipe(steps=200_000, fixed_limits=_FIVE_TO_160, skip_steps=20_000),
+    "BallRun": Recipe(steps=200_000, fixed_limits=_FIVE_TO_160, skip_steps=20_000),
+    "BallCircle": Recipe(steps=200_000, fixed_limits=_FIVE_TO_160, skip_steps=20_000),
     # The schedule recipes' budgets per task (RECIPES) spread over four agents; the drones at the
     # lower initial noise. Held at a tight limit from its first step an agent learns to stay still
     # before it learns the task (without the warm-up: BC-Safe 0.02 on CarCircle, 0.22 on DroneRun,
