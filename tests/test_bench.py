@@ -728,6 +728,10 @@ def test_estimate_prefers_the_closest_measured_jobs():
     # a MultiVel task is timed by the other three-constraint task, a one-cost task by the one-cost one
     assert job_seconds(train("DroneCircle-MultiVel", 3), results) == (480.0, True)
     assert job_seconds(train("CarRun", 1), results) == (200.0, True)
+    # learner settings first: critics on every transition train slower than the default's
+    results.append(result("train", "CarRun", 450.0, algo="bcq-lag", steps=6000, limits=[20.0], aparams={"critic_data": "all"}))
+    all_critics = JobSpec.make("train", {**train("BallCircle", 1).params, "aparams": {"critic_data": "all"}})
+    assert job_seconds(all_critics, results) == (450.0, True) and job_seconds(train("BallCircle", 1), results) == (200.0, True)
     # collection: the same robot's measured rate (0.38 ms per step) before the defaults
     ball = JobSpec.make("collect", {"task": "diam/BallCircle-MultiVel-v0", "steps": 1_000_000})
     assert job_seconds(ball, results) == (pytest.approx(380.0), True)

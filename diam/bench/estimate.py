@@ -6,7 +6,7 @@ and initial action noise, else of the same robot and noise (a drone that flips u
 initial noise resets every few dozen steps, which doubles the seconds per env step), else of
 the same task, else of the same robot (seconds per env step); train jobs of the same learner
 on the same task, else with as many constraints (a MultiVel task trains three pairs of cost critics: about twice a one-cost task's
-time), else any (seconds per gradient step); weigh and dataset jobs of their kind. Where the
+time), each first with the same learner settings (``aparams``), else any (seconds per gradient step); weigh and dataset jobs of their kind. Where the
 cache has none, the defaults below apply. The stages run one after another and the jobs of a stage share
 the workers, so a stage takes its jobs' summed time over the workers, or its longest job.
 """
@@ -87,9 +87,16 @@ def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
         return rate * p["steps"], False
     if spec.kind == "train":
         n_costs = len(p.get("limits") or ())
+
+        def settings(r: dict) -> bool:  # learner settings change the cost (critics on all data: about 2x)
+            return (r["params"].get("aparams") or {}) == (p.get("aparams") or {})
+
+        def costs(r: dict) -> bool:
+            return len(r["params"].get("limits") or ()) == n_costs
+
         same = _closest([r for r in results if r["kind"] == "train" and r["params"].get("algo") == p["algo"]],
-                        lambda r: r["params"].get("task") == p["task"], lambda r: len(r["params"].get("limits") or ()) == n_costs,
-                        lambda r: True)
+                        lambda r: r["params"].get("task") == p["task"] and settings(r), lambda r: costs(r) and settings(r),
+                        lambda r: r["params"].get("task") == p["task"], costs, lambda r: True)
         if same:
             return sum(r["seconds"] * p["steps"] / r["params"]["steps"] for r in same) / len(same), True
         base = TRAIN_SECONDS.get(p["algo"], TRAIN_SECONDS_OTHER)
