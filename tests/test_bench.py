@@ -842,3 +842,19 @@ def test_bench_settings_are_checked_once_and_the_run_is_library_calls(tmp_path):
     out = subprocess.run([sys.executable, "-c", "from diam.bench.settings import BenchSettings as B; print(B('fig5').cache)"],
                          env=env, capture_output=True, text=True, check=True).stdout.strip()
     assert out == str(tmp_path / "mine")
+
+
+def test_a_finished_sitting_sets_its_estimate_beside_its_wall_time(tiny_dataset, tmp_path, monkeypatch):
+    """execute() records the estimate it started with in the sitting's line; the report compares
+    the finished sittings' estimates with their wall time (issue 34: the estimate checked after)."""
+    from diam.bench import BenchSettings, execute, prepare, write
+    from diam.bench import experiments
+    from diam.bench.runner import read_sittings
+
+    monkeypatch.setitem(experiments.EXPERIMENTS, "tiny", _tiny_experiment(limit=5.0))
+    run = prepare(BenchSettings("tiny", cache=str(tmp_path), data=[f"BallCircle={tiny_dataset}"], device="cpu", backend="serial"))
+    log = execute(run)
+    (line,) = read_sittings(tmp_path, "tiny", "small")
+    assert not line["interrupted"] and line["ran"] == log.ran > 0 and line["estimated_seconds"] > 0
+    text = write(run, log)["markdown"].read_text()
+    assert "- Estimate against wall time: 1 finished sitting(s) took" in text and "where their estimates at the start said" in text

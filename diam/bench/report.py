@@ -548,6 +548,11 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
             f"experiment{' (' + str(n_stopped) + ' stopped early)' if n_stopped else ''} ({sittings[0]['ended_utc'][:10]} to {sittings[-1]['ended_utc'][:10]}; {sum(x['ran'] for x in sittings)} jobs ran, "
             f"workers {', '.join(sorted({str(x['workers']) for x in sittings}))}); jobs shared with other experiments ran in their sittings."
         )
+        timed = [x for x in sittings if not x.get("interrupted") and x.get("estimated_seconds")]
+        if timed:  # the estimate printed at each finished sitting's start against what it took
+            took, expected = sum(x["wall_seconds"] for x in timed), sum(x["estimated_seconds"] for x in timed)
+            md.append(f"- Estimate against wall time: {len(timed)} finished sitting(s) took {clock(took)} where their "
+                      f"estimates at the start said {clock(expected)} ({took / expected:.2f}x).")
         md.append("- Machine: " + "; ".join(machines))
     else:
         md.append("- Wall time and machine: no sitting of this experiment is recorded in the cache.")

@@ -278,19 +278,21 @@ def _run_stages(plan, executor, cache, log, on_done, on_stage) -> None:
 
 
 def record_sitting(cache: str | os.PathLike, plan: Plan, log: RunLog, workers: int, backend: str, machine: str,
-                   interrupted: bool = False) -> None:
+                   interrupted: bool = False, estimated_seconds: float | None = None) -> None:
     """Write this run's line in <cache>/sittings.jsonl, committed with the results, so a report
     rebuilt from a clean clone still gives the wall time the sweep took. A run that did no work
     (and was not stopped) writes none. Called again for the same run (``log.sitting``) it replaces
     that run's line in place: `diam bench` calls it as each job ends, marked interrupted, so a run
-    killed outright (``kill -9``, a power cut) still leaves the line of its last finished job."""
+    killed outright (``kill -9``, a power cut) still leaves the line of its last finished job.
+    ``estimated_seconds`` is the estimate printed at its start, so the report can set the two side by side."""
     if not log.ran and not log.failed and not interrupted:
         return
     seconds = log.seconds or time.perf_counter() - log.started  # log.seconds is set once the run stops
     line = {"experiment": plan.experiment.name, "scale": plan.scale_name, "tasks": list(plan.tasks),
             "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "wall_seconds": round(seconds, 1),
             "ran": log.ran, "cached": log.cached, "failed": len(log.failed), "workers": workers, "backend": backend,
-            "machine": machine, "interrupted": interrupted, "ran_jobs": sorted(log.ran_jobs), "sitting": log.sitting}
+            "machine": machine, "interrupted": interrupted, "ran_jobs": sorted(log.ran_jobs), "sitting": log.sitting,
+            **({"estimated_seconds": round(estimated_seconds, 1)} if estimated_seconds is not None else {})}
     text = json.dumps(line, sort_keys=True)
     path = Path(cache) / "sittings.jsonl"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -70,17 +70,22 @@ def execute(run: BenchRun, on_stage: Callable[[str, int, int], None] | None = No
     """Run the plan's jobs that have no result; ``on_start`` is called once the executor is up (a
     Ray cluster that cannot be reached fails before it). The sitting (wall time, jobs, machine) is
     recorded as each job ends and once more at the end, so a stopped run (Ctrl-C, an exception) keeps it."""
+    from diam.bench.estimate import estimate
     from diam.bench.executors import make_executor
     from diam.bench.report import machine_line
 
     s = run.settings
+    expected = estimate(run.plan, s.cache, s.workers).seconds  # what --dry-run says, kept beside the wall time
     executor = make_executor(s.backend, workers=s.workers, address=s.address, gpus_per_job=s.gpus_per_job)
     log, machine, finished = RunLog(), machine_line(), False
     if on_start is not None:
         on_start()
 
+    def sitting(interrupted: bool) -> None:
+        record_sitting(s.cache, run.plan, log, s.workers, s.backend, machine, interrupted=interrupted, estimated_seconds=expected)
+
     def done(spec, result) -> None:
-        record_sitting(s.cache, run.plan, log, s.workers, s.backend, machine, interrupted=True)  # final unless it goes on
+        sitting(interrupted=True)  # final unless it goes on
         if on_done is not None:
             on_done(spec, result)
 
@@ -89,7 +94,7 @@ def execute(run: BenchRun, on_stage: Callable[[str, int, int], None] | None = No
         finished = True
     finally:
         executor.close()
-        record_sitting(s.cache, run.plan, log, s.workers, s.backend, machine, interrupted=not finished)
+        sitting(interrupted=not finished)
     return log
 
 
