@@ -14,6 +14,9 @@ RUN="python3 -m uv run --frozen --all-extras"
 WORK=$(mktemp -d)
 PORT=${RAY_PORT:-6391}
 export RAY_USAGE_STATS_ENABLED=0
+# Ray runs its workers at niceness 15; on this shared machine that starves them behind any other
+# job, where a cluster node would have nothing else to run.
+export RAY_worker_niceness=0
 trap '$RUN ray stop --force >/dev/null 2>&1 || true; rm -rf "$WORK"' EXIT
 
 $RUN diam collect BallCircle --steps 3000 -c 20 --seed 0 --out "$WORK/tiny.h5" --no-progress
