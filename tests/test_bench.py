@@ -374,6 +374,10 @@ def test_claims_share_jobs_with_datasets_and_estimates_and_drones_get_50_episode
     assert make_plan(get_experiment("claims"), "small", Overrides(eval_episodes=7)).scale.episodes("diam/DroneRun-v0") == 7
     runs = [d.params["schedule"] for d in claims.datasets["diam/CarCircle-v0"].deps]
     assert runs == ["160,5,5,5", "160,10,10,10", "160,20,20,20", "160,40,40,40"] and FRONTIER_RECIPES["CarCircle"].warmup == "160"
+    from diam.bench.experiments import Recipe
+
+    with pytest.raises(ValueError, match="warm-up stage belongs to fixed-limit runs"):
+        Recipe(steps=10, schedule="80,20", warmup="160")
     assert "one agent per limit 5 / 10 / 20 / 40, each after a first quarter at 160" in recipe_text(claims, "diam/CarCircle-v0")
     assert "one agent per fixed limit 5 / 10 / 20 / 40 / 80 / 160" in recipe_text(claims, "diam/CarRun-v0")
 
