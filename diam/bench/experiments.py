@@ -178,11 +178,11 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     "BallRun": Recipe(steps=200_000, fixed_limits=_FIVE_TO_160, skip_steps=20_000),
     "BallCircle": Recipe(steps=200_000, fixed_limits=_FIVE_TO_160, skip_steps=20_000),
     # The schedule recipes' budgets per task (RECIPES) spread over four agents; the drones at the
-    # lower initial noise. Held at a tight limit from its first step an agent learns to stay still
-    # before it learns the task (without the warm-up: BC-Safe 0.02 on CarCircle, 0.22 on DroneRun,
-    # docs/COLLECT.md), so these agents first train a quarter at their schedule recipe's loosest limit.
+    # lower initial noise. Held at a tight limit from its first step a CarCircle agent learns to stay
+    # still before it learns to drive (BC-Safe 0.02), so each first trains a quarter at 160 (BC-Safe
+    # 0.66). The same warm-up (at 80) lowers DroneRun's BC-Safe from 0.22 to 0.07 (docs/COLLECT.md).
     "CarCircle": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), warmup="160", skip_steps=40_000),
-    "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), warmup="80", skip_steps=40_000, log_std_init=-1.0),
+    "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000, log_std_init=-1.0),
     "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
     # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
     # 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density
