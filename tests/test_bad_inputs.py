@@ -223,6 +223,7 @@ CASES: dict[str, list[str]] = {
     "bench unknown task": ["bench", "fig5", "--task", "NoSuchTask", "--cache", "{new}"],
     "bench cache is a file": ["bench", "fig5", "--cache", "{data}"],
     "bench gpus-per-job -1": ["bench", "fig5", "--gpus-per-job=-1", "--cache", "{new}"],
+    "bench data of another task": ["bench", "table1", "--data", "BallRun={data}", "--cache", "{new}"],
     # more numeric edges: huge, negative, nan and inf on every command, found beyond issue 14's list
     "collect steps -1": ["collect", "BallCircle", "--steps=-1", "--cost-limit", "20", "--out", "{new}.h5"],
     "collect seed huge": [*COLLECT, "--seed", str(2**40), "--out", "{new}.h5"],

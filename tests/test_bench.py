@@ -862,3 +862,23 @@ def test_a_finished_sitting_sets_its_estimate_beside_its_wall_time(tiny_dataset,
     assert not line["interrupted"] and line["ran"] == log.ran > 0 and line["estimated_seconds"] > 0
     text = write(run, log)["markdown"].read_text()
     assert "- Estimate against wall time: 1 finished sitting(s) took" in text and "where their estimates at the start said" in text
+
+
+def test_bench_data_must_fit_its_task(tmp_path):
+    """`diam bench --data TASK=PATH` refuses, before any job, a file of another task: by the env id
+    it records, or by its sizes where it records none (a DSRL file)."""
+    from diam.bench.runner import check_data_file
+    from diam.datasets import save_dataset
+    from diam.errors import DiamError
+    from tests.helpers import make_random_dataset
+
+    ds = make_random_dataset(n_episodes=4, obs_dim=7, act_dim=2)
+    ds.attrs.pop("env_id", None)
+    save_dataset(tmp_path / "seven.h5", ds)
+    with pytest.raises(DiamError, match="has obs 8 / act 2; --data .* has obs 7 / act 2"):
+        check_data_file(str(tmp_path / "seven.h5"), TASK, ("cost",))
+    check_data_file(str(tmp_path / "seven.h5"), "diam/BallRun-v0", ("cost",))  # BallRun's sizes: accepted
+    ds.attrs["env_id"] = "diam/CarRun-v0"
+    save_dataset(tmp_path / "car.h5", ds)
+    with pytest.raises(DiamError, match="collected on diam/CarRun-v0, not diam/BallRun-v0"):
+        check_data_file(str(tmp_path / "car.h5"), "diam/BallRun-v0", ("cost",))
