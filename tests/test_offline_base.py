@@ -122,5 +122,7 @@ def test_the_progress_line_keeps_its_counts_and_times_whole_at_80_columns(width)
     line.update(1234, "actor_loss=-0.225 critic_loss=0.581 lambda=0.00 cost_estimate=12.3 multiplier=0.5")
     line.stop()
     last = re.sub(r"\x1b\[[0-9;?]*[a-zA-Z]", "", buf.getvalue()).split("\r")[-1].strip()
-    assert re.match(r"BCQLag ━+ +1234/6000 [\d,]+ steps/s \d:\d\d:\d\d [-\d]:[-\d]{2}:[-\d]{2} actor_loss=", last), last
+    # The live figures start after the times; how much of them fits depends on the width the
+    # steps/s figure takes (7 digits when the update follows the start within microseconds).
+    assert re.match(r"BCQLag ━+ +1234/6000 [\d,]+ steps/s \d:\d\d:\d\d [-\d]:[-\d]{2}:[-\d]{2} act", last), last
     assert len(last) <= width and last.endswith("…")
