@@ -313,7 +313,7 @@ def test_cli_bad_input_one_line(tmp_path):
     from diam.datasets import save_dataset
 
     three = tmp_path / "three.h5"
-    save_dataset(three, make_random_dataset(n_costs=3))
+    save_dataset(three, make_random_dataset(n_costs=3, obs_dim=8, act_dim=2))  # BallCircle's sizes, not its costs
     res = runner.invoke(app, ["bench", "table1", "--data", f"BallCircle={three}", "--cache", str(tmp_path / "cache")], catch_exceptions=False)
     assert res.exit_code == 1 and "has 3 cost column(s)" in res.stderr
     res = runner.invoke(app, ["bench", "--list"], catch_exceptions=False)
