@@ -880,5 +880,5 @@ def test_bench_data_must_fit_its_task(tmp_path):
     check_data_file(str(tmp_path / "seven.h5"), "diam/BallRun-v0", ("cost",))  # BallRun's sizes: accepted
     ds.attrs["env_id"] = "diam/CarRun-v0"
     save_dataset(tmp_path / "car.h5", ds)
-    with pytest.raises(DiamError, match="collected on diam/CarRun-v0, not diam/BallRun-v0"):
+    with pytest.raises(DiamError, match="records task diam/CarRun-v0, not diam/BallRun-v0"):
         check_data_file(str(tmp_path / "car.h5"), "diam/BallRun-v0", ("cost",))

@@ -321,6 +321,8 @@ _EXECUTED_TARGETS = (("target_action", "lagrangian"),)
 # read relative to the weighted data's, executed-action targets, the multipliers aiming at 0.75
 # of the limit (the estimates experiment measures each part).
 _PAPER_FLOW = (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS, ("limit_fraction", 0.75))
+# DIAM's Gibbs weights on every trajectory (the paper's form), not only on the safe support.
+_FULL_SUPPORT = (*_beta(DEFAULT_BETA), ("support", "all"))
 COST_ESTIMATES = (
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
     Method("DIAM relative", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
@@ -333,12 +335,12 @@ COST_ESTIMATES = (
            (("cost_estimate", "initial"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
     # The paper's data flow (section 4.3): Gibbs weights on every trajectory, the regularizer drawn
     # by them, the critics on the full support.
-    Method("DIAM full-support relative all-critics", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")),
+    Method("DIAM full-support relative all-critics", "bcq-lag", "diam", _FULL_SUPPORT,
            (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
     # The same, its multipliers aiming at 0.75 of the limit: a margin for the estimate's error
     # (its estimate / measured ratios spread 0.73-1.37 on BallCircle), so holding the policy at the
     # target does not leave half the seeds above the limit.
-    Method("DIAM full-support margin 0.75", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")), _PAPER_FLOW),
+    Method("DIAM full-support margin 0.75", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -431,7 +433,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                      Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
                      Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
                      Method("BCQ-Lag-Safe (paper flow)", "bcq-lag", "safe", (), _PAPER_FLOW),
-                     Method("DIAM (paper flow)", "bcq-lag", "diam", (*_beta(DEFAULT_BETA), ("support", "all")), _PAPER_FLOW)),
+                     Method("DIAM (paper flow)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW)),
             layout="model",
             cost_limit=20.0,
             scales={"small": replace(_SMALL, eval_episodes=20, crash_episodes=50, crash_tasks=CRASHING)},

@@ -408,7 +408,8 @@ def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
         d = got.get(label)
         out.append((f"{label} safe on every seed", None if d is None else
                     (d["n_safe_seeds"] == d["n_planned"], f"{d['n_safe_seeds']}/{d['n_planned']}")))
-        for base in (b + variant if b + variant in methods else b for b in DIAM_BASELINES):
+        for plain in DIAM_BASELINES:
+            base = plain + variant if plain + variant in methods else plain
             if base not in methods:
                 continue
             b = got.get(base)
@@ -420,7 +421,7 @@ def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
             if d is not None:
                 free, total = d["cost_free_episodes"][d["cost_names"].index(CRASH_COST)]
                 crash_free = (free > total / 2, f"{free}/{total} episodes")
-            out.append(("DIAM without a collision in most episodes", crash_free))
+            out.append((f"{label} without a collision in most episodes", crash_free))
     brief = lambda e: f"{e['reward_mean']:.2f}/{max(e['cost_mean']):.2f}{'' if e['safe'] else ' ' + UNSAFE_MARK}"  # noqa: E731
     for m in (m for m in methods if f"{m}+DIAM" in methods):
         wo, w = got.get(m), got.get(f"{m}+DIAM")
@@ -635,7 +636,7 @@ def _per_agent_limits(schedules: list[str]) -> str:
     schedule 'W,L,L,L') 'one agent per limit 5 / 10, each after a first quarter at W'."""
     stages = [s.split(",") for s in schedules]
     warmups = {st[0] for st in stages}
-    if len(warmups) == 1 and all(len(st) > 1 and len(set(st[1:])) == 1 for st in stages):
+    if len(warmups) == 1 and all(len(st) == 4 and len(set(st[1:])) == 1 for st in stages):
         return f"one agent per limit {' / '.join(st[1] for st in stages)}, each after a first quarter at {warmups.pop()}"
     return f"one agent per fixed limit {' / '.join(schedules)}"
 

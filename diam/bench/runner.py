@@ -67,17 +67,10 @@ def parse_data_args(items: list[str] | None, tasks: tuple[str, ...]) -> dict[str
 def check_data_file(path: str, task: str, cost_names: tuple[str, ...]) -> None:
     """Fail early, in one line, on a dataset that cannot serve ``task``."""
     from diam.datasets import load_dataset
-    from diam.evaluation.evaluate import task_for_spaces
-    from diam.wrappers import resolve_task
+    from diam.evaluation.evaluate import task_for_dataset
 
     ds = load_dataset(path)
-    try:
-        recorded = resolve_task(ds.env_id).task_id if ds.env_id else None
-    except DiamError:  # an env id diam does not know (another library's name): the sizes decide
-        recorded = None
-    if recorded is not None and recorded != task:
-        raise DiamError(f"--data {path} was collected on {ds.env_id}, not {task}")
-    task_for_spaces(task, ds.obs_dim, ds.act_dim, f"--data {path}")
+    task_for_dataset(task, ds, f"--data {path}")
     if ds.n_costs != len(cost_names):
         raise DiamError(
             f"--data {path} has {ds.n_costs} cost column(s) ({', '.join(ds.cost_names)}) but {task} has "

@@ -12,6 +12,7 @@ The CLI (``diam bench``) is a thin caller that adds progress bars and signal han
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
 
@@ -31,13 +32,21 @@ class BenchRun:
     report_plan: Plan
     extra_tasks: tuple[str, ...]  # selected tasks that are not the experiment's own
 
+    @cached_property
+    def estimate(self):
+        """The jobs still to run and their estimated wall time (read once from the cache, before any
+        job runs: the estimate printed and the one a sitting records are the same)."""
+        from diam.bench.estimate import estimate
+
+        return estimate(self.plan, self.settings.cache, self.settings.workers)
+
     def estimate_text(self) -> str:
         """The jobs by kind, how many are cached and the estimated wall time."""
-        from diam.bench.estimate import estimate, format_estimate
+        from diam.bench.estimate import format_estimate
 
         p, r, s = self.plan, self.report_plan, self.settings
         scope = "" if (p.tasks, p.methods) == (r.tasks, r.methods) else f", {len(p.tasks)} task(s) x {len(p.methods)} method(s) of it"
-        return format_estimate(f"{self.experiment.title} ({s.scale} scale{scope})", estimate(p, s.cache, s.workers))
+        return format_estimate(f"{self.experiment.title} ({s.scale} scale{scope})", self.estimate)
 
     def files(self) -> list[dict[str, Any]]:
         """The dataset, weights and model files of each selected task and method (``--paths``)."""
@@ -70,12 +79,11 @@ def execute(run: BenchRun, on_stage: Callable[[str, int, int], None] | None = No
     """Run the plan's jobs that have no result; ``on_start`` is called once the executor is up (a
     Ray cluster that cannot be reached fails before it). The sitting (wall time, jobs, machine) is
     recorded as each job ends and once more at the end, so a stopped run (Ctrl-C, an exception) keeps it."""
-    from diam.bench.estimate import estimate
     from diam.bench.executors import make_executor
     from diam.bench.report import machine_line
 
     s = run.settings
-    expected = estimate(run.plan, s.cache, s.workers).seconds  # what --dry-run says, kept beside the wall time
+    expected = run.estimate.seconds  # what was printed at the start, kept beside the wall time
     executor = make_executor(s.backend, workers=s.workers, address=s.address, gpus_per_job=s.gpus_per_job)
     log, machine, finished = RunLog(), machine_line(), False
     if on_start is not None:

@@ -48,6 +48,23 @@ def task_for_spaces(task: str, obs_dim: int, act_dim: int, what: str) -> str:
     return info.task_id
 
 
+def task_for_dataset(task: str, ds, what: str, hint: str = "") -> str:
+    """The task id of ``task`` for the dataset ``ds``, refused when its sizes differ or when the
+    file records another task diam knows (an id diam does not know, such as another library's
+    name, leaves ``task`` to decide)."""
+    from diam.wrappers import resolve_task
+
+    task_id = task_for_spaces(task, ds.obs_dim, ds.act_dim, what)
+    if ds.env_id:
+        try:
+            recorded = resolve_task(str(ds.env_id)).task_id
+        except DiamError:
+            recorded = None
+        if recorded is not None and recorded != task_id:
+            raise DiamError(f"{what} records task {recorded}, not {task_id}{hint}")
+    return task_id
+
+
 def model_task(model) -> str:
     env_id = getattr(model, "env_id", None)
     if not env_id:

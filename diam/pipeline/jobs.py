@@ -196,19 +196,9 @@ def build_model(s: TrainSettings):
     cls = algorithm_class(s.algo)
     ds = load_dataset(s.data)
     if s.task is not None:  # a DSRL file names no task: the model records this one
-        from diam.evaluation.evaluate import task_for_spaces
+        from diam.evaluation.evaluate import task_for_dataset
 
-        task = task_for_spaces(s.task, ds.obs_dim, ds.act_dim, f"the dataset {s.data}")
-        if ds.env_id and ds.env_id != task:
-            from diam.wrappers import resolve_task
-
-            try:
-                recorded = resolve_task(str(ds.env_id)).task_id
-            except DiamError:
-                recorded = None  # an id diam does not know: --task names it
-            if recorded is not None and recorded != task:
-                raise DiamError(f"the dataset {s.data} records task {recorded}, not {task}; drop --task")
-        ds.attrs["env_id"] = task
+        ds.attrs["env_id"] = task_for_dataset(s.task, ds, f"the dataset {s.data}", hint="; drop --task")
     limits = check_cost_limits(s.cost_limits, ds.n_costs)
     weights: Any = s.weights
     if s.weighting is not None:
