@@ -48,3 +48,21 @@ def test_gym_make_works_after_import_diam_in_either_order(order):
     alone = subprocess.run([sys.executable, "-c", "import sys, diam; print('gymnasium' in sys.modules, set(diam.__all__) <= set(dir(diam)), "
                             "sorted(n for n in diam.__all__ if n[0].isupper()) == sorted(" + repr(LEARNERS) + "))"], capture_output=True, text=True, check=True)
     assert alone.stdout.split() == ["False", "True", "True"]
+
+
+def test_help_of_every_command_imports_nothing_heavy():
+    """`diam <command> --help` loads typer and rich only (start-up is what a user waits for on every
+    call): numpy, torch, h5py, gymnasium, matplotlib and the bench/pipeline packages load when a
+    command runs."""
+    commands = ["", "demo", "tasks", "collect", "drive", "data", "data info", "data filter", "weigh", "train", "eval", "plot", "bench"]
+    code = ("import sys, runpy\n"
+            "from diam.cli.app import app\n"
+            "heavy = ('numpy', 'torch', 'h5py', 'gymnasium', 'matplotlib', 'diam.bench', 'diam.pipeline')\n"
+            "for cmd in " + repr(commands) + ":\n"
+            "    try:\n"
+            "        app(cmd.split() + ['--help'], prog_name='diam')\n"
+            "    except SystemExit as exc:\n"
+            "        assert exc.code == 0, (cmd, exc.code)\n"
+            "print(sorted(m for m in heavy if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]"

@@ -9,7 +9,6 @@ from typing import List, Optional
 
 import typer
 
-from diam.bench.settings import DEFAULT_CACHE
 from diam.cli import options as o
 from diam.errors import DiamError
 
@@ -75,9 +74,11 @@ def bench_command(
         _list_experiments()
         return
     if name is None:
-        raise DiamError("give an experiment name (table1, table2, fig4, fig5, highway, datasets) or --list")
+        from diam.bench.experiments import EXPERIMENTS
+
+        raise DiamError(f"give an experiment name ({', '.join(EXPERIMENTS)}) or --list")
     from diam.bench.session import execute, prepare, write
-    from diam.bench.settings import BenchSettings
+    from diam.bench.settings import DEFAULT_CACHE, BenchSettings
 
     settings = BenchSettings(
         experiment=name, scale=scale, data=tuple(data or ()), backend=backend, address=address, workers=workers,

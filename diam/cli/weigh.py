@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
 
 from diam.cli import options as o
@@ -20,10 +20,8 @@ METHOD_HELP = (
 
 def _fmt(v: float) -> str:
     v = float(v)
-    if np.isposinf(v):
-        return "+inf"
-    if np.isneginf(v):
-        return "-inf"
+    if math.isinf(v):
+        return "+inf" if v > 0 else "-inf"
     return f"{v:.4g}"
 
 
