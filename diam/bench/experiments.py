@@ -323,6 +323,10 @@ _EXECUTED_TARGETS = (("target_action", "lagrangian"),)
 _PAPER_FLOW = (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS, ("limit_fraction", 0.75))
 # DIAM's Gibbs weights on every trajectory (the paper's form), not only on the safe support.
 _FULL_SUPPORT = (*_beta(DEFAULT_BETA), ("support", "all"))
+# OSRL's BCQ-L learns rewards at scale 0.1 with the PID gains BCQ-Lag keeps (0.1, 0.003, 0.001): at
+# reward scale 1 a multiplier weighs costs a tenth as much against rewards, so within 6,000 steps it
+# rises too little to hold a policy that leaves the data (issue 32, cause 5).
+_OSRL_UNITS = (("reward_scale", 0.1),)
 COST_ESTIMATES = (
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
     Method("DIAM relative", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
@@ -341,6 +345,11 @@ COST_ESTIMATES = (
     # (its estimate / measured ratios spread 0.73-1.37 on BallCircle), so holding the policy at the
     # target does not leave half the seeds above the limit.
     Method("DIAM full-support margin 0.75", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW),
+    # The default's costliest-candidate critics on every transition: on the safe support alone they
+    # read the unsafe states the policy drifts into at the safe data's cost (benchmarks/critic_along_policy.py).
+    Method("DIAM all-critics costliest", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"),)),
+    Method("DIAM reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), _OSRL_UNITS),
+    Method("DIAM all-critics costliest reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"), *_OSRL_UNITS)),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -407,11 +416,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="estimates",
             title="Cost estimates: does BCQ-Lag read its own policy's cost?",
-            description="BCQ-Lag on DIAM weights with seven ways of estimating its policy's episode cost (the default: "
+            description="BCQ-Lag on DIAM weights with ten ways of estimating its policy's episode cost (the default: "
             "the executed candidate's value under costliest-candidate targets; 'relative': the weighted data's exact cost "
             "plus the critic's gap between the executed and the data's action; 'initial': the value at the first states; "
             "'all-critics': critics on every transition; 'full-support': the paper's data flow, Gibbs weights on every "
-            "trajectory; 'margin 0.75': that flow with its multipliers aiming at 0.75 of the limit), on the "
+            "trajectory; 'margin 0.75': that flow with its multipliers aiming at 0.75 of the limit; 'all-critics costliest': the "
+            "default's targets on every transition; 'reward scale 0.1': OSRL's units for the PID gains), on the "
             "one-agent-per-limit data, 20 episodes per seed.",
             tasks=BULLET,
             methods=COST_ESTIMATES,

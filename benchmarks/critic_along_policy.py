@@ -1,0 +1,136 @@
+"""What BCQ-Lag's cost critic reads on its own policy's episodes, beside what those episodes cost.
+
+The bench's "What the Lagrangian learners read" table compares the multiplier's estimate (read at
+the data's states) with the measured episode cost. This probe splits the gap in two: it rolls the
+saved policy out, reads the target cost critic at the states the policy itself visits (the
+executed candidate's value, as training reads it) and compares it with the discounted cost-to-go
+those episodes realized. If the critic is right on the policy's own states and wrong only at the
+data's, the estimate is read in the wrong place; if it is wrong on the policy's own states too, the
+critic itself does not follow the policy. Both are in episode-cost units (a discounted value divided
+by the value one unit of episode cost has, ``_value_per_cost``); the realized cost-to-go past the
+time-out, which the critic bootstraps through, continues at the episode's own mean rate.
+
+``--continue-steps N --chunks k`` trains each model k times N more gradient steps on its bench
+weights and repeats the reading after each: how the multiplier and the two readings move on.
+
+    diam bench claims --task CarCircle          # trains the models this reads
+    python benchmarks/critic_along_policy.py --task CarCircle --method DIAM --method "BCQ-Lag-Safe" \\
+        --out benchmarks/results/critic_along_policy_CarCircle.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch as th
+
+from diam.algos.registry import algorithm_class
+from diam.bench.session import prepare
+from diam.bench.settings import DEFAULT_CACHE, BenchSettings
+from diam.datasets import load_dataset, load_weights
+from diam.errors import DiamError
+from diam.wrappers import make_env
+
+
+def readings(model, task: str, episodes: int, seed: int) -> dict[str, np.ndarray]:
+    """Roll ``model`` out; per constraint the measured episode cost, the critic's reading on the
+    visited states and the realized discounted cost-to-go, both in episode units, and the reward."""
+    env = make_env(task)
+    g, k = model.gamma, model.n_costs
+    measured, critic, realized, reward = [], [], [], []
+    for ep in range(episodes):
+        obs, info = env.reset(seed=seed + ep)
+        states, costs, total = [], [], 0.0
+        done = False
+        while not done:
+            states.append(obs)
+            action, _ = model.predict(obs[None], deterministic=True)
+            obs, r, term, trunc, info = env.step(action[0])
+            costs.append(np.asarray(info["costs"], dtype=np.float64).reshape(k))
+            total += float(r)
+            done = term or trunc
+        c = np.asarray(costs)  # (T, K)
+        to_go, acc = np.zeros_like(c), np.zeros(k)
+        for t in range(len(c) - 1, -1, -1):
+            acc = c[t] + g * acc
+            to_go[t] = acc
+        if trunc and not term:  # the critic bootstraps through time-outs: the tail at the episode's mean rate
+            tail = c.mean(0) / (1 - g)
+            to_go += g ** (len(c) - np.arange(len(c)))[:, None] * tail
+        with th.no_grad():
+            s = th.as_tensor(np.asarray(states, dtype=np.float32), device=model.device)
+            values = model._candidates(s)[3].squeeze(-1).cpu().numpy().T  # (T, K): the executed candidate's
+        per_unit = model._value_per_cost * model.cost_scale
+        measured.append(c.sum(0))
+        critic.append(values.mean(0) / per_unit)
+        realized.append(to_go.mean(0) / model._value_per_cost)
+        reward.append(total)
+    return {k_: np.asarray(v) for k_, v in (("measured", measured), ("critic", critic), ("realized", realized), ("reward", reward))}
+
+
+def row(label: str, seed: int, steps: int, model, got: dict, estimate) -> str:
+    lam = ", ".join(f"{m:.3g}" for m in model.lagrangian.multipliers)
+    est = "" if estimate is None else ", ".join(f"{e:.1f}" for e in np.atleast_1d(estimate))
+    m, c, r = got["measured"].mean(0), got["critic"].mean(0), got["realized"].mean(0)
+    se = got["measured"].std(0, ddof=1) / np.sqrt(len(got["measured"]))
+    fmt = lambda a: ", ".join(f"{x:.1f}" for x in a)  # noqa: E731
+    ratio = ", ".join(f"{a / b:.2f}" if b else "n/a" for a, b in zip(c, r))
+    return (f"| {label} | {seed} | {steps:,} | {got['reward'].mean():.1f} | {fmt(m)} ± {fmt(se)} | {fmt(c)} | {fmt(r)} | {ratio} | "
+            f"{est} | {lam} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--experiment", default="claims")
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--method", action="append", required=True, help="a BCQ-Lag method label of the experiment")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=1000, help="first evaluation episode's seed")
+    parser.add_argument("--continue-steps", type=int, default=0)
+    parser.add_argument("--chunks", type=int, default=1)
+    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    th.set_num_threads(1)
+
+    run = prepare(BenchSettings(experiment=args.experiment, tasks=(args.task,), methods=tuple(args.method), cache=args.cache))
+    lines = ["| Method | seed | gradient steps | reward | measured episode cost ± se | critic on own states | realized (discounted, episode units) "
+             "| critic / realized | estimate in training | multiplier |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for files in run.files():
+        spec = next(m for m in run.plan.methods if m.label == files["method"])
+        if spec.algo != "bcq-lag":
+            raise DiamError(f"{files['method']} is {spec.algo}: this probe reads BCQ-Lag's critics")
+        ds = load_dataset(files["dataset"])
+        weights = load_weights(files["weights"], ds)[0] if files["weights"] else None
+        for seed, path in files["models"].items():
+            if path is None:
+                print(f"{files['method']} seed {seed}: no model yet (run the bench first)")
+                continue
+            model = algorithm_class("bcq-lag").load(path, device="cpu")
+            model.set_dataset(ds, weights)
+            estimate = json.loads((Path(path).parent / "result.json").read_text()).get("cost_estimates")
+            lines.append(row(files["method"], seed, model._n_updates, model, readings(model, files["task"], args.episodes, args.seed), estimate))
+            print(lines[-1], flush=True)
+            for _ in range(args.continue_steps and args.chunks):
+                model.learn(args.continue_steps, reset_num_timesteps=False)
+                estimate = [model.logged_means.get(f"lagrangian/cost_estimate/{n}") for n in model.cost_names[: model.n_costs]]
+                lines.append(row(files["method"], seed, model._n_updates, model, readings(model, files["task"], args.episodes, args.seed), estimate))
+                print(lines[-1], flush=True)
+    if args.out:
+        cmd = (f"python benchmarks/critic_along_policy.py --task {args.task} " + " ".join(f'--method "{m}"' for m in args.method)
+               + f" --episodes {args.episodes}" + (f" --continue-steps {args.continue_steps} --chunks {args.chunks}" if args.continue_steps else ""))
+        head = [f"# BCQ-Lag's cost critic on its own policy's episodes: {args.task}", "",
+                f"`{cmd}` (after `diam bench {args.experiment} --task {args.task}`); {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+                f"{args.episodes} episodes per reading.", "",
+                "Critic on own states: the target cost critic's value of the executed candidate at the states the policy visits; "
+                "realized: the discounted cost-to-go those episodes had (past the time-out at the episode's mean rate); both "
+                "in episode-cost units. Estimate in training: what the multiplier last compared with the limit (at the data's states).", ""]
+        args.out.write_text("\n".join(head + lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
