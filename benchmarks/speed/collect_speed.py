@@ -1,4 +1,4 @@
-"""Env steps/s of `diam collect` against plain SB3 PPO, and of --n-envs 2 against 1.
+"""Env steps/s of `diam collect` against the bare env.step loop and plain SB3 PPO, and of --n-envs 2 against 1.
 
 All variants run in one process, interleaved round by round (so a change in machine load hits
 them alike), with the same task, PPO settings (SB3 defaults: 2048 steps per update, batch 64,
@@ -66,6 +66,27 @@ def plain_ppo(task: str, steps: int, seed: int, threads: int) -> dict:
     return {"wall": n / dt, "main_cpu": main_cpu / n, "worker_cpu": 0.0, "n_envs": 1}
 
 
+def bare_env_loop(task: str, steps: int, seed: int) -> dict:
+    """The env alone: random actions in a plain ``env.step`` loop, resets included (the ceiling a
+    collector's env steps/s can approach)."""
+    from diam.wrappers import make_env
+
+    env = make_env(task)
+    env.action_space.seed(seed)
+    env.reset(seed=seed)
+    actions = [env.action_space.sample() for _ in range(1024)]
+    before = _cpu()
+    t0 = time.perf_counter()
+    for i in range(steps):
+        _, _, term, trunc, _ = env.step(actions[i % 1024])
+        if term or trunc:
+            env.reset()
+    dt = time.perf_counter() - t0
+    main_cpu, _ = _cpu_delta(before)
+    env.close()
+    return {"wall": steps / dt, "main_cpu": main_cpu / steps, "worker_cpu": 0.0, "n_envs": 1}
+
+
 def diam_collect(task: str, steps: int, seed: int, n_envs: int, threads: int, folder: str) -> dict:
     from diam.pipeline import CollectSettings, collect
 
@@ -90,6 +111,7 @@ def main() -> None:
     args = p.parse_args()
 
     variants = {
+        "bare env.step loop (1 env)": lambda d: bare_env_loop(args.task, args.steps, 0),
         "SB3 PPO (1 env)": lambda d: plain_ppo(args.task, args.steps, 0, args.threads),
         "diam collect --n-envs 1": lambda d: diam_collect(args.task, args.steps, 0, 1, args.threads, d),
         "diam collect --n-envs 2": lambda d: diam_collect(args.task, args.steps, 0, 2, args.threads, d),
@@ -120,6 +142,7 @@ def main() -> None:
     r2 = [x / y for x, y in zip(wall[c], wall[b])]
     e1 = [x / y for x, y in zip(idle[b], idle[a])]
     e2 = [x / y for x, y in zip(idle[c], idle[b])]
+    e0 = [x / y for x, y in zip(idle[b], idle["bare env.step loop (1 env)"])]
     lines = [
         "# diam collect speed",
         "",
@@ -143,6 +166,8 @@ def main() -> None:
         lines.append(f"| {k} | " + " | ".join(cols) + " |")
     lines += [
         "",
+        f"- diam collect --n-envs 1 / the bare env.step loop, CPU time per step: {med_idle[b] / med_idle['bare env.step loop (1 env)']:.2f}x; "
+        f"per round {', '.join(f'{x:.2f}' for x in e0)}. Target >= 0.80x.",
         f"- diam collect / SB3 PPO, wall clock: {med[b] / med[a]:.2f}x (medians); per round {', '.join(f'{x:.2f}' for x in r1)}.",
         f"- diam collect / SB3 PPO, CPU time per step (load-insensitive): {med_idle[b] / med_idle[a]:.2f}x; per round "
         f"{', '.join(f'{x:.2f}' for x in e1)}. Target >= 0.85x.",
@@ -150,7 +175,7 @@ def main() -> None:
         f"- --n-envs 2 / --n-envs 1, idle-machine estimate from CPU time: {med_idle[c] / med_idle[b]:.2f}x; per round "
         f"{', '.join(f'{x:.2f}' for x in e2)}. Target >= 1.5x.",
     ]
-    if len(variants) > 3:
+    if len(variants) > 4:
         d = "diam collect --n-envs 1, 2 torch threads"
         lines.append(f"- 2 torch threads / 1 (--n-envs 1), wall: {med[d] / med[b]:.2f}x; CPU-time estimate {med_idle[d] / med_idle[b]:.2f}x.")
     publish(lines, args.out)

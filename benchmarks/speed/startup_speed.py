@@ -1,4 +1,4 @@
-"""Whole-command wall time: `diam --help` and `diam weigh` on a 100,000-trajectory DSRL file.
+"""Whole-command wall time: `diam --help`, every command's `--help`, and `diam weigh` on a 100,000-trajectory DSRL file.
 
 Each command runs as a user types it, through `python3 -m uv run --frozen --all-extras` (uv's
 environment check included) and from the venv directly; the median of ``--rounds`` runs is
@@ -26,6 +26,7 @@ import numpy as np
 from report_lines import publish
 
 ROOT = Path(__file__).resolve().parents[2]
+COMMANDS = ("demo", "tasks", "collect", "drive", "data info", "data filter", "weigh", "train", "eval", "plot", "bench")
 
 
 def write_instance(path: Path, n_traj: int, seed: int = 0) -> None:
@@ -72,6 +73,7 @@ def main() -> None:
         rows = [
             ("`diam --help`", "uv run", [*uv, "diam", "--help"]),
             ("`diam --help`", "venv", [venv_diam, "--help"]),
+            *[(f"`diam {cmd} --help`", "uv run", [*uv, "diam", *cmd.split(), "--help"]) for cmd in COMMANDS],
             (f"`diam weigh` ({args.trajectories:,} trajectories)", "uv run", [*uv, "diam", *weigh]),
             (f"`diam weigh` ({args.trajectories:,} trajectories)", "venv", [venv_diam, *weigh]),
         ]
