@@ -100,6 +100,7 @@ def main() -> None:
     run = prepare(BenchSettings(experiment=args.experiment, tasks=(args.task,), methods=tuple(args.method), cache=args.cache))
     lines = ["| Method | seed | gradient steps | reward | measured episode cost ± se | critic on own states | realized (discounted, episode units) "
              "| critic / realized | estimate in training | multiplier |", "|---|---|---|---|---|---|---|---|---|---|"]
+    pairs = []  # (critic, realized) per reading and constraint
     for files in run.files():
         spec = next(m for m in run.plan.methods if m.label == files["method"])
         if spec.algo != "bcq-lag":
@@ -113,13 +114,21 @@ def main() -> None:
             model = algorithm_class("bcq-lag").load(path, device="cpu")
             model.set_dataset(ds, weights)
             estimate = json.loads((Path(path).parent / "result.json").read_text()).get("cost_estimates")
-            lines.append(row(files["method"], seed, model._n_updates, model, readings(model, files["task"], args.episodes, args.seed), estimate))
-            print(lines[-1], flush=True)
-            for _ in range(args.continue_steps and args.chunks):
-                model.learn(args.continue_steps, reset_num_timesteps=False)
-                estimate = [model.logged_means.get(f"lagrangian/cost_estimate/{n}") for n in model.cost_names[: model.n_costs]]
-                lines.append(row(files["method"], seed, model._n_updates, model, readings(model, files["task"], args.episodes, args.seed), estimate))
+            for chunk in range(1 + (args.chunks if args.continue_steps else 0)):
+                if chunk:
+                    model.learn(args.continue_steps, reset_num_timesteps=False)
+                    estimate = [model.logged_means.get(f"lagrangian/cost_estimate/{n}") for n in model.cost_names[: model.n_costs]]
+                got = readings(model, files["task"], args.episodes, args.seed)
+                pairs += list(zip(got["critic"].mean(0), got["realized"].mean(0)))
+                lines.append(row(files["method"], seed, model._n_updates, model, got, estimate))
                 print(lines[-1], flush=True)
+    if len(pairs) >= 2:
+        critic, realized = np.asarray(pairs).T
+        slope, intercept = np.polyfit(realized, critic, 1)
+        lines += ["", f"Critic against realized over the {len(pairs)} readings (least squares): slope {slope:.2f}, intercept "
+                  f"{intercept:.1f} (a critic that follows its policy: slope 1, intercept 0); readings {critic.min():.1f} to "
+                  f"{critic.max():.1f} where the realized cost ran {realized.min():.1f} to {realized.max():.1f}."]
+        print(lines[-1])
     if args.out:
         cmd = (f"python benchmarks/critic_along_policy.py --task {args.task} " + " ".join(f'--method "{m}"' for m in args.method)
                + f" --episodes {args.episodes}" + (f" --continue-steps {args.continue_steps} --chunks {args.chunks}" if args.continue_steps else ""))
