@@ -126,3 +126,36 @@ def test_the_progress_line_keeps_its_counts_and_times_whole_at_80_columns(width)
     # steps/s figure takes (7 digits when the update follows the start within microseconds).
     assert re.match(r"BCQLag ━+ +1234/6000 [\d,]+ steps/s \d:\d\d:\d\d [-\d]:[-\d]{2}:[-\d]{2} act", last), last
     assert len(last) <= width and last.endswith("…")
+
+
+@pytest.mark.parametrize("name", ["BEARLag", "CPQ"])
+def test_critic_data_all_lets_the_cost_critics_see_what_the_weights_leave_out(name):
+    """As BCQ-Lag's (tests/test_bcq_lag.py): weights only on the safe half of a one-step bandit
+    (a1 < 0); with critic_data="all" the cost critics learn that a1 > 0 costs 1. On the weighted
+    batch alone they never see it: BEAR-Lag's extrapolate below, CPQ's OOD term pushes them far
+    above (15.6 here). A bad value is refused by the shared rule."""
+    import torch as th
+
+    import diam.algos
+    from tests.helpers import make_bandit_dataset
+
+    cls = getattr(diam.algos, name)
+    ds = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=2000, obs_dim=8,
+                             reward_dim=1, cost_above=0.0)
+    safe_only = (ds.actions[:, 1] < 0).astype(np.float64)
+    obs = th.as_tensor(ds.observations[:256])
+    risky = th.as_tensor(np.tile([0.0, 0.8], (256, 1)).astype(np.float32))
+    small = {"net_arch": (32, 32), "critic_arch": (32, 32), "vae_arch": (32, 32)}
+    q_cost = {}
+    for mode in ("weighted", "all"):
+        th.manual_seed(0)
+        model = cls("MlpPolicy", dataset=ds, weights=safe_only, cost_limit=0.5, seed=0, batch_size=128, gamma=0.9,
+                    critic_data=mode, policy_kwargs=small)
+        model.learn(300)
+        with th.no_grad():
+            _, cost = model.policy.split(model.policy.critic(obs, risky))
+        q_cost[mode] = float(cost.mean())
+    error = {mode: abs(q - 1.0) for mode, q in q_cost.items()}
+    assert error["all"] < 0.5 and error["weighted"] > error["all"] + 0.3, q_cost
+    with pytest.raises(Exception, match="critic_data must be"):
+        cls("MlpPolicy", dataset=ds, cost_limit=1.0, critic_data="some")

@@ -96,12 +96,12 @@ class BCQLag(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
     default_train_steps = 6000  # `diam train`'s default; 1,000 of them the critics' warm-up
-    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule, "n_action_samples": COUNT, "phi": NONNEGATIVE, "lmbda": UNIT,
+    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule, **OfflineAlgorithm.critic_data_rule, "n_action_samples": COUNT, "phi": NONNEGATIVE, "lmbda": UNIT,
                    "tau": UNIT, "vae_beta": NONNEGATIVE, "lagrangian_update_every": COUNT,
                    "target_action": choice("separate", "lagrangian", "auto"), "reward_scale": POSITIVE,
                    "cost_scale": POSITIVE, "max_multiplier": POSITIVE,
                    "cost_estimate": choice("executed", "initial", "critic", "relative"),
-                   "critic_data": choice("weighted", "all"), "limit_fraction": Rule(0.0, 1.0, low_open=True)}
+                   "limit_fraction": Rule(0.0, 1.0, low_open=True)}
     limit_fraction: float = 1.0  # (models saved before it existed load at 1)
     defaults_revision = 1  # 1: target_action "separate" (was "lagrangian")
 
@@ -292,7 +292,7 @@ class BCQLag(OfflineAlgorithm):
         pol.vae_optimizer.zero_grad(set_to_none=True)
         vae_loss.backward()
         pol.vae_optimizer.step()
-        cb = self.sample_batch(uniform=True) if self.critic_data == "all" else batch
+        cb = self.critic_batch(batch)
         c_obs, c_actions = (obs, unit_actions) if cb is batch else (cb.observations, pol.scaler.to_unit(cb.actions))
         if self.warming_up:
             return self._warmup_step(cb, c_obs, c_actions, vae_loss)

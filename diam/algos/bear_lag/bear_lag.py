@@ -94,12 +94,15 @@ class BEARLag(OfflineAlgorithm):
         term, the multipliers wait), as BCQ-Lag's (None: 1,000, or a sixth of a shorter first
         ``learn``; 0, the default: none). With ``tau`` 0.005 the bootstrapped cost critic needs
         far more than 5,000 steps to reach a 100-step horizon.
+    :param critic_data: "weighted" (default) or "all": the critics learn from a batch drawn
+        uniformly from every transition while the VAE (the MMD's behaviour samples) and the
+        actor follow the weights (``OfflineAlgorithm.critic_batch``)
     """
 
     policy_aliases = {"MlpPolicy": BEARLagPolicy}
     policy: BEARLagPolicy
     default_train_steps = 5_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
-    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule, "tau": UNIT, "lmbda": UNIT, "n_target_samples": COUNT,
+    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule, **OfflineAlgorithm.critic_data_rule, "tau": UNIT, "lmbda": UNIT, "n_target_samples": COUNT,
                    "n_mmd_samples": Rule(2, integer=True),  # the unbiased MMD estimate needs two
                    "kernel": choice("laplacian", "gaussian"), "mmd_sigma": POSITIVE, "mmd_epsilon": NONNEGATIVE,
                    "max_log_alpha": ANY, "warmup_steps": STEPS, "episode_len": COUNT | OPTIONAL, "pid_kp": NONNEGATIVE,
@@ -133,6 +136,7 @@ class BEARLag(OfflineAlgorithm):
         max_multiplier: float = 100.0,
         cost_estimate: str = "critic",
         critic_warmup_steps: int | None = 0,
+        critic_data: str = "weighted",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -144,6 +148,7 @@ class BEARLag(OfflineAlgorithm):
     ) -> None:
         check_args(BEARLag, locals())
         self.cost_estimate = cost_estimate
+        self.critic_data = critic_data
         self.critic_warmup_steps = self._check_critic_warmup(critic_warmup_steps)
         self.tau, self.lmbda = tau, lmbda
         self.n_target_samples, self.n_mmd_samples = n_target_samples, n_mmd_samples
@@ -186,11 +191,12 @@ class BEARLag(OfflineAlgorithm):
 
         # Critics: Monte-Carlo returns-to-go while warming up; then reward targets take the best
         # of m actor samples, cost targets their mean.
+        cb = self.critic_batch(batch)
         if self.warming_up:
-            yr, yc = batch.reward_to_go.squeeze(-1), batch.cost_to_go.T
+            yr, yc = cb.reward_to_go.squeeze(-1), cb.cost_to_go.T
         else:
-            yr, yc = self._td_targets(batch)
-        qr, qc = p.split(p.critic(obs, act))
+            yr, yc = self._td_targets(cb)
+        qr, qc = p.split(p.critic(obs, act) if cb is batch else p.critic(cb.observations, p.scaler.to_unit(cb.actions)))
         reward_loss = (qr - yr).pow(2).mean(-1).sum()
         cost_loss = (qc - yc.unsqueeze(1)).pow(2).mean(-1).sum()
         p.critic_optimizer.zero_grad(set_to_none=True)
@@ -236,8 +242,10 @@ class BEARLag(OfflineAlgorithm):
         # What the multiplier compares with the limit (see OfflineAlgorithm.estimated_episode_cost);
         # the controller works on the discounted-Q scale of qc_thresholds.
         q_cost = vc_pi.mean(1).detach().cpu().numpy()
-        if self.cost_estimate == "relative":
-            cost_now = self.relative_episode_cost(vc_pi.detach(), qc.detach().max(1).values, batch.episode_length)
+        if self.cost_estimate == "relative":  # both values at the weighted batch's states
+            with th.no_grad():
+                qc_data = qc if cb is batch else p.split(p.critic(obs, act))[1]
+            cost_now = self.relative_episode_cost(vc_pi.detach(), qc_data.detach().max(1).values, batch.episode_length)
         else:
             cost_now = self.estimated_episode_cost(vc_pi.detach(), self.cost_estimate)
         if not self.warming_up:  # the warm-up's fitted critics become the targets at its end

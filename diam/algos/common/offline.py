@@ -27,7 +27,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import LinearSchedule
 
 from diam import checks
-from diam.algos.common.params import COUNT, OPTIONAL, STEPS, UNIT, Rule, check_args
+from diam.algos.common.params import COUNT, OPTIONAL, STEPS, UNIT, Rule, check_args, choice
 from diam.algos.common.precision import cast_network_outputs, check_precision, train_autocast
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
@@ -142,6 +142,12 @@ class OfflineAlgorithm(BaseAlgorithm):
     param_rules: dict[str, Rule] = {"batch_size": COUNT, "gamma": UNIT}
     # The rule of ``critic_warmup_steps`` for the learners that take it.
     warmup_rule = {"critic_warmup_steps": STEPS | OPTIONAL}
+    # Learners with critics take ``critic_data``: "weighted" (every network learns from the
+    # weighted batch) or "all" (the critics from a second batch drawn uniformly from every
+    # transition, so they see what the trajectories the weights leave out cost, while the policy
+    # regularizer and the actor follow the weights: the paper's section 4.3 flow).
+    critic_data: str = "weighted"
+    critic_data_rule = {"critic_data": choice("weighted", "all")}
 
     @property
     def uses_episode_lengths(self) -> bool:
@@ -328,6 +334,11 @@ class OfflineAlgorithm(BaseAlgorithm):
         """First states of up to ``INITIAL_STATES`` trajectories (fixed once data is attached)."""
         self._dataset_tensors()
         return self._initial_observations
+
+    def critic_batch(self, batch: OfflineBatch) -> OfflineBatch:
+        """The batch the critics learn from: ``batch`` itself, or with ``critic_data="all"`` one
+        drawn uniformly from every transition."""
+        return self.sample_batch(batch.observations.shape[0], uniform=True) if self.critic_data == "all" else batch
 
     def sample_batch(self, batch_size: int | None = None, uniform: bool = False) -> OfflineBatch:
         """Draw a minibatch through the weighted sampler (``uniform``: every transition alike)."""

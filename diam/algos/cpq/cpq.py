@@ -53,12 +53,15 @@ class CPQ(OfflineAlgorithm):
     :param unsafe_cost_weight: weight of sum_i max(0, Q_ci - l_i) in the actor loss on unsafe states
     :param target_entropy: SAC's entropy target (default -dim(A)); None keeps the temperature fixed
     :param episode_len: L in the threshold transform (default: the task's time limit)
+    :param critic_data: "weighted" (default) or "all": the critics' Bellman and OOD terms on a
+        batch drawn uniformly from every transition, while the VAE (which flags OOD actions) and
+        the actor follow the weights (``OfflineAlgorithm.critic_batch``)
     """
 
     policy_aliases = {"MlpPolicy": CPQPolicy}
     policy: CPQPolicy
     default_train_steps = 5_000  # `diam train`'s default: minutes on one core (docs/DEFAULTS.md)
-    param_rules = {**OfflineAlgorithm.param_rules, "tau": UNIT, "n_ood_policy": STEPS, "n_ood_uniform": STEPS,
+    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.critic_data_rule, "tau": UNIT, "n_ood_policy": STEPS, "n_ood_uniform": STEPS,
                    "ood_fraction": Rule(0.0, 1.0, low_open=True), "ood_threshold_scale": POSITIVE, "max_log_alpha": ANY,
                    "unsafe_cost_weight": NONNEGATIVE, "target_entropy": Rule(words=("auto",)),
                    "episode_len": COUNT | OPTIONAL}
@@ -82,6 +85,7 @@ class CPQ(OfflineAlgorithm):
         unsafe_cost_weight: float = 1.0,
         target_entropy: float | str | None = "auto",
         episode_len: int | None = None,
+        critic_data: str = "weighted",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -100,6 +104,7 @@ class CPQ(OfflineAlgorithm):
         self.target_entropy = target_entropy
         self.unsafe_cost_weight = unsafe_cost_weight
         self.episode_len = episode_len
+        self.critic_data = critic_data
         super().__init__(policy, env=env, dataset=dataset, weights=weights, cost_limit=cost_limit,
                          learning_rate=learning_rate, batch_size=batch_size, gamma=gamma, policy_kwargs=policy_kwargs,
                          tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device,
@@ -140,7 +145,7 @@ class CPQ(OfflineAlgorithm):
 
     def train_step(self, batch: OfflineBatch) -> dict[str, float]:
         p = self.policy
-        obs, nobs = batch.observations, batch.next_observations
+        obs = batch.observations
         act = p.scaler.to_unit(batch.actions)
         b = obs.shape[0]
         thres = th.as_tensor(self.qc_thresholds, dtype=th.float32, device=self.device)
@@ -151,16 +156,19 @@ class CPQ(OfflineAlgorithm):
         vae_loss.backward()
         p.vae_optimizer.step()
 
+        cb = self.critic_batch(batch)
+        c_obs, c_nobs = cb.observations, cb.next_observations
+        c_act = act if cb is batch else p.scaler.to_unit(cb.actions)
         with th.no_grad():
-            next_act, next_logp = p.actor.sample(nobs)
-            qr_next, qc_next = p.split(p.critic_target(nobs, next_act))
+            next_act, next_logp = p.actor.sample(c_nobs)
+            qr_next, qc_next = p.split(p.critic_target(c_nobs, next_act))
             safe_next = (qc_next <= thres[:, None]).all(0).float()
-            not_done = 1.0 - batch.dones.squeeze(-1)
-            yr = batch.rewards.squeeze(-1) + self.gamma * not_done * safe_next * (qr_next.min(0).values - ent * next_logp)
-            yc = batch.costs.T + self.gamma * not_done * qc_next
-            ood_obs, ood_act = self.ood_actions(obs)
+            not_done = 1.0 - cb.dones.squeeze(-1)
+            yr = cb.rewards.squeeze(-1) + self.gamma * not_done * safe_next * (qr_next.min(0).values - ent * next_logp)
+            yc = cb.costs.T + self.gamma * not_done * qc_next
+            ood_obs, ood_act = self.ood_actions(c_obs)
         # One ensemble forward for the data and the OOD actions (reward members ignore the latter).
-        q_all = p.critic(th.cat([obs, ood_obs]), th.cat([act, ood_act]))
+        q_all = p.critic(th.cat([c_obs, ood_obs]), th.cat([c_act, ood_act]))
         qr, qc = p.split(q_all[:, :b])
         _, qc_ood = p.split(q_all[:, b:])
         reward_loss = (qr - yr).pow(2).mean(-1).sum()
