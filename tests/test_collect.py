@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import signal
@@ -344,3 +345,45 @@ def test_resume_refuses_a_dsrl_file_and_a_corrupt_agent_in_one_line(tmp_path, ca
         code, err = run_cli([*args[:5], "1024", *args[6:], "--out", str(out)], capsys, monkeypatch)
         assert code == 1 and len(err.strip().splitlines()) == 1 and err.startswith("error: "), err
         assert out.read_bytes() == before
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie is dead too (its parent, here the test, has not reaped it).
+    with open(f"/proc/{pid}/stat") as fh:
+        return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the workers die with their parent on Linux")
+@pytest.mark.timeout(180)
+def test_env_workers_die_with_a_killed_collect(tmp_path):
+    """kill -9 of `collect --n-envs 2` leaves no env worker running (each held ~400 MB for minutes)."""
+    proc = subprocess.Popen([PY, "-m", "diam.cli", "collect", "BallCircle", "--steps", "400000", "-c", "20", "--n-envs",
+                             "2", "--no-progress", "--out", str(tmp_path / "c.h5")], env=ENV,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    try:
+        deadline = time.time() + 120
+        while len(workers) < 2 and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+            workers = _children(proc.pid)
+        assert len(workers) >= 2, "the collect never started its two env workers"
+        proc.kill()
+        proc.wait()
+        deadline = time.time() + 20
+        while any(_alive(w) for w in workers) and time.time() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers), "env workers outlived their killed collect"
+    finally:
+        proc.kill()
+        for w in workers:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(w, signal.SIGKILL)

@@ -23,7 +23,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
-from diam.collection.signals import signals_ignored
+from diam.collection.signals import die_with_parent, signals_ignored
 
 # Without an episode end, a worker reports its progress every this many steps, so the main
 # process can write the other workers' episodes that end earlier (see _writable).
@@ -188,6 +188,7 @@ class _Worker:
 def _segment_worker(remote, parent_remote, env_fn_wrapper: CloudpickleWrapper, stop) -> None:
     from stable_baselines3.common.vec_env.patch_gym import _patch_env
 
+    die_with_parent()
     parent_remote.close()
     worker = _Worker(remote, _patch_env(env_fn_wrapper.var()))
     while True:
