@@ -57,3 +57,24 @@ def test_train_and_collect_logs_get_their_own_axes(tmp_path):
     one = plot_training_curves({"t": train}, tmp_path / "one.png", cost_limits={"cost": 20.0})
     both = plot_training_curves({"t": train, "c": collect}, tmp_path / "both.png", cost_limits={"cost": 20.0})
     assert width(both) == 2 * width(one)
+
+
+def test_text_from_files_is_drawn_as_written_not_as_mathtext(tmp_path):
+    """A cost name, env id or label with '$' in it ('$\\frac$' broke matplotlib's mathtext parser
+    with a traceback) is drawn as plain text by data plot, weigh --plot and plot."""
+    from diam.datasets import save_dataset
+
+    ds = make_ball_dataset(n_episodes=6)
+    ds.cost_names = ["$\\frac$"]
+    ds.attrs["env_id"] = "a $x^$ b"
+    save_dataset(tmp_path / "d.h5", ds)
+    cases = [["data", "plot", str(tmp_path / "d.h5"), "--out", str(tmp_path / "p.png")],
+             ["weigh", str(tmp_path / "d.h5"), "-c", "20", "--out", str(tmp_path / "w.h5"), "--plot", str(tmp_path / "w.png")]]
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "progress.csv").write_text("time/total_timesteps,rollout/ep_rew_mean\n1,0.5\n2,0.7\n")
+    cases.append(["plot", str(logs), "--label", "$\\frac$", "--title", "$x^$", "--out", str(tmp_path / "c.png")])
+    for args in cases:
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 0 and res.exception is None, f"{args[0]}: {res.output}{res.exception!r}"
+    assert all((tmp_path / name).stat().st_size > 0 for name in ("p.png", "w.png", "c.png"))

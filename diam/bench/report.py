@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from diam.datasets.plots import plain_text
 from diam.evaluation.tables import UNSAFE_MARK  # the same mark as `diam eval` tables
 STAT_LABEL = {"reward": "reward ↑"}
 
@@ -201,6 +202,7 @@ def _plt():
     return plt
 
 
+@plain_text
 def plot_bars(agg, task: str, methods: list[str], cost_names: list[str], path: Path) -> Path:
     """Normalized reward and each normalized cost per method; unsafe methods hatched, limit at 1."""
     plt = _plt()
@@ -229,6 +231,7 @@ def plot_bars(agg, task: str, methods: list[str], cost_names: list[str], path: P
     return path
 
 
+@plain_text
 def plot_sweep(agg, task: str, methods: list[str], cost_names: list[str], path: Path) -> Path:
     """Policy reward and costs against beta."""
     plt = _plt()
@@ -250,6 +253,7 @@ def plot_sweep(agg, task: str, methods: list[str], cost_names: list[str], path: 
     return path
 
 
+@plain_text
 def plot_weighted_scatter(dataset_path: str, panels: list[tuple[str, str | None]], limit: float, path: Path, cost_index: int = 0) -> Path:
     """Trajectories in the (cost return, reward return) plane, coloured and sized by weight; one
     panel per weighting (the paper's Figure 5 / Appendix B)."""

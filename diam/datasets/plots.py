@@ -8,6 +8,7 @@ parts of the data show at a glance.
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -20,6 +21,21 @@ from diam.errors import DiamError
 PLOT_FORMATS = ("png", "pdf", "svg")
 
 
+def plain_text(build):
+    """Build a figure with matplotlib's mathtext off: cost names, env ids, labels and paths come
+    from files and the command line, and a '$' in them (``$\\frac$``) must print as written,
+    not fail the drawing. Text objects keep the setting they were made with."""
+
+    @functools.wraps(build)
+    def wrapper(*args, **kwargs):
+        import matplotlib
+
+        with matplotlib.rc_context({"text.parse_math": False}):
+            return build(*args, **kwargs)
+
+    return wrapper
+
+
 def plot_format(path: str | os.PathLike) -> str:
     """The figure format named by the file extension; refuse anything matplotlib should not guess."""
     suffix = Path(path).suffix.lower().lstrip(".")
@@ -28,6 +44,7 @@ def plot_format(path: str | os.PathLike) -> str:
     return suffix
 
 
+@plain_text
 def reward_cost_figure(traj: Trajectories, cost_limits=None, title: str | None = None):
     """Build the matplotlib figure (Agg canvas, no display needed)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -61,6 +78,7 @@ def reward_cost_figure(traj: Trajectories, cost_limits=None, title: str | None =
     return fig
 
 
+@plain_text
 def kept_dropped_figure(traj: Trajectories, keep: np.ndarray, cost_limits=None, cost: str | None = None,
                         title: str | None = None):
     """Before and after a plane filter: the episodes it keeps over those it drops, on the filter's

@@ -15,6 +15,7 @@ import math
 import os
 from pathlib import Path
 
+from diam.datasets.plots import plain_text
 from diam.errors import DiamError
 
 
@@ -134,6 +135,7 @@ def _draw_column(axes, logs: dict, kinds: dict, cost_limits: dict[str, float] | 
     return drawn
 
 
+@plain_text
 def plot_training_curves(runs: dict[str, str | os.PathLike], out: str | os.PathLike,
                          cost_limits: dict[str, float] | None = None, title: str | None = None) -> Path:
     """Draw ``runs`` (label -> progress.csv or log folder) into one PNG/PDF/SVG at ``out``.

@@ -7,9 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
+from diam.datasets.plots import plain_text
 from diam.datasets.trajectories import Trajectories
 
 
+@plain_text
 def plot_weight_rows(
     traj: Trajectories,
     rows: list[tuple[str, np.ndarray]],
