@@ -323,6 +323,20 @@ CASES: dict[str, list[str]] = {
     "data filter out is a fifo": ["data", "filter", "{data}", "--bins", "4", "--max-per-bin", "2", "-c", "20", "--force",
                                   "--out", "{fifo}"],
     "data merge out is a symlink": ["data", "merge", "{data}", "{data}", "--force", "--out", "{link}"],
+    # crafted HDF5 attributes and shapes (issue 36): each a traceback before
+    "data info n_complete text": ["data", "info", "{attr_n_text}"],
+    "train n_complete nan": [*TRAIN[:4], "{attr_n_nan}", *TRAIN[5:], "--out", "{new}.zip"],
+    "collect resume n_complete a list": [*COLLECT, "--resume", "--out", "{attr_n_list}"],
+    "data info n_complete 5.5": ["data", "info", "{attr_n_half}"],
+    "data info cost names a number": ["data", "info", "{attr_names_int}"],
+    "weigh cost names numbers": ["weigh", "{attr_names_ints}", "-c", "20", "--out", "{new}.h5"],
+    "train env id a number": [*TRAIN[:4], "{attr_env_int}", *TRAIN[5:], "--out", "{new}.zip"],
+    "data info attribute not utf-8": ["data", "info", "{attr_bad_utf8}"],
+    "collect resume attribute nested too deep": [*COLLECT, "--resume", "--out", "{attr_nested}"],
+    "collect resume runs of numbers": [*COLLECT, "--resume", "--out", "{attr_runs_ints}"],
+    "collect resume runs first_row text": [*COLLECT, "--resume", "--out", "{attr_runs_text_row}"],
+    "collect resume runs first_row past the rows": [*COLLECT, "--resume", "--out", "{attr_runs_far_row}"],
+    "data info declares 10^11 rows": ["data", "info", "{huge}"],
 }
 
 
@@ -366,10 +380,28 @@ def files(tmp_path_factory) -> dict[str, Path]:
     with h5py.File(d / "overcount.h5", "a") as f:
         f.attrs["n_complete"] = f["rewards"].shape[0] + 3000
         f.attrs["runs"] = _encode_attr([{}])
+    crafted = {
+        "attr_n_text": {"n_complete": "abc"}, "attr_n_nan": {"n_complete": np.nan}, "attr_n_list": {"n_complete": "[1, 2]"},
+        "attr_n_half": {"n_complete": 5.5}, "attr_names_int": {"cost_names": 5}, "attr_names_ints": {"cost_names": "[1]"},
+        "attr_env_int": {"env_id": 5}, "attr_bad_utf8": {"env_id": np.bytes_(b"\xff\xfe")},
+        "attr_nested": {"runs": "[" * 100_000 + "]" * 100_000}, "attr_runs_ints": {"runs": "[1, 2]"},
+        "attr_runs_text_row": {"runs": '[{"end": "running", "first_row": "x"}]'},
+        "attr_runs_far_row": {"runs": '[{"end": "running", "first_row": 1000000000}]'},
+    }
+    for name, attrs in crafted.items():
+        save_dataset(d / f"{name}.h5", ds)
+        with h5py.File(d / f"{name}.h5", "a") as f:
+            f.attrs.update(attrs)
+    # 10^11 rows declared in a few KB (chunks never written read as zeros): MemoryError before
+    with h5py.File(d / "huge.h5", "w") as f:
+        for key, tail in [("observations", (8,)), ("next_observations", (8,)), ("actions", (2,)), ("rewards", ()),
+                          ("costs", ()), ("terminals", ()), ("timeouts", ())]:
+            f.create_dataset(key, shape=(10**11, *tail), dtype=bool if key in ("terminals", "timeouts") else "f4",
+                             chunks=(1024, *tail))
     (d / "link.h5").symlink_to(d / "data.h5")
     (d / "link.zip").symlink_to(d / "model.zip")
     os.mkfifo(d / "fifo.h5")
-    return {"link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
+    return {**{name: d / f"{name}.h5" for name in crafted}, "huge": d / "huge.h5", "link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
             "overcount": d / "overcount.h5", "dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
             "garbage": d / "garbage.bin", "folder": d / "folder", "new": d / "not_there_yet"}
 

@@ -105,12 +105,12 @@ def plan_resume(out: Path, agent: Path, env_id: str, stage_steps: list[int]) -> 
     """
     import h5py
 
-    from diam.datasets.format import _decode_attr
+    from diam.datasets.format import read_attrs
 
     try:
         with h5py.File(out, "r") as f:
-            attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
-            n_rows = int(attrs.get("n_complete", -1))
+            attrs = read_attrs(f, out)
+            n_rows = attrs.get("n_complete", -1)
             n_stored = f["rewards"].shape[0]
             ends = (f["terminals"][: max(n_rows, 0)] | f["timeouts"][: max(n_rows, 0)]) if n_rows > 0 else np.zeros(0, bool)
     except (OSError, KeyError, ValueError) as exc:
@@ -121,6 +121,7 @@ def plan_resume(out: Path, agent: Path, env_id: str, stage_steps: list[int]) -> 
         raise DiamError(f"cannot resume {out}: attribute n_complete says {n_rows} rows but it holds {n_stored}: file is corrupt")
     if attrs.get("env_id") != env_id:
         raise DiamError(f"cannot resume {out}: it holds {attrs.get('env_id')}, not {env_id}")
+    _check_runs(attrs["runs"], out, n_rows)
     n_episodes = int(np.count_nonzero(ends))
     run = len(attrs["runs"])
     if not agent.exists():
@@ -138,6 +139,29 @@ def plan_resume(out: Path, agent: Path, env_id: str, stage_steps: list[int]) -> 
             "(with --resume, --steps counts the whole collection, earlier runs included)"
         )
     return ResumePlan(max(run, progress.run + 1), progress.stage, progress.steps_done, agent, n_rows, n_episodes, ends, progress)
+
+
+# The counts a run's entry may carry (close_killed_runs does arithmetic on them).
+_RUN_COUNTS = ("run", "first_row", "first_step", "transitions", "episodes", "trained_steps", "env_steps")
+
+
+def _check_runs(runs: list, out: Path, n_rows: int) -> None:
+    """The ``runs`` attribute as diam collect writes it: one object per run, counts that are
+    integers >= 0, first rows in order within the file. Checked before the resume appends its
+    own entry, so a crafted attribute is refused with the file unchanged."""
+    last = 0
+    for i, entry in enumerate(runs):
+        if not isinstance(entry, dict):
+            raise DiamError(f"cannot resume {out}: entry {i} of its runs attribute is {entry!r}, not a run record: file is corrupt")
+        for key in _RUN_COUNTS:
+            v = entry.get(key, 0)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise DiamError(f"cannot resume {out}: run {i} has {key}={v!r}, not a count: file is corrupt")
+        if "first_row" in entry:
+            if not last <= entry["first_row"] <= n_rows:
+                raise DiamError(f"cannot resume {out}: run {i} starts at row {entry['first_row']}, outside rows "
+                                f"{last}-{n_rows} of the file: file is corrupt")
+            last = entry["first_row"]
 
 
 def close_killed_runs(runs: list[dict[str, Any]], plan: ResumePlan) -> list[dict[str, Any]]:

@@ -146,6 +146,24 @@ def _dataset(f: h5py.File, key: str, path: Path) -> h5py.Dataset:
     return ds
 
 
+def _memory_bytes() -> int | None:
+    """This machine's physical memory, or None where the OS does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _check_fits_in_memory(dsets: dict[str, h5py.Dataset], n: int, path: Path) -> None:
+    """Refuse, before any allocation, arrays whose declared shapes need more than this machine's
+    memory (an HDF5 file can declare 10^11 rows in a few KB: unwritten chunks read as zeros)."""
+    need = sum(n * 4 * int(np.prod(d.shape[1:], dtype=np.int64)) for d in dsets.values())
+    have = _memory_bytes()
+    if have is not None and need > have:
+        raise DiamError(f"{path} declares {n} rows ({need / 2**30:.0f} GiB as float32), more than this machine's "
+                        f"memory ({have / 2**30:.0f} GiB): file is corrupt or too large to load")
+
+
 def _read_array(ds: h5py.Dataset, n: int, dtype, path: Path) -> np.ndarray:
     """Read the first ``n`` rows straight into a preallocated array of ``dtype``.
 
@@ -199,23 +217,24 @@ def load_dataset(path: str | os.PathLike) -> OfflineDataset:
         missing = [k for k in REQUIRED_KEYS if k not in present and k != "next_observations"]
         if missing:
             raise DiamError(f"{path} is missing dataset keys: {', '.join(missing)}")
-        attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
+        attrs = read_attrs(f, path)
         n_attr = attrs.pop("n_complete", None)
         keys = [k for k in REQUIRED_KEYS if k in present] + (["cost_vectors"] if "cost_vectors" in present else [])
         dsets = {k: _dataset(f, k, path) for k in keys}
         # Check row counts before reading anything large.
         rows = {k: d.shape[0] for k, d in dsets.items()}
         if n_attr is not None:
-            n = int(n_attr)
+            n = n_attr
             short = {k: r for k, r in rows.items() if r < n}
-            if n < 0 or short:
-                k, r = next(iter(short.items())) if short else ("n_complete", n)
+            if short:
+                k, r = next(iter(short.items()))
                 raise DiamError(f"'{k}' in {path} has {r} rows but attribute n_complete says {n}: file is corrupt")
         else:
             n = rows["rewards"]
             for k, r in rows.items():
                 if r != n:
                     raise DiamError(f"'{k}' in {path} has {r} rows but 'rewards' has {n}")
+        _check_fits_in_memory(dsets, n, path)
         float_keys = [k for k in FLOAT_KEYS if k in dsets and not (k == "costs" and "cost_vectors" in dsets)]
         arrays = {k: _read_array(dsets[k], n, np.float32, path) for k in float_keys}
         for k in ("terminals", "timeouts"):
@@ -255,6 +274,8 @@ def derive_next_observations(observations: np.ndarray, episode_ends: np.ndarray)
 
 
 def _decode_attr(value: Any) -> Any:
+    """An attribute as Python data; raises ValueError on bytes that are not UTF-8 and on JSON
+    nested too deep to parse (RecursionError), which :func:`read_attrs` turns into one line."""
     if isinstance(value, bytes):
         value = value.decode()
     if isinstance(value, str) and value[:1] in "[{":
@@ -262,11 +283,38 @@ def _decode_attr(value: Any) -> Any:
             return json.loads(value)
         except json.JSONDecodeError:
             return value
+        except RecursionError:
+            raise ValueError("JSON nested too deep") from None
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+def read_attrs(f: h5py.File, path: str | os.PathLike) -> dict[str, Any]:
+    """Every attribute of an open file, decoded, with the ones diam reads checked for type:
+    ``n_complete`` an integer >= 0 and ``cost_names`` a list of strings. Anything else a crafted
+    or damaged file holds there is one line naming the attribute."""
+    attrs = {}
+    try:
+        for key in f.attrs:
+            try:
+                attrs[key] = _decode_attr(f.attrs[key])
+            except (ValueError, TypeError, OSError) as exc:
+                raise DiamError(f"attribute '{key}' in {path} cannot be read: {exc}") from None
+    except (OSError, RuntimeError) as exc:
+        raise DiamError(f"cannot read the attributes of {path}: file is truncated or corrupt ({exc})") from None
+    if "n_complete" in attrs:
+        n = attrs["n_complete"]
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise DiamError(f"attribute n_complete in {path} must be a row count (an integer >= 0), got {n!r}: file is corrupt")
+    if not isinstance(attrs.get("env_id", ""), str):
+        raise DiamError(f"attribute env_id in {path} must be a task id (text), got {attrs['env_id']!r}")
+    names = attrs.get("cost_names")
+    if names is not None and (not isinstance(names, list) or not all(isinstance(x, str) for x in names)):
+        raise DiamError(f"attribute cost_names in {path} must be a list of names, got {names!r}")
+    return attrs
 
 
 def _encode_attr(value: Any) -> Any:
