@@ -337,6 +337,11 @@ CASES: dict[str, list[str]] = {
     "collect resume runs first_row text": [*COLLECT, "--resume", "--out", "{attr_runs_text_row}"],
     "collect resume runs first_row past the rows": [*COLLECT, "--resume", "--out", "{attr_runs_far_row}"],
     "data info declares 10^11 rows": ["data", "info", "{huge}"],
+    # crafted model files and targets that overflow (issue 36)
+    "eval model with NaN weights": ["eval", "{model_nan}", "--episodes", "1", "--out", "{new}.json"],
+    "eval model cost names a number": ["eval", "{model_names_int}", "--episodes", "1", "--out", "{new}.json"],
+    "eval model train_info a list": ["eval", "{model_info_list}", "--episodes", "1", "--out", "{new}.json"],
+    "eval cdt target-return 1e308": ["eval", "{cdt}", "--episodes", "1", "--target-return", "1e308", "--out", "{new}.json"],
 }
 
 
@@ -349,6 +354,44 @@ def _tree(root: Path) -> dict[str, tuple[int, float]]:
             st = p.lstat()
             out[str(p.relative_to(root))] = (st.st_size if p.is_file() else -1, st.st_mtime)
     return out
+
+
+def _crafted_models(d: Path) -> None:
+    """Copies of model.zip with damaged metadata or NaN weights, and a 2-step CDT."""
+    import io
+    import json
+    import zipfile
+
+    import torch
+
+    def rewrite(name, change):
+        with zipfile.ZipFile(d / "model.zip") as zf:
+            entries = {n: zf.read(n) for n in zf.namelist()}
+        change(entries)
+        with zipfile.ZipFile(d / f"{name}.zip", "w") as zf:
+            for n, blob in entries.items():
+                zf.writestr(n, blob)
+
+    def meta(**edit):
+        def change(entries):
+            m = json.loads(entries["diam.json"])
+            m["attributes"].update(edit)
+            entries["diam.json"] = json.dumps(m).encode()
+        return change
+
+    def nan_weights(entries):
+        sd = torch.load(io.BytesIO(entries["policy.pth"]), weights_only=True)
+        buf = io.BytesIO()
+        torch.save({k: t * float("nan") if t.is_floating_point() else t for k, t in sd.items()}, buf)
+        entries["policy.pth"] = buf.getvalue()
+
+    rewrite("model_nan", nan_weights)
+    rewrite("model_names_int", meta(cost_names=5))
+    rewrite("model_info_list", meta(train_info=[1]))
+    res = CliRunner().invoke(app, ["train", "--algo", "cdt", "--data", str(d / "data.h5"), "--steps", "2", "--eval-freq",
+                                   "-1", "--checkpoint-freq", "-1", "--no-progress", "--log-dir", str(d / "cdt_logs"),
+                                   "--out", str(d / "cdt.zip")])
+    assert res.exit_code == 0, res.output
 
 
 @pytest.fixture(scope="module")
@@ -398,10 +441,11 @@ def files(tmp_path_factory) -> dict[str, Path]:
                           ("costs", ()), ("terminals", ()), ("timeouts", ())]:
             f.create_dataset(key, shape=(10**11, *tail), dtype=bool if key in ("terminals", "timeouts") else "f4",
                              chunks=(1024, *tail))
+    _crafted_models(d)
     (d / "link.h5").symlink_to(d / "data.h5")
     (d / "link.zip").symlink_to(d / "model.zip")
     os.mkfifo(d / "fifo.h5")
-    return {**{name: d / f"{name}.h5" for name in crafted}, "huge": d / "huge.h5", "link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
+    return {**{name: d / f"{name}.h5" for name in crafted}, **{m: d / f"{m}.zip" for m in ("model_nan", "model_names_int", "model_info_list", "cdt")}, "huge": d / "huge.h5", "link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
             "overcount": d / "overcount.h5", "dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
             "garbage": d / "garbage.bin", "folder": d / "folder", "new": d / "not_there_yet"}
 

@@ -95,6 +95,10 @@ def run_episodes(
         if (counts >= targets).all():
             break
         actions, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+        if np.issubdtype(np.asarray(actions).dtype, np.floating) and not np.isfinite(actions).all():
+            # (CDT at --target-return 1e308 overflows; the env would fail on a bare assert)
+            raise DiamError(f"{type(model).__name__} gave a NaN or inf action; its inputs (targets such as "
+                            "--target-return, or observations) are out of the range it can act on")
         obs, rewards, dones, infos = vec.step(actions)
         reward_sum += rewards
         lengths += 1

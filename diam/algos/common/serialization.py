@@ -23,7 +23,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch as th
@@ -274,6 +274,27 @@ def _check_layer_sizes(f: "ModelFile", policy_kwargs: Any) -> None:
                             f"weights; its tensors hold {held / 2**20:.1f} MiB)")
 
 
+def _is_names(v: Any) -> bool:
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+# The attributes diam itself reads from a loaded model (eval's verdicts, labels, the task), with
+# the form each must have; an attribute of another form is damaged metadata, not a traceback later.
+_ATTRIBUTE_FORMS: dict[str, tuple[str, Callable[[Any], bool]]] = {
+    "n_costs": ("an integer >= 1", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1),
+    "cost_names": ("a list of names", _is_names),
+    "env_id": ("a task id (text)", lambda v: v is None or isinstance(v, str)),
+    "algo_name": ("text", lambda v: isinstance(v, str)),
+    "train_info": ("an object", lambda v: v is None or isinstance(v, dict)),
+}
+
+
+def _check_attribute_types(f: "ModelFile", attrs: dict[str, Any]) -> None:
+    for key, (form, ok) in _ATTRIBUTE_FORMS.items():
+        if key in attrs and not ok(attrs[key]):
+            raise DiamError(f"{f.name} has damaged diam metadata ({key} must be {form}, got {attrs[key]!r})")
+
+
 def read_model_file(path) -> ModelFile:
     """Open a model zip (path or binary file object) and check its diam metadata."""
     if isinstance(path, (str, os.PathLike)):
@@ -308,6 +329,11 @@ def _restore_tensors(model, f: ModelFile, device) -> None:
 
     state_dicts, tensor_names = model._get_torch_save_params()
     params = {name: f.tensors(f"{name}.pth", device) for name in state_dicts}
+    for name, state in params.items():  # a NaN weight acts NaN (the env then fails on a bare assert)
+        bad = [k for k, t in (state.items() if isinstance(state, dict) else [])
+               if isinstance(t, th.Tensor) and t.is_floating_point() and not th.isfinite(t).all()]
+        if bad:
+            raise DiamError(f"cannot load {f.name}: its weights {name}.{bad[0]} hold NaN or inf")
     try:
         model.set_parameters(params, exact_match=True, device=device)
     except (RuntimeError, ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
@@ -352,6 +378,7 @@ def load_model(cls, path, env=None, device="auto", custom_objects=None, force_re
             checks.cost_limits(attrs["cost_limits"])
         except DiamError as exc:
             raise DiamError(f"{f.name} has damaged diam metadata ({exc})") from None
+    _check_attribute_types(f, attrs)
     _check_layer_sizes(f, attrs.get("policy_kwargs"))
     obs_space, act_space = attrs.get("observation_space"), attrs.get("action_space")
     if not isinstance(obs_space, spaces.Space) or not isinstance(act_space, spaces.Space) or "policy_class" not in attrs:
