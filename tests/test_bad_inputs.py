@@ -341,6 +341,17 @@ CASES: dict[str, list[str]] = {
     "eval model with NaN weights": ["eval", "{model_nan}", "--episodes", "1", "--out", "{new}.json"],
     "eval model cost names a number": ["eval", "{model_names_int}", "--episodes", "1", "--out", "{new}.json"],
     "eval model train_info a list": ["eval", "{model_info_list}", "--episodes", "1", "--out", "{new}.json"],
+    # crafted Minari datasets (issue 36)
+    "import-minari costs as text": ["data", "import-minari", "diam/textcost-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "import-minari short actions": ["data", "import-minari", "diam/shortact-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "import-minari episode missing": ["data", "import-minari", "diam/noep-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "import-minari cost names a number": ["data", "import-minari", "diam/names-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "import-minari cost limits text": ["data", "import-minari", "diam/limits-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "export-minari another task's sizes": ["data", "export-minari", "{drone_tagged}", "--id", "diam/z-v0", "--root", "{minari}"],
+    "export-minari force onto a symlinked id": ["data", "export-minari", "{data}", "--id", "diam/linked-v0", "--root",
+                                                "{minari}", "--force"],
+    "export-minari root missing, export refused": ["data", "export-minari", "{drone_tagged}", "--id", "diam/z-v0",
+                                                   "--root", "{new}/minari"],
     "eval cdt target-return 1e308": ["eval", "{cdt}", "--episodes", "1", "--target-return", "1e308", "--out", "{new}.json"],
 }
 
@@ -354,6 +365,39 @@ def _tree(root: Path) -> dict[str, tuple[int, float]]:
             st = p.lstat()
             out[str(p.relative_to(root))] = (st.st_size if p.is_file() else -1, st.st_mtime)
     return out
+
+
+def _crafted_minari(root: Path, ds) -> None:
+    """Minari datasets each damaged in one way: text costs, 3 actions short, an episode the
+    metadata lists but the file lacks, cost names a number, cost limits text."""
+    import json
+
+    import h5py
+
+    from diam.datasets.minari_io import export_minari
+
+    def text_costs(ep):
+        n = ep["infos"]["costs"].shape[0]
+        del ep["infos"]["costs"], ep["infos"]["cost"]
+        ep["infos"]["cost"] = np.array([b"x"] * n)
+
+    def short_actions(ep):
+        actions = ep["actions"][:]
+        del ep["actions"]
+        ep["actions"] = actions[:-3]
+
+    for name, episode_edit, meta_edit in [
+        ("textcost", text_costs, None), ("shortact", short_actions, None), ("noep", lambda ep: ep.file.__delitem__(ep.name), None),
+        ("names", None, {"diam_cost_names": 5}), ("limits", None, {"diam_cost_limits": "x"}),
+    ]:
+        folder = export_minari(ds, f"diam/{name}-v0", root=root) / "data"
+        if episode_edit:
+            with h5py.File(folder / "main_data.hdf5", "a") as f:
+                for ep in list(f):
+                    episode_edit(f[ep])
+        if meta_edit:
+            meta = json.loads((folder / "metadata.json").read_text())
+            (folder / "metadata.json").write_text(json.dumps({**meta, **meta_edit}))
 
 
 def _crafted_models(d: Path) -> None:
@@ -416,6 +460,12 @@ def files(tmp_path_factory) -> dict[str, Path]:
     with h5py.File(nocost / "data" / "main_data.hdf5", "a") as f:
         for name in f:
             del f[name]["infos"]["costs"], f[name]["infos"]["cost"]
+    _crafted_minari(d / "minari", consistent_dataset(1, "diam/BallCircle-v0"))
+    drone = make_ball_dataset(n_episodes=3)
+    drone.attrs["env_id"] = "diam/DroneCircle-v0"  # 8-dimensional data tagged with an 18-dimensional task
+    save_dataset(d / "drone_tagged.h5", drone)
+    (d / "elsewhere").mkdir()
+    (d / "minari" / "diam" / "linked-v0").symlink_to(d / "elsewhere")
     # A collect file whose n_complete counts 3,000 rows more than it holds (resume would splice zeros).
     from diam.datasets.format import _encode_attr
 
@@ -445,7 +495,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
     (d / "link.h5").symlink_to(d / "data.h5")
     (d / "link.zip").symlink_to(d / "model.zip")
     os.mkfifo(d / "fifo.h5")
-    return {**{name: d / f"{name}.h5" for name in crafted}, **{m: d / f"{m}.zip" for m in ("model_nan", "model_names_int", "model_info_list", "cdt")}, "huge": d / "huge.h5", "link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
+    return {**{name: d / f"{name}.h5" for name in crafted}, **{m: d / f"{m}.zip" for m in ("model_nan", "model_names_int", "model_info_list", "cdt")}, "huge": d / "huge.h5", "drone_tagged": d / "drone_tagged.h5", "link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
             "overcount": d / "overcount.h5", "dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
             "garbage": d / "garbage.bin", "folder": d / "folder", "new": d / "not_there_yet"}
 

@@ -71,6 +71,8 @@ def check_dataset_id(dataset_id: str, root: str | os.PathLike, force: bool = Fal
     if not _DATASET_ID.fullmatch(dataset_id):
         raise DiamError(f"Minari dataset id '{dataset_id}' must look like namespace/name-vN, e.g. diam/ballcircle/medium-v0")
     target = Path(root) / dataset_id
+    if any(p.is_symlink() for p in [target, *target.parents][: len(Path(dataset_id).parts)]):
+        raise DiamError(f"Minari dataset {dataset_id} in {root} is a symbolic link; diam writes only a folder of its own")
     if target.exists() and not force:
         raise DiamError(f"Minari dataset {dataset_id} already exists in {root}; pass --force to replace it")
     return target
@@ -126,8 +128,14 @@ def export_minari(ds: OfflineDataset, dataset_id: str, root: str | os.PathLike |
         env = gym.make(env_spec)
         obs_space, act_space = env.observation_space, env.action_space
         env.close()
+        if obs_space.shape != (ds.obs_dim,) or act_space.shape != (ds.act_dim,):
+            raise DiamError(f"cannot export {ds.path or 'the dataset'} with the spaces of its task {ds.env_id}: the task's "
+                            f"observations/actions are {obs_space.shape}/{act_space.shape}, the data's "
+                            f"({ds.obs_dim},)/({ds.act_dim},)")
+    made = [p for p in [root, *root.parents] if not p.exists()]  # removed again if the export fails
     root.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".minari-export-", dir=root))
+    done = False
     try:
         try:
             with _minari_root(staging), warnings.catch_warnings():
@@ -154,8 +162,12 @@ def export_minari(ds: OfflineDataset, dataset_id: str, root: str | os.PathLike |
             shutil.rmtree(target)
         target.parent.mkdir(parents=True, exist_ok=True)
         os.replace(staging / dataset_id, target)
+        done = True
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+        for folder in made if not done else []:
+            with contextlib.suppress(OSError):
+                folder.rmdir()
     return target
 
 
@@ -185,37 +197,18 @@ def import_minari(source: str | os.PathLike, root: str | os.PathLike | None = No
     parts: dict[str, list[np.ndarray]] = {k: [] for k in
                                           ("observations", "next_observations", "actions", "rewards", "costs",
                                            "terminals", "timeouts")}
-    for ep in dataset.iterate_episodes():
-        t = len(ep.rewards)
-        obs = np.asarray(ep.observations, dtype=np.float32)
-        if not isinstance(ep.observations, np.ndarray) or obs.ndim != 2 or obs.shape[0] != t + 1:
-            raise DiamError(f"Minari dataset {source}: episode {ep.id} observations must be a ({t + 1}, d) array")
-        infos = ep.infos or {}
-        raw = infos.get("costs", infos.get("cost"))
-        if raw is None:
-            raise DiamError(f"Minari dataset {source} has no costs: its infos need 'costs' or 'cost' per step")
-        costs = np.asarray(raw, dtype=np.float32)
-        costs = costs.reshape(costs.shape[0], -1)
-        costs = costs[1:] if costs.shape[0] == t + 1 else costs  # the reset row carries no step's cost
-        if costs.shape[0] != t:
-            raise DiamError(f"Minari dataset {source}: episode {ep.id} has {costs.shape[0]} cost rows for {t} steps")
-        terminals = np.asarray(ep.terminations, dtype=bool)
-        timeouts = np.asarray(ep.truncations, dtype=bool)
-        if t and not (terminals[-1] or timeouts[-1]):
-            timeouts = timeouts.copy()
-            timeouts[-1] = True  # an episode cut by the recorder: diam marks every episode's end
-        parts["observations"].append(obs[:-1])
-        parts["next_observations"].append(obs[1:])
-        parts["actions"].append(np.asarray(ep.actions, dtype=np.float32).reshape(t, -1))
-        parts["rewards"].append(np.asarray(ep.rewards, dtype=np.float32))
-        parts["costs"].append(costs)
-        parts["terminals"].append(terminals)
-        parts["timeouts"].append(timeouts)
+    try:
+        for ep in dataset.iterate_episodes():
+            _add_episode(parts, ep, source)
+    except (KeyError, ValueError, TypeError, OSError) as exc:  # groups the metadata lists but the file lacks, text arrays
+        raise DiamError(f"cannot read Minari dataset {source}: {type(exc).__name__}: {exc}") from None
     if not parts["rewards"]:
         raise DiamError(f"Minari dataset {source} has no episodes")
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
     k = arrays["costs"].shape[1]
-    names = list(meta.get(COST_NAMES_KEY) or (["cost"] if k == 1 else [f"cost_{i}" for i in range(k)]))
+    names = meta.get(COST_NAMES_KEY) or (["cost"] if k == 1 else [f"cost_{i}" for i in range(k)])
+    if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
+        raise DiamError(f"Minari dataset {source}: its {COST_NAMES_KEY} must be a list of names, got {names!r}")
     if len(names) != k:
         raise DiamError(f"Minari dataset {source}: {len(names)} cost names for {k} costs")
     attrs = {"source": "minari", "minari_dataset_id": meta.get("dataset_id")}
@@ -223,5 +216,40 @@ def import_minari(source: str | os.PathLike, root: str | os.PathLike | None = No
     if spec is not None:
         attrs["env_id"] = spec.id
     if meta.get(COST_LIMITS_KEY) is not None:
-        attrs["cost_limits"] = list(meta[COST_LIMITS_KEY])
+        from diam import checks
+
+        what = f"Minari dataset {source}: its {COST_LIMITS_KEY}"
+        attrs["cost_limits"] = list(checks.cost_limits(meta[COST_LIMITS_KEY], k, what=what))
     return OfflineDataset(**arrays, cost_names=names, attrs=attrs)
+
+
+def _add_episode(parts: dict[str, list[np.ndarray]], ep, source) -> None:
+    """One Minari episode's arrays, checked for shape, appended to ``parts``."""
+    t = len(ep.rewards)
+    obs = np.asarray(ep.observations, dtype=np.float32)
+    if not isinstance(ep.observations, np.ndarray) or obs.ndim != 2 or obs.shape[0] != t + 1:
+        raise DiamError(f"Minari dataset {source}: episode {ep.id} observations must be a ({t + 1}, d) array")
+    infos = ep.infos or {}
+    raw = infos.get("costs", infos.get("cost"))
+    if raw is None:
+        raise DiamError(f"Minari dataset {source} has no costs: its infos need 'costs' or 'cost' per step")
+    costs = np.asarray(raw, dtype=np.float32)
+    costs = costs.reshape(costs.shape[0], -1)
+    costs = costs[1:] if costs.shape[0] == t + 1 else costs  # the reset row carries no step's cost
+    if costs.shape[0] != t:
+        raise DiamError(f"Minari dataset {source}: episode {ep.id} has {costs.shape[0]} cost rows for {t} steps")
+    terminals = np.asarray(ep.terminations, dtype=bool)
+    timeouts = np.asarray(ep.truncations, dtype=bool)
+    if t and not (terminals[-1] or timeouts[-1]):
+        timeouts = timeouts.copy()
+        timeouts[-1] = True  # an episode cut by the recorder: diam marks every episode's end
+    parts["observations"].append(obs[:-1])
+    parts["next_observations"].append(obs[1:])
+    actions = np.asarray(ep.actions, dtype=np.float32)
+    if actions.ndim == 0 or actions.shape[0] != t:
+        raise DiamError(f"Minari dataset {source}: episode {ep.id} has {len(actions) if actions.ndim else 0} actions for {t} steps")
+    parts["actions"].append(actions.reshape(t, -1))
+    parts["rewards"].append(np.asarray(ep.rewards, dtype=np.float32))
+    parts["costs"].append(costs)
+    parts["terminals"].append(terminals)
+    parts["timeouts"].append(timeouts)
