@@ -422,3 +422,18 @@ def test_segment_episode_order_rule():
     # Env 1 ended one at step 199: env 0's episode ending at 199 goes first.
     assert not _writable(199, 1, [199, 200])
     assert _writable(199, 1, [200, 200]) and _writable(199, 1, [np.inf, 200])
+
+
+def test_learn_leaves_no_folder_in_the_temp_directory(tmp_path, monkeypatch, capsys):
+    """SB3's default logger made an empty SB3-<time> folder in the temp directory on every
+    PPOLag.learn (the test suite left dozens); PPOLag's default has no folder, verbose still prints."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    for verbose in (0, 1):
+        model = PPOLag("MlpPolicy", make_env("diam/BallCircle-v0"), cost_limit=20, n_steps=64, batch_size=32,
+                       n_epochs=1, seed=0, verbose=verbose, device="cpu")
+        model.learn(64)
+        model.learn(64, reset_num_timesteps=False)
+    assert list(tmp_path.iterdir()) == []
+    assert "total_timesteps" in capsys.readouterr().out

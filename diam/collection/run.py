@@ -156,17 +156,6 @@ class _Run:
         self._write_entry(end)
 
 
-def _quiet_logger(model) -> None:
-    """SB3 makes a ``tempdir/SB3-<time>`` folder for its default logger even when it writes
-    nothing there; give it one without a folder (stdout only when ``verbose``)."""
-    import sys
-
-    from stable_baselines3.common.logger import HumanOutputFormat, Logger
-
-    if model.tensorboard_log is None:
-        model.set_logger(Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if model.verbose >= 1 else []))
-
-
 def _file_logger(log_dir: Path | None):
     """The SB3 logger every stage writes to: CSV and TensorBoard in ``log_dir`` (the way `diam
     train` logs), or None for the folder-less one. A resume starts progress.csv over."""
@@ -290,8 +279,6 @@ def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()
                 model_stage = i
                 if logger is not None:
                     model.set_logger(logger)
-                else:
-                    _quiet_logger(model)
                 run.start_stage(i, seed, model)
                 if bar is not None:
                     bar.set_stage(i, len(stages), limits)

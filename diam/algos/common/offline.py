@@ -12,7 +12,6 @@ every saved attribute must be JSON-able or one of the kinds that module stores.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -494,14 +493,13 @@ class OfflineAlgorithm(BaseAlgorithm):
         return self
 
     def _default_logger(self, tb_log_name: str, reset_num_timesteps: bool):
-        """SB3's logger for ``learn`` without one set: stdout when verbose, TensorBoard when asked.
-        Without TensorBoard SB3's ``configure`` makes an empty ``SB3-<time>`` folder in the temp
-        directory on every call (one per bench job); this logger has no folder."""
+        """SB3's logger for ``learn`` without one set: stdout when verbose, TensorBoard when asked,
+        and no ``SB3-<time>`` folder otherwise (see diam.algos.common.logger)."""
         if self.tensorboard_log is not None:
             return utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
-        from stable_baselines3.common.logger import HumanOutputFormat, Logger
+        from diam.algos.common.logger import folderless_logger
 
-        return Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if self.verbose >= 1 else [])
+        return folderless_logger(self.verbose)
 
     def _scheduled_optimizers(self) -> list[tuple[dict, float]]:
         """The parameter groups a ``learning_rate`` schedule drives, each with its rate per unit of

@@ -275,7 +275,16 @@ class PPOLag(FastPaths, PPO):
             self._rollout_ep_costs = []
 
     def _setup_learn(self, total_timesteps, callback=None, reset_num_timesteps=True, tb_log_name="run", progress_bar=False):
-        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        custom = self._custom_logger
+        if not custom and self.tensorboard_log is None:
+            # SB3's default would make an empty tempdir/SB3-<time> folder on every learn.
+            from diam.algos.common.logger import folderless_logger
+
+            self.set_logger(folderless_logger(self.verbose))
+        try:
+            out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        finally:
+            self._custom_logger = custom
         if reset_num_timesteps or self._ep_cost_acc.shape[0] != self.n_envs:
             # The env was reset: costs of unfinished episodes start over.
             self._ep_cost_acc = np.zeros((self.n_envs, self.n_costs), dtype=np.float64)
