@@ -9,11 +9,16 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Iterator
 
 from diam.checks import output_path as check_output_path  # noqa: F401  (the one check, re-exported)
+from diam.errors import DiamError
+
+# Room kept free beyond an HDF5 file's arrays for its metadata (headers, chunk indexes, closing).
+HDF5_RESERVE = 64 * 2**10
 
 
 def _umask() -> int:
@@ -71,3 +76,19 @@ def atomic_path(path: str | os.PathLike, force: bool = False) -> Iterator[Path]:
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def check_room(path: str | os.PathLike, nbytes: int) -> None:
+    """Refuse, before a file is opened, a write the disk of ``path`` cannot take: an HDF5 write
+    that meets a full disk leaves h5py's metadata half-written, and h5py then crashed the process
+    (weigh: exit 139) or raised a RuntimeError naming nothing."""
+    folder = Path(path).parent
+    free = shutil.disk_usage(folder if folder.exists() else _existing(folder)).free
+    need = nbytes + HDF5_RESERVE
+    if free < need:
+        raise DiamError(f"the disk of {path} is full ({free / 2**10:.0f} KiB free, about {need / 2**10:.0f} KiB needed); "
+                        "free some space and run the command again")
+
+
+def _existing(folder: Path) -> Path:
+    return next((f for f in folder.parents if f.exists()), Path("."))

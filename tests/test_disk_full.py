@@ -85,3 +85,34 @@ def test_a_real_full_disk(tmp_path):
         assert load_dataset(Path(mnt / "c.h5")).n_transitions >= 200  # every episode written before the disk filled
     finally:
         subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def test_a_real_full_disk_refuses_every_writer_in_one_line(tmp_path):
+    """On a 300 KB tmpfs with 16 KB left (root only): weigh (it crashed, exit 139), data merge,
+    export-minari (it left an empty folder) and weigh --plot (it had written its --out) each
+    print one error line and leave both folders as they were."""
+    from tests.helpers import make_ball_dataset
+
+    from diam.datasets import save_dataset
+
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=300k", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (not root)")
+    try:
+        here = tmp_path / "here"
+        here.mkdir()
+        save_dataset(here / "d.h5", make_ball_dataset(n_episodes=12))
+        (mnt / "fill").write_bytes(b"\0" * 290_000)
+        cases = [["weigh", str(here / "d.h5"), "-c", "20", "--out", str(mnt / "w.h5")],
+                 ["data", "merge", str(here / "d.h5"), str(here / "d.h5"), "--out", str(mnt / "m.h5")],
+                 ["data", "export-minari", str(here / "d.h5"), "--id", "diam/y-v0", "--root", str(mnt / "minari")],
+                 ["weigh", str(here / "d.h5"), "-c", "20", "--out", str(here / "w.h5"), "--plot", str(mnt / "w.png")]]
+        for args in cases:
+            proc = subprocess.run([sys.executable, "-m", "diam.cli", *args], capture_output=True, text=True, timeout=300)
+            errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+            assert proc.returncode == 1 and len(errors) == 1 and "Traceback" not in proc.stderr, (args, proc.stderr[-2000:])
+            assert sorted(p.name for p in mnt.iterdir()) == ["fill"], args
+            assert sorted(p.name for p in here.iterdir()) == ["d.h5"], args
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)

@@ -353,8 +353,9 @@ def _episode_arrays(ds: OfflineDataset) -> dict[str, np.ndarray]:
 
 def save_dataset(path: str | os.PathLike, ds: OfflineDataset, force: bool = False) -> Path:
     """Write a whole dataset atomically (temporary file, then rename)."""
-    from diam.utils_io import atomic_path
+    from diam.utils_io import atomic_path, check_room
 
+    check_room(path, sum(a.nbytes for a in _episode_arrays(ds).values()))
     with atomic_path(path, force=force) as tmp:
         with h5py.File(tmp, "w") as f:
             _create_arrays(f, ds.obs_dim, ds.act_dim, ds.n_costs, n=ds.n_transitions)

@@ -132,6 +132,10 @@ def export_minari(ds: OfflineDataset, dataset_id: str, root: str | os.PathLike |
             raise DiamError(f"cannot export {ds.path or 'the dataset'} with the spaces of its task {ds.env_id}: the task's "
                             f"observations/actions are {obs_space.shape}/{act_space.shape}, the data's "
                             f"({ds.obs_dim},)/({ds.act_dim},)")
+    from diam.utils_io import check_room
+
+    # Minari's layout: one more observation per episode, float64 rewards, two cost arrays.
+    check_room(target, 2 * sum(a.nbytes for a in (ds.observations, ds.actions, ds.rewards, ds.costs)))
     made = [p for p in [root, *root.parents] if not p.exists()]  # removed again if the export fails
     root.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".minari-export-", dir=root))

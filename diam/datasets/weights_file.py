@@ -30,7 +30,7 @@ def save_weights(
     path: str | os.PathLike, weights: np.ndarray, ds: OfflineDataset, meta: dict[str, Any], force: bool = False
 ) -> Path:
     """Write weights (one per trajectory) with the fingerprint of ``ds`` and method metadata."""
-    from diam.utils_io import atomic_path
+    from diam.utils_io import atomic_path, check_room
 
     n_traj = int(ds.episode_ends.sum())
     weights = np.asarray(weights, dtype=np.float64)
@@ -42,6 +42,7 @@ def save_weights(
             with open(tmp, "wb") as fh:
                 np.save(fh, weights)
         return path
+    check_room(path, weights.nbytes)
     with atomic_path(path, force) as tmp:
         with h5py.File(tmp, "w") as f:
             f["weights"] = weights

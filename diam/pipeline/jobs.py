@@ -96,14 +96,14 @@ def weigh(s: WeighSettings) -> WeighOutcome:
                 rows.append((f"beta = {b:g} (ESS {r.ess:.0f})", r.weights))
         else:
             rows = [(f"{s.method} (ESS {result.ess:.0f})", result.weights)]
+    if rows:  # before the weights, so a plot that fails leaves no half-done output (as data filter)
+        from diam.weighting.plot import plot_weight_rows
+
+        plot_weight_rows(traj, rows, result.cost_limits, s.plot, force=s.force)
     if s.out is not None:
         meta = result.meta()
         meta.update({"dataset": str(s.data), "n_transitions": ds.n_transitions, "env_id": ds.env_id})
         save_weights(s.out, result.weights, ds, meta, force=s.force)
-    if rows:
-        from diam.weighting.plot import plot_weight_rows
-
-        plot_weight_rows(traj, rows, result.cost_limits, s.plot, force=s.force)
     return WeighOutcome(result, ds, traj, s.out, s.plot)
 
 
