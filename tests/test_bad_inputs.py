@@ -352,6 +352,7 @@ CASES: dict[str, list[str]] = {
                                                 "{minari}", "--force"],
     "export-minari root missing, export refused": ["data", "export-minari", "{drone_tagged}", "--id", "diam/z-v0",
                                                    "--root", "{new}/minari"],
+    "plot two runs' lines interleaved": ["plot", "{interleaved}", "--out", "{new}.png"],
     "eval cdt target-return 1e308": ["eval", "{cdt}", "--episodes", "1", "--target-return", "1e308", "--out", "{new}.json"],
 }
 
@@ -492,10 +493,14 @@ def files(tmp_path_factory) -> dict[str, Path]:
             f.create_dataset(key, shape=(10**11, *tail), dtype=bool if key in ("terminals", "timeouts") else "f4",
                              chunks=(1024, *tail))
     _crafted_models(d)
+    # progress.csv of two trains writing one log folder: another header and longer rows mid-file
+    (d / "interleaved").mkdir()
+    (d / "interleaved" / "progress.csv").write_text("time/total_timesteps,rollout/ep_rew_mean\n100,1.0\n"
+                                                    "time/total_timesteps,train/loss\n200,3.0,4.0,5.0\n")
     (d / "link.h5").symlink_to(d / "data.h5")
     (d / "link.zip").symlink_to(d / "model.zip")
     os.mkfifo(d / "fifo.h5")
-    return {**{name: d / f"{name}.h5" for name in crafted}, **{m: d / f"{m}.zip" for m in ("model_nan", "model_names_int", "model_info_list", "cdt")}, "huge": d / "huge.h5", "drone_tagged": d / "drone_tagged.h5", "link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
+    return {**{name: d / f"{name}.h5" for name in crafted}, **{m: d / f"{m}.zip" for m in ("model_nan", "model_names_int", "model_info_list", "cdt")}, "huge": d / "huge.h5", "drone_tagged": d / "drone_tagged.h5", "interleaved": d / "interleaved", "link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
             "overcount": d / "overcount.h5", "dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
             "garbage": d / "garbage.bin", "folder": d / "folder", "new": d / "not_there_yet"}
 

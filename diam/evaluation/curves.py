@@ -33,6 +33,12 @@ def read_progress(path: str | os.PathLike) -> dict[str, list[tuple[float, float]
         raise DiamError(f"cannot read {path} as an SB3 progress.csv: {exc}") from None
     if not rows:
         return {}  # a run that has not logged yet
+    # csv puts a row's extra fields under None: a row longer than the header (two runs writing
+    # one log at once, or a damaged file) is not a row of these columns.
+    bad = next((i for i, row in enumerate(rows, start=2) if None in row), None)
+    if bad is not None:
+        raise DiamError(f"{path} line {bad} has more fields than its header: the log is damaged "
+                        "(two runs writing into one log folder at once?)")
     step_key = next((k for k in ("time/gradient_steps", "time/total_timesteps") if rows and k in rows[0]), None)
     if step_key is None:
         raise DiamError(f"{path} has no step column (time/gradient_steps or time/total_timesteps)")
