@@ -78,6 +78,33 @@ def atomic_path(path: str | os.PathLike, force: bool = False) -> Iterator[Path]:
             tmp_path.unlink()
 
 
+def _outermost_missing(path: Path) -> Path | None:
+    """The outermost folder that making ``path`` creates (``path`` itself, or a missing parent of
+    it), or None when ``path`` already exists."""
+    missing = None
+    for p in (path, *path.parents):
+        if os.path.lexists(p):
+            break
+        missing = p
+    return missing
+
+
+@contextlib.contextmanager
+def removed_on_failure(*folders: str | os.PathLike | None) -> Iterator[None]:
+    """Remove the folders among ``folders`` that the block creates when it raises, so a failed
+    command leaves nothing new (train's <out>_logs of a diverged run). A folder that existed
+    before is never removed; for one created with missing parents the outermost new parent goes.
+    Ctrl-C keeps them: a stopped run's checkpoints and logs are what it goes on from."""
+    new = [m for f in folders if f is not None and (m := _outermost_missing(Path(f))) is not None]
+    try:
+        yield
+    except Exception:
+        for folder in new:
+            if folder.is_dir() and not folder.is_symlink():
+                shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
 def check_room(path: str | os.PathLike, nbytes: int) -> None:
     """Refuse, before a file is opened, a write the disk of ``path`` cannot take: an HDF5 write
     that meets a full disk leaves h5py's metadata half-written, and h5py then crashed the process

@@ -9,6 +9,7 @@ folder, a temp file) fails the case.
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -354,6 +355,11 @@ CASES: dict[str, list[str]] = {
                                                    "--root", "{new}/minari"],
     "plot two runs' lines interleaved": ["plot", "{interleaved}", "--out", "{new}.png"],
     "eval cdt target-return 1e308": ["eval", "{cdt}", "--episodes", "1", "--target-return", "1e308", "--out", "{new}.json"],
+    # a train that fails leaves no <out>_logs or <out>_checkpoints of its own (issue 36)
+    "train learning_rate 1e30 diverges": [*TRAIN, "--param", "learning_rate=1e30", "--out", "{new}.zip"],
+    "train learning_rate lin_1e308": [*TRAIN, "--param", "learning_rate=lin_1e308", "--out", "{new}.zip"],
+    "train diverges with checkpoints": [*TRAIN[:10], "1", "--no-progress", "--param", "learning_rate=1e30",
+                                        "--out", "{new}.zip"],
 }
 
 
@@ -522,3 +528,24 @@ def test_bad_input_is_one_line_and_writes_nothing(case, files):
     assert len(errors) == 1, f"{case}: expected one error line, got\n{stderr}"
     assert _tree(files["dir"]) == before, f"{case}: the refused command changed the folder"
     assert files["data"].read_bytes() == data_bytes, f"{case}: the input dataset was modified"
+
+
+def test_a_failed_train_removes_only_the_log_folders_it_made(files, tmp_path):
+    """--log-dir on another disk, its parents missing: a diverged train removes what it made, up to
+    the outermost new parent; a log folder that was there before stays, with what it held."""
+    shm = Path("/dev/shm")
+    root = shm if shm.is_dir() and os.access(shm, os.W_OK) else tmp_path
+    made = Path(root) / f"diam-test-{os.getpid()}"
+    kept = tmp_path / "kept_logs"
+    kept.mkdir()
+    (kept / "note.txt").write_text("mine")
+    diverging = [*TRAIN[:4], str(files["data"]), *TRAIN[5:], "--param", "learning_rate=1e30"]
+    try:
+        for log_dir in (made / "a" / "b", kept):
+            result = CliRunner().invoke(app, [*diverging, "--log-dir", str(log_dir), "--out", str(tmp_path / "m.zip")])
+            assert result.exit_code == 1 and "training diverged" in result.stderr, result.output
+        assert not made.exists()
+    finally:
+        shutil.rmtree(made, ignore_errors=True)
+    assert (kept / "note.txt").read_text() == "mine"
+    assert not (tmp_path / "m.zip").exists()

@@ -235,10 +235,18 @@ def _finite_model(model, s: TrainSettings) -> None:
 
 
 def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log_stdout: bool = False) -> TrainOutcome:
-    """Build the learner, train it for ``s.steps`` gradient steps and save it to ``s.out``."""
-    from stable_baselines3.common.callbacks import CheckpointCallback
+    """Build the learner, train it for ``s.steps`` gradient steps and save it to ``s.out``. A run
+    that fails (diverged, out of memory) leaves no log or checkpoint folder it made."""
+    from diam.utils_io import removed_on_failure
 
     model = build_model(s)
+    with removed_on_failure(s.log_dir, s.checkpoint_dir if s.checkpoint_freq >= 0 else None):
+        return _learn(model, s, progress, notify, log_stdout)
+
+
+def _learn(model, s: TrainSettings, progress: bool, notify: Notify, log_stdout: bool) -> TrainOutcome:
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
     if s.log_dir is not None:
         from stable_baselines3.common.logger import configure
 
