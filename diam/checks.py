@@ -131,6 +131,18 @@ PRECISIONS = ("fp32", "bf16")
 
 LINEAR_SCHEDULE_PREFIX = "lin_"
 
+# The largest learning rate a float32 network can take: Adam's first step is the rate / (1 - beta1),
+# 10x with the default beta1 0.9, and torch cannot apply a step above float32's largest number
+# (3.4e38; learning_rate=1e38 or lin_1e308 was a RuntimeError traceback). A rate below it that
+# still diverges is caught after training (pipeline.jobs._finite_model, PPOLag's update).
+FLOAT32_MAX = 3.4028234663852886e38
+MAX_LEARNING_RATE = FLOAT32_MAX * (1 - 0.9)
+
+
+def rate(value: Any, what: str) -> float:
+    """A plain learning rate: a finite number in (0, MAX_LEARNING_RATE]."""
+    return finite_float(value, what, 0.0, MAX_LEARNING_RATE)
+
 
 def learning_rate(value: Any, what: str = "learning rate") -> Any:
     """A positive finite number, a callable schedule of the progress remaining (SB3's: 1 at the
@@ -141,14 +153,14 @@ def learning_rate(value: Any, what: str = "learning rate") -> Any:
         return value
     if isinstance(value, str) and value.strip().lower().startswith(LINEAR_SCHEDULE_PREFIX):
         text = value.strip()
-        finite_float(text[len(LINEAR_SCHEDULE_PREFIX):], f"{what} '{text}': its start", 0.0)
+        rate(text[len(LINEAR_SCHEDULE_PREFIX):], f"{what} '{text}': its start")
         return text
     if isinstance(value, str):
         try:
             value = float(value)
         except ValueError:
             raise DiamError(f"{what} must be a number > 0 or 'lin_<start>' (linear decay to 0), got {value!r}") from None
-    return finite_float(value, what, 0.0)
+    return rate(value, what)
 
 
 def choice(value: str, options: Sequence[str], what: str) -> str:

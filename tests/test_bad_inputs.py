@@ -355,6 +355,13 @@ CASES: dict[str, list[str]] = {
                                                    "--root", "{new}/minari"],
     "plot two runs' lines interleaved": ["plot", "{interleaved}", "--out", "{new}.png"],
     "eval cdt target-return 1e308": ["eval", "{cdt}", "--episodes", "1", "--target-return", "1e308", "--out", "{new}.json"],
+    # a rate whose first Adam step (10x the rate) is past float32: a RuntimeError traceback (issue 36)
+    "train learning_rate 1e38": [*TRAIN, "--param", "learning_rate=1e38", "--steps", "4", "--out", "{new}.zip"],
+    "train learning_rate lin_1e308 at 4 steps": [*TRAIN, "--param", "learning_rate=lin_1e308", "--steps", "4",
+                                                 "--out", "{new}.zip"],
+    "train coptidice critic rate 1e38": ["train", "--algo", "coptidice", "--data", "{data}", "--steps", "2", "--param",
+                                         "critic_learning_rate=1e38", "--out", "{new}.zip"],
+    "collect lr 1e38": [*COLLECT, "--lr", "1e38", "--out", "{new}.h5"],
     # a train that fails leaves no <out>_logs or <out>_checkpoints of its own (issue 36)
     "train learning_rate 1e30 diverges": [*TRAIN, "--param", "learning_rate=1e30", "--out", "{new}.zip"],
     "train learning_rate lin_1e308": [*TRAIN, "--param", "learning_rate=lin_1e308", "--out", "{new}.zip"],

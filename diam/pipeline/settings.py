@@ -220,7 +220,7 @@ class CollectSettings:
              seed=checks.seed(self.seed, "seed"),
              batch_size=checks.positive_int(self.batch_size, "batch size"),
              n_epochs=checks.positive_int(self.n_epochs, "epochs"),
-             learning_rate=checks.finite_float(self.learning_rate, "learning rate", 0.0),
+             learning_rate=checks.rate(self.learning_rate, "learning rate"),
              pid=checks.pid_gains(self.pid, "PID gains"),
              log_std_init=checks.finite_float(self.log_std_init, "initial log-std", -10.0, 2.0, low_open=False),
              torch_threads=checks.positive_int(self.torch_threads, "torch threads"),

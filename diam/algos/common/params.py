@@ -95,7 +95,7 @@ def check_params(cls: type, params: Mapping[str, Any], name: str | None = None) 
                 raise DiamError(f"policy_kwargs must be a mapping, got {value!r}")
             out[key] = None if value is None else dict(value)
         elif key == "learning_rate" or key.endswith("_learning_rate"):
-            out[key] = checks.learning_rate(value, what) if key == "learning_rate" else POSITIVE.check(value, what)
+            out[key] = checks.learning_rate(value, what) if key == "learning_rate" else checks.rate(value, what)
         elif key == "pid":
             out[key] = checks.pid_gains(value, what)
         elif key in rules:
