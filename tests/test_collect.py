@@ -53,6 +53,20 @@ def test_bad_input_one_line_nonzero(args, message, tmp_path, capsys, monkeypatch
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], err
 
 
+def test_a_diverged_update_is_one_line_and_keeps_the_finished_episodes(tmp_path, capsys, monkeypatch):
+    """--lr 1e30 turns the networks to NaN in the first update; the next rollout fed NaN actions to
+    Bullet, which failed on a bare assert. It stops at that update, keeping the rollout's episodes."""
+    out = tmp_path / "d.h5"
+    code, err = run_cli(["collect", "BallCircle", "--cost-limit", "20", "--steps", "2048", "--rollout-steps", "512",
+                         "--lr", "1e30", "--no-progress", "--out", str(out)], capsys, monkeypatch)
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1 and "PPO-Lagrangian diverged" in lines[0], err
+    ds = load_dataset(out)  # the first rollout's 2 episodes of 200 steps
+    assert ds.episode_ends.sum() == 2 and ds.n_transitions == 400 and np.isfinite(ds.actions).all()
+    assert "the 2 episodes finished before it are kept" in lines[0]
+    assert ds.attrs["runs"][0]["end"] == "failed" and ds.attrs["runs"][0]["episodes"] == 2
+
+
 def test_unwritable_and_existing_output(tmp_path, capsys, monkeypatch):
     blocker = tmp_path / "a_file"
     blocker.write_text("x")

@@ -290,6 +290,10 @@ def run_collect(cfg, progress: bool = False, extra_callbacks: Sequence[Any] = ()
                 bar.stop()
     except KeyboardInterrupt:
         end = "interrupted"
+    except DiamError as exc:  # a diverged update: say that the finished episodes were kept
+        if recorder is None or not recorder.n_episodes:
+            raise
+        raise DiamError(f"{exc}; the {recorder.n_episodes} episodes finished before it are kept in {out}") from None
     finally:
         with signals_ignored():
             seconds = time.perf_counter() - t0

@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from diam import checks
+from diam.errors import DiamError
 from diam.algos.ppo_lag.buffers import CostRolloutBuffer
 from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.ppo_lag.fast_paths import FastPaths
@@ -314,6 +315,17 @@ class PPOLag(FastPaths, PPO):
         else:
             sums, n_batches, loss = self._train_autograd(data, clip_range, clip_range_vf)
         self._log_train(sums, n_batches, loss, clip_range, clip_range_vf)
+        self._check_finite()
+
+    def _check_finite(self) -> None:
+        """A learning rate too large (collect --lr 1e30) leaves NaN or inf in the networks after one
+        update, and the next rollout fed NaN actions to the env (Bullet fails on a bare assert).
+        Stop where they first appear, before any rollout of this policy: the episodes recorded so
+        far stay, and the last agent saved is the one before this update."""
+        if not all(bool(th.isfinite(p).all()) for p in self.policy.parameters()):
+            lr = self.policy.optimizer.param_groups[0]["lr"]
+            raise DiamError(f"PPO-Lagrangian diverged: its networks hold NaN or inf after the update at "
+                            f"{self.num_timesteps} env steps (is the learning rate {lr:g} too large?)")
 
     def _minibatch_advantages(self, advantages: th.Tensor, cost_adv: th.Tensor, lambdas: th.Tensor, scale: float) -> th.Tensor:
         if self.normalize_advantage and len(advantages) > 1:
