@@ -362,6 +362,9 @@ CASES: dict[str, list[str]] = {
     "train coptidice critic rate 1e38": ["train", "--algo", "coptidice", "--data", "{data}", "--steps", "2", "--param",
                                          "critic_learning_rate=1e38", "--out", "{new}.zip"],
     "collect lr 1e38": [*COLLECT, "--lr", "1e38", "--out", "{new}.h5"],
+    "train batch_size 1e12": [*TRAIN, "--param", "batch_size=1e12", "--out", "{new}.zip"],
+    "train cdt batch_size 1e12": ["train", "--algo", "cdt", "--data", "{data}", "--steps", "2", "--param",
+                                  "batch_size=1e12", "--out", "{new}.zip"],
     # a train that fails leaves no <out>_logs or <out>_checkpoints of its own (issue 36)
     "train learning_rate 1e30 diverges": [*TRAIN, "--param", "learning_rate=1e30", "--out", "{new}.zip"],
     "train learning_rate lin_1e308": [*TRAIN, "--param", "learning_rate=lin_1e308", "--out", "{new}.zip"],

@@ -26,7 +26,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import LinearSchedule
 
 from diam import checks
-from diam.algos.common.params import COUNT, OPTIONAL, STEPS, UNIT, Rule, check_args
+from diam.algos.common.params import BATCH, OPTIONAL, STEPS, UNIT, Rule, check_args
 from diam.algos.common.precision import cast_network_outputs, check_precision, train_autocast
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
@@ -138,7 +138,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     _warmup_until: int = 0
     # Each learner's hyperparameter rules, beside its constructor (diam.algos.common.params): the
     # one check for `diam train --param`, the bench and a Python call.
-    param_rules: dict[str, Rule] = {"batch_size": COUNT, "gamma": UNIT}
+    param_rules: dict[str, Rule] = {"batch_size": BATCH, "gamma": UNIT}
     # The rule of ``critic_warmup_steps`` for the learners that take it.
     warmup_rule = {"critic_warmup_steps": STEPS | OPTIONAL}
 

@@ -64,6 +64,11 @@ NONNEGATIVE = Rule(0.0)
 ANY = Rule()  # any finite number (log-scale bounds, entropy and return targets)
 COUNT = Rule(1, integer=True)
 STEPS = Rule(0, integer=True)
+# Rows (CDT: sequences) per gradient step. The learners sample with replacement, so any size runs,
+# but the papers' batches are 32 to 2048 and a step holds a few tensors of batch x width floats:
+# 2^16 is 32x the largest and a few hundred MB a tensor in 256-wide networks, where
+# batch_size=1e12 was a MemoryError (a 14.6 TiB draw) after the log folder was made.
+BATCH = Rule(1, 2**16, integer=True)
 OPTIONAL = Rule(optional=True)
 
 
