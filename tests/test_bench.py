@@ -673,7 +673,8 @@ def test_a_sitting_counts_only_for_the_jobs_it_ran(tmp_path):
     record_sitting(tmp_path, plan, RunLog(ran=1, ran_jobs=[sorted(names)[0]]), 2, "process", "m")
     record_sitting(tmp_path, plan, RunLog(ran=1, ran_jobs=["train-0000000000000000"]), 2, "process", "m")
     with open(tmp_path / "sittings.jsonl", "a") as fh:
-        base = {"experiment": "highway", "scale": "small", "wall_seconds": 5.0}
+        base = {"experiment": "highway", "scale": "small", "ended_utc": "2025-01-01T00:00:00Z", "wall_seconds": 5.0, "ran": 1,
+                "workers": 2}
         fh.write(json.dumps(base) + "\n" + json.dumps({**base, "superseded": "other cost"}) + "\n")
     kept = read_sittings(tmp_path, "highway", "small", names)
     assert [x.get("ran_jobs") for x in kept] == [[sorted(names)[0]], None]
@@ -882,3 +883,52 @@ def test_bench_data_must_fit_its_task(tmp_path):
     save_dataset(tmp_path / "car.h5", ds)
     with pytest.raises(DiamError, match="records task diam/CarRun-v0, not diam/BallRun-v0"):
         check_data_file(str(tmp_path / "car.h5"), "diam/BallRun-v0", ("cost",))
+
+
+def test_a_damaged_cache_is_skipped_with_one_warning_per_record(tmp_path, monkeypatch):
+    """result.json files that are a JSON array, a string or not UTF-8, and sittings.jsonl lines
+    that are not objects, have fields of the wrong type or bytes that are not UTF-8: --report-only
+    and --dry-run skip each with one warning naming its file (each was a traceback); a new sitting
+    keeps the damaged lines as they were."""
+    from typer.testing import CliRunner
+
+    from diam.bench.experiments import get_experiment
+    from diam.bench.jobs import job_dir
+    from diam.bench.runner import RunLog, make_plan, record_sitting
+    from diam.cli.app import app
+
+    monkeypatch.chdir(tmp_path)
+    plan = make_plan(get_experiment("table2"), "small")
+    summary = {"source": "collect", "n_trajectories": 10, "n_transitions": 2000, "safe_fraction": 0.5, "mean_cost_returns": [9.0] * 3}
+    for kind, specs in zip(("collect", "dataset", "weigh", "train"), plan.stages):
+        for spec in specs:
+            if spec.params["task"] == "diam/BallCircle-MultiVel-v0":
+                _store("cache", spec, 1.0, **(summary if kind == "dataset" else {}))
+    trains = [s for s in plan.stages[3] if s.params["task"] == "diam/BallCircle-MultiVel-v0"]
+    damaged = {trains[0]: b"[1, 2]", trains[1]: b'"text"', trains[2]: b'{"status": "ok", "seconds": 1\xff}',
+               plan.stages[2][0]: b"[]"}
+    for spec, blob in damaged.items():
+        (job_dir("cache", spec) / "result.json").write_bytes(blob)
+    record_sitting("cache", plan, RunLog(ran=1, ran_jobs=[trains[3].name], seconds=60.0), 2, "process", "m")
+    good = (Path("cache") / "sittings.jsonl").read_bytes()
+    line = json.loads(good)
+    bad_lines = [b"123", b"[1]", b'"x"', json.dumps({**line, "wall_seconds": "x"}).encode(), json.dumps({**line, "ran": "3"}).encode(),
+                 json.dumps({**line, "workers": [2]}).encode(), json.dumps({**line, "machine": ["m"]}).encode(),
+                 json.dumps({**line, "ran_jobs": 5}).encode(), json.dumps({k: v for k, v in line.items() if k != "ended_utc"}).encode(),
+                 b'{"experiment": "table2", "scale": "small", "machine": "\xff"}']
+    (Path("cache") / "sittings.jsonl").write_bytes(good + b"\n".join(bad_lines) + b"\n")
+    runner = CliRunner()
+    for args in (["--report-only", "--out", "out"], ["--dry-run"]):
+        res = runner.invoke(app, ["bench", "table2", "--cache", "cache", *args])
+        assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
+        assert res.exit_code == 0 and "Traceback" not in res.output, res.output
+        warnings = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
+        if "--report-only" in args:  # (each warning is given once a process: the dry run's were given here)
+            for spec in damaged:
+                assert sum(str(job_dir("cache", spec) / "result.json") in w for w in warnings) == 1, res.stderr
+            assert sum("sittings.jsonl" in w for w in warnings) == len(bad_lines), res.stderr
+            text = (Path("out") / "bench_table2.md").read_text()
+            assert "over 1 sitting(s)" in text and "1 jobs ran" in text
+    record_sitting("cache", plan, RunLog(ran=1, ran_jobs=[trains[4].name], seconds=5.0), 2, "process", "m")
+    lines = (Path("cache") / "sittings.jsonl").read_bytes().splitlines()
+    assert lines[: 1 + len(bad_lines)] == [good.rstrip(b"\n"), *bad_lines] and len(lines) == 2 + len(bad_lines)

@@ -13,13 +13,12 @@ the workers, so a stage takes its jobs' summed time over the workers, or its lon
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from diam.bench.experiments import learner_default
-from diam.bench.jobs import JobSpec
+from diam.bench.jobs import JobSpec, read_result
 
 # Defaults, measured on the 2-core machine with one job per core (docs/RESULTS.md, "Estimates").
 # Seconds per PPO-Lagrangian env step of one collect job on one core, by the task's first word:
@@ -39,9 +38,8 @@ def measured(cache: str | os.PathLike) -> list[dict]:
     """Every stored result in the cache (params and seconds are what the estimate reads)."""
     out = []
     for path in sorted(Path(cache).glob("jobs/*/result.json")):
-        try:
-            r = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
+        r = read_result(path)
+        if r is None:
             continue
         if isinstance(r.get("seconds"), (int, float)) and r.get("kind") and r.get("status") == "ok":
             out.append(r)

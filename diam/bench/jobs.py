@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import time
 import traceback
 from dataclasses import dataclass
@@ -83,16 +84,39 @@ def job_dir(cache: str | os.PathLike, spec: JobSpec) -> Path:
     return path
 
 
+_warned: set[str] = set()
+
+
+def warn_damaged(path: Path, what: str) -> None:
+    """One ``warning:`` line on stderr per damaged cache record and process (a run reads each
+    result several times: plan, estimate, report)."""
+    if f"{path}: {what}" not in _warned:
+        _warned.add(f"{path}: {what}")
+        print(f"warning: {path}: {what}", file=sys.stderr)
+
+
+def read_result(path: Path) -> dict[str, Any] | None:
+    """A stored result.json as written, or None: missing, or damaged (not UTF-8 JSON of an object:
+    an array or a string made the report fail on ``.get``), which warns once and counts as not run,
+    so a run replaces it."""
+    try:
+        result = json.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, RecursionError) as exc:
+        why = "not UTF-8 text" if isinstance(exc, UnicodeDecodeError) else "not JSON" if isinstance(exc, ValueError) else "unreadable"
+        warn_damaged(path, f"{why}; the job counts as not run")
+        return None
+    if not isinstance(result, dict):
+        warn_damaged(path, f"a JSON {type(result).__name__}, not an object; the job counts as not run")
+        return None
+    return result
+
+
 def cached_result(cache: str | os.PathLike, spec: JobSpec) -> dict[str, Any] | None:
     """The stored result of a finished job as written (its ``*_path`` entries relative to the
-    cache, see :func:`artifact`), or None (missing or unreadable: run it again)."""
-    path = job_dir(cache, spec) / "result.json"
-    if not path.exists():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
+    cache, see :func:`artifact`), or None (missing or damaged: run it again)."""
+    return read_result(job_dir(cache, spec) / "result.json")
 
 
 def artifact(cache: str | os.PathLike, stored: str) -> Path:

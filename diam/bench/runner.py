@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import fcntl
 import json
+import math
 import os
 import time
 import uuid
@@ -13,7 +14,7 @@ from typing import Any, Callable
 
 from diam.bench.executors import Executor, iter_specs
 from diam.bench.experiments import Experiment, Overrides, Scale, learner_default
-from diam.bench.jobs import JobSpec, artifacts_present, cached_result, earlier_build, job_dir
+from diam.bench.jobs import JobSpec, artifacts_present, cached_result, earlier_build, job_dir, warn_damaged
 from diam.bench.settings import DEFAULT_CACHE  # noqa: F401  (the one home, re-exported)
 from diam.errors import DiamError
 from diam.utils_io import atomic_path
@@ -301,14 +302,50 @@ def record_sitting(cache: str | os.PathLike, plan: Plan, log: RunLog, workers: i
     # Two runs on one cache may write at once: the lock keeps either from dropping the other's line.
     with open(path.parent / ".sittings.lock", "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        lines = path.read_text().splitlines() if path.exists() else []
+        # surrogateescape: a damaged line (bytes that are not UTF-8) is written back as it was
+        lines = path.read_bytes().decode("utf-8", "surrogateescape").splitlines() if path.exists() else []
         mine = [k for k, ln in enumerate(lines) if f'"sitting": "{log.sitting}"' in ln]
         if mine:
             lines[mine[0]] = text
         else:
             lines.append(text)
         with atomic_path(path, force=True) as tmp:
-            tmp.write_text("\n".join(lines) + "\n")
+            tmp.write_bytes(("\n".join(lines) + "\n").encode("utf-8", "surrogateescape"))
+
+
+# The fields of a sittings line the report reads, with their form; the first six every line since
+# the first has (record_sitting), the others later lines only.
+_SITTING_FIELDS = {"experiment": str, "scale": str, "ended_utc": str, "wall_seconds": float, "ran": int, "workers": int}
+_SITTING_LATER = {"machine": str, "interrupted": bool, "estimated_seconds": float, "ran_jobs": list}
+
+
+_FORM_NAMES = {str: "text", bool: "true or false", int: "a whole number >= 0", float: "a number >= 0",
+               list: "a list of job names"}
+
+
+def _of_form(value: Any, kind: type) -> bool:
+    if kind is bool or isinstance(value, bool):
+        return kind is bool and isinstance(value, bool)
+    if kind is float:
+        return isinstance(value, (int, float)) and math.isfinite(value) and value >= 0
+    if kind is int:
+        return isinstance(value, int) and value >= 0
+    if kind is list:
+        return isinstance(value, list) and all(isinstance(x, str) for x in value)
+    return isinstance(value, kind)
+
+
+def _sitting_problem(d: Any) -> str | None:
+    """Why a parsed sittings line cannot be counted, or None."""
+    if not isinstance(d, dict):
+        return f"a JSON {type(d).__name__}, not an object"
+    for key, kind in {**_SITTING_FIELDS, **_SITTING_LATER}.items():
+        if key not in d:
+            if key in _SITTING_FIELDS:
+                return f"no {key}"
+        elif not _of_form(d[key], kind):
+            return f"{key} {d[key]!r} is not {_FORM_NAMES[kind]}"
+    return None
 
 
 def read_sittings(cache: str | os.PathLike, experiment: str, scale: str, jobs: set[str] | None = None) -> list[dict]:
@@ -319,10 +356,19 @@ def read_sittings(cache: str | os.PathLike, experiment: str, scale: str, jobs: s
     if not path.exists():
         return []
     out = []
-    for ln in path.read_text().splitlines():
+    for k, raw in enumerate(path.read_bytes().splitlines(), 1):
+        if not raw.strip():
+            continue
         try:
-            d = json.loads(ln)
-        except json.JSONDecodeError:
+            d = json.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            problem: str | None = "not UTF-8 text"
+        except (ValueError, RecursionError):
+            problem = "not JSON"
+        else:
+            problem = _sitting_problem(d)
+        if problem is not None:  # a damaged line is left out of every report, and said once
+            warn_damaged(path, f"line {k}: {problem}; skipped")
             continue
         if d.get("experiment") != experiment or d.get("scale") != scale or d.get("superseded"):
             continue
