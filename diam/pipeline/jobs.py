@@ -96,14 +96,14 @@ def weigh(s: WeighSettings) -> WeighOutcome:
                 rows.append((f"beta = {b:g} (ESS {r.ess:.0f})", r.weights))
         else:
             rows = [(f"{s.method} (ESS {result.ess:.0f})", result.weights)]
+    if rows:  # before the weights, so a plot that fails leaves no half-done output (as data filter)
+        from diam.weighting.plot import plot_weight_rows
+
+        plot_weight_rows(traj, rows, result.cost_limits, s.plot, force=s.force)
     if s.out is not None:
         meta = result.meta()
         meta.update({"dataset": str(s.data), "n_transitions": ds.n_transitions, "env_id": ds.env_id})
         save_weights(s.out, result.weights, ds, meta, force=s.force)
-    if rows:
-        from diam.weighting.plot import plot_weight_rows
-
-        plot_weight_rows(traj, rows, result.cost_limits, s.plot, force=s.force)
     return WeighOutcome(result, ds, traj, s.out, s.plot)
 
 
@@ -235,10 +235,18 @@ def _finite_model(model, s: TrainSettings) -> None:
 
 
 def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log_stdout: bool = False) -> TrainOutcome:
-    """Build the learner, train it for ``s.steps`` gradient steps and save it to ``s.out``."""
-    from stable_baselines3.common.callbacks import CheckpointCallback
+    """Build the learner, train it for ``s.steps`` gradient steps and save it to ``s.out``. A run
+    that fails (diverged, out of memory) leaves no log or checkpoint folder it made."""
+    from diam.utils_io import removed_on_failure
 
     model = build_model(s)
+    with removed_on_failure(s.log_dir, s.checkpoint_dir if s.checkpoint_freq >= 0 else None):
+        return _learn(model, s, progress, notify, log_stdout)
+
+
+def _learn(model, s: TrainSettings, progress: bool, notify: Notify, log_stdout: bool) -> TrainOutcome:
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
     if s.log_dir is not None:
         from stable_baselines3.common.logger import configure
 

@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from diam import checks
+from diam.errors import DiamError
 from diam.algos.ppo_lag.buffers import CostRolloutBuffer
 from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.ppo_lag.fast_paths import FastPaths
@@ -275,7 +276,16 @@ class PPOLag(FastPaths, PPO):
             self._rollout_ep_costs = []
 
     def _setup_learn(self, total_timesteps, callback=None, reset_num_timesteps=True, tb_log_name="run", progress_bar=False):
-        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        custom = self._custom_logger
+        if not custom and self.tensorboard_log is None:
+            # SB3's default would make an empty tempdir/SB3-<time> folder on every learn.
+            from diam.algos.common.logger import folderless_logger
+
+            self.set_logger(folderless_logger(self.verbose))
+        try:
+            out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        finally:
+            self._custom_logger = custom
         if reset_num_timesteps or self._ep_cost_acc.shape[0] != self.n_envs:
             # The env was reset: costs of unfinished episodes start over.
             self._ep_cost_acc = np.zeros((self.n_envs, self.n_costs), dtype=np.float64)
@@ -305,6 +315,17 @@ class PPOLag(FastPaths, PPO):
         else:
             sums, n_batches, loss = self._train_autograd(data, clip_range, clip_range_vf)
         self._log_train(sums, n_batches, loss, clip_range, clip_range_vf)
+        self._check_finite()
+
+    def _check_finite(self) -> None:
+        """A learning rate too large (collect --lr 1e30) leaves NaN or inf in the networks after one
+        update, and the next rollout fed NaN actions to the env (Bullet fails on a bare assert).
+        Stop where they first appear, before any rollout of this policy: the episodes recorded so
+        far stay, and the last agent saved is the one before this update."""
+        if not all(bool(th.isfinite(p).all()) for p in self.policy.parameters()):
+            lr = self.policy.optimizer.param_groups[0]["lr"]
+            raise DiamError(f"PPO-Lagrangian diverged: its networks hold NaN or inf after the update at "
+                            f"{self.num_timesteps} env steps (is the learning rate {lr:g} too large?)")
 
     def _minibatch_advantages(self, advantages: th.Tensor, cost_adv: th.Tensor, lambdas: th.Tensor, scale: float) -> th.Tensor:
         if self.normalize_advantage and len(advantages) > 1:
