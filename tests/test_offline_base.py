@@ -159,3 +159,12 @@ def test_critic_data_all_lets_the_cost_critics_see_what_the_weights_leave_out(na
     assert error["all"] < 0.5 and error["weighted"] > error["all"] + 0.3, q_cost
     with pytest.raises(Exception, match="critic_data must be"):
         cls("MlpPolicy", dataset=ds, cost_limit=1.0, critic_data="some")
+
+
+def test_a_diverging_run_stops_at_the_first_log_interval_whose_loss_is_not_finite(ball_dataset):
+    """learning_rate=1e30 makes BC's loss inf/NaN within a few steps: learn stops at the first
+    log interval (100 steps here), not after all 5,000."""
+    model = BC("MlpPolicy", dataset=ball_dataset, learning_rate=1e30, batch_size=32, seed=0, policy_kwargs={"net_arch": [16, 16]})
+    with pytest.raises(DiamError, match="training diverged: .*loss.* by gradient step 100 "):
+        model.learn(5_000, log_interval=100)
+    assert model.num_timesteps == 100

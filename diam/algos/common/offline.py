@@ -546,6 +546,12 @@ class OfflineAlgorithm(BaseAlgorithm):
         # The last log interval's means: what `diam train` and the bench report as the learner's
         # final cost estimate (one batch's estimate is noisy).
         self.logged_means = {k: v / count for k, v in sums.items()}
+        # A loss that is no longer finite (a learning rate far too large) only gets worse: stop
+        # here, not after the remaining steps (`diam train` then saves nothing).
+        bad = [k for k, v in self.logged_means.items() if k.endswith("loss") and not np.isfinite(v)]
+        if bad:
+            raise DiamError(f"training diverged: {bad[0]} is {self.logged_means[bad[0]]} by gradient step "
+                            f"{self.num_timesteps} (a learning rate too large?); nothing was saved")
         for k, v in sums.items():
             # Multipliers and cost estimates share one key scheme across learners (lagrangian/...).
             self.logger.record(k if k.startswith("lagrangian/") else f"train/{k}", v / count)
