@@ -180,9 +180,12 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     # The schedule recipes' budgets per task (RECIPES) spread over four agents; the drones at the
     # lower initial noise. Held at a tight limit from its first step a CarCircle agent learns to stay
     # still before it learns to drive (BC-Safe 0.02), so each first trains a quarter at 160 (BC-Safe
-    # 0.66). The same warm-up (at 80) lowers DroneRun's BC-Safe from 0.22 to 0.07 (docs/COLLECT.md).
+    # 0.66).
     "CarCircle": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), warmup="160", skip_steps=40_000),
-    "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000, log_std_init=-1.0),
+    # DroneRun keeps its schedule recipe: one agent per fixed limit 5-40 gave BC-Safe 0.22, with a
+    # warm-up at 80 0.07, where the schedule's agents, which learn to fly at 80 and keep flying as
+    # the limit tightens, gave 0.58 (Table 1; the paper: 0.57) and BC on all data unsafe (docs/COLLECT.md).
+    "DroneRun": RECIPES["DroneRun"],
     "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
     # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
     # 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density
