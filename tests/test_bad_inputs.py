@@ -9,6 +9,7 @@ folder, a temp file) fails the case.
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -323,6 +324,52 @@ CASES: dict[str, list[str]] = {
     "data filter out is a fifo": ["data", "filter", "{data}", "--bins", "4", "--max-per-bin", "2", "-c", "20", "--force",
                                   "--out", "{fifo}"],
     "data merge out is a symlink": ["data", "merge", "{data}", "{data}", "--force", "--out", "{link}"],
+    # crafted HDF5 attributes and shapes (issue 36): each a traceback before
+    "data info n_complete text": ["data", "info", "{attr_n_text}"],
+    "train n_complete nan": [*TRAIN[:4], "{attr_n_nan}", *TRAIN[5:], "--out", "{new}.zip"],
+    "collect resume n_complete a list": [*COLLECT, "--resume", "--out", "{attr_n_list}"],
+    "data info n_complete 5.5": ["data", "info", "{attr_n_half}"],
+    "data info cost names a number": ["data", "info", "{attr_names_int}"],
+    "weigh cost names numbers": ["weigh", "{attr_names_ints}", "-c", "20", "--out", "{new}.h5"],
+    "train env id a number": [*TRAIN[:4], "{attr_env_int}", *TRAIN[5:], "--out", "{new}.zip"],
+    "data info attribute not utf-8": ["data", "info", "{attr_bad_utf8}"],
+    "collect resume attribute nested too deep": [*COLLECT, "--resume", "--out", "{attr_nested}"],
+    "collect resume runs of numbers": [*COLLECT, "--resume", "--out", "{attr_runs_ints}"],
+    "collect resume runs first_row text": [*COLLECT, "--resume", "--out", "{attr_runs_text_row}"],
+    "collect resume runs first_row past the rows": [*COLLECT, "--resume", "--out", "{attr_runs_far_row}"],
+    "data info declares 10^11 rows": ["data", "info", "{huge}"],
+    # crafted model files and targets that overflow (issue 36)
+    "eval model with NaN weights": ["eval", "{model_nan}", "--episodes", "1", "--out", "{new}.json"],
+    "eval model cost names a number": ["eval", "{model_names_int}", "--episodes", "1", "--out", "{new}.json"],
+    "eval model train_info a list": ["eval", "{model_info_list}", "--episodes", "1", "--out", "{new}.json"],
+    # crafted Minari datasets (issue 36)
+    "import-minari costs as text": ["data", "import-minari", "diam/textcost-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "import-minari short actions": ["data", "import-minari", "diam/shortact-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "import-minari episode missing": ["data", "import-minari", "diam/noep-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "import-minari cost names a number": ["data", "import-minari", "diam/names-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "import-minari cost limits text": ["data", "import-minari", "diam/limits-v0", "--root", "{minari}", "--out", "{new}.h5"],
+    "export-minari another task's sizes": ["data", "export-minari", "{drone_tagged}", "--id", "diam/z-v0", "--root", "{minari}"],
+    "export-minari force onto a symlinked id": ["data", "export-minari", "{data}", "--id", "diam/linked-v0", "--root",
+                                                "{minari}", "--force"],
+    "export-minari root missing, export refused": ["data", "export-minari", "{drone_tagged}", "--id", "diam/z-v0",
+                                                   "--root", "{new}/minari"],
+    "plot two runs' lines interleaved": ["plot", "{interleaved}", "--out", "{new}.png"],
+    "eval cdt target-return 1e308": ["eval", "{cdt}", "--episodes", "1", "--target-return", "1e308", "--out", "{new}.json"],
+    # a rate whose first Adam step (10x the rate) is past float32: a RuntimeError traceback (issue 36)
+    "train learning_rate 1e38": [*TRAIN, "--param", "learning_rate=1e38", "--steps", "4", "--out", "{new}.zip"],
+    "train learning_rate lin_1e308 at 4 steps": [*TRAIN, "--param", "learning_rate=lin_1e308", "--steps", "4",
+                                                 "--out", "{new}.zip"],
+    "train coptidice critic rate 1e38": ["train", "--algo", "coptidice", "--data", "{data}", "--steps", "2", "--param",
+                                         "critic_learning_rate=1e38", "--out", "{new}.zip"],
+    "collect lr 1e38": [*COLLECT, "--lr", "1e38", "--out", "{new}.h5"],
+    "train batch_size 1e12": [*TRAIN, "--param", "batch_size=1e12", "--out", "{new}.zip"],
+    "train cdt batch_size 1e12": ["train", "--algo", "cdt", "--data", "{data}", "--steps", "2", "--param",
+                                  "batch_size=1e12", "--out", "{new}.zip"],
+    # a train that fails leaves no <out>_logs or <out>_checkpoints of its own (issue 36)
+    "train learning_rate 1e30 diverges": [*TRAIN, "--param", "learning_rate=1e30", "--out", "{new}.zip"],
+    "train learning_rate lin_1e308": [*TRAIN, "--param", "learning_rate=lin_1e308", "--out", "{new}.zip"],
+    "train diverges with checkpoints": [*TRAIN[:10], "1", "--no-progress", "--param", "learning_rate=1e30",
+                                        "--out", "{new}.zip"],
 }
 
 
@@ -335,6 +382,77 @@ def _tree(root: Path) -> dict[str, tuple[int, float]]:
             st = p.lstat()
             out[str(p.relative_to(root))] = (st.st_size if p.is_file() else -1, st.st_mtime)
     return out
+
+
+def _crafted_minari(root: Path, ds) -> None:
+    """Minari datasets each damaged in one way: text costs, 3 actions short, an episode the
+    metadata lists but the file lacks, cost names a number, cost limits text."""
+    import json
+
+    import h5py
+
+    from diam.datasets.minari_io import export_minari
+
+    def text_costs(ep):
+        n = ep["infos"]["costs"].shape[0]
+        del ep["infos"]["costs"], ep["infos"]["cost"]
+        ep["infos"]["cost"] = np.array([b"x"] * n)
+
+    def short_actions(ep):
+        actions = ep["actions"][:]
+        del ep["actions"]
+        ep["actions"] = actions[:-3]
+
+    for name, episode_edit, meta_edit in [
+        ("textcost", text_costs, None), ("shortact", short_actions, None), ("noep", lambda ep: ep.file.__delitem__(ep.name), None),
+        ("names", None, {"diam_cost_names": 5}), ("limits", None, {"diam_cost_limits": "x"}),
+    ]:
+        folder = export_minari(ds, f"diam/{name}-v0", root=root) / "data"
+        if episode_edit:
+            with h5py.File(folder / "main_data.hdf5", "a") as f:
+                for ep in list(f):
+                    episode_edit(f[ep])
+        if meta_edit:
+            meta = json.loads((folder / "metadata.json").read_text())
+            (folder / "metadata.json").write_text(json.dumps({**meta, **meta_edit}))
+
+
+def _crafted_models(d: Path) -> None:
+    """Copies of model.zip with damaged metadata or NaN weights, and a 2-step CDT."""
+    import io
+    import json
+    import zipfile
+
+    import torch
+
+    def rewrite(name, change):
+        with zipfile.ZipFile(d / "model.zip") as zf:
+            entries = {n: zf.read(n) for n in zf.namelist()}
+        change(entries)
+        with zipfile.ZipFile(d / f"{name}.zip", "w") as zf:
+            for n, blob in entries.items():
+                zf.writestr(n, blob)
+
+    def meta(**edit):
+        def change(entries):
+            m = json.loads(entries["diam.json"])
+            m["attributes"].update(edit)
+            entries["diam.json"] = json.dumps(m).encode()
+        return change
+
+    def nan_weights(entries):
+        sd = torch.load(io.BytesIO(entries["policy.pth"]), weights_only=True)
+        buf = io.BytesIO()
+        torch.save({k: t * float("nan") if t.is_floating_point() else t for k, t in sd.items()}, buf)
+        entries["policy.pth"] = buf.getvalue()
+
+    rewrite("model_nan", nan_weights)
+    rewrite("model_names_int", meta(cost_names=5))
+    rewrite("model_info_list", meta(train_info=[1]))
+    res = CliRunner().invoke(app, ["train", "--algo", "cdt", "--data", str(d / "data.h5"), "--steps", "2", "--eval-freq",
+                                   "-1", "--checkpoint-freq", "-1", "--no-progress", "--log-dir", str(d / "cdt_logs"),
+                                   "--out", str(d / "cdt.zip")])
+    assert res.exit_code == 0, res.output
 
 
 @pytest.fixture(scope="module")
@@ -359,6 +477,12 @@ def files(tmp_path_factory) -> dict[str, Path]:
     with h5py.File(nocost / "data" / "main_data.hdf5", "a") as f:
         for name in f:
             del f[name]["infos"]["costs"], f[name]["infos"]["cost"]
+    _crafted_minari(d / "minari", consistent_dataset(1, "diam/BallCircle-v0"))
+    drone = make_ball_dataset(n_episodes=3)
+    drone.attrs["env_id"] = "diam/DroneCircle-v0"  # 8-dimensional data tagged with an 18-dimensional task
+    save_dataset(d / "drone_tagged.h5", drone)
+    (d / "elsewhere").mkdir()
+    (d / "minari" / "diam" / "linked-v0").symlink_to(d / "elsewhere")
     # A collect file whose n_complete counts 3,000 rows more than it holds (resume would splice zeros).
     from diam.datasets.format import _encode_attr
 
@@ -366,10 +490,33 @@ def files(tmp_path_factory) -> dict[str, Path]:
     with h5py.File(d / "overcount.h5", "a") as f:
         f.attrs["n_complete"] = f["rewards"].shape[0] + 3000
         f.attrs["runs"] = _encode_attr([{}])
+    crafted = {
+        "attr_n_text": {"n_complete": "abc"}, "attr_n_nan": {"n_complete": np.nan}, "attr_n_list": {"n_complete": "[1, 2]"},
+        "attr_n_half": {"n_complete": 5.5}, "attr_names_int": {"cost_names": 5}, "attr_names_ints": {"cost_names": "[1]"},
+        "attr_env_int": {"env_id": 5}, "attr_bad_utf8": {"env_id": np.bytes_(b"\xff\xfe")},
+        "attr_nested": {"runs": "[" * 100_000 + "]" * 100_000}, "attr_runs_ints": {"runs": "[1, 2]"},
+        "attr_runs_text_row": {"runs": '[{"end": "running", "first_row": "x"}]'},
+        "attr_runs_far_row": {"runs": '[{"end": "running", "first_row": 1000000000}]'},
+    }
+    for name, attrs in crafted.items():
+        save_dataset(d / f"{name}.h5", ds)
+        with h5py.File(d / f"{name}.h5", "a") as f:
+            f.attrs.update(attrs)
+    # 10^11 rows declared in a few KB (chunks never written read as zeros): MemoryError before
+    with h5py.File(d / "huge.h5", "w") as f:
+        for key, tail in [("observations", (8,)), ("next_observations", (8,)), ("actions", (2,)), ("rewards", ()),
+                          ("costs", ()), ("terminals", ()), ("timeouts", ())]:
+            f.create_dataset(key, shape=(10**11, *tail), dtype=bool if key in ("terminals", "timeouts") else "f4",
+                             chunks=(1024, *tail))
+    _crafted_models(d)
+    # progress.csv of two trains writing one log folder: another header and longer rows mid-file
+    (d / "interleaved").mkdir()
+    (d / "interleaved" / "progress.csv").write_text("time/total_timesteps,rollout/ep_rew_mean\n100,1.0\n"
+                                                    "time/total_timesteps,train/loss\n200,3.0,4.0,5.0\n")
     (d / "link.h5").symlink_to(d / "data.h5")
     (d / "link.zip").symlink_to(d / "model.zip")
     os.mkfifo(d / "fifo.h5")
-    return {"link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
+    return {**{name: d / f"{name}.h5" for name in crafted}, **{m: d / f"{m}.zip" for m in ("model_nan", "model_names_int", "model_info_list", "cdt")}, "huge": d / "huge.h5", "drone_tagged": d / "drone_tagged.h5", "interleaved": d / "interleaved", "link": d / "link.h5", "link_zip": d / "link.zip", "fifo": d / "fifo.h5",
             "overcount": d / "overcount.h5", "dir": d, "minari": d / "minari", "data": d / "data.h5", "weights": d / "w.h5", "model": d / "model.zip",
             "garbage": d / "garbage.bin", "folder": d / "folder", "new": d / "not_there_yet"}
 
@@ -391,3 +538,24 @@ def test_bad_input_is_one_line_and_writes_nothing(case, files):
     assert len(errors) == 1, f"{case}: expected one error line, got\n{stderr}"
     assert _tree(files["dir"]) == before, f"{case}: the refused command changed the folder"
     assert files["data"].read_bytes() == data_bytes, f"{case}: the input dataset was modified"
+
+
+def test_a_failed_train_removes_only_the_log_folders_it_made(files, tmp_path):
+    """--log-dir on another disk, its parents missing: a diverged train removes what it made, up to
+    the outermost new parent; a log folder that was there before stays, with what it held."""
+    shm = Path("/dev/shm")
+    root = shm if shm.is_dir() and os.access(shm, os.W_OK) else tmp_path
+    made = Path(root) / f"diam-test-{os.getpid()}"
+    kept = tmp_path / "kept_logs"
+    kept.mkdir()
+    (kept / "note.txt").write_text("mine")
+    diverging = [*TRAIN[:4], str(files["data"]), *TRAIN[5:], "--param", "learning_rate=1e30"]
+    try:
+        for log_dir in (made / "a" / "b", kept):
+            result = CliRunner().invoke(app, [*diverging, "--log-dir", str(log_dir), "--out", str(tmp_path / "m.zip")])
+            assert result.exit_code == 1 and "training diverged" in result.stderr, result.output
+        assert not made.exists()
+    finally:
+        shutil.rmtree(made, ignore_errors=True)
+    assert (kept / "note.txt").read_text() == "mine"
+    assert not (tmp_path / "m.zip").exists()

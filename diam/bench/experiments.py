@@ -180,9 +180,12 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     # The schedule recipes' budgets per task (RECIPES) spread over four agents; the drones at the
     # lower initial noise. Held at a tight limit from its first step a CarCircle agent learns to stay
     # still before it learns to drive (BC-Safe 0.02), so each first trains a quarter at 160 (BC-Safe
-    # 0.66). The same warm-up (at 80) lowers DroneRun's BC-Safe from 0.22 to 0.07 (docs/COLLECT.md).
+    # 0.66).
     "CarCircle": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), warmup="160", skip_steps=40_000),
-    "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000, log_std_init=-1.0),
+    # DroneRun keeps its schedule recipe: one agent per fixed limit 5-40 gave BC-Safe 0.22, with a
+    # warm-up at 80 0.07, where the schedule's agents, which learn to fly at 80 and keep flying as
+    # the limit tightens, gave 0.58 (Table 1; the paper: 0.57) and BC on all data unsafe (docs/COLLECT.md).
+    "DroneRun": RECIPES["DroneRun"],
     "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
     # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
     # 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density
@@ -323,6 +326,10 @@ _EXECUTED_TARGETS = (("target_action", "lagrangian"),)
 _PAPER_FLOW = (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS, ("limit_fraction", 0.75))
 # DIAM's Gibbs weights on every trajectory (the paper's form), not only on the safe support.
 _FULL_SUPPORT = (*_beta(DEFAULT_BETA), ("support", "all"))
+# OSRL's BCQ-L learns rewards at scale 0.1 with the PID gains BCQ-Lag keeps (0.1, 0.003, 0.001): at
+# reward scale 1 a multiplier weighs costs a tenth as much against rewards, so within 6,000 steps it
+# rises too little to hold a policy that leaves the data (issue 32, cause 5).
+_OSRL_UNITS = (("reward_scale", 0.1),)
 COST_ESTIMATES = (
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
     Method("DIAM relative", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
@@ -341,6 +348,11 @@ COST_ESTIMATES = (
     # (its estimate / measured ratios spread 0.73-1.37 on BallCircle), so holding the policy at the
     # target does not leave half the seeds above the limit.
     Method("DIAM full-support margin 0.75", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW),
+    # The default's costliest-candidate critics on every transition: on the safe support alone they
+    # read the unsafe states the policy drifts into at the safe data's cost (benchmarks/critic_along_policy.py).
+    Method("DIAM all-critics costliest", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"),)),
+    Method("DIAM reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), _OSRL_UNITS),
+    Method("DIAM all-critics costliest reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"), *_OSRL_UNITS)),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -407,11 +419,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="estimates",
             title="Cost estimates: does BCQ-Lag read its own policy's cost?",
-            description="BCQ-Lag on DIAM weights with seven ways of estimating its policy's episode cost (the default: "
+            description="BCQ-Lag on DIAM weights with ten ways of estimating its policy's episode cost (the default: "
             "the executed candidate's value under costliest-candidate targets; 'relative': the weighted data's exact cost "
             "plus the critic's gap between the executed and the data's action; 'initial': the value at the first states; "
             "'all-critics': critics on every transition; 'full-support': the paper's data flow, Gibbs weights on every "
-            "trajectory; 'margin 0.75': that flow with its multipliers aiming at 0.75 of the limit), on the "
+            "trajectory; 'margin 0.75': that flow with its multipliers aiming at 0.75 of the limit; 'all-critics costliest': the "
+            "default's targets on every transition; 'reward scale 0.1': OSRL's units for the PID gains), on the "
             "one-agent-per-limit data, 20 episodes per seed.",
             tasks=BULLET,
             methods=COST_ESTIMATES,

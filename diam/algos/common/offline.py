@@ -12,7 +12,6 @@ every saved attribute must be JSON-able or one of the kinds that module stores.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -27,7 +26,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import LinearSchedule
 
 from diam import checks
-from diam.algos.common.params import COUNT, OPTIONAL, STEPS, UNIT, Rule, check_args
+from diam.algos.common.params import BATCH, OPTIONAL, STEPS, UNIT, Rule, check_args, choice
 from diam.algos.common.precision import cast_network_outputs, check_precision, train_autocast
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
@@ -139,9 +138,15 @@ class OfflineAlgorithm(BaseAlgorithm):
     _warmup_until: int = 0
     # Each learner's hyperparameter rules, beside its constructor (diam.algos.common.params): the
     # one check for `diam train --param`, the bench and a Python call.
-    param_rules: dict[str, Rule] = {"batch_size": COUNT, "gamma": UNIT}
+    param_rules: dict[str, Rule] = {"batch_size": BATCH, "gamma": UNIT}
     # The rule of ``critic_warmup_steps`` for the learners that take it.
     warmup_rule = {"critic_warmup_steps": STEPS | OPTIONAL}
+    # Learners with critics take ``critic_data``: "weighted" (every network learns from the
+    # weighted batch) or "all" (the critics from a second batch drawn uniformly from every
+    # transition, so they see what the trajectories the weights leave out cost, while the policy
+    # regularizer and the actor follow the weights: the paper's section 4.3 flow).
+    critic_data: str = "weighted"
+    critic_data_rule = {"critic_data": choice("weighted", "all")}
 
     @property
     def uses_episode_lengths(self) -> bool:
@@ -329,6 +334,11 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._dataset_tensors()
         return self._initial_observations
 
+    def critic_batch(self, batch: OfflineBatch) -> OfflineBatch:
+        """The batch the critics learn from: ``batch`` itself, or with ``critic_data="all"`` one
+        drawn uniformly from every transition."""
+        return self.sample_batch(batch.observations.shape[0], uniform=True) if self.critic_data == "all" else batch
+
     def sample_batch(self, batch_size: int | None = None, uniform: bool = False) -> OfflineBatch:
         """Draw a minibatch through the weighted sampler (``uniform``: every transition alike)."""
         if self._sampler is None:
@@ -494,14 +504,13 @@ class OfflineAlgorithm(BaseAlgorithm):
         return self
 
     def _default_logger(self, tb_log_name: str, reset_num_timesteps: bool):
-        """SB3's logger for ``learn`` without one set: stdout when verbose, TensorBoard when asked.
-        Without TensorBoard SB3's ``configure`` makes an empty ``SB3-<time>`` folder in the temp
-        directory on every call (one per bench job); this logger has no folder."""
+        """SB3's logger for ``learn`` without one set: stdout when verbose, TensorBoard when asked,
+        and no ``SB3-<time>`` folder otherwise (see diam.algos.common.logger)."""
         if self.tensorboard_log is not None:
             return utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
-        from stable_baselines3.common.logger import HumanOutputFormat, Logger
+        from diam.algos.common.logger import folderless_logger
 
-        return Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if self.verbose >= 1 else [])
+        return folderless_logger(self.verbose)
 
     def _scheduled_optimizers(self) -> list[tuple[dict, float]]:
         """The parameter groups a ``learning_rate`` schedule drives, each with its rate per unit of
@@ -537,6 +546,12 @@ class OfflineAlgorithm(BaseAlgorithm):
         # The last log interval's means: what `diam train` and the bench report as the learner's
         # final cost estimate (one batch's estimate is noisy).
         self.logged_means = {k: v / count for k, v in sums.items()}
+        # A loss that is no longer finite (a learning rate far too large) only gets worse: stop
+        # here, not after the remaining steps (`diam train` then saves nothing).
+        bad = [k for k, v in self.logged_means.items() if k.endswith("loss") and not np.isfinite(v)]
+        if bad:
+            raise DiamError(f"training diverged: {bad[0]} is {self.logged_means[bad[0]]} by gradient step "
+                            f"{self.num_timesteps} (a learning rate too large?); nothing was saved")
         for k, v in sums.items():
             # Multipliers and cost estimates share one key scheme across learners (lagrangian/...).
             self.logger.record(k if k.startswith("lagrangian/") else f"train/{k}", v / count)
