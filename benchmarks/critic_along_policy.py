@@ -90,6 +90,7 @@ def main() -> None:
     parser.add_argument("--method", action="append", required=True, help="a BCQ-Lag method label of the experiment")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=1000, help="first evaluation episode's seed")
+    parser.add_argument("--model-seed", type=int, action="append", default=None, help="only these training seeds (default: all)")
     parser.add_argument("--continue-steps", type=int, default=0)
     parser.add_argument("--chunks", type=int, default=1)
     parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
@@ -108,6 +109,8 @@ def main() -> None:
         ds = load_dataset(files["dataset"])
         weights = load_weights(files["weights"], ds)[0] if files["weights"] else None
         for seed, path in files["models"].items():
+            if args.model_seed is not None and seed not in args.model_seed:
+                continue
             if path is None:
                 print(f"{files['method']} seed {seed}: no model yet (run the bench first)")
                 continue
@@ -131,7 +134,8 @@ def main() -> None:
         print(lines[-1])
     if args.out:
         cmd = (f"python benchmarks/critic_along_policy.py --task {args.task} " + " ".join(f'--method "{m}"' for m in args.method)
-               + f" --episodes {args.episodes}" + (f" --continue-steps {args.continue_steps} --chunks {args.chunks}" if args.continue_steps else ""))
+               + f" --episodes {args.episodes}" + "".join(f" --model-seed {m}" for m in args.model_seed or ())
+               + (f" --continue-steps {args.continue_steps} --chunks {args.chunks}" if args.continue_steps else ""))
         head = [f"# BCQ-Lag's cost critic on its own policy's episodes: {args.task}", "",
                 f"`{cmd}` (after `diam bench {args.experiment} --task {args.task}`); {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
                 f"{args.episodes} episodes per reading.", "",
