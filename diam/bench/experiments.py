@@ -42,6 +42,9 @@ class Method:
     weighting: str = "vanilla"
     weighting_params: tuple[tuple[str, Any], ...] = ()
     algo_params: tuple[tuple[str, Any], ...] = ()
+    # Gradient steps as a multiple of the scale's (or the learner's default): a row that asks
+    # whether a longer run changes the verdict, at any scale.
+    steps_factor: float = 1.0
 
     def __post_init__(self) -> None:
         if self.weighting not in WEIGHTINGS:
@@ -439,14 +442,18 @@ EXPERIMENTS: dict[str, Experiment] = {
             description="DIAM and BCQ-Lag-Safe as Table 1 runs them (BCQ-Lag's defaults, DIAM's weights on the safe "
             "support), and both again on the paper's data flow (Gibbs weights over every trajectory, critics on every "
             "transition, the multipliers aiming at 0.75 of the limit: only the regularizer's data differ between the "
-            "two), beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
+            "two), both again at twice the gradient steps, beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
             "drone tasks. The screen for issue 32's targets before Table 1 reruns.",
             tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
                      Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
                      Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
                      Method("BCQ-Lag-Safe (paper flow)", "bcq-lag", "safe", (), _PAPER_FLOW),
-                     Method("DIAM (paper flow)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW)),
+                     Method("DIAM (paper flow)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW),
+                     # Twice the gradient steps: BCQ-Lag's multiplier rises for the whole run on CarCircle
+                     # (benchmarks/results/critic_along_policy_CarCircle_continued.md).
+                     Method("BCQ-Lag-Safe (2x steps)", "bcq-lag", "safe", steps_factor=2.0),
+                     Method("DIAM (2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), steps_factor=2.0)),
             layout="model",
             cost_limit=20.0,
             scales={"small": replace(_SMALL, eval_episodes=20, crash_episodes=50, crash_tasks=CRASHING)},

@@ -148,7 +148,7 @@ def make_plan(
                         "algo": m.algo,
                         "aparams": m.aparams,
                         "weighting": m.weighting,
-                        "steps": scale.train_steps or learner_default(m.algo, "default_train_steps"),
+                        "steps": round(m.steps_factor * (scale.train_steps or learner_default(m.algo, "default_train_steps"))),
                         "batch_size": scale.batch_size,
                         "episodes": scale.episodes(task),
                         "seed": seed,
