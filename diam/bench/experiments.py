@@ -185,10 +185,10 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     # still before it learns to drive (BC-Safe 0.02), so each first trains a quarter at 160 (BC-Safe
     # 0.66).
     "CarCircle": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), warmup="160", skip_steps=40_000),
-    # DroneRun keeps its schedule recipe: one agent per fixed limit 5-40 gave BC-Safe 0.22, with a
-    # warm-up at 80 0.07, where the schedule's agents, which learn to fly at 80 and keep flying as
-    # the limit tightens, gave 0.58 (Table 1; the paper: 0.57) and BC on all data unsafe (docs/COLLECT.md).
-    "DroneRun": RECIPES["DroneRun"],
+    # One agent per fixed limit gave DroneRun BC-Safe 0.22; with a warm-up at 80, 0.07; Table 1's
+    # schedule recipe 0.58 on one build and, recollected on this machine, 0.07 at 1.90 times the
+    # limit (docs/COLLECT.md): no recipe yet meets the target here.
+    "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000, log_std_init=-1.0),
     "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
     # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
     # 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density
