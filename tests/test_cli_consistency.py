@@ -5,6 +5,7 @@ script reads come with --json; shell completion is on and `diam --help` stays li
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -67,7 +68,10 @@ def test_help_imports_no_torch_and_completion_works():
     code = "import sys; from diam.cli.app import app; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
-    res = subprocess.run([sys.executable, "-m", "diam.cli", "--show-completion", "bash"], capture_output=True, text=True)
+    # Typer's own switch: --show-completion then takes the shell as its value instead of detecting
+    # the parent process's (under `sh` or nohup detection finds no shell it supports).
+    env = {**os.environ, "_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION": "1"}
+    res = subprocess.run([sys.executable, "-m", "diam.cli", "--show-completion", "bash"], capture_output=True, text=True, env=env)
     assert res.returncode == 0 and "complete" in res.stdout, res.stderr
     assert "--install-completion" in CliRunner().invoke(app, ["--help"]).output
 

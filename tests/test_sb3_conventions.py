@@ -116,8 +116,8 @@ def test_a_schedule_keeps_the_ratio_between_a_learners_own_rates(data_file):
 
 
 @pytest.mark.parametrize("value, message", [
-    (0.0, "learning_rate must be a finite number > 0"), (float("nan"), "finite number"),
-    ("lin_-1e-3", "its start must be a finite number > 0"), ("fast", "must be a number > 0 or 'lin_<start>'"),
+    (0.0, r"learning_rate must be a finite number in \(0, "), (float("nan"), "finite number"),
+    ("lin_-1e-3", r"its start must be a finite number in \(0, "), ("fast", "must be a number > 0 or 'lin_<start>'"),
 ])
 def test_bad_learning_rates_are_one_line_errors(data_file, value, message):
     with pytest.raises(DiamError, match=message):
