@@ -131,10 +131,16 @@ PRECISIONS = ("fp32", "bf16")
 
 LINEAR_SCHEDULE_PREFIX = "lin_"
 
+
+def is_names(value: Any) -> bool:
+    """Whether ``value`` is a list of strings (cost names and job names as files store them)."""
+    return isinstance(value, list) and all(isinstance(x, str) for x in value)
+
 # The largest learning rate a float32 network can take: Adam's first step is the rate / (1 - beta1),
 # 10x with the default beta1 0.9, and torch cannot apply a step above float32's largest number
 # (3.4e38; learning_rate=1e38 or lin_1e308 was a RuntimeError traceback). A rate below it that
-# still diverges is caught after training (pipeline.jobs._finite_model, PPOLag's update).
+# still diverges is caught where it shows: an offline learner's first non-finite loss, PPOLag's
+# update, or its networks after training (pipeline.jobs._finite_model).
 FLOAT32_MAX = 3.4028234663852886e38
 MAX_LEARNING_RATE = FLOAT32_MAX * (1 - 0.9)
 

@@ -110,12 +110,9 @@ def check_room(path: str | os.PathLike, nbytes: int) -> None:
     that meets a full disk leaves h5py's metadata half-written, and h5py then crashed the process
     (weigh: exit 139) or raised a RuntimeError naming nothing."""
     folder = Path(path).parent
-    free = shutil.disk_usage(folder if folder.exists() else _existing(folder)).free
+    free = shutil.disk_usage(next((f for f in (folder, *folder.parents) if f.exists()), Path("."))).free
     need = nbytes + HDF5_RESERVE
     if free < need:
         raise DiamError(f"the disk of {path} is full ({free / 2**10:.0f} KiB free, about {need / 2**10:.0f} KiB needed); "
                         "free some space and run the command again")
 
-
-def _existing(folder: Path) -> Path:
-    return next((f for f in folder.parents if f.exists()), Path("."))

@@ -95,16 +95,30 @@ def warn_damaged(path: Path, what: str) -> None:
         print(f"warning: {path}: {what}", file=sys.stderr)
 
 
+def parse_json(raw: bytes) -> tuple[Any, str | None]:
+    """Bytes of a cache record as JSON: (value, None), or (None, why not: "not UTF-8 text" or
+    "not JSON", nesting too deep included)."""
+    try:
+        return json.loads(raw.decode("utf-8")), None
+    except UnicodeDecodeError:
+        return None, "not UTF-8 text"
+    except (ValueError, RecursionError):
+        return None, "not JSON"
+
+
 def read_result(path: Path) -> dict[str, Any] | None:
     """A stored result.json as written, or None: missing, or damaged (not UTF-8 JSON of an object:
     an array or a string made the report fail on ``.get``), which warns once and counts as not run,
     so a run replaces it."""
     try:
-        result = json.loads(path.read_bytes().decode("utf-8"))
+        raw = path.read_bytes()
     except FileNotFoundError:
         return None
-    except (OSError, ValueError, RecursionError) as exc:
-        why = "not UTF-8 text" if isinstance(exc, UnicodeDecodeError) else "not JSON" if isinstance(exc, ValueError) else "unreadable"
+    except OSError:
+        raw, why = None, "unreadable"
+    if raw is not None:
+        result, why = parse_json(raw)
+    if why is not None:
         warn_damaged(path, f"{why}; the job counts as not run")
         return None
     if not isinstance(result, dict):

@@ -14,8 +14,9 @@ from typing import Any, Callable
 
 from diam.bench.executors import Executor, iter_specs
 from diam.bench.experiments import Experiment, Overrides, Scale, learner_default
-from diam.bench.jobs import JobSpec, artifacts_present, cached_result, earlier_build, job_dir, warn_damaged
+from diam.bench.jobs import JobSpec, artifacts_present, cached_result, earlier_build, job_dir, parse_json, warn_damaged
 from diam.bench.settings import DEFAULT_CACHE  # noqa: F401  (the one home, re-exported)
+from diam.checks import is_names
 from diam.errors import DiamError
 from diam.utils_io import atomic_path
 
@@ -331,7 +332,7 @@ def _of_form(value: Any, kind: type) -> bool:
     if kind is int:
         return isinstance(value, int) and value >= 0
     if kind is list:
-        return isinstance(value, list) and all(isinstance(x, str) for x in value)
+        return is_names(value)
     return isinstance(value, kind)
 
 
@@ -359,13 +360,8 @@ def read_sittings(cache: str | os.PathLike, experiment: str, scale: str, jobs: s
     for k, raw in enumerate(path.read_bytes().splitlines(), 1):
         if not raw.strip():
             continue
-        try:
-            d = json.loads(raw.decode("utf-8"))
-        except UnicodeDecodeError:
-            problem: str | None = "not UTF-8 text"
-        except (ValueError, RecursionError):
-            problem = "not JSON"
-        else:
+        d, problem = parse_json(raw)
+        if problem is None:
             problem = _sitting_problem(d)
         if problem is not None:  # a damaged line is left out of every report, and said once
             warn_damaged(path, f"line {k}: {problem}; skipped")

@@ -35,6 +35,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from diam import checks
 from diam.errors import DiamError
 
 REQUIRED_KEYS = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
@@ -312,7 +313,7 @@ def read_attrs(f: h5py.File, path: str | os.PathLike) -> dict[str, Any]:
     if not isinstance(attrs.get("env_id", ""), str):
         raise DiamError(f"attribute env_id in {path} must be a task id (text), got {attrs['env_id']!r}")
     names = attrs.get("cost_names")
-    if names is not None and (not isinstance(names, list) or not all(isinstance(x, str) for x in names)):
+    if names is not None and not checks.is_names(names):
         raise DiamError(f"attribute cost_names in {path} must be a list of names, got {names!r}")
     return attrs
 

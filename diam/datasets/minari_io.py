@@ -25,6 +25,7 @@ from typing import Iterator
 
 import numpy as np
 
+from diam import checks
 from diam.datasets.format import OfflineDataset
 from diam.datasets.trajectories import Trajectories
 from diam.errors import DiamError
@@ -211,7 +212,7 @@ def import_minari(source: str | os.PathLike, root: str | os.PathLike | None = No
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
     k = arrays["costs"].shape[1]
     names = meta.get(COST_NAMES_KEY) or (["cost"] if k == 1 else [f"cost_{i}" for i in range(k)])
-    if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
+    if not checks.is_names(names):
         raise DiamError(f"Minari dataset {source}: its {COST_NAMES_KEY} must be a list of names, got {names!r}")
     if len(names) != k:
         raise DiamError(f"Minari dataset {source}: {len(names)} cost names for {k} costs")
@@ -220,8 +221,6 @@ def import_minari(source: str | os.PathLike, root: str | os.PathLike | None = No
     if spec is not None:
         attrs["env_id"] = spec.id
     if meta.get(COST_LIMITS_KEY) is not None:
-        from diam import checks
-
         what = f"Minari dataset {source}: its {COST_LIMITS_KEY}"
         attrs["cost_limits"] = list(checks.cost_limits(meta[COST_LIMITS_KEY], k, what=what))
     return OfflineDataset(**arrays, cost_names=names, attrs=attrs)

@@ -226,12 +226,11 @@ def build_model(s: TrainSettings):
 
 def _finite_model(model, s: TrainSettings) -> None:
     """A diverged run (say learning_rate=1e30) leaves NaN in the networks: say so and save nothing."""
-    import torch
+    from diam.algos.common.serialization import non_finite_tensor
 
-    for name, state in model.get_parameters().items():  # SB3's: module or optimizer name -> its state dict
-        if any(isinstance(t, torch.Tensor) and t.is_floating_point() and not torch.isfinite(t).all() for t in state.values()):
-            raise DiamError(f"training diverged: {name} holds NaN or inf after {s.steps} steps (a learning rate "
-                            f"too large?); nothing was saved")
+    if (bad := non_finite_tensor(model.get_parameters())) is not None:
+        raise DiamError(f"training diverged: {bad[0]} holds NaN or inf after {s.steps} steps (a learning rate "
+                        f"too large?); nothing was saved")
 
 
 def train(s: TrainSettings, progress: bool = False, notify: Notify = _quiet, log_stdout: bool = False) -> TrainOutcome:

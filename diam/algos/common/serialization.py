@@ -29,6 +29,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from diam import checks
 from diam.errors import DiamError
 
 META_ENTRY = "diam.json"
@@ -274,15 +275,11 @@ def _check_layer_sizes(f: "ModelFile", policy_kwargs: Any) -> None:
                             f"weights; its tensors hold {held / 2**20:.1f} MiB)")
 
 
-def _is_names(v: Any) -> bool:
-    return isinstance(v, list) and all(isinstance(x, str) for x in v)
-
-
 # The attributes diam itself reads from a loaded model (eval's verdicts, labels, the task), with
 # the form each must have; an attribute of another form is damaged metadata, not a traceback later.
 _ATTRIBUTE_FORMS: dict[str, tuple[str, Callable[[Any], bool]]] = {
     "n_costs": ("an integer >= 1", lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1),
-    "cost_names": ("a list of names", _is_names),
+    "cost_names": ("a list of names", checks.is_names),
     "env_id": ("a task id (text)", lambda v: v is None or isinstance(v, str)),
     "algo_name": ("text", lambda v: isinstance(v, str)),
     "train_info": ("an object", lambda v: v is None or isinstance(v, dict)),
@@ -324,16 +321,23 @@ def read_model_file(path) -> ModelFile:
     return ModelFile(name, meta, entries)
 
 
+def non_finite_tensor(params: dict[str, Any]) -> tuple[str, str] | None:
+    """The first (state dict, entry) of ``params`` (name -> state dict, as SB3's
+    ``get_parameters``) whose floating-point tensor holds NaN or inf, or None."""
+    for name, state in params.items():
+        for key, t in (state.items() if isinstance(state, dict) else ()):
+            if isinstance(t, th.Tensor) and t.is_floating_point() and not th.isfinite(t).all():
+                return name, key
+    return None
+
+
 def _restore_tensors(model, f: ModelFile, device) -> None:
     from stable_baselines3.common.save_util import recursive_getattr, recursive_setattr
 
     state_dicts, tensor_names = model._get_torch_save_params()
     params = {name: f.tensors(f"{name}.pth", device) for name in state_dicts}
-    for name, state in params.items():  # a NaN weight acts NaN (the env then fails on a bare assert)
-        bad = [k for k, t in (state.items() if isinstance(state, dict) else [])
-               if isinstance(t, th.Tensor) and t.is_floating_point() and not th.isfinite(t).all()]
-        if bad:
-            raise DiamError(f"cannot load {f.name}: its weights {name}.{bad[0]} hold NaN or inf")
+    if (bad := non_finite_tensor(params)) is not None:  # a NaN weight acts NaN (the env then fails on a bare assert)
+        raise DiamError(f"cannot load {f.name}: its weights {bad[0]}.{bad[1]} hold NaN or inf")
     try:
         model.set_parameters(params, exact_match=True, device=device)
     except (RuntimeError, ValueError, KeyError, TypeError, AttributeError, IndexError) as exc:
@@ -372,8 +376,6 @@ def load_model(cls, path, env=None, device="auto", custom_objects=None, force_re
         raise DiamError(f"{f.name} has damaged diam metadata (attribute '{shadowing[0]}' would replace a method)")
     attrs.update(custom_objects or {})
     if "cost_limits" in attrs:  # a limit <= 0 or NaN would make every verdict of `diam eval` nonsense
-        from diam import checks
-
         try:
             checks.cost_limits(attrs["cost_limits"])
         except DiamError as exc:
