@@ -224,3 +224,28 @@ def test_auto_targets_follow_whether_the_weighted_data_are_within_the_limit():
     assert estimate["auto"] == estimate["lagrangian"] != estimate["separate"], estimate
     with pytest.raises(Exception, match="target_action must be"):
         _model(ds, cost_limit=1.0, target_action="some")
+
+
+def test_bootstrapped_cost_heads_part_where_shared_ones_agree(tmp_path):
+    """Each bootstrapped cost head fits its own fixed Poisson resample of the transitions and its
+    own next values, so the heads of one constraint disagree more than shared heads (one target,
+    the spread initialization left), on the data's actions and off them (scaled-up states); the
+    pessimistic mix then reads more where the heads part. The setting survives save/load."""
+    ds = make_random_dataset(n_episodes=60, obs_dim=8, act_dim=2, max_len=60)
+    obs = th.as_tensor(ds.observations[:1024])
+    spread = {}
+    for heads in ("shared", "bootstrapped"):
+        model = _model(ds, cost_limit=5.0, cost_heads=heads)
+        model.learn(1500)
+        act = model.policy.scaler.to_unit(th.as_tensor(ds.actions[:1024]))
+        with th.no_grad():
+            on = model.policy.split_q(model.policy.critic(obs, act))[1][0]
+            off = model.policy.split_q(model.policy.critic(3 * obs, act))[1][0]
+        spread[heads] = (float((on[0] - on[1]).abs().mean()), float((off[0] - off[1]).abs().mean()))
+    (shared_on, shared_off), (boot_on, boot_off) = spread["shared"], spread["bootstrapped"]
+    assert boot_on > 1.5 * shared_on and boot_off > 1.2 * shared_off, spread
+    model.save(tmp_path / "m.zip")
+    loaded = BCQLag.load(tmp_path / "m.zip")
+    assert loaded.cost_heads == "bootstrapped"
+    with pytest.raises(Exception, match="cost_heads"):
+        _model(ds, cost_limit=5.0, cost_heads="independent")

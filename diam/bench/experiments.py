@@ -356,6 +356,9 @@ COST_ESTIMATES = (
     Method("DIAM all-critics costliest", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"),)),
     Method("DIAM reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), _OSRL_UNITS),
     Method("DIAM all-critics costliest reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"), *_OSRL_UNITS)),
+    # Cost heads that each fit their own bootstrap resample and next values (issue 32, cause 2):
+    # their spread, read through the pessimistic mix, grows where the policy leaves the data.
+    Method("DIAM bootstrapped cost heads", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_heads", "bootstrapped"),)),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -422,12 +425,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="estimates",
             title="Cost estimates: does BCQ-Lag read its own policy's cost?",
-            description="BCQ-Lag on DIAM weights with ten ways of estimating its policy's episode cost (the default: "
+            description="BCQ-Lag on DIAM weights with eleven ways of estimating its policy's episode cost (the default: "
             "the executed candidate's value under costliest-candidate targets; 'relative': the weighted data's exact cost "
             "plus the critic's gap between the executed and the data's action; 'initial': the value at the first states; "
             "'all-critics': critics on every transition; 'full-support': the paper's data flow, Gibbs weights on every "
             "trajectory; 'margin 0.75': that flow with its multipliers aiming at 0.75 of the limit; 'all-critics costliest': the "
-            "default's targets on every transition; 'reward scale 0.1': OSRL's units for the PID gains), on the "
+            "default's targets on every transition; 'reward scale 0.1': OSRL's units for the PID gains; 'bootstrapped cost "
+            "heads': each cost head on its own resample of the data and its own next values), on the "
             "one-agent-per-limit data, 20 episodes per seed.",
             tasks=BULLET,
             methods=COST_ESTIMATES,

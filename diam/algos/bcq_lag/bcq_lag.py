@@ -88,6 +88,13 @@ class BCQLag(OfflineAlgorithm):
         at the limit). An estimate that reads the policy's cost right holds the policy at its
         target, so evaluation lands above a target equal to the limit about half the time; a
         fraction below 1 is the margin for the estimate's error
+    :param cost_heads: "shared" (default): every cost head of a constraint regresses to one
+        target, the mix of all heads' next values, so their spread is what initialization left.
+        "bootstrapped": each head bootstraps from its own next value and weighs each transition
+        by a Poisson(1) count of its own, fixed per transition (a bootstrap resample of the data
+        per head, Osband et al. 2016; PBRL's ensemble, Bai et al. 2022), so the heads part where
+        the data do not pin them and the pessimistic mix (``pessimistic_cost_mix``) reads higher
+        costs off the data than on it.
     :param critic_data: "weighted" (default): every network learns from the weighted batch.
         "all": the critics learn from a second batch drawn uniformly from every transition, so
         they see what the unsafe trajectories cost, while the VAE, the actor and the cost estimate
@@ -101,8 +108,9 @@ class BCQLag(OfflineAlgorithm):
                    "target_action": choice("separate", "lagrangian", "auto"), "reward_scale": POSITIVE,
                    "cost_scale": POSITIVE, "max_multiplier": POSITIVE,
                    "cost_estimate": choice("executed", "initial", "critic", "relative"),
-                   "limit_fraction": Rule(0.0, 1.0, low_open=True)}
+                   "limit_fraction": Rule(0.0, 1.0, low_open=True), "cost_heads": choice("shared", "bootstrapped")}
     limit_fraction: float = 1.0  # (models saved before it existed load at 1)
+    cost_heads: str = "shared"  # (likewise)
     defaults_revision = 1  # 1: target_action "separate" (was "lagrangian")
 
     def __init__(
@@ -131,6 +139,7 @@ class BCQLag(OfflineAlgorithm):
         pessimistic_cost_mix: bool = True,
         critic_data: str = "weighted",
         limit_fraction: float = 1.0,
+        cost_heads: str = "shared",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -144,6 +153,7 @@ class BCQLag(OfflineAlgorithm):
         self.cost_estimate = cost_estimate
         self.critic_data = critic_data
         self.limit_fraction = float(limit_fraction)
+        self.cost_heads = cost_heads
         self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
         self.n_action_samples = int(n_action_samples)
         self.phi = float(phi)
@@ -191,6 +201,7 @@ class BCQLag(OfflineAlgorithm):
 
     def set_dataset(self, dataset, weights=None) -> None:
         super().set_dataset(dataset, weights)
+        self._bootstrap_table = None  # one resample table per dataset
         self.resolved_target_action = self.target_action
         if self.target_action == "auto":
             within = np.all(np.asarray(self.weighted_episode_cost) <= self.cost_limits)
@@ -203,7 +214,7 @@ class BCQLag(OfflineAlgorithm):
         return ["policy", "policy.optimizer", "policy.critic_optimizer", "policy.vae_optimizer"], []
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_ensemble_params", "_target_pairs"]
+        return [*super()._excluded_save_params(), "_ensemble_params", "_target_pairs", "_bootstrap_table"]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """SB3's predict, deterministic by default (fixed latent candidates; see the policy)."""
@@ -218,18 +229,19 @@ class BCQLag(OfflineAlgorithm):
             low, high = high, low
         return self.lmbda * low + (1 - self.lmbda) * high
 
-    def _candidates(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+    def _candidates(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """The target networks' view of ``n_action_samples`` perturbed VAE actions per state:
         mixed reward values (B, m), mixed cost values (K, B, m), the index (B, 1) of the candidate
-        the policy executes (best by Q_r - lambda.Q_c, as ``predict`` picks) and its cost values
-        (K, B, 1)."""
+        the policy executes (best by Q_r - lambda.Q_c, as ``predict`` picks), its cost values
+        (K, B, 1) and every cost head's own values (K, H, B, m)."""
         pol, b, m = self.policy, states.shape[0], self.n_action_samples
         rep = states.repeat_interleave(m, 0)
         q_r, q_c = pol.split_q(pol.critic_target(rep, pol.actor_target(rep, pol.vae.decode(rep))))
         mixed_r = self._mix(q_r).view(b, m)
         mixed_c = th.stack([self._mix(q, self.pessimistic_cost_mix) for q in q_c]).view(self.n_costs, b, m)
         best = (mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)).argmax(1, keepdim=True)
-        return mixed_r, mixed_c, best, mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))
+        executed_c = mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))
+        return mixed_r, mixed_c, best, executed_c, q_c.view(self.n_costs, -1, b, m)
 
     def episode_cost_at(self, states: th.Tensor) -> np.ndarray:
         """The episode cost per constraint (K,) that the multipliers read on ``states``: the target
@@ -251,31 +263,46 @@ class BCQLag(OfflineAlgorithm):
             data_c = th.stack([self._mix(q, self.pessimistic_cost_mix).squeeze(-1) for q in q_c])  # (K, B)
         return self.relative_episode_cost(executed_c, data_c, batch.episode_length, self.cost_scale)
 
-    def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    def _bootstrap_counts(self, index: th.Tensor) -> th.Tensor:
+        """Each cost head's Poisson(1) count of the transitions ``index`` (B, K * H): one table per
+        dataset, drawn from the model's seed, so a head sees the same resample all run long (fresh
+        draws per batch would average out to the shared heads' fit)."""
+        table = getattr(self, "_bootstrap_table", None)
+        if table is None:
+            gen = th.Generator().manual_seed(2 + (self.seed or 0))
+            shape = (self.dataset.n_transitions, self.n_costs * self.policy.n_cost_critics)
+            table = self._bootstrap_table = th.poisson(th.ones(shape), generator=gen).to(self.device)
+        return table.index_select(0, index)
+
+    def _fit_critics(self, obs: th.Tensor, unit_actions: th.Tensor, targets: th.Tensor, index: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
         """All critics in one batched forward/backward on ``targets`` (n, B, 1); per-member MSE and
-        the (detached) predictions at the data's actions."""
+        the (detached) predictions at the data's actions. Bootstrapped cost heads weigh each
+        transition by their own Poisson(1) draw."""
         pol = self.policy
         q = pol.critic(obs, unit_actions)
-        sq = (q - targets).pow(2).mean(dim=(1, 2))
+        err = (q - targets).pow(2)
+        if self.cost_heads == "bootstrapped":
+            n_r = pol.n_reward_critics
+            err = th.cat([err[:n_r], err[n_r:] * self._bootstrap_counts(index).T.unsqueeze(-1)])
+        sq = err.mean(dim=(1, 2))
         pol.critic_optimizer.zero_grad(set_to_none=True)
         sq.sum().backward()
         pol.critic_optimizer.step()
         return sq, q.detach()
 
     def _member_targets(self, y_r: th.Tensor, y_c: th.Tensor) -> th.Tensor:
-        """Reward targets (B, 1) and cost targets (K, B, 1) laid out like the ensemble's members."""
+        """Reward targets (B, 1) and cost targets, one per constraint (K, B, 1) or one per head
+        (K, H, B, 1), laid out like the ensemble's members."""
         pol, b = self.policy, y_r.shape[0]
-        return th.cat(
-            [y_r.expand(pol.n_reward_critics, -1, -1).reshape(pol.n_reward_critics, b, 1),
-             y_c.unsqueeze(1).expand(-1, pol.n_cost_critics, -1, -1).reshape(-1, b, 1)],
-            dim=0,
-        )
+        if y_c.dim() == 3:
+            y_c = y_c.unsqueeze(1).expand(-1, pol.n_cost_critics, -1, -1)
+        return th.cat([y_r.expand(pol.n_reward_critics, -1, -1).reshape(pol.n_reward_critics, b, 1), y_c.reshape(-1, b, 1)], dim=0)
 
     def _warmup_step(self, batch: OfflineBatch, obs: th.Tensor, unit_actions: th.Tensor, vae_loss: th.Tensor) -> dict[str, float]:
         """Critics regress on Monte-Carlo returns-to-go; at the last warm-up step targets sync."""
         y_r = self.reward_scale * batch.reward_to_go
         y_c = self.cost_scale * batch.cost_to_go.T.unsqueeze(-1)
-        sq, _ = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c))
+        sq, _ = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c), batch.index)
         if self._n_updates + 1 == self._warmup_until:
             pol = self.policy
             pol.critic_target.load_state_dict(pol.critic.state_dict())
@@ -299,19 +326,24 @@ class BCQLag(OfflineAlgorithm):
 
         # 2) every critic target from one forward of the target ensemble
         with th.no_grad():
-            mixed_r, mixed_c, best, executed_c = self._candidates(cb.next_observations)
+            mixed_r, mixed_c, best, executed_c, head_c = self._candidates(cb.next_observations)
+            # Bootstrapped heads each learn from their own next values (K, H, B, m), shared ones from the mix.
+            target_c = head_c if self.cost_heads == "bootstrapped" else mixed_c
             if self.resolved_target_action == "lagrangian":
                 v_r = mixed_r.gather(1, best)  # (B, 1)
-                v_c = executed_c
+                v_c = target_c.gather(-1, best.expand(*target_c.shape[:-2], -1, -1))
             else:
                 v_r = mixed_r.max(1, keepdim=True).values
-                v_c = mixed_c.max(2, keepdim=True).values
+                v_c = target_c.max(-1, keepdim=True).values
             not_done = 1.0 - cb.dones
             y_r = self.reward_scale * cb.rewards + self.gamma * not_done * v_r  # (B, 1)
-            y_c = self.cost_scale * cb.costs.T.unsqueeze(-1) + self.gamma * not_done * v_c  # (K, B, 1)
+            costs = cb.costs.T.unsqueeze(-1)  # (K, B, 1)
+            if v_c.dim() == 4:
+                costs = costs.unsqueeze(1)
+            y_c = self.cost_scale * costs + self.gamma * not_done * v_c  # (K, B, 1) or (K, H, B, 1)
 
         # 3) all critics in one batched forward/backward (loss summed over members)
-        sq, _ = self._fit_critics(c_obs, c_actions, self._member_targets(y_r, y_c))
+        sq, _ = self._fit_critics(c_obs, c_actions, self._member_targets(y_r, y_c), cb.index)
 
         # 4) actor on the Lagrangian (critics frozen so no weight gradients are computed for them)
         for p in self._ensemble_params:

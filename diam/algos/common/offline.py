@@ -76,6 +76,8 @@ class OfflineBatch:
     cost_to_go: th.Tensor | None = None
     # Length (B, 1) of each row's episode, present when the learner asks (``uses_episode_lengths``).
     episode_length: th.Tensor | None = None
+    # The rows' transition indices in the dataset (B,), for what a learner keeps per transition.
+    index: th.Tensor | None = None
 
 
 def spaces_for_dataset(ds: OfflineDataset) -> tuple[spaces.Box, spaces.Box]:
@@ -349,7 +351,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         sampler = self._uniform_sampler if uniform else self._sampler
         idx = th.as_tensor(sampler.sample(batch_size or self.batch_size), device=self.device)
         t = self._dataset_tensors()
-        return OfflineBatch(**{k: v.index_select(0, idx) for k, v in t.items()})
+        return OfflineBatch(**{k: v.index_select(0, idx) for k, v in t.items()}, index=idx)
 
     # ---------------------------------------------------------------- model
     def _setup_model(self) -> None:
