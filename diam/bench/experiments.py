@@ -446,7 +446,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             description="DIAM and BCQ-Lag-Safe as Table 1 runs them (BCQ-Lag's defaults, DIAM's weights on the safe "
             "support), and both again on the paper's data flow (Gibbs weights over every trajectory, critics on every "
             "transition, the multipliers aiming at 0.75 of the limit: only the regularizer's data differ between the "
-            "two), both again at twice the gradient steps, beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
+            "two), both again at twice the gradient steps, and on the paper's flow at twice the steps, beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
             "drone tasks. The screen for issue 32's targets before Table 1 reruns.",
             tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
@@ -457,7 +457,10 @@ EXPERIMENTS: dict[str, Experiment] = {
                      # Twice the gradient steps: BCQ-Lag's multiplier rises for the whole run on CarCircle
                      # (benchmarks/results/critic_along_policy_CarCircle_continued.md).
                      Method("BCQ-Lag-Safe (2x steps)", "bcq-lag", "safe", steps_factor=2.0),
-                     Method("DIAM (2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), steps_factor=2.0)),
+                     Method("DIAM (2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), steps_factor=2.0),
+                     # Both together, where the paper's flow alone leaves seeds unsafe (CarCircle, BallRun).
+                     Method("BCQ-Lag-Safe (paper flow, 2x steps)", "bcq-lag", "safe", (), _PAPER_FLOW, steps_factor=2.0),
+                     Method("DIAM (paper flow, 2x steps)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, steps_factor=2.0)),
             layout="model",
             cost_limit=20.0,
             scales={"small": replace(_SMALL, eval_episodes=20, crash_episodes=50, crash_tasks=CRASHING)},
