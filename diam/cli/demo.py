@@ -29,6 +29,7 @@ def demo_command(
     beta: float = typer.Option(0.4, help="DIAM entropy temperature."),
     episodes: int = typer.Option(20, help="Evaluation episodes (20: a safe/unsafe verdict outside the evaluation noise)."),
     seed: int = typer.Option(0, help="Seed for every step."),
+    threads: int = o.threads_option(2, help="Torch CPU threads for training: the demo runs alone, so 2 uses both cores of a small machine (1: the bench's setting)."),
     device: str = typer.Option("auto", "--device", help=o.DEVICE_HELP + " Used by training and evaluation; collection's PPO stays on the CPU."),
     force: bool = typer.Option(False, "--force", help="Overwrite earlier demo outputs."),
 ) -> None:
@@ -45,7 +46,7 @@ def demo_command(
     w = WeighSettings(data=c, method="diam", beta=beta, cost_limits=cost_limit, out=out / "weights.h5",
                       plot=out / "weights.png", force=force)
     t = TrainSettings(algo=algo, data=c, weights=w, cost_limits=cost_limit, steps=train_steps or None, seed=seed,
-                      out=out / "model.zip", device=device, force=force)
+                      out=out / "model.zip", threads=threads, device=device, force=force)
     e = EvalSettings(models=(t,), episodes=episodes, seeds=(seed,), out=out / "results.json",
                      device="cpu" if device == "auto" else device, force=force)
     console = o.console()
