@@ -304,7 +304,8 @@ def machine_line() -> str:
 def _earlier_data_notes(plan, cache, data_info: dict) -> list[str]:
     """Per task, the results that were trained on another build of its dataset than the current one.
     The cache keys a dataset by its recipe, not its content: a clean clone recollects it, and on
-    another kind of CPU a seeded 1M-step PPO run does not repeat bit for bit."""
+    another machine a seeded 1M-step PPO run does not repeat bit for bit (DroneRun's four collect
+    jobs, rebuilt on a machine reporting the same CPU model, gave other episodes)."""
     from diam.bench.jobs import cached_result
 
     notes = []
@@ -318,7 +319,7 @@ def _earlier_data_notes(plan, cache, data_info: dict) -> list[str]:
             which = f"all {len(results)} results were" if len(earlier) == len(results) else f"{len(earlier)} of {len(results)} results were"
             rest = "" if len(earlier) == len(results) else ", the others on the one above"
             notes.append(f"- {task_base(t)}: {which} trained on an earlier build of this dataset (same recipe and seeds, collected "
-                         f"before it was rebuilt; on another kind of CPU the collection does not repeat bit for bit){rest}.")
+                         f"before it was rebuilt; on another machine the collection does not repeat bit for bit){rest}.")
     return ["", *notes] if notes else []
 
 

@@ -14,7 +14,8 @@ from typing import Any, Callable
 def cpu_model() -> str:
     """The CPU's model name ('AMD EPYC'), where the OS says it; else the architecture. Results record
     it because PyTorch's kernels round differently across CPU types, so a long seeded PPO run
-    (a collect job) repeats bit for bit only on the same kind of CPU."""
+    (a collect job) repeats bit for bit only on the same kind of CPU, and not always there: the
+    name leaves out the model number and microcode."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
