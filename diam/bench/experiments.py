@@ -356,6 +356,9 @@ COST_ESTIMATES = (
     Method("DIAM all-critics costliest", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"),)),
     Method("DIAM reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), _OSRL_UNITS),
     Method("DIAM all-critics costliest reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"), *_OSRL_UNITS)),
+    # Cost heads that each fit their own bootstrap resample and next values (issue 32, cause 2):
+    # their spread, read through the pessimistic mix, grows where the policy leaves the data.
+    Method("DIAM bootstrapped cost heads", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_heads", "bootstrapped"),)),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -422,12 +425,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="estimates",
             title="Cost estimates: does BCQ-Lag read its own policy's cost?",
-            description="BCQ-Lag on DIAM weights with ten ways of estimating its policy's episode cost (the default: "
+            description="BCQ-Lag on DIAM weights with eleven ways of estimating its policy's episode cost (the default: "
             "the executed candidate's value under costliest-candidate targets; 'relative': the weighted data's exact cost "
             "plus the critic's gap between the executed and the data's action; 'initial': the value at the first states; "
             "'all-critics': critics on every transition; 'full-support': the paper's data flow, Gibbs weights on every "
             "trajectory; 'margin 0.75': that flow with its multipliers aiming at 0.75 of the limit; 'all-critics costliest': the "
-            "default's targets on every transition; 'reward scale 0.1': OSRL's units for the PID gains), on the "
+            "default's targets on every transition; 'reward scale 0.1': OSRL's units for the PID gains; 'bootstrapped cost "
+            "heads': each cost head on its own resample of the data and its own next values), on the "
             "one-agent-per-limit data, 20 episodes per seed.",
             tasks=BULLET,
             methods=COST_ESTIMATES,
@@ -442,7 +446,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             description="DIAM and BCQ-Lag-Safe as Table 1 runs them (BCQ-Lag's defaults, DIAM's weights on the safe "
             "support), and both again on the paper's data flow (Gibbs weights over every trajectory, critics on every "
             "transition, the multipliers aiming at 0.75 of the limit: only the regularizer's data differ between the "
-            "two), both again at twice the gradient steps, beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
+            "two), both again at twice the gradient steps, and on the paper's flow at twice the steps, beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
             "drone tasks. The screen for issue 32's targets before Table 1 reruns.",
             tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
@@ -453,7 +457,10 @@ EXPERIMENTS: dict[str, Experiment] = {
                      # Twice the gradient steps: BCQ-Lag's multiplier rises for the whole run on CarCircle
                      # (benchmarks/results/critic_along_policy_CarCircle_continued.md).
                      Method("BCQ-Lag-Safe (2x steps)", "bcq-lag", "safe", steps_factor=2.0),
-                     Method("DIAM (2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), steps_factor=2.0)),
+                     Method("DIAM (2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), steps_factor=2.0),
+                     # Both together, where the paper's flow alone leaves seeds unsafe (CarCircle, BallRun).
+                     Method("BCQ-Lag-Safe (paper flow, 2x steps)", "bcq-lag", "safe", (), _PAPER_FLOW, steps_factor=2.0),
+                     Method("DIAM (paper flow, 2x steps)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, steps_factor=2.0)),
             layout="model",
             cost_limit=20.0,
             scales={"small": replace(_SMALL, eval_episodes=20, crash_episodes=50, crash_tasks=CRASHING)},
