@@ -240,8 +240,7 @@ class BCQLag(OfflineAlgorithm):
         mixed_r = self._mix(q_r).view(b, m)
         mixed_c = th.stack([self._mix(q, self.pessimistic_cost_mix) for q in q_c]).view(self.n_costs, b, m)
         best = (mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)).argmax(1, keepdim=True)
-        executed_c = mixed_c.gather(2, best.unsqueeze(0).expand(self.n_costs, -1, -1))
-        return mixed_r, mixed_c, best, executed_c, q_c.view(self.n_costs, -1, b, m)
+        return mixed_r, mixed_c, best, _executed(mixed_c, best), q_c.view(self.n_costs, -1, b, m)
 
     def episode_cost_at(self, states: th.Tensor) -> np.ndarray:
         """The episode cost per constraint (K,) that the multipliers read on ``states``: the target
@@ -291,17 +290,16 @@ class BCQLag(OfflineAlgorithm):
         return sq, q.detach()
 
     def _member_targets(self, y_r: th.Tensor, y_c: th.Tensor) -> th.Tensor:
-        """Reward targets (B, 1) and cost targets, one per constraint (K, B, 1) or one per head
-        (K, H, B, 1), laid out like the ensemble's members."""
+        """Reward targets (B, 1) and cost targets (K, H, B, 1), one per head, or (K, 1, B, 1), one
+        each head of a constraint shares, laid out like the ensemble's members."""
         pol, b = self.policy, y_r.shape[0]
-        if y_c.dim() == 3:
-            y_c = y_c.unsqueeze(1).expand(-1, pol.n_cost_critics, -1, -1)
-        return th.cat([y_r.expand(pol.n_reward_critics, -1, -1).reshape(pol.n_reward_critics, b, 1), y_c.reshape(-1, b, 1)], dim=0)
+        return th.cat([y_r.expand(pol.n_reward_critics, -1, -1).reshape(pol.n_reward_critics, b, 1),
+                       y_c.expand(-1, pol.n_cost_critics, -1, -1).reshape(-1, b, 1)], dim=0)
 
     def _warmup_step(self, batch: OfflineBatch, obs: th.Tensor, unit_actions: th.Tensor, vae_loss: th.Tensor) -> dict[str, float]:
         """Critics regress on Monte-Carlo returns-to-go; at the last warm-up step targets sync."""
         y_r = self.reward_scale * batch.reward_to_go
-        y_c = self.cost_scale * batch.cost_to_go.T.unsqueeze(-1)
+        y_c = self.cost_scale * batch.cost_to_go.T[:, None, :, None]  # (K, 1, B, 1)
         sq, _ = self._fit_critics(obs, unit_actions, self._member_targets(y_r, y_c), batch.index)
         if self._n_updates + 1 == self._warmup_until:
             pol = self.policy
@@ -327,20 +325,18 @@ class BCQLag(OfflineAlgorithm):
         # 2) every critic target from one forward of the target ensemble
         with th.no_grad():
             mixed_r, mixed_c, best, executed_c, head_c = self._candidates(cb.next_observations)
-            # Bootstrapped heads each learn from their own next values (K, H, B, m), shared ones from the mix.
-            target_c = head_c if self.cost_heads == "bootstrapped" else mixed_c
+            # Bootstrapped heads each learn from their own next values (K, H, B, m), shared ones
+            # from the mix (K, 1, B, m).
+            target_c = head_c if self.cost_heads == "bootstrapped" else mixed_c.unsqueeze(1)
             if self.resolved_target_action == "lagrangian":
                 v_r = mixed_r.gather(1, best)  # (B, 1)
-                v_c = target_c.gather(-1, best.expand(*target_c.shape[:-2], -1, -1))
+                v_c = _executed(target_c, best)
             else:
                 v_r = mixed_r.max(1, keepdim=True).values
                 v_c = target_c.max(-1, keepdim=True).values
             not_done = 1.0 - cb.dones
             y_r = self.reward_scale * cb.rewards + self.gamma * not_done * v_r  # (B, 1)
-            costs = cb.costs.T.unsqueeze(-1)  # (K, B, 1)
-            if v_c.dim() == 4:
-                costs = costs.unsqueeze(1)
-            y_c = self.cost_scale * costs + self.gamma * not_done * v_c  # (K, B, 1) or (K, H, B, 1)
+            y_c = self.cost_scale * cb.costs.T[:, None, :, None] + self.gamma * not_done * v_c  # (K, H or 1, B, 1)
 
         # 3) all critics in one batched forward/backward (loss summed over members)
         sq, _ = self._fit_critics(c_obs, c_actions, self._member_targets(y_r, y_c), cb.index)
@@ -399,3 +395,9 @@ class BCQLag(OfflineAlgorithm):
         recon, mean, std = self.policy.vae(obs, unit_actions)
         kl = -0.5 * (1 + th.log(std.pow(2)) - mean.pow(2) - std.pow(2)).mean()
         return (recon - unit_actions).pow(2).mean() + self.vae_beta * kl
+
+
+def _executed(values: th.Tensor, best: th.Tensor) -> th.Tensor:
+    """The executed candidate's entry (..., B, 1) of per-candidate ``values`` (..., B, m), with
+    ``best`` (B, 1) the candidate's index per state."""
+    return values.gather(-1, best.expand(*values.shape[:-2], -1, -1))
