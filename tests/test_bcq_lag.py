@@ -7,6 +7,7 @@ from stable_baselines3.common.callbacks import EvalCallback
 
 from diam.algos.bcq_lag import BCQLag
 from diam.datasets import Trajectories
+from diam.errors import DiamError
 from diam.wrappers import make_env
 from tests.helpers import make_bandit_dataset, make_random_dataset, rollout_return, sb3_episode_return
 
@@ -163,6 +164,37 @@ def test_predict_picks_among_the_candidates_training_scores_and_a_saved_count_su
     loaded.policy.set_eval_candidates(7)
     model.policy.set_eval_candidates(7)
     np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+
+
+def test_as_trained_scoring_executes_the_candidate_the_multiplier_reads(tmp_path):
+    ds = _bandit_dataset()
+    model = _model(ds, cost_limit=0.1, pid=(0.5, 0.05, 0.0), lmbda=0.6)
+    model.learn(60)
+    pol, obs = model.policy, ds.observations[:40]
+    assert pol.multipliers[0] > 0  # the cost term takes part in the choice
+    fixed = model.predict(obs)[0]
+    model.set_predict_scoring("as-trained")
+    chosen = model.predict(obs)[0]
+    assert not np.allclose(chosen, fixed)
+    # The same latents through training's own scoring, written out: target actor and critics,
+    # lmbda = 0.6 on the worst head (min reward, max cost), best by Q_r - lambda.Q_c.
+    m, b = pol.n_eval_candidates, len(obs)
+    z = th.randn(b * m, pol.latent_dim, generator=th.Generator().manual_seed(pol.candidate_seed)).clamp(-0.5, 0.5)
+    with th.no_grad():
+        rep = th.as_tensor(obs).repeat_interleave(m, 0)
+        actions = pol.actor_target(rep, pol.vae.decode(rep, z))
+        q_r, q_c = pol.split_q(pol.critic_target(rep, actions))
+        value = (0.6 * q_r.min(0).values + 0.4 * q_r.max(0).values
+                 - pol.multipliers[0] * (0.6 * q_c[0].max(0).values + 0.4 * q_c[0].min(0).values))
+        best = actions.view(b, m, -1)[th.arange(b), value.view(b, m).argmax(1)]
+    np.testing.assert_allclose(chosen, pol.scaler(best).numpy(), atol=1e-6)
+    # Saved and loaded, it draws the same latents again.
+    model.save(tmp_path / "m.zip")
+    loaded = BCQLag.load(tmp_path / "m.zip")
+    assert loaded.policy.predict_scoring == "as-trained"
+    np.testing.assert_allclose(loaded.predict(obs)[0], chosen, atol=1e-6)
+    with pytest.raises(DiamError, match="predict_scoring"):
+        model.set_predict_scoring("greedy")
 
 
 def test_critic_data_all_lets_the_cost_critic_see_what_the_weights_leave_out():

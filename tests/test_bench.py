@@ -188,6 +188,46 @@ def test_paths_name_each_methods_files_and_null_where_not_made(tiny_dataset, tmp
     assert method_files(plan, tmp_path)[1]["models"][1] is None
 
 
+def test_an_eval_row_evaluates_the_trained_models_again_without_training(tiny_dataset, tmp_path):
+    """A method with ``eval_params`` shares its train jobs with the same method without them and
+    evaluates their models again: more episodes from the same env seeds, or BCQ-Lag predicting
+    as trained. A model whose file is gone is trained again first."""
+    from diam.bench.executors import SerialExecutor
+    from diam.bench.experiments import Method
+    from diam.bench.jobs import cached_result, job_dir
+    from diam.bench.runner import make_plan, run_plan, to_run
+
+    methods = (Method("BC", "bc", "vanilla"), Method("BC, 3 episodes", "bc", "vanilla", eval_params=(("episodes", 3),)),
+               Method("BCQ-Lag as trained", "bcq-lag", "vanilla", eval_params=(("predict_scoring", "as-trained"), ("episodes", 2))),
+               Method("BC as trained", "bc", "vanilla", eval_params=(("predict_scoring", "as-trained"),)))
+    plan = make_plan(replace(_tiny_experiment(limit=5.0), methods=methods), "small", data={TASK: tiny_dataset}, device="cpu")
+    train, evals = plan.stages[3], plan.stages[4]
+    assert len(train) == 2 * 2 and len(evals) == 3 * 2  # BC's train jobs serve three rows
+    assert plan.trains[(TASK, "BC, 3 episodes", 1)].deps[1] == plan.trains[(TASK, "BC", 1)]
+    log = run_plan(plan, SerialExecutor(), tmp_path)
+    assert [f["what"] for f in log.failed] == ["eval diam/BallCircle-v0 0", "eval diam/BallCircle-v0 1"]
+    assert all("BC has no predict_scoring" in f["error"] for f in log.failed)
+    for seed in (0, 1):
+        once = cached_result(tmp_path, plan.trains[(TASK, "BC", seed)])["eval"]["episodes"]
+        again = cached_result(tmp_path, plan.trains[(TASK, "BC, 3 episodes", seed)])["eval"]["episodes"]
+        assert len(again) == 3 and again[:1] == once  # the train job's episode, then two more
+        lag = cached_result(tmp_path, plan.trains[(TASK, "BCQ-Lag as trained", seed)])
+        assert len(lag["eval"]["episodes"]) == 2 and lag["multipliers"] is not None
+    # The model of one train job gone (a clean clone): its eval job reruns it, the others not.
+    victim = plan.trains[(TASK, "BC, 3 episodes", 0)]
+    (job_dir(tmp_path, victim.deps[1]) / "model.zip").unlink()
+    (job_dir(tmp_path, victim) / "result.json").unlink()
+    need = to_run(plan, tmp_path)
+    assert need[victim.key] == "new" and need[victim.deps[1].key] == "files missing"
+    assert {s.kind for s in plan.stages[3] if s.key in need} == {"train"} and sum(s.key in need for s in plan.stages[3]) == 1
+    before = cached_result(tmp_path, victim.deps[1])["eval"]
+    run_plan(plan, SerialExecutor(), tmp_path)
+    assert cached_result(tmp_path, victim.deps[1])["eval"] == before  # seeded: the same model again
+    assert cached_result(tmp_path, victim)["eval"]["episodes"][:1] == before["episodes"]
+    with pytest.raises(ValueError, match="unknown evaluation setting 'steps'"):
+        Method("x", "bc", eval_params=(("steps", 3),))
+
+
 def _row(method, seed, reward, cost, status="ok"):
     """A train row as the runner reads it: normalized reward = raw reward (range 0..1), limit 10."""
     ev = None
@@ -361,8 +401,11 @@ def test_claims_share_jobs_with_datasets_and_estimates_and_drones_get_50_episode
 
     claims, datasets, estimates = (make_plan(get_experiment(n), "small") for n in ("claims", "datasets", "estimates"))
     for task in claims.tasks:
-        episodes = {s.params["episodes"] for s in claims.trains.values() if s.params["task"] == task}
+        episodes = {s.params["episodes"] for s in claims.trains.values() if s.params["task"] == task and s.kind == "train"}
         assert episodes == ({50} if task in CRASHING else {20}), task
+        # The rows that evaluate DIAM's models again train nothing of their own.
+        assert claims.trains[(task, "DIAM (50 episodes)", 1)].deps[1] == claims.trains[(task, "DIAM", 1)]
+        assert claims.trains[(task, "DIAM (paper flow, predicting as trained)", 2)].deps[1] == claims.trains[(task, "DIAM (paper flow)", 2)]
         same_bc = claims.trains[(task, "BC-Safe", 0)].key == datasets.trains[(task, "BC-Safe", 0)].key
         same_diam = claims.trains[(task, "DIAM", 0)].key == estimates.trains[(task, "DIAM", 0)].key
         same_flow = claims.trains[(task, "DIAM (paper flow)", 0)].key == estimates.trains[(task, "DIAM full-support margin 0.75", 0)].key

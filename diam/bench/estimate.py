@@ -99,6 +99,11 @@ def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
             return sum(r["seconds"] * p["steps"] / r["params"]["steps"] for r in same) / len(same), True
         base = TRAIN_SECONDS.get(p["algo"], TRAIN_SECONDS_OTHER)
         return base * p["steps"] / learner_default(p["algo"], "default_train_steps") + EVAL_SECONDS_PER_EPISODE * p["episodes"], False
+    if spec.kind == "eval":  # seconds per episode of the task's evaluations (a train job's run-time is mostly training)
+        same = [r for r in results if r["kind"] == "eval" and r["params"].get("task") == p["task"]]
+        if same:
+            return sum(r["seconds"] for r in same) / sum(r["params"]["episodes"] for r in same) * p["episodes"], True
+        return EVAL_SECONDS_PER_EPISODE * p["episodes"], False
     same = [r["seconds"] for r in results if r["kind"] == spec.kind]
     if same:
         return sum(same) / len(same), True

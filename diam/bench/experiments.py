@@ -19,6 +19,9 @@ from diam.errors import DiamError
 
 WEIGHTINGS = ("vanilla", "safe", "top-10", "safe-top-10", "softmax", "diam")
 LAYOUTS = ("model", "data", "sweep")
+# What a re-evaluation row (Method.eval_params) may set: evaluation episodes per seed (replacing
+# the scale's) and how BCQ-Lag's predict scores its candidates (BCQLagPolicy.predict_scoring).
+EVAL_PARAMS = ("episodes", "predict_scoring")
 SCALES = ("small", "paper")
 
 # The beta used for DIAM where the paper does not state one: `diam weigh`'s default, inside its
@@ -45,10 +48,15 @@ class Method:
     # Gradient steps as a multiple of the scale's (or the learner's default): a row that asks
     # whether a longer run changes the verdict, at any scale.
     steps_factor: float = 1.0
+    # Set: the row re-evaluates the models the same method without them trains (one shared train
+    # job), with these settings (EVAL_PARAMS): a screen that costs evaluation episodes only.
+    eval_params: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"unknown weighting {self.weighting!r}")
+        if unknown := set(dict(self.eval_params)) - set(EVAL_PARAMS):
+            raise ValueError(f"unknown evaluation setting {sorted(unknown)[0]!r}; known: {', '.join(EVAL_PARAMS)}")
 
     @property
     def wparams(self) -> dict[str, Any]:
@@ -333,6 +341,9 @@ _FULL_SUPPORT = (*_beta(DEFAULT_BETA), ("support", "all"))
 # reward scale 1 a multiplier weighs costs a tenth as much against rewards, so within 6,000 steps it
 # rises too little to hold a policy that leaves the data (issue 32, cause 5).
 _OSRL_UNITS = (("reward_scale", 0.1),)
+# BCQ-Lag's predict scoring its candidates as training's targets and estimate do (BCQLagPolicy).
+_AS_TRAINED = (("predict_scoring", "as-trained"),)
+_FIFTY = (("episodes", 50),)
 COST_ESTIMATES = (
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
     Method("DIAM relative", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
@@ -447,7 +458,8 @@ EXPERIMENTS: dict[str, Experiment] = {
             "support), and both again on the paper's data flow (Gibbs weights over every trajectory, critics on every "
             "transition, the multipliers aiming at 0.75 of the limit: only the regularizer's data differ between the "
             "two), both again at twice the gradient steps, and on the paper's flow at twice the steps, beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
-            "drone tasks. The screen for issue 32's targets before Table 1 reruns.",
+            "drone tasks. Last, both DIAM rows' models evaluated again (no training): predicting as training scores "
+            "the candidates, and over 50 episodes. The screen for issue 32's targets before Table 1 reruns.",
             tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
                      Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
@@ -460,7 +472,15 @@ EXPERIMENTS: dict[str, Experiment] = {
                      Method("DIAM (2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), steps_factor=2.0),
                      # Both together, where the paper's flow alone leaves seeds unsafe (CarCircle, BallRun).
                      Method("BCQ-Lag-Safe (paper flow, 2x steps)", "bcq-lag", "safe", (), _PAPER_FLOW, steps_factor=2.0),
-                     Method("DIAM (paper flow, 2x steps)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, steps_factor=2.0)),
+                     Method("DIAM (paper flow, 2x steps)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, steps_factor=2.0),
+                     # The same models predicting as training scores (issue 32, cause 4): fresh latents,
+                     # target networks, the heads' mix; evaluation only.
+                     Method("DIAM (predicting as trained)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_AS_TRAINED),
+                     Method("DIAM (paper flow, predicting as trained)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, eval_params=_AS_TRAINED),
+                     # The same models over 50 episodes per seed (the drone tasks' count), so a
+                     # verdict near the limit is not read off 20 (issue 32, item 5).
+                     Method("DIAM (50 episodes)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_FIFTY),
+                     Method("DIAM (paper flow, 50 episodes)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, eval_params=_FIFTY)),
             layout="model",
             cost_limit=20.0,
             scales={"small": replace(_SMALL, eval_episodes=20, crash_episodes=50, crash_tasks=CRASHING)},

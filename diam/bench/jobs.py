@@ -17,7 +17,8 @@ Kinds:
   ``collect``  one PPO-Lagrangian agent through a cost-limit schedule -> its episodes (dataset.h5)
   ``dataset``  the task's dataset: a user's file, or the collected runs merged
   ``weigh``    trajectory weights for one weighting method -> weights.h5 (with the dataset's fingerprint, which train checks)
-  ``train``    one learner and seed on one dataset and weighting, then evaluated -> metrics
+  ``train``    one learner and seed on one dataset and weighting, then evaluated -> metrics (model.zip)
+  ``eval``     a train job's model evaluated again, with more episodes or another way to predict -> metrics
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import sys
 import time
 import traceback
@@ -33,7 +35,8 @@ from pathlib import Path
 from typing import Any
 
 JOB_FORMAT = 2  # bump when a job's meaning changes, so stale cached results are not reused (2: collect = a recipe run)
-KINDS = ("collect", "dataset", "weigh", "train")
+KINDS = ("collect", "dataset", "weigh", "train", "eval")
+MODEL_FILE = "model.zip"  # a train job's model, in its folder (its result names no path)
 
 
 def _canonical(obj: Any) -> str:
@@ -138,10 +141,20 @@ def artifact(cache: str | os.PathLike, stored: str) -> Path:
     return Path(cache).resolve() / stored
 
 
+def _artifacts(cache: str | os.PathLike, result: dict[str, Any]) -> dict[str, Path]:
+    """The files a result stands for: those it names (``*_path``: dataset.h5, weights.h5), and a
+    finished train job's model, which lies in its folder (train results name no path)."""
+    files = {k: artifact(cache, v) for k, v in result.items() if k.endswith("_path") and isinstance(v, str)}
+    job = result.get("job")
+    if result.get("kind") == "train" and result.get("status") == "ok" and isinstance(job, str) and re.fullmatch(r"train-[0-9a-f]{16}", job):
+        files["model_path"] = artifact(cache, f"jobs/{job}/{MODEL_FILE}")
+    return files
+
+
 def artifacts_present(cache: str | os.PathLike, result: dict[str, Any]) -> bool:
-    """Whether the files a result names (dataset.h5, weights.h5) exist. A result committed to git
-    without them (a clean clone) still counts as done; a job that needs the files reruns it."""
-    paths = [artifact(cache, v) for k, v in result.items() if k.endswith("_path") and isinstance(v, str)]
+    """Whether a result's files exist (``_artifacts``). A result committed to git without them (a
+    clean clone) still counts as done; a job that needs the files reruns it."""
+    paths = _artifacts(cache, result).values()
     # A run that rebuilt the files and was stopped left them half-written beside the stored result.
     return all(p.exists() and not (p.parent / RUNNING_MARK).exists() for p in paths)
 
@@ -151,7 +164,7 @@ RUNNING_MARK = ".running"
 
 
 def _resolved(cache: str, result: dict[str, Any]) -> dict[str, Any]:
-    return {k: str(artifact(cache, v)) if k.endswith("_path") and isinstance(v, str) else v for k, v in result.items()}
+    return {**result, **{k: str(p) for k, p in _artifacts(cache, result).items()}}
 
 
 def _portable(obj: Any, root: str) -> Any:

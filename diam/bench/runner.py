@@ -14,7 +14,7 @@ from typing import Any, Callable
 
 from diam.bench.executors import Executor, iter_specs
 from diam.bench.experiments import Experiment, Overrides, Scale, learner_default
-from diam.bench.jobs import JobSpec, artifacts_present, cached_result, earlier_build, job_dir, parse_json, warn_damaged
+from diam.bench.jobs import MODEL_FILE, JobSpec, artifacts_present, cached_result, earlier_build, job_dir, parse_json, warn_damaged
 from diam.bench.settings import DEFAULT_CACHE  # noqa: F401  (the one home, re-exported)
 from diam.checks import is_names
 from diam.errors import DiamError
@@ -30,12 +30,12 @@ class Plan:
     methods: tuple
     limits: dict[str, list[float]]
     cost_names: dict[str, tuple[str, ...]]
-    stages: list[list[JobSpec]]  # collect, dataset, weigh, train
+    stages: list[list[JobSpec]]  # collect, dataset, weigh, train, eval
     overrides: Overrides = field(default_factory=Overrides)
     data: dict[str, str] = field(default_factory=dict)  # task -> the user's --data file
     datasets: dict[str, JobSpec] = field(default_factory=dict)
     weighs: dict[tuple[str, str], JobSpec] = field(default_factory=dict)  # (task, method label)
-    trains: dict[tuple[str, str, int], JobSpec] = field(default_factory=dict)  # (task, label, seed)
+    trains: dict[tuple[str, str, int], JobSpec] = field(default_factory=dict)  # (task, label, seed): its train or eval job
     rebuild_files: bool = False  # `--files`: rerun cached dataset and weigh jobs whose files are gone
 
     @property
@@ -101,7 +101,7 @@ def make_plan(
             raise DiamError(f"unknown method '{bad[0]}' for {exp.name}; its methods are: {', '.join(m.label for m in exp.methods)}")
         methods = tuple(known[m.lower()] for m in overrides.methods)
     data = data or {}
-    collect_specs, dataset_specs, weigh_specs, train_specs = [], [], [], []
+    collect_specs, dataset_specs, weigh_specs, train_specs, eval_specs = [], [], [], [], []
     plan = Plan(exp, scale_name, scale, tasks, methods, {}, {}, [], overrides, dict(data))
     for task in tasks:
         info = resolve_task(task)
@@ -162,8 +162,12 @@ def make_plan(
                     deps=(ds_spec, plan.weighs[(task, m.label)]),
                 )
                 train_specs.append(t_spec)
+                if m.eval_params:  # the row is the trained model evaluated again
+                    t_spec = JobSpec.make("eval", {"task": task, "seed": seed, "episodes": scale.episodes(task), **dict(m.eval_params)},
+                                          deps=(ds_spec, t_spec))
+                    eval_specs.append(t_spec)
                 plan.trains[(task, m.label, seed)] = t_spec
-    plan.stages = [iter_specs(s) for s in (collect_specs, dataset_specs, weigh_specs, train_specs)]
+    plan.stages = [iter_specs(s) for s in (collect_specs, dataset_specs, weigh_specs, train_specs, eval_specs)]
     return plan
 
 
@@ -179,14 +183,19 @@ def method_files(plan: Plan, cache: str | os.PathLike) -> list[dict[str, Any]]:
     for task in plan.tasks:
         data = Path(plan.data[task]) if task in plan.data else job_dir(cache, plan.datasets[task]) / "dataset.h5"
         for m in plan.methods:
-            models = [job_dir(cache, plan.trains[(task, m.label, seed)]) / "model.zip" for seed in plan.scale.seeds]
+            models = [job_dir(cache, trained(plan.trains[(task, m.label, seed)])) / MODEL_FILE for seed in plan.scale.seeds]
             rows.append({"task": task, "method": m.label, "dataset": made(data),
                          "weights": made(job_dir(cache, plan.weighs[(task, m.label)]) / "weights.h5"),
                          "models": {seed: made(f) for seed, f in zip(plan.scale.seeds, models)}})
     return rows
 
 
-STAGE_NAMES = ("collect", "dataset", "weigh", "train")
+def trained(spec: JobSpec) -> JobSpec:
+    """The train job behind a row's job (an eval job re-evaluates its second dependency)."""
+    return spec.deps[1] if spec.kind == "eval" else spec
+
+
+STAGE_NAMES = ("collect", "dataset", "weigh", "train", "eval")
 
 
 @dataclass

@@ -180,9 +180,34 @@ def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
             "dataset_fingerprint": model.dataset_fingerprint}
 
 
+def run_eval(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
+    """Evaluate a train job's model again: ``episodes`` per seed from the same env seeds (the first
+    ones are the train job's own episodes), predicting as ``predict_scoring`` says where set.
+    The training record (multipliers, estimates, build) is the train job's."""
+    from diam.errors import DiamError
+    from diam.evaluation.evaluate import load_model
+    from diam.pipeline import evaluate_model
+
+    data, trained = deps
+    if trained.get("status") != "ok":
+        return {"status": "skipped", "reason": f"not trained: {trained.get('reason', trained.get('status'))}"}
+    _one_thread()
+    model = load_model(trained["model_path"])
+    if "predict_scoring" in params:
+        if not hasattr(model, "set_predict_scoring"):
+            raise DiamError(f"{params['task']}: {type(model).__name__} has no predict_scoring to set")
+        model.set_predict_scoring(params["predict_scoring"])
+    r = evaluate_model(model, int(params["episodes"]), seed=100_000 + 1000 * int(params["seed"]), task=params["task"],
+                       reward_range=(data["return_min"], data["return_max"]))
+    kept = ("device", "multipliers", "cost_estimates", "multipliers_at_clip", "dataset_fingerprint")
+    return {"status": "ok", "eval": r.to_dict(), "normalized_reward": r.normalized_reward,
+            "normalized_costs": r.normalized_costs.tolist(), **{k: trained.get(k) for k in kept}}
+
+
 RUNNERS: dict[str, Callable[[dict, list, Path], dict]] = {
     "collect": run_collect,
     "dataset": run_dataset,
     "weigh": run_weigh,
     "train": run_train,
+    "eval": run_eval,
 }

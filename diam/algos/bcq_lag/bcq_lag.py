@@ -45,7 +45,9 @@ class BCQLag(OfflineAlgorithm):
 
     :param n_action_samples: VAE actions sampled per state for the critic targets and the cost
         estimate, and the number of fixed candidates ``predict`` picks among (so the executed
-        policy is the one the critics evaluate; ``policy_kwargs={"n_eval_candidates": n}`` overrides)
+        policy is the one the critics evaluate; ``policy_kwargs={"n_eval_candidates": n}`` overrides;
+        how predict scores them: ``policy_kwargs={"predict_scoring": "as-trained"}`` or
+        ``set_predict_scoring``, see ``BCQLagPolicy``)
     :param phi: largest perturbation, in actions scaled to [-1, 1]
     :param lmbda: soft clipped double-Q weight on the min (the rest goes to the max)
     :param tau: polyak rate of the target networks
@@ -186,7 +188,8 @@ class BCQLag(OfflineAlgorithm):
         # predict picks among as many candidates as the critics' targets and the cost estimate
         # score, so the executed policy is the one the Lagrangian controls (more candidates at
         # predict make a greedier policy than the one evaluated).
-        kwargs = {"phi": self.phi, "n_eval_candidates": self.n_action_samples, **self.policy_kwargs, "n_costs": self.n_costs}
+        kwargs = {"phi": self.phi, "n_eval_candidates": self.n_action_samples, **self.policy_kwargs, "n_costs": self.n_costs,
+                  "lmbda": self.lmbda, "pessimistic_cost_mix": self.pessimistic_cost_mix}
         # Fused Adam: one kernel per optimizer step instead of several per parameter (CPU overhead).
         kwargs.setdefault("optimizer_kwargs", {"fused": True})
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs).to(self.device)
@@ -220,25 +223,21 @@ class BCQLag(OfflineAlgorithm):
         """SB3's predict, deterministic by default (fixed latent candidates; see the policy)."""
         return super().predict(observation, state, episode_start, deterministic)
 
-    # ---------------------------------------------------------------- train
-    def _mix(self, q: th.Tensor, pessimistic_cost: bool = False) -> th.Tensor:
-        """Soft clipped double Q over the member axis 0: lmbda * min + (1 - lmbda) * max; for a
-        cost, pessimism is the max, so ``pessimistic_cost`` swaps the two weights."""
-        low, high = q.min(0).values, q.max(0).values
-        if pessimistic_cost:
-            low, high = high, low
-        return self.lmbda * low + (1 - self.lmbda) * high
+    def set_predict_scoring(self, scoring: str) -> None:
+        """How ``predict`` scores its candidates: "fixed" or "as-trained" (``BCQLagPolicy``).
+        Kept in ``policy_kwargs``, so a saved model predicts the same way after load."""
+        self.policy.set_predict_scoring(scoring)
+        self.policy_kwargs["predict_scoring"] = scoring
 
+    # ---------------------------------------------------------------- train
     def _candidates(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """The target networks' view of ``n_action_samples`` perturbed VAE actions per state:
         mixed reward values (B, m), mixed cost values (K, B, m), the index (B, 1) of the candidate
         the policy executes (best by Q_r - lambda.Q_c, as ``predict`` picks), its cost values
         (K, B, 1) and every cost head's own values (K, H, B, m)."""
         pol, b, m = self.policy, states.shape[0], self.n_action_samples
-        rep = states.repeat_interleave(m, 0)
-        q_r, q_c = pol.split_q(pol.critic_target(rep, pol.actor_target(rep, pol.vae.decode(rep))))
-        mixed_r = self._mix(q_r).view(b, m)
-        mixed_c = th.stack([self._mix(q, self.pessimistic_cost_mix) for q in q_c]).view(self.n_costs, b, m)
+        _, mixed_r, mixed_c, q_c = pol.candidate_values(states.repeat_interleave(m, 0))
+        mixed_r, mixed_c = mixed_r.view(b, m), mixed_c.view(self.n_costs, b, m)
         best = (mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)).argmax(1, keepdim=True)
         return mixed_r, mixed_c, best, _executed(mixed_c, best), q_c.view(self.n_costs, -1, b, m)
 
@@ -259,7 +258,7 @@ class BCQLag(OfflineAlgorithm):
         with th.no_grad():
             executed_c = self._candidates(batch.observations)[3].squeeze(-1)  # (K, B)
             _, q_c = pol.split_q(pol.critic_target(batch.observations, unit_actions))
-            data_c = th.stack([self._mix(q, self.pessimistic_cost_mix).squeeze(-1) for q in q_c])  # (K, B)
+            data_c = th.stack([pol.mix(q, self.pessimistic_cost_mix).squeeze(-1) for q in q_c])  # (K, B)
         return self.relative_episode_cost(executed_c, data_c, batch.episode_length, self.cost_scale)
 
     def _bootstrap_counts(self, index: th.Tensor) -> th.Tensor:

@@ -14,6 +14,8 @@ from torch import nn
 
 from diam.algos.common.networks import VAE, ActionScaler, EnsembleCritic, mlp
 
+PREDICT_SCORINGS = ("fixed", "as-trained")
+
 
 class PerturbationActor(nn.Module):
     """xi_phi(s, a): nudges a VAE sample by at most ``phi`` (in unit action space), BCQ eq. 11."""
@@ -35,6 +37,15 @@ class BCQLagPolicy(BasePolicy):
     constraint (members ``[n_r + i * n_c, n_r + (i + 1) * n_c)`` belong to constraint ``i``), so a
     single batched forward gives every target. ``multipliers`` is a buffer: the Lagrange
     multipliers travel with the weights and steer action selection at test time.
+
+    ``predict_scoring`` says how prediction picks among its candidates. "fixed" (default): the
+    same ``n_eval_candidates`` latent codes at every state (the VAE's mode and draws from
+    ``candidate_seed``), decoded, perturbed and scored by the online critics, the worst head of
+    each (min reward, max cost). "as-trained": as training's targets and cost estimate score
+    them (``candidate_values``): fresh latent draws per state (from a generator seeded with
+    ``candidate_seed`` when the policy is built or loaded), the target actor and critics, and
+    the soft clipped mix ``lmbda`` / ``pessimistic_cost_mix`` over the heads, so the policy the
+    multipliers control is the one executed.
     """
 
     def __init__(
@@ -52,6 +63,9 @@ class BCQLagPolicy(BasePolicy):
         n_cost_critics: int = 2,
         n_eval_candidates: int = 10,
         candidate_seed: int = 0,
+        lmbda: float = 0.75,
+        pessimistic_cost_mix: bool = True,
+        predict_scoring: str = "fixed",
         **kwargs,
     ) -> None:
         super().__init__(observation_space, action_space, **kwargs)
@@ -64,6 +78,8 @@ class BCQLagPolicy(BasePolicy):
         self.n_reward_critics, self.n_cost_critics = int(n_reward_critics), int(n_cost_critics)
         self.n_eval_candidates = int(n_eval_candidates)
         self.candidate_seed = int(candidate_seed)
+        self.lmbda, self.pessimistic_cost_mix = float(lmbda), bool(pessimistic_cost_mix)
+        self.set_predict_scoring(predict_scoring)
 
         self.vae = VAE(obs_dim, act_dim, self.latent_dim, self.vae_arch)
         self.actor = PerturbationActor(obs_dim, act_dim, self.net_arch, self.phi)
@@ -92,6 +108,16 @@ class BCQLagPolicy(BasePolicy):
         z[0] = 0.0
         self.eval_latents = z.to(self.multipliers.device)
 
+    def set_predict_scoring(self, scoring: str) -> None:
+        """Choose how ``predict`` scores its candidates ("fixed" or "as-trained", see the class);
+        "as-trained" restarts its latent draws from ``candidate_seed``."""
+        if scoring not in PREDICT_SCORINGS:
+            from diam.errors import DiamError
+
+            raise DiamError(f"predict_scoring must be one of {', '.join(PREDICT_SCORINGS)}, not {scoring!r}")
+        self.predict_scoring = scoring
+        self._predict_generator = th.Generator().manual_seed(self.candidate_seed)
+
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # A saved model keeps its own candidate count (models saved before predict followed
         # n_action_samples picked among 10).
@@ -108,6 +134,23 @@ class BCQLagPolicy(BasePolicy):
         reward = q[: self.n_reward_critics]
         cost = q[self.n_reward_critics :].reshape(self.n_costs, self.n_cost_critics, -1)
         return reward, cost
+
+    def mix(self, q: th.Tensor, pessimistic_cost: bool = False) -> th.Tensor:
+        """Soft clipped double Q over the member axis 0: lmbda * min + (1 - lmbda) * max; for a
+        cost, pessimism is the max, so ``pessimistic_cost`` swaps the two weights."""
+        low, high = q.min(0).values, q.max(0).values
+        if pessimistic_cost:
+            low, high = high, low
+        return self.lmbda * low + (1 - self.lmbda) * high
+
+    def candidate_values(self, obs: th.Tensor, z: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """The target networks' view of one candidate per row of ``obs`` (N, obs_dim): the
+        perturbed decoded action (N, act_dim) of latent ``z`` (fresh draws when None), its mixed
+        reward value (N,), mixed cost values (K, N) and every cost head's value (K, H, N)."""
+        actions = self.actor_target(obs, self.vae.decode(obs, z))
+        q_r, q_c = self.split_q(self.critic_target(obs, actions))
+        mixed_c = th.stack([self.mix(q, self.pessimistic_cost_mix) for q in q_c])
+        return actions, self.mix(q_r), mixed_c, q_c
 
     def lagrangian_value(self, q: th.Tensor) -> th.Tensor:
         """Q_r - sum_i lambda_i Q_c_i (pessimistic heads: min reward, max cost), shape (B,)."""
@@ -126,6 +169,11 @@ class BCQLagPolicy(BasePolicy):
             z = self.eval_latents[:1].expand(b, -1) if deterministic else None
             return self.scaler(self.actor(obs, self.vae.decode(obs, z)))
         rep = obs.repeat_interleave(m, 0)
+        if self.predict_scoring == "as-trained":
+            z = th.randn(b * m, self.latent_dim, generator=self._predict_generator).clamp(-self.vae.max_latent, self.vae.max_latent)
+            actions, value_r, value_c, _ = self.candidate_values(rep, z.to(obs.device))
+            score = (value_r - (self.multipliers[:, None] * value_c).sum(0)).view(b, m)
+            return self.scaler(actions.view(b, m, -1)[th.arange(b, device=obs.device), score.argmax(1)])
         if deterministic:
             z = self.eval_latents.repeat(b, 1)
         else:
@@ -149,5 +197,8 @@ class BCQLagPolicy(BasePolicy):
             n_cost_critics=self.n_cost_critics,
             n_eval_candidates=self.n_eval_candidates,
             candidate_seed=self.candidate_seed,
+            lmbda=self.lmbda,
+            pessimistic_cost_mix=self.pessimistic_cost_mix,
+            predict_scoring=self.predict_scoring,
         )
         return data
