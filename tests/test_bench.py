@@ -425,6 +425,18 @@ def test_claims_share_jobs_with_datasets_and_estimates_and_drones_get_50_episode
     assert "one agent per fixed limit 5 / 10 / 20 / 40 / 80 / 160" in recipe_text(claims, "diam/CarRun-v0")
 
 
+def test_filtered_recipes_reuse_the_collect_runs_and_filter_the_merge():
+    from diam.bench.experiments import get_experiment
+    from diam.bench.runner import make_plan
+
+    filtered, datasets = (make_plan(get_experiment(n), "small") for n in ("filtered", "datasets"))
+    for task in filtered.tasks:
+        assert filtered.datasets[task].deps == datasets.datasets[task].deps  # the same agents' episodes
+        assert filtered.datasets[task].params["filter"] == {"frontier_below": 0.2}
+        assert "filter" not in datasets.datasets[task].params
+        assert filtered.trains[(task, "BC-Safe", 0)].params["episodes"] == 50
+
+
 @pytest.mark.parametrize("log_std_init", [0.0, -1.0])
 def test_bench_collect_job_writes_what_diam_collect_writes(tmp_path, monkeypatch, log_std_init):
     """Same recipe and seed, tiny steps: the bench's collect job and `diam collect` give the same

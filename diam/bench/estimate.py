@@ -172,7 +172,7 @@ def duration(seconds: float) -> str:
 
 def format_estimate(title: str, est: Estimate) -> str:
     out = [f"{title}: {est.jobs} jobs, {est.jobs - est.to_run} cached, {est.to_run} to run on {est.workers} worker(s)"]
-    for k in est.lines:
+    for k in (k for k in est.lines if k.jobs):  # (a plan without re-evaluation rows has no eval stage)
         extra = f" ({k.files_missing} cached but rerun for their missing files)" if k.files_missing else ""
         if k.earlier_build:
             extra += f" ({k.earlier_build} cached but made on an earlier build of their dataset)"

@@ -212,6 +212,15 @@ def task_name(task: str) -> str:
     return task.split("/", 1)[-1].removesuffix("-v0")
 
 
+# The frontier recipes with DSRL's frontier removal on the merged data (`diam data filter
+# --frontier-below 0.2`), for the drone tasks, whose safe episodes are mostly a drone that fell:
+# DroneCircle's safe median -0.23 normalized against its best 0.44 (the `filtered` experiment).
+FILTERED_RECIPES: dict[str, Recipe] = {
+    name: replace(FRONTIER_RECIPES[name], filter=(("frontier_below", 0.2),)) for name in ("DroneRun", "DroneCircle")
+}
+RECIPE_TABLES = {"default": RECIPES, "frontier": FRONTIER_RECIPES, "filtered": FILTERED_RECIPES}
+
+
 def recipe_for(task: str, recipes: dict[str, Recipe] | None = None) -> Recipe:
     """The recipe of a task id in ``recipes`` (default: RECIPES)."""
     recipes = RECIPES if recipes is None else recipes
@@ -252,7 +261,7 @@ class Experiment:
     reference: str | None = None  # "table1" / "table2": paper numbers to show side by side
     plots: tuple[str, ...] = ("bars",)
     notes: str = ""
-    recipes: str = "default"  # which recipe table collects the data: "default" (RECIPES) or "frontier"
+    recipes: str = "default"  # which of RECIPE_TABLES collects the data: "default" (RECIPES), "frontier" or "filtered"
 
     def scale(self, name: str) -> Scale:
         if name not in self.scales:
@@ -263,7 +272,7 @@ class Experiment:
         return self.scale(scale).tasks or self.tasks
 
     def recipe(self, task: str) -> Recipe:
-        return recipe_for(task, FRONTIER_RECIPES if self.recipes == "frontier" else RECIPES)
+        return recipe_for(task, RECIPE_TABLES[self.recipes])
 
     def limits(self, n_costs: int, task: str | None = None) -> list[float]:
         """The per-episode limit of each constraint; an experiment without its own (cost_limit
@@ -432,6 +441,20 @@ EXPERIMENTS: dict[str, Experiment] = {
             scales={"small": replace(_SMALL, eval_episodes=20)},
             reference="table1",
             recipes="frontier",
+        ),
+        Experiment(
+            name="filtered",
+            title="Dataset quality after frontier removal: BC and BC-Safe on the drone tasks",
+            description="BC on all episodes and on the safe ones (BC-Safe) on the drone tasks' one-agent-per-limit data "
+            "(the datasets experiment's collect runs) after DSRL's frontier removal: every episode more than 0.2 of the "
+            "reward range below the best reward at no higher cost dropped (FILTERED_RECIPES); limit 20, 50 episodes per seed.",
+            tasks=tuple(f"diam/{t}-v0" for t in FILTERED_RECIPES),
+            methods=(Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe")),
+            layout="model",
+            cost_limit=20.0,
+            scales={"small": replace(_SMALL, eval_episodes=50)},
+            reference="table1",
+            recipes="filtered",
         ),
         Experiment(
             name="estimates",
