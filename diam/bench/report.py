@@ -414,7 +414,9 @@ def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
         out.append((f"{label} safe on every seed", None if d is None else
                     (d["n_safe_seeds"] == d["n_planned"], f"{d['n_safe_seeds']}/{d['n_planned']}")))
         for plain in DIAM_BASELINES:
-            base = plain + variant if plain + variant in methods else plain
+            # its own variant, else the variant's first part ("(paper flow, 50 episodes)": "(paper flow)"), else the plain row
+            first = f" ({variant.strip(' ()').split(',')[0]})" if variant else ""
+            base = next((b for b in (plain + variant, plain + first) if b in methods), plain)
             if base not in methods:
                 continue
             b = got.get(base)
