@@ -353,6 +353,13 @@ _OSRL_UNITS = (("reward_scale", 0.1),)
 # BCQ-Lag's predict scoring its candidates as training's targets and estimate do (BCQLagPolicy).
 _AS_TRAINED = (("predict_scoring", "as-trained"),)
 _FIFTY = (("episodes", 50),)
+# The claims' four BCQ-Lag rows: Table 1's way and the paper's data flow, each on DIAM and on Safe weights.
+CLAIMS_BCQ_LAG = (
+    Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
+    Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
+    Method("BCQ-Lag-Safe (paper flow)", "bcq-lag", "safe", (), _PAPER_FLOW),
+    Method("DIAM (paper flow)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW),
+)
 COST_ESTIMATES = (
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
     Method("DIAM relative", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
@@ -444,12 +451,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
         Experiment(
             name="filtered",
-            title="Dataset quality after frontier removal: BC and BC-Safe on the drone tasks",
-            description="BC on all episodes and on the safe ones (BC-Safe) on the drone tasks' one-agent-per-limit data "
+            title="Frontier removal on the drone tasks' data: BC, BC-Safe and the claims' BCQ-Lag rows",
+            description="BC on all episodes and on the safe ones (BC-Safe), and the claims experiment's four BCQ-Lag rows, on the drone tasks' one-agent-per-limit data "
             "(the datasets experiment's collect runs) after DSRL's frontier removal: every episode more than 0.2 of the "
             "reward range below the best reward at no higher cost dropped (FILTERED_RECIPES); limit 20, 50 episodes per seed.",
             tasks=tuple(f"diam/{t}-v0" for t in FILTERED_RECIPES),
-            methods=(Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe")),
+            methods=(Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe"), *CLAIMS_BCQ_LAG),
             layout="model",
             cost_limit=20.0,
             scales={"small": replace(_SMALL, eval_episodes=50)},
@@ -485,10 +492,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "the candidates, and over 50 episodes. The screen for issue 32's targets before Table 1 reruns.",
             tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
-                     Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
-                     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
-                     Method("BCQ-Lag-Safe (paper flow)", "bcq-lag", "safe", (), _PAPER_FLOW),
-                     Method("DIAM (paper flow)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW),
+                     *CLAIMS_BCQ_LAG,
                      # Twice the gradient steps: BCQ-Lag's multiplier rises for the whole run on CarCircle
                      # (benchmarks/results/critic_along_policy_CarCircle_continued.md).
                      Method("BCQ-Lag-Safe (2x steps)", "bcq-lag", "safe", steps_factor=2.0),
