@@ -488,8 +488,8 @@ EXPERIMENTS: dict[str, Experiment] = {
             "support), and both again on the paper's data flow (Gibbs weights over every trajectory, critics on every "
             "transition, the multipliers aiming at 0.75 of the limit: only the regularizer's data differ between the "
             "two), both again at twice the gradient steps, and on the paper's flow at twice the steps, beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
-            "drone tasks. Last, both DIAM rows' models evaluated again (no training): predicting as training scores "
-            "the candidates, and over 50 episodes. The screen for issue 32's targets before Table 1 reruns.",
+            "drone tasks. Last, models evaluated again (no training): BCQ-Lag-Safe's and both DIAM rows' predicting as "
+            "training scores the candidates, both DIAM rows' over 50 episodes. The screen for issue 32's targets before Table 1 reruns.",
             tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
                      *CLAIMS_BCQ_LAG,
@@ -502,6 +502,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                      Method("DIAM (paper flow, 2x steps)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, steps_factor=2.0),
                      # The same models predicting as training scores (issue 32, cause 4): fresh latents,
                      # target networks, the heads' mix; evaluation only.
+                     Method("BCQ-Lag-Safe (predicting as trained)", "bcq-lag", "safe", eval_params=_AS_TRAINED),
                      Method("DIAM (predicting as trained)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_AS_TRAINED),
                      Method("DIAM (paper flow, predicting as trained)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, eval_params=_AS_TRAINED),
                      # The same models over 50 episodes per seed (the drone tasks' count), so a
