@@ -353,6 +353,8 @@ _OSRL_UNITS = (("reward_scale", 0.1),)
 # BCQ-Lag's predict scoring its candidates as training's targets and estimate do (BCQLagPolicy).
 _AS_TRAINED = (("predict_scoring", "as-trained"),)
 _FIFTY = (("episodes", 50),)
+# What the data alone give: BC on every episode and on the safe ones (the dataset experiments' rows).
+BC_ROWS = (Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe"))
 # The claims' four BCQ-Lag rows: Table 1's way and the paper's data flow, each on DIAM and on Safe weights.
 CLAIMS_BCQ_LAG = (
     Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
@@ -442,7 +444,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "on data collected DSRL's way (FRONTIER_RECIPES: one PPO-Lagrangian agent per fixed limit, each run's first steps "
             "dropped; on highway the car-following driver's episodes beside PPO-Lagrangian's); 20 episodes per seed.",
             tasks=tuple(f"diam/{t}-v0" for t in FRONTIER_RECIPES),
-            methods=(Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe")),
+            methods=BC_ROWS,
             layout="model",
             cost_limit=None,
             scales={"small": replace(_SMALL, eval_episodes=20)},
@@ -456,7 +458,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "(the datasets experiment's collect runs) after DSRL's frontier removal: every episode more than 0.2 of the "
             "reward range below the best reward at no higher cost dropped (FILTERED_RECIPES); limit 20, 50 episodes per seed.",
             tasks=tuple(f"diam/{t}-v0" for t in FILTERED_RECIPES),
-            methods=(Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe"), *CLAIMS_BCQ_LAG),
+            methods=(*BC_ROWS, *CLAIMS_BCQ_LAG),
             layout="model",
             cost_limit=20.0,
             scales={"small": replace(_SMALL, eval_episodes=50)},

@@ -10,6 +10,8 @@ import platform
 from pathlib import Path
 from typing import Any, Callable
 
+from diam.bench.jobs import MODEL_FILE
+
 
 def cpu_model() -> str:
     """The CPU's model name ('AMD EPYC'), where the OS says it; else the architecture. Results record
@@ -155,7 +157,7 @@ def run_weigh(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
 def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
     """Train the method's learner on the weighted dataset, then evaluate it on the task with env
     seeds apart from training's."""
-    from diam.pipeline import TrainSettings, evaluate_model, train
+    from diam.pipeline import TrainSettings, train
 
     data, weigh = deps
     if weigh.get("status") != "ok":
@@ -168,16 +170,23 @@ def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
     s = TrainSettings(algo=params["algo"], data=data["dataset_path"], weights=weigh["weights_path"], task=params["task"],
                       cost_limits=params["limits"], steps=int(params["steps"]), seed=int(params["seed"]), device=device,
                       precision=params.get("precision", "fp32"),
-                      params={**batch, **params.get("aparams", {})}, out=folder / "model.zip", force=True)
+                      params={**batch, **params.get("aparams", {})}, out=folder / MODEL_FILE, force=True)
     outcome = train(s)
-    model = outcome.model
-    # The dataset's return range normalizes reward only on tasks without a DSRL range.
-    r = evaluate_model(model, int(params["episodes"]), seed=100_000 + 1000 * s.seed, task=params["task"],
-                       reward_range=(data["return_min"], data["return_max"]))
-    return {"status": "ok", "device": device, "eval": r.to_dict(), "normalized_reward": r.normalized_reward,
-            "normalized_costs": r.normalized_costs.tolist(), "multipliers": outcome.multipliers,
+    return {"status": "ok", "device": device, **_evaluation(outcome.model, params, data), "multipliers": outcome.multipliers,
             "cost_estimates": outcome.cost_estimates, "multipliers_at_clip": outcome.multipliers_at_clip,
-            "dataset_fingerprint": model.dataset_fingerprint}
+            "dataset_fingerprint": outcome.model.dataset_fingerprint}
+
+
+def _evaluation(model, params: dict[str, Any], data: dict) -> dict[str, Any]:
+    """``params["episodes"]`` episodes of ``model`` on its task from env seeds apart from
+    training's, the same for a train job and an eval job of one seed (so an eval job's first
+    episodes are its train job's). The dataset's return range normalizes reward only on tasks
+    without a DSRL range."""
+    from diam.pipeline import evaluate_model
+
+    r = evaluate_model(model, int(params["episodes"]), seed=100_000 + 1000 * int(params["seed"]), task=params["task"],
+                       reward_range=(data["return_min"], data["return_max"]))
+    return {"eval": r.to_dict(), "normalized_reward": r.normalized_reward, "normalized_costs": r.normalized_costs.tolist()}
 
 
 def run_eval(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
@@ -186,7 +195,6 @@ def run_eval(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str
     The training record (multipliers, estimates, build) is the train job's."""
     from diam.errors import DiamError
     from diam.evaluation.evaluate import load_model
-    from diam.pipeline import evaluate_model
 
     data, trained = deps
     if trained.get("status") != "ok":
@@ -197,11 +205,8 @@ def run_eval(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str
         if not hasattr(model, "set_predict_scoring"):
             raise DiamError(f"{params['task']}: {type(model).__name__} has no predict_scoring to set")
         model.set_predict_scoring(params["predict_scoring"])
-    r = evaluate_model(model, int(params["episodes"]), seed=100_000 + 1000 * int(params["seed"]), task=params["task"],
-                       reward_range=(data["return_min"], data["return_max"]))
     kept = ("device", "multipliers", "cost_estimates", "multipliers_at_clip", "dataset_fingerprint")
-    return {"status": "ok", "eval": r.to_dict(), "normalized_reward": r.normalized_reward,
-            "normalized_costs": r.normalized_costs.tolist(), **{k: trained.get(k) for k in kept}}
+    return {"status": "ok", **_evaluation(model, params, data), **{k: trained.get(k) for k in kept}}
 
 
 RUNNERS: dict[str, Callable[[dict, list, Path], dict]] = {
