@@ -297,13 +297,16 @@ MULTIVEL = tuple(f"diam/{a}Circle-MultiVel-v0" for a in ("Ball", "Car", "Drone")
 HIGHWAY = ("diam/Highway-SpeedBand-v0",)
 # The tasks whose episodes crash (a drone flips and its episode ends): issue 32 asks 50
 # evaluation episodes per seed there, 20 elsewhere, for a verdict outside the noise.
-CRASHING = ("diam/DroneCircle-v0", "diam/DroneRun-v0", "diam/DroneCircle-MultiVel-v0")
+CRASHING = ("diam/DroneCircle-v0", "diam/DroneRun-v0", "diam/DroneCircle-MultiVel-v0", "diam/Highway-SpeedBand-v0")
 
-# Budgets. small: every task, 3 seeds (the paper's), each task's recipe (RECIPES: 2 agents x 200k
-# env steps on the Bullet tasks) and every learner at its own `diam train` defaults (steps and
-# batch, each sized to a few minutes on one core; docs/DEFAULTS.md).
+# Budgets. small: every task, 3 seeds (the paper's), each task's recipe and every learner at its
+# own `diam train` defaults (steps and batch, each sized to a few minutes on one core;
+# docs/DEFAULTS.md), 20 evaluation episodes per seed, 50 where episodes crash (issue 32: a
+# verdict outside the evaluation noise).
 # paper: 3 seeds, 2 agents x 1M env steps, 100k gradient steps at batch 512 (OSRL's defaults).
-_SMALL = Scale(seeds=(0, 1, 2), train_steps=None, eval_episodes=10, batch_size=None)
+_SMALL = Scale(seeds=(0, 1, 2), train_steps=None, eval_episodes=20, batch_size=None, crash_episodes=50, crash_tasks=CRASHING)
+# The probes' budget before crashing tasks took 50 episodes (their cached jobs keep their keys).
+_SMALL_20 = replace(_SMALL, crash_episodes=None, crash_tasks=())
 _PAPER = Scale(seeds=(0, 1, 2), train_steps=100_000, eval_episodes=20, batch_size=512, collect_steps_per_run=1_000_000)
 
 MODEL_CENTRIC = (
@@ -342,10 +345,23 @@ BETAS = (0.2, 0.4, 0.6, 0.8, 1.0)
 _EXECUTED_TARGETS = (("target_action", "lagrangian"),)
 # BCQ-Lag as the paper's data flow has it (section 4.3): critics on every transition, the cost
 # read relative to the weighted data's, executed-action targets, the multipliers aiming at 0.75
-# of the limit (the estimates experiment measures each part).
+# of the limit (the estimates experiment measures each part). BCQ-Lag's defaults since revision 2.
 _PAPER_FLOW = (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS, ("limit_fraction", 0.75))
-# DIAM's Gibbs weights on every trajectory (the paper's form), not only on the safe support.
+# BCQ-Lag's revision-1 defaults (BCQLag.defaults_before), which Table 1 ran until revision 2:
+# every network on the weighted batch, costliest-candidate cost targets, the executed candidate's
+# cost at the batch's next states against the limit itself.
+_REVISION_1 = (("cost_estimate", "executed"), ("critic_data", "weighted"), ("target_action", "separate"), ("limit_fraction", 1.0))
+# DIAM's Gibbs weights on every trajectory (the paper's form; the default support since revision
+# 2), and on the safe support alone (revision 1's).
 _FULL_SUPPORT = (*_beta(DEFAULT_BETA), ("support", "all"))
+_SAFE_SUPPORT = (*_beta(DEFAULT_BETA), ("support", "safe"))
+
+
+def _revision_1(*changes: tuple[str, Any]) -> tuple[tuple[str, Any], ...]:
+    """Revision 1's BCQ-Lag settings with ``changes``: a probe of that flow keeps its meaning (and
+    its cached jobs) whatever today's defaults are."""
+    return tuple({**dict(_REVISION_1), **dict(changes)}.items())
+
 # OSRL's BCQ-L learns rewards at scale 0.1 with the PID gains BCQ-Lag keeps (0.1, 0.003, 0.001): at
 # reward scale 1 a multiplier weighs costs a tenth as much against rewards, so within 6,000 steps it
 # rises too little to hold a policy that leaves the data (issue 32, cause 5).
@@ -355,39 +371,42 @@ _AS_TRAINED = (("predict_scoring", "as-trained"),)
 _FIFTY = (("episodes", 50),)
 # What the data alone give: BC on every episode and on the safe ones (the dataset experiments' rows).
 BC_ROWS = (Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe"))
-# The claims' four BCQ-Lag rows: Table 1's way and the paper's data flow, each on DIAM and on Safe weights.
+# The claims' four BCQ-Lag rows: the paper's data flow (the defaults) and revision 1's, each on
+# DIAM and on Safe weights (only the regularizer's data differ between the two of a flow).
 CLAIMS_BCQ_LAG = (
     Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
-    Method("BCQ-Lag-Safe (paper flow)", "bcq-lag", "safe", (), _PAPER_FLOW),
-    Method("DIAM (paper flow)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW),
+    Method("BCQ-Lag-Safe (revision 1)", "bcq-lag", "safe", (), _REVISION_1),
+    Method("DIAM (revision 1)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1),
 )
+# Each probe spelled on revision 1's flow (the flow it was measured against), DIAM's weights on
+# the safe support unless it says otherwise.
 COST_ESTIMATES = (
-    Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
-    Method("DIAM relative", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
-    # The same anchor on the default's costliest-candidate critics: their shared level cancels,
+    Method("DIAM (revision 1)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1),
+    Method("DIAM relative", "bcq-lag", "diam", _SAFE_SUPPORT, _revision_1(("cost_estimate", "relative"), *_EXECUTED_TARGETS)),
+    # The same anchor on revision 1's costliest-candidate critics: their shared level cancels,
     # the gap keeps their pessimism about where the executed candidate leads.
-    Method("DIAM relative costliest", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "relative"),)),
-    Method("DIAM relative all-critics", "bcq-lag", "diam", _beta(DEFAULT_BETA),
-           (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
-    Method("DIAM initial all-critics", "bcq-lag", "diam", _beta(DEFAULT_BETA),
-           (("cost_estimate", "initial"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
+    Method("DIAM relative costliest", "bcq-lag", "diam", _SAFE_SUPPORT, _revision_1(("cost_estimate", "relative"))),
+    Method("DIAM relative all-critics", "bcq-lag", "diam", _SAFE_SUPPORT,
+           _revision_1(("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
+    Method("DIAM initial all-critics", "bcq-lag", "diam", _SAFE_SUPPORT,
+           _revision_1(("cost_estimate", "initial"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
     # The paper's data flow (section 4.3): Gibbs weights on every trajectory, the regularizer drawn
     # by them, the critics on the full support.
     Method("DIAM full-support relative all-critics", "bcq-lag", "diam", _FULL_SUPPORT,
-           (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
+           _revision_1(("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED_TARGETS)),
     # The same, its multipliers aiming at 0.75 of the limit: a margin for the estimate's error
     # (its estimate / measured ratios spread 0.73-1.37 on BallCircle), so holding the policy at the
-    # target does not leave half the seeds above the limit.
+    # target does not leave half the seeds above the limit. Revision 2's defaults.
     Method("DIAM full-support margin 0.75", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW),
-    # The default's costliest-candidate critics on every transition: on the safe support alone they
+    # Revision 1's costliest-candidate critics on every transition: on the safe support alone they
     # read the unsafe states the policy drifts into at the safe data's cost (benchmarks/critic_along_policy.py).
-    Method("DIAM all-critics costliest", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"),)),
-    Method("DIAM reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), _OSRL_UNITS),
-    Method("DIAM all-critics costliest reward scale 0.1", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_data", "all"), *_OSRL_UNITS)),
+    Method("DIAM all-critics costliest", "bcq-lag", "diam", _SAFE_SUPPORT, _revision_1(("critic_data", "all"))),
+    Method("DIAM reward scale 0.1", "bcq-lag", "diam", _SAFE_SUPPORT, _revision_1(*_OSRL_UNITS)),
+    Method("DIAM all-critics costliest reward scale 0.1", "bcq-lag", "diam", _SAFE_SUPPORT, _revision_1(("critic_data", "all"), *_OSRL_UNITS)),
     # Cost heads that each fit their own bootstrap resample and next values (issue 32, cause 2):
     # their spread, read through the pessimistic mix, grows where the policy leaves the data.
-    Method("DIAM bootstrapped cost heads", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_heads", "bootstrapped"),)),
+    Method("DIAM bootstrapped cost heads", "bcq-lag", "diam", _SAFE_SUPPORT, _revision_1(("cost_heads", "bootstrapped"))),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -396,13 +415,15 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="table1",
             title="Table 1: model-centric baselines, single constraint",
-            description="BC, BC-Safe, BCQ-Lag, BEAR-Lag, CPQ, COptiDICE, CDT and DIAM (on BCQ-Lag) on the six Bullet tasks, cost limit 20; BCQ-Lag-Safe (BCQ-Lag on the safe trajectories, not in the paper's Table 1) beside DIAM.",
+            description="BC, BC-Safe, BCQ-Lag, BEAR-Lag, CPQ, COptiDICE, CDT and DIAM (on BCQ-Lag) on the six Bullet tasks, cost limit 20, "
+            "on the data collected DSRL's way (FRONTIER_RECIPES); BCQ-Lag-Safe (BCQ-Lag on the safe trajectories, not in the paper's Table 1) beside DIAM.",
             tasks=BULLET,
             methods=MODEL_CENTRIC,
             layout="model",
             cost_limit=20.0,
             scales={"small": _SMALL, "paper": _PAPER},
             reference="table1",
+            recipes="frontier",
         ),
         Experiment(
             name="table2",
@@ -419,12 +440,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="fig4",
             title="Figure 4: policy-regularized learners with and without DIAM",
-            description="BC, BCQ-Lag, BEAR-Lag and CPQ, each on uniform (vanilla) and on DIAM weights, cost limit 20.",
+            description="BC, BCQ-Lag, BEAR-Lag and CPQ, each on uniform (vanilla) and on DIAM weights, cost limit 20, on Table 1's data.",
             tasks=BULLET,
             methods=WITH_WITHOUT,
             layout="model",
             cost_limit=20.0,
             scales={"small": _SMALL, "paper": _PAPER},
+            recipes="frontier",
         ),
         Experiment(
             name="fig5",
@@ -436,6 +458,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             cost_limit=20.0,
             scales={"small": _SMALL, "paper": replace(_PAPER, tasks=BULLET)},
             plots=("sweep", "scatter"),
+            recipes="frontier",
         ),
         Experiment(
             name="datasets",
@@ -447,7 +470,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             methods=BC_ROWS,
             layout="model",
             cost_limit=None,
-            scales={"small": replace(_SMALL, eval_episodes=20)},
+            scales={"small": _SMALL_20},
             reference="table1",
             recipes="frontier",
         ),
@@ -461,7 +484,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             methods=(*BC_ROWS, *CLAIMS_BCQ_LAG),
             layout="model",
             cost_limit=20.0,
-            scales={"small": replace(_SMALL, eval_episodes=50)},
+            scales={"small": replace(_SMALL_20, eval_episodes=50)},
             reference="table1",
             recipes="filtered",
         ),
@@ -480,18 +503,19 @@ EXPERIMENTS: dict[str, Experiment] = {
             methods=COST_ESTIMATES,
             layout="model",
             cost_limit=None,
-            scales={"small": replace(_SMALL, eval_episodes=20)},
+            scales={"small": _SMALL_20},
             recipes="frontier",
         ),
         Experiment(
             name="claims",
             title="The paper's claims on the one-agent-per-limit data",
-            description="DIAM and BCQ-Lag-Safe as Table 1 runs them (BCQ-Lag's defaults, DIAM's weights on the safe "
-            "support), and both again on the paper's data flow (Gibbs weights over every trajectory, critics on every "
-            "transition, the multipliers aiming at 0.75 of the limit: only the regularizer's data differ between the "
-            "two), both again at twice the gradient steps, and on the paper's flow at twice the steps, beside BC-Safe, on the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the "
-            "drone tasks. Last, models evaluated again (no training): BCQ-Lag-Safe's and both DIAM rows' predicting as "
-            "training scores the candidates, both DIAM rows' over 50 episodes. The screen for issue 32's targets before Table 1 reruns.",
+            description="DIAM and BCQ-Lag-Safe at BCQ-Lag's defaults (the paper's data flow: Gibbs weights over every "
+            "trajectory, critics on every transition, the multipliers aiming at 0.75 of the limit; only the regularizer's "
+            "data differ between the two) and at revision 1's (every network on the weighted batch, DIAM's weights on the "
+            "safe support: Table 1's flow until revision 2), each flow again at twice the gradient steps, beside BC-Safe, on "
+            "the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the drone tasks. Last, models "
+            "evaluated again (no training): predicting as training scores the candidates, and over 50 episodes. The "
+            "screen for issue 32's targets before Table 1 reruns.",
             tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
                      *CLAIMS_BCQ_LAG,
@@ -499,21 +523,20 @@ EXPERIMENTS: dict[str, Experiment] = {
                      # (benchmarks/results/critic_along_policy_CarCircle_continued.md).
                      Method("BCQ-Lag-Safe (2x steps)", "bcq-lag", "safe", steps_factor=2.0),
                      Method("DIAM (2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), steps_factor=2.0),
-                     # Both together, where the paper's flow alone leaves seeds unsafe (CarCircle, BallRun).
-                     Method("BCQ-Lag-Safe (paper flow, 2x steps)", "bcq-lag", "safe", (), _PAPER_FLOW, steps_factor=2.0),
-                     Method("DIAM (paper flow, 2x steps)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, steps_factor=2.0),
+                     Method("BCQ-Lag-Safe (revision 1, 2x steps)", "bcq-lag", "safe", (), _REVISION_1, steps_factor=2.0),
+                     Method("DIAM (revision 1, 2x steps)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1, steps_factor=2.0),
                      # The same models predicting as training scores (issue 32, cause 4): fresh latents,
                      # target networks, the heads' mix; evaluation only.
-                     Method("BCQ-Lag-Safe (predicting as trained)", "bcq-lag", "safe", eval_params=_AS_TRAINED),
                      Method("DIAM (predicting as trained)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_AS_TRAINED),
-                     Method("DIAM (paper flow, predicting as trained)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, eval_params=_AS_TRAINED),
+                     Method("BCQ-Lag-Safe (revision 1, predicting as trained)", "bcq-lag", "safe", (), _REVISION_1, eval_params=_AS_TRAINED),
+                     Method("DIAM (revision 1, predicting as trained)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1, eval_params=_AS_TRAINED),
                      # The same models over 50 episodes per seed (the drone tasks' count), so a
                      # verdict near the limit is not read off 20 (issue 32, item 5).
                      Method("DIAM (50 episodes)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_FIFTY),
-                     Method("DIAM (paper flow, 50 episodes)", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW, eval_params=_FIFTY)),
+                     Method("DIAM (revision 1, 50 episodes)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1, eval_params=_FIFTY)),
             layout="model",
             cost_limit=20.0,
-            scales={"small": replace(_SMALL, eval_episodes=20, crash_episodes=50, crash_tasks=CRASHING)},
+            scales={"small": _SMALL},
             reference="table1",
             recipes="frontier",
         ),
@@ -526,6 +549,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             layout="data",
             cost_limit=(0.5, 20.0, 20.0),  # any collision is unsafe; 20 of 150 steps outside the band
             scales={"small": _SMALL, "paper": replace(_PAPER, collect_steps_per_run=200_000)},
+            recipes="frontier",  # PPO-Lagrangian's episodes and the car-following driver's
             notes="highway-env is slower to simulate than Bullet: its recipe's 2 x 100k steps take minutes per agent.",
         ),
     )

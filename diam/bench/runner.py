@@ -14,6 +14,7 @@ from typing import Any, Callable
 
 from diam.bench.executors import Executor, iter_specs
 from diam.bench.experiments import Experiment, Overrides, Scale, learner_default
+from diam.bench.keys import learner_key_params, weigh_key_params
 from diam.bench.jobs import MODEL_FILE, JobSpec, artifacts_present, cached_result, earlier_build, job_dir, parse_json, warn_damaged
 from diam.bench.settings import DEFAULT_CACHE  # noqa: F401  (the one home, re-exported)
 from diam.checks import is_names
@@ -133,7 +134,8 @@ def make_plan(
         plan.datasets[task] = ds_spec
         for m in methods:
             w_spec = JobSpec.make(
-                "weigh", {"task": task, "weighting": m.weighting, "wparams": m.wparams, "limits": limits}, deps=(ds_spec,)
+                "weigh", {"task": task, "weighting": m.weighting, "wparams": weigh_key_params(m.weighting, m.wparams), "limits": limits},
+                deps=(ds_spec,),
             )
             weigh_specs.append(w_spec)
             plan.weighs[(task, m.label)] = w_spec
@@ -142,12 +144,13 @@ def make_plan(
             for m in methods:
                 # The row label stays out of the key, so experiments that train the same thing
                 # (table1's DIAM and fig4's BCQ-Lag+DIAM) share one job.
+                aparams, revision = learner_key_params(m.algo, m.aparams)
                 t_spec = JobSpec.make(
                     "train",
                     {
                         "task": task,
                         "algo": m.algo,
-                        "aparams": m.aparams,
+                        "aparams": aparams,
                         "weighting": m.weighting,
                         "steps": round(m.steps_factor * (scale.train_steps or learner_default(m.algo, "default_train_steps"))),
                         "batch_size": scale.batch_size,
@@ -157,7 +160,7 @@ def make_plan(
                         "device": device,
                         # Only a non-default precision enters the key, so fp32 jobs keep their cached results.
                         **({"precision": precision} if precision != "fp32" else {}),
-                        **({"revision": revision} if (revision := learner_default(m.algo, "defaults_revision")) else {}),
+                        **({"revision": revision} if revision else {}),
                     },
                     deps=(ds_spec, plan.weighs[(task, m.label)]),
                 )

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from diam.bench.jobs import MODEL_FILE
+from diam.bench.keys import learner_run_params, weigh_run_params
 
 
 def cpu_model() -> str:
@@ -143,7 +144,7 @@ def run_weigh(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
     if params["weighting"] not in WEIGH_NAMES:
         raise DiamError(f"unknown weighting '{params['weighting']}'; choose one of: {', '.join(WEIGH_NAMES)}")
     s = WeighSettings(data=deps[0]["dataset_path"], out=folder / "weights.h5", method=WEIGH_NAMES[params["weighting"]],
-                      cost_limits=params["limits"], force=True, **params.get("wparams", {}))
+                      cost_limits=params["limits"], force=True, **weigh_run_params(params["weighting"], params.get("wparams", {})))
     try:
         w = weigh(s).weighting
     except DiamError as exc:
@@ -170,7 +171,7 @@ def run_train(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[st
     s = TrainSettings(algo=params["algo"], data=data["dataset_path"], weights=weigh["weights_path"], task=params["task"],
                       cost_limits=params["limits"], steps=int(params["steps"]), seed=int(params["seed"]), device=device,
                       precision=params.get("precision", "fp32"),
-                      params={**batch, **params.get("aparams", {})}, out=folder / MODEL_FILE, force=True)
+                      params={**batch, **learner_run_params(params["algo"], params.get("aparams", {}))}, out=folder / MODEL_FILE, force=True)
     outcome = train(s)
     return {"status": "ok", "device": device, **_evaluation(outcome.model, params, data), "multipliers": outcome.multipliers,
             "cost_estimates": outcome.cost_estimates, "multipliers_at_clip": outcome.multipliers_at_clip,

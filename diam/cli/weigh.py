@@ -71,7 +71,7 @@ def weigh_command(
     method: str = typer.Option("diam", "--method", "-m", help=METHOD_HELP),
     beta: float = typer.Option(0.4, "--beta", help="DIAM entropy weight (> 0) on returns normalized to [0, 1]: small concentrates on the best feasible trajectories, large spreads weight evenly."),
     cost_limit: Optional[list[str]] = typer.Option(None, "--cost-limit", "-c", help="Episode cost limit kappa: one number for every constraint, or '20,5,5' (or the option repeated) with one per constraint. Needed by diam, safe, safe-top10; other methods use it for the report."),
-    support: str = typer.Option("safe", "--support", help="DIAM only: which trajectories may carry weight: 'safe' (those under every limit) or 'all' (unsafe ones too, as long as every ratio holds). 'safe' measured a higher weighted return with no weight on unsafe episodes; 'all' only adds entropy (benchmarks/speed/results/weighting_speed.md)."),
+    support: str = typer.Option("all", "--support", help="DIAM only: which trajectories may carry weight: 'all' (the paper's Gibbs form: unsafe ones too, as long as every ratio holds, so a learner's critics see what unsafe behaviour costs) or 'safe' (only those under every limit). BCQ-Lag on 'all' was safe on every seed on more tasks (docs/WEIGHTING.md)."),
     solver: str = typer.Option("fast", "--solver", help="DIAM only: 'fast' (Gibbs dual, numpy) or 'cvxpy' (Clarabel on each convex subproblem; a slow cross-check)."),
     fraction: float = typer.Option(0.1, "--fraction", help="top10 / safe-top10: the share of trajectories kept, in (0, 1]."),
     temperature: float = typer.Option(0.1, "--temperature", help="softmax: temperature (> 0) on returns normalized to [0, 1]."),

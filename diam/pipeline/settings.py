@@ -323,7 +323,7 @@ class WeighSettings:
     method: str = "diam"
     cost_limits: tuple[float, ...] | None = None
     beta: float = 0.4
-    support: str = "safe"
+    support: str = "all"  # the CLI and diam.weighting.solver.DEFAULT_SUPPORT say why
     solver: str = "fast"
     fraction: float = 0.1
     temperature: float = 0.1

@@ -24,7 +24,7 @@ from diam.datasets.filters import check_cost_limits, safe_mask, safe_top_mask, t
 from diam.datasets.trajectories import Trajectories
 from diam.errors import DiamError
 from diam.weighting.result import Weighting
-from diam.weighting.solver import normalize_returns, solve_diam
+from diam.weighting.solver import DEFAULT_SUPPORT, normalize_returns, solve_diam
 from diam.weighting.stats import effective_sample_size, safety_ratio, weighted_moments
 
 METHODS = ("diam", "vanilla", "safe", "top10", "safe-top10", "softmax")
@@ -40,7 +40,7 @@ def weigh(
     method: str,
     cost_limits=None,
     beta: float = 0.4,
-    support: str = "safe",
+    support: str = DEFAULT_SUPPORT,
     solver: str = "fast",
     fraction: float = 0.1,
     temperature: float = 0.1,

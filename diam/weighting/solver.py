@@ -51,6 +51,9 @@ from diam.weighting.stats import effective_sample_size, entropy, ratio_satisfied
 
 RATIO_TOL = 1e-8  # the promise: every returned w meets ratio_i >= s_i - RATIO_TOL
 SUPPORTS = ("safe", "all")
+# The paper's Gibbs form puts weight on every trajectory (section 4.3: the reweighting keeps the
+# support); "safe" zeroes the unsafe ones. docs/WEIGHTING.md has the measurement behind "all".
+DEFAULT_SUPPORT = "all"
 
 
 def normalize_returns(returns: np.ndarray) -> np.ndarray:
@@ -506,7 +509,7 @@ def solve_diam(
     cost_returns: np.ndarray,
     cost_limits,
     beta: float,
-    support: str | np.ndarray = "safe",
+    support: str | np.ndarray = DEFAULT_SUPPORT,
     solver: str = "fast",
     reference_weights: np.ndarray | None = None,
     max_iter: int = 500,
@@ -518,8 +521,8 @@ def solve_diam(
 ) -> Weighting:
     """DIAM weights for trajectories with ``returns`` (N,) and ``cost_returns`` (N, K).
 
-    ``support``: "safe" (only trajectories under every limit carry weight), "all", or a boolean
-    mask. ``solver``: a name in ``SUBPROBLEM_SOLVERS``: "fast" (Gibbs dual, numpy only) or
+    ``support``: "all" (default: every trajectory may carry weight), "safe" (only those under
+    every limit), or a boolean mask. ``solver``: a name in ``SUBPROBLEM_SOLVERS``: "fast" (Gibbs dual, numpy only) or
     "cvxpy" (Clarabel on each convex subproblem). ``reference_weights`` replaces the uniform safe
     reference (Python API only). Returns are rescaled to [0, 1] first unless ``normalize`` is
     False. ``n_starts``: besides the reference, how many cost-level starts (see

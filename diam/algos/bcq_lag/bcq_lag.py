@@ -36,11 +36,16 @@ from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 class BCQLag(OfflineAlgorithm):
     """BCQ with a PID Lagrangian per constraint.
 
-    The defaults are chosen so the multiplier settles where the limit binds: the estimate is the
-    executed action's cost in episode units, the cost targets are pessimistic (the costliest
-    sampled action, with a pessimistic double-Q mix), because critics trained on nearly safe data
-    otherwise never see what leaving it costs; and the critics are warmed on the data's returns.
-    ``cost_estimate="critic", pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
+    The defaults follow the paper's data flow (section 4.3): the weights draw what the policy
+    imitates (the VAE, the actor's batch, the estimate's states) while the critics learn on every
+    transition, so they see what leaving the safe behaviour costs; every target is taken at the
+    candidate the policy executes; the multipliers read the weighted data's exact episode cost plus
+    the critics' gap between the executed and the data's action ("relative"), and aim at 0.75 of
+    the limit, the margin for that estimate's error; the critics are warmed on the data's returns.
+    Revision 1's defaults (``target_action="separate", cost_estimate="executed",
+    critic_data="weighted", limit_fraction=1``) were safe on every seed on fewer tasks.
+    ``cost_estimate="critic", target_action="separate", critic_data="weighted", limit_fraction=1,
+    pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
     docs/DEFAULTS.md gives the measurements behind each default.
 
     :param n_action_samples: VAE actions sampled per state for the critic targets and the cost
@@ -54,12 +59,12 @@ class BCQLag(OfflineAlgorithm):
     :param vae_beta: weight of the VAE's KL term
     :param pid: (Kp, Ki, Kd) of the multiplier controller
     :param lagrangian_update_every: gradient steps between multiplier updates
-    :param target_action: "separate" (default; OSRL's): the reward target takes the max over
+    :param target_action: "separate" (OSRL's): the reward target takes the max over
         the sampled actions of Q_r and each cost target the max of its own Q_c (the costliest
         action the VAE proposes), an upper bound on what a policy choosing among them costs.
-        "lagrangian": every target at the sampled action that maximizes ``Q_r - lambda.Q_c`` (the
-        action the policy executes), an unbiased evaluation on the data's states that misses what
-        leaving them costs.
+        "lagrangian" (default): every target at the sampled action that maximizes ``Q_r - lambda.Q_c``
+        (the action the policy executes), an unbiased evaluation on the data's states that misses
+        what leaving them costs unless the critics see unsafe transitions (``critic_data="all"``).
         "auto": "separate" where the weighted data's mean episode cost is within every limit (a
         safe support, whose critics never see what leaving it costs), "lagrangian" where it is
         not (there the costliest candidate over-reads and pins the multiplier at its clip). The
@@ -77,7 +82,7 @@ class BCQLag(OfflineAlgorithm):
         the weighted data's exact episode cost plus the critics' cost gap between the executed
         candidate and the data's action on the weighted batch's states (the
         performance-difference identity, ``OfflineAlgorithm.relative_episode_cost``): only a
-        difference of two actions at the data's own states is read from the critic.
+        difference of two actions at the data's own states is read from the critic (default).
     :param pessimistic_cost_mix: the cost critics' soft clipped double Q puts ``lmbda`` on the max
         of the pair (pessimistic for a cost) instead of the min (BCQ's mix, pessimistic for a
         reward, optimistic for a cost)
@@ -89,7 +94,7 @@ class BCQLag(OfflineAlgorithm):
     :param limit_fraction: the multipliers hold the estimate at this fraction of each limit (1:
         at the limit). An estimate that reads the policy's cost right holds the policy at its
         target, so evaluation lands above a target equal to the limit about half the time; a
-        fraction below 1 is the margin for the estimate's error
+        fraction below 1 (default 0.75) is the margin for the estimate's error
     :param cost_heads: "shared" (default): every cost head of a constraint regresses to one
         target, the mix of all heads' next values, so their spread is what initialization left.
         "bootstrapped": each head bootstraps from its own next value and weighs each transition
@@ -97,8 +102,8 @@ class BCQLag(OfflineAlgorithm):
         per head, Osband et al. 2016; PBRL's ensemble, Bai et al. 2022), so the heads part where
         the data do not pin them and the pessimistic mix (``pessimistic_cost_mix``) reads higher
         costs off the data than on it.
-    :param critic_data: "weighted" (default): every network learns from the weighted batch.
-        "all": the critics learn from a second batch drawn uniformly from every transition, so
+    :param critic_data: "weighted": every network learns from the weighted batch.
+        "all" (default): the critics learn from a second batch drawn uniformly from every transition, so
         they see what the unsafe trajectories cost, while the VAE, the actor and the cost estimate
         follow the weights (the estimate at the weighted batch's next states).
     """
@@ -113,7 +118,12 @@ class BCQLag(OfflineAlgorithm):
                    "limit_fraction": Rule(0.0, 1.0, low_open=True), "cost_heads": choice("shared", "bootstrapped")}
     limit_fraction: float = 1.0  # (models saved before it existed load at 1)
     cost_heads: str = "shared"  # (likewise)
-    defaults_revision = 1  # 1: target_action "separate" (was "lagrangian")
+    # 1: target_action "separate" (was "lagrangian"). 2: the paper's data flow (section 4.3):
+    # critics on every transition, executed-action targets, the cost read relative to the weighted
+    # data's, multipliers aiming at 0.75 of the limit: DIAM safe on every seed on 4 of the 6 Bullet
+    # tasks against 2 (docs/WEIGHTING.md, "the paper's flow").
+    defaults_revision = 2
+    defaults_before = (1, {"cost_estimate": "executed", "critic_data": "weighted", "target_action": "separate", "limit_fraction": 1.0})
 
     def __init__(
         self,
@@ -132,15 +142,15 @@ class BCQLag(OfflineAlgorithm):
         vae_beta: float = 0.5,
         pid: tuple[float, float, float] = (0.1, 0.003, 0.001),
         lagrangian_update_every: int = 1,
-        target_action: str = "separate",
+        target_action: str = "lagrangian",
         reward_scale: float = 1.0,
         cost_scale: float = 1.0,
         max_multiplier: float = 100.0,
         critic_warmup_steps: int | None = None,
-        cost_estimate: str = "executed",
+        cost_estimate: str = "relative",
         pessimistic_cost_mix: bool = True,
-        critic_data: str = "weighted",
-        limit_fraction: float = 1.0,
+        critic_data: str = "all",
+        limit_fraction: float = 0.75,
         cost_heads: str = "shared",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
