@@ -221,16 +221,16 @@ def test_critic_data_all_lets_the_cost_critic_see_what_the_weights_leave_out():
 
 def test_separate_cost_targets_bound_what_any_candidate_choice_costs():
     """Multi-step episodes, reward = a1 and cost = 1 when a0 > 0, so the reward-greedy candidate
-    costs about half the time and the costliest one nearly always. The default ("separate")
-    cost critic values the costliest candidate and reads well above the executed-action one,
-    which only evaluates the greedy choice on the data's states (on DroneRun's DIAM weights it
-    read 6.6-12 against a measured 36-152)."""
+    costs about half the time and the costliest one nearly always. The "separate" cost critic
+    (revision 1's default) values the costliest candidate and reads well above the executed-action
+    one (today's default), which only evaluates the greedy choice on the data's states (on
+    DroneRun's DIAM weights it read 6.6-12 against a measured 36-152)."""
     ds = make_bandit_dataset(n=60, obs_dim=4, reward_dim=1, cost_above=0.0)
     ds.costs[:] = (ds.actions[:, :1] > 0).astype(np.float32)
-    assert _model(ds, 1e6).target_action == "separate"
+    assert _model(ds, 1e6).target_action == "lagrangian"
     estimate = {}
     for mode in ("separate", "lagrangian"):
-        model = _model(ds, cost_limit=1e6, target_action=mode)
+        model = _model(ds, cost_limit=1e6, target_action=mode, cost_estimate="executed")
         model.learn(400)
         estimate[mode] = model._last_logs["lagrangian/cost_estimate/cost"]
     assert estimate["separate"] > 1.2 * estimate["lagrangian"] > 0, estimate

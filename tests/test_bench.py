@@ -361,7 +361,7 @@ def test_cli_bad_input_one_line(tmp_path):
 
 
 def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
-    from diam.bench.experiments import BULLET, MULTIVEL, RECIPES, Overrides, Recipe, get_experiment
+    from diam.bench.experiments import BULLET, FRONTIER_RECIPES, MULTIVEL, RECIPES, Overrides, Recipe, get_experiment
     from diam.bench.report import task_option
     from diam.bench.runner import make_plan
 
@@ -376,42 +376,46 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
         plan = plans[name]
         assert plan.tasks == tasks and plan.scale.seeds == (0, 1, 2) and len(plan.trains) == len(tasks) * n_methods * 3
         for task in tasks:
-            recipe = RECIPES[task_option(task)]
+            recipe = plan.experiment.recipe(task)
+            assert recipe == (RECIPES if name == "table2" else FRONTIER_RECIPES)[task_option(task)]  # Table 1's data: DSRL's way
             runs = [d.params for d in plan.datasets[task].deps]
             assert [r["seed"] for r in runs] == list(range(recipe.runs))
             assert all((r["steps"], r["schedule"], r["n_envs"], r.get("log_std_init", 0.0))
-                       == (recipe.steps, recipe.schedule, recipe.n_envs, recipe.log_std_init) for r in runs)
+                       == (recipe.steps, recipe.run_schedule(i), recipe.n_envs, recipe.log_std_init) for i, r in enumerate(runs))
     assert plans["table1"].datasets == plans["fig4"].datasets  # the two experiments share their data
     from diam.bench.report import recipe_text
 
-    assert recipe_text(plans["table1"], "diam/DroneCircle-v0") == "2 x 2,000,000 env steps, schedule 160,80,40,20,5, initial log-std -1"
-    assert recipe_text(plans["table1"], "diam/BallCircle-v0") == "2 x 200,000 env steps, schedule 80,40,20,5"
+    assert recipe_text(plans["table2"], "diam/DroneCircle-MultiVel-v0") == (
+        "2 x 2,000,000 env steps, schedule 160:160:160,80:80:80,40:40:40,20:20:20,5:5:5, initial log-std -1")
+    assert recipe_text(plans["table2"], "diam/BallCircle-MultiVel-v0").startswith("2 x 1,000,000 env steps, schedule 80:80:80,")
     sub = make_plan(get_experiment("table1"), "small", Overrides(tasks=("CarRun",)))
     assert sub.tasks == ("diam/CarRun-v0",) and len(sub.trains) == 27
     assert sub.datasets["diam/CarRun-v0"] == plans["table1"].datasets["diam/CarRun-v0"]
 
 
-def test_claims_share_jobs_with_datasets_and_estimates_and_drones_get_50_episodes():
+def test_claims_share_jobs_with_datasets_estimates_and_table1_and_drones_get_50_episodes():
     """`claims` screens issue 32's targets: its BC-Safe jobs are the datasets experiment's and its
-    DIAM the estimates experiment's margin row (one result each, not two), except on the drone
-    tasks, which evaluate 50 episodes per seed; the warm-up recipes train W,L,L,L per agent."""
+    DIAM rows the estimates experiment's (one result each, not two), except on the drone tasks,
+    which evaluate 50 episodes per seed; Table 1's BC-Safe, BCQ-Lag-Safe and DIAM are the claims'
+    jobs; the warm-up recipes train W,L,L,L per agent."""
     from diam.bench.experiments import CRASHING, FRONTIER_RECIPES, Overrides, get_experiment
     from diam.bench.report import recipe_text
     from diam.bench.runner import make_plan
 
-    claims, datasets, estimates = (make_plan(get_experiment(n), "small") for n in ("claims", "datasets", "estimates"))
+    claims, datasets, estimates, table1 = (make_plan(get_experiment(n), "small") for n in ("claims", "datasets", "estimates", "table1"))
     for task in claims.tasks:
         episodes = {s.params["episodes"] for s in claims.trains.values() if s.params["task"] == task and s.kind == "train"}
         assert episodes == ({50} if task in CRASHING else {20}), task
         # The rows that evaluate DIAM's models again train nothing of their own.
         assert claims.trains[(task, "DIAM (50 episodes)", 1)].deps[1] == claims.trains[(task, "DIAM", 1)]
-        assert claims.trains[(task, "DIAM (paper flow, predicting as trained)", 2)].deps[1] == claims.trains[(task, "DIAM (paper flow)", 2)]
+        assert claims.trains[(task, "DIAM (revision 1, predicting as trained)", 2)].deps[1] == claims.trains[(task, "DIAM (revision 1)", 2)]
         same_bc = claims.trains[(task, "BC-Safe", 0)].key == datasets.trains[(task, "BC-Safe", 0)].key
-        same_diam = claims.trains[(task, "DIAM", 0)].key == estimates.trains[(task, "DIAM", 0)].key
-        same_flow = claims.trains[(task, "DIAM (paper flow)", 0)].key == estimates.trains[(task, "DIAM full-support margin 0.75", 0)].key
+        same_diam = claims.trains[(task, "DIAM (revision 1)", 0)].key == estimates.trains[(task, "DIAM (revision 1)", 0)].key
+        same_flow = claims.trains[(task, "DIAM", 0)].key == estimates.trains[(task, "DIAM full-support margin 0.75", 0)].key
         assert same_bc == same_diam == same_flow == (task not in CRASHING), task
-        assert claims.datasets[task] == datasets.datasets[task]
-    for variant in ("", " (paper flow)"):
+        assert claims.datasets[task] == datasets.datasets[task] == table1.datasets[task]
+        assert all(claims.trains[(task, m, 0)] == table1.trains[(task, m, 0)] for m in ("BC-Safe", "BCQ-Lag-Safe", "DIAM"))
+    for variant in ("", " (revision 1)"):
         safe, diam = (claims.trains[("diam/CarRun-v0", m + variant, 0)] for m in ("BCQ-Lag-Safe", "DIAM"))
         assert safe.params["aparams"] == diam.params["aparams"] and safe.params["weighting"] == "safe"
     assert make_plan(get_experiment("claims"), "small", Overrides(eval_episodes=7)).scale.episodes("diam/DroneRun-v0") == 7
@@ -451,8 +455,8 @@ def test_bench_collect_job_writes_what_diam_collect_writes(tmp_path, monkeypatch
     from diam.datasets import load_dataset
 
     default_spec = make_plan(get_experiment("table1"), "small", Overrides(collect_steps=600, tasks=("BallCircle",))).datasets[TASK].deps[1]
-    recipe = replace(experiments.RECIPES["BallCircle"], log_std_init=log_std_init)
-    monkeypatch.setitem(experiments.RECIPES, "BallCircle", recipe)
+    recipe = replace(experiments.FRONTIER_RECIPES["BallCircle"], log_std_init=log_std_init)
+    monkeypatch.setitem(experiments.FRONTIER_RECIPES, "BallCircle", recipe)
     plan = make_plan(get_experiment("table1"), "small", Overrides(collect_steps=600, tasks=("BallCircle",)))
     spec = plan.datasets[TASK].deps[1]  # run 1: seed 1
     assert (spec.key == default_spec.key) == (log_std_init == 0.0)  # a default keeps the cached jobs' keys
@@ -493,13 +497,13 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache)], catch_exceptions=False)
     assert res.exit_code == 0, res.output
     out = res.stdout
-    assert "(small scale): 198 jobs, 0 cached, 198 to run on 2 worker(s)" in out
-    # 12 collect jobs at the default rates (per robot), 2 at a time: Ball 2 x 200k + 2 x 1M, Car 2 x 1M +
-    # 2 x 200k, Drone 2 x 2M + 2 x 400k.
+    assert "(small scale): 216 jobs, 0 cached, 216 to run on 2 worker(s)" in out
+    # 30 collect jobs at the default rates (per robot), 2 at a time: Ball 6 x 200k (Circle) + 6 x 200k
+    # (Run), Car 4 x 400k + 6 x 200k, Drone 4 x 1M + 4 x 400k.
     rate = COLLECT_SECONDS_PER_STEP
-    seconds = 2 * (rate["Ball"] * 1_200_000 + rate["Car"] * 1_200_000 + rate["Drone"] * 2_400_000) / 2
-    assert seconds == pytest.approx(3060)
-    assert "collect    12 jobs,    0 cached,   12 to run: about 51 min from the defaults" in out
+    seconds = (rate["Ball"] * 2_400_000 + rate["Car"] * 2_800_000 + rate["Drone"] * 5_600_000) / 2
+    assert seconds == pytest.approx(3494)
+    assert "collect    30 jobs,    0 cached,   30 to run: about 58 min from the defaults" in out
     assert "train     162 jobs,    0 cached,  162 to run:" in out and "Estimated wall time: about 5 h" in out
     assert not (cache / "jobs").exists() and not (cache / "reports").exists()  # nothing ran, no report
 
@@ -512,11 +516,11 @@ def test_dry_run_prints_jobs_cached_and_estimate(tmp_path):
     res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache), "--task", "BallCircle", "--workers", "1"],
                         catch_exceptions=False)
     out = res.stdout
-    assert res.exit_code == 0 and "1 task(s) x 9 method(s) of it): 33 jobs, 3 cached, 30 to run on 1 worker(s)" in out
-    assert "collect     2 jobs,    2 cached,    0 to run: about 0 s" in out
+    assert res.exit_code == 0 and "1 task(s) x 9 method(s) of it): 37 jobs, 7 cached, 30 to run on 1 worker(s)" in out
+    assert "collect     6 jobs,    6 cached,    0 to run: about 0 s" in out
     assert "train      27 jobs,    1 cached,   26 to run:" in out and "(8 measured, 18 defaults)" in out  # BCQ-Lag's other 2 seeds, DIAM's and BCQ-Lag-Safe's 3
     res = runner.invoke(app, ["bench", "table1", "--dry-run", "--cache", str(cache), "--task", "CarRun", "--workers", "1"], catch_exceptions=False)
-    assert "collect     2 jobs,    0 cached,    2 to run: about 7 min from the defaults" in res.stdout  # another task: Car defaults
+    assert "collect     6 jobs,    0 cached,    6 to run: about 21 min from the defaults" in res.stdout  # another task: Car defaults
     res = runner.invoke(app, ["bench", "table2", "--dry-run", "--cache", str(cache), "--task", "Highway-SpeedBand"], catch_exceptions=False)
     assert res.exit_code == 0 and "not among table2's tasks, run with its methods and added to its report: Highway-SpeedBand" in res.stderr
     res = runner.invoke(app, ["bench", "table2", "--dry-run", "--cache", str(cache), "--task", "DroneCircle-MultiVel"], catch_exceptions=False)
@@ -987,3 +991,30 @@ def test_a_damaged_cache_is_skipped_with_one_warning_per_record(tmp_path, monkey
     record_sitting("cache", plan, RunLog(ran=1, ran_jobs=[trains[4].name], seconds=5.0), 2, "process", "m")
     lines = (Path("cache") / "sittings.jsonl").read_bytes().splitlines()
     assert lines[: 1 + len(bad_lines)] == [good.rstrip(b"\n"), *bad_lines] and len(lines) == 2 + len(bad_lines)
+
+
+def test_a_change_of_defaults_keeps_the_keys_of_the_settings_it_leaves_alone():
+    """BCQ-Lag's revision 2 made the paper's flow its default and DIAM's support became "all": the
+    new defaults' jobs are the jobs that spelled those values out before (their results stay
+    cached), a job spelling the old values keeps the old defaults' key, and each step runs what
+    its key means."""
+    from diam.algos.bc import BC
+    from diam.algos.bcq_lag import BCQLag
+    from diam.bench.experiments import _FULL_SUPPORT, _PAPER_FLOW, _REVISION_1, _SAFE_SUPPORT
+    from diam.bench.keys import learner_key_params, learner_run_params, weigh_key_params, weigh_run_params
+
+    assert BCQLag.defaults_before == (1, dict(_REVISION_1))
+    assert learner_key_params("bcq-lag", {}) == learner_key_params("bcq-lag", dict(_PAPER_FLOW)) == (dict(_PAPER_FLOW), 1)
+    assert learner_key_params("bcq-lag", dict(_REVISION_1)) == ({}, 1)
+    asked = {"cost_estimate": "initial", "critic_data": "weighted", "n_action_samples": 7}
+    key, _ = learner_key_params("bcq-lag", asked)
+    assert key == {"cost_estimate": "initial", "target_action": "lagrangian", "limit_fraction": 0.75, "n_action_samples": 7}
+    settings = ("cost_estimate", "critic_data", "target_action", "limit_fraction", "n_action_samples")
+    ran, meant = (BCQLag("MlpPolicy", _init_setup_model=False, **p) for p in (learner_run_params("bcq-lag", key), asked))
+    assert all(getattr(ran, s) == getattr(meant, s) for s in settings)
+    assert learner_key_params("bc", {"batch_size": 64}) == ({"batch_size": 64}, BC.defaults_revision)  # no earlier defaults
+    # DIAM's weigh jobs: beta alone now means every trajectory, the old key means the safe support
+    beta = {"beta": 0.4}
+    assert weigh_key_params("diam", beta) == weigh_key_params("diam", dict(_FULL_SUPPORT)) == {**beta, "support": "all"}
+    assert weigh_key_params("diam", dict(_SAFE_SUPPORT)) == beta and weigh_run_params("diam", beta) == {**beta, "support": "safe"}
+    assert weigh_key_params("safe", {}) == {} == weigh_run_params("safe", {})

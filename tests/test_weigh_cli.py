@@ -29,7 +29,7 @@ def test_diam_writes_weights_and_report(data, tmp_path):
     ds = load_dataset(data)
     w, meta = load_weights(out, ds)
     assert w.shape == (Trajectories.from_dataset(ds).n,) and abs(w.sum() - 1) < 1e-12
-    assert meta["method"] == "diam" and meta["params"] == {"beta": 0.3, "support": "safe", "solver": "fast"}
+    assert meta["method"] == "diam" and meta["params"] == {"beta": 0.3, "support": "all", "solver": "fast"}
     assert meta["cost_limits"] == [8.0, 8.0] and meta["report"]["ess"] > 1
     ratios, refs = meta["report"]["ratios"], meta["report"]["reference_ratios"]
     assert all(a >= b - 1e-8 for a, b in zip(ratios, refs))
