@@ -165,10 +165,12 @@ def test_frontier_recipes_plan_one_agent_per_limit_and_the_highway_driver():
     assert [r.get("behaviour") for r in road] == [None, None, "car-following"]
     # Each task is judged at its recipe's limits: any collision is unsafe on highway.
     assert plan.limits["diam/Highway-SpeedBand-v0"] == [0.5, 20.0, 20.0] and plan.limits["diam/CarRun-v0"] == [20.0]
-    # The default recipes' jobs are untouched: table1's CarRun data stay the schedule recipe's.
-    table1 = make_plan(get_experiment("table1"), "small")
-    assert {d.params["schedule"] for d in table1.datasets["diam/CarRun-v0"].deps} == {"160,80,40,20,5"}
-    assert "skip_steps" not in table1.datasets["diam/CarRun-v0"].params
+    # Table 1 trains on these data (one build per task for every experiment on them); Table 2's
+    # MultiVel tasks keep the schedule recipes.
+    table1, table2 = (make_plan(get_experiment(n), "small") for n in ("table1", "table2"))
+    assert table1.datasets["diam/CarRun-v0"] == plan.datasets["diam/CarRun-v0"]
+    assert {d.params["schedule"] for d in table2.datasets["diam/BallCircle-MultiVel-v0"].deps} == {"80:80:80,40:40:40,20:20:20,5:5:5"}
+    assert "skip_steps" not in table2.datasets["diam/BallCircle-MultiVel-v0"].params
 
 
 def test_drive_records_whole_collision_free_episodes_and_merge_joins_them(tmp_path):

@@ -17,6 +17,8 @@ def test_demo_runs_the_whole_pipeline(tmp_path):
         assert (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
     assert "BallCircle" in json.dumps(results)
+    # BCQ-Lag's multiplier and the cost it read, beside the measured cost
+    assert "cost: the multiplier ended at " in result.output and "the evaluation measured" in result.output
     # A second run refuses to overwrite the outputs without --force.
     again = CliRunner().invoke(app, args)
     assert again.exit_code == 1

@@ -59,9 +59,18 @@ def demo_command(
     console.print(Rule(f"weigh: DIAM, beta {beta:g}, cost limit {cost_limit:g}"))
     print_report(weigh(w).weighting, c.out, w.out)
     console.print(Rule(f"train: {t.label} for {t.steps} steps on the DIAM weights"))
-    train(t, progress=True, notify=console.print)
+    trained = train(t, progress=True, notify=console.print)
     console.print(Rule(f"eval: {episodes} episodes"))
-    console.print(markdown_table(evaluate(e).aggregates))
+    evaluation = evaluate(e)
+    console.print(markdown_table(evaluation.aggregates))
+    if trained.multipliers is not None and trained.cost_estimates is not None:
+        # What the multiplier read beside what the policy did: an estimate far from the measured
+        # cost is why a multiplier holds the policy too much or too little.
+        clip = trained.model.lagrangian.max_multiplier
+        for name, mult, read, measured in zip(trained.model.cost_names, trained.multipliers, trained.cost_estimates,
+                                              evaluation.results[0].cost):
+            console.print(f"{name}: the multiplier ended at {mult:.3g} (range 0-{clip:g}); the episode cost it read "
+                          f"{read:.1f}, the evaluation measured {measured:.1f}")
     console.print(Rule())
     console.print(f"demo finished in {time.time() - start:.0f} s; outputs in {out}/")
 
