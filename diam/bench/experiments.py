@@ -179,7 +179,8 @@ RECIPES: dict[str, Recipe] = {
 # DSRL's way of filling the reward-cost plane (Liu et al. 2023): one agent per fixed cost limit,
 # each trained at its limit alone, every episode kept but each agent's first steps. The `datasets`
 # experiment measures these against issue 31's targets (BC-Safe at the paper's reward, BC unsafe
-# where the paper's is); a task moves into RECIPES, and its table columns rerun, once it meets them.
+# where the paper's is); they gave BC-Safe more reward than RECIPES on five of the six Bullet
+# tasks, so Table 1, Figures 4 and 5 and highway train on them (RECIPES: Table 2's MultiVel tasks).
 # CarRun: an agent at limit 5 alone earns 0.75 normalized at 45k steps, its first 15k steps
 # near-random (0.4 at 5k-10k). Agents at 80 and 160 give the tempting part: with the four at
 # 5-40 alone BC on all the data was safe (docs/RESULTS.md, "Datasets"), where the paper's is not.
