@@ -28,7 +28,7 @@ from stable_baselines3.common.utils import polyak_update
 
 from diam.algos.bcq_lag.policies import BCQLagPolicy
 from diam.algos.common.lagrangian import PIDLagrangian
-from diam.algos.common.offline import MATCH_EPISODES, OfflineAlgorithm, OfflineBatch
+from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
 from diam.algos.common.params import COUNT, NONNEGATIVE, POSITIVE, UNIT, Rule, check_args, choice
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
 
@@ -83,9 +83,10 @@ class BCQLag(OfflineAlgorithm):
         candidate and the data's action on the weighted batch's states (the
         performance-difference identity, ``OfflineAlgorithm.relative_episode_cost``): only a
         difference of two actions at the data's own states is read from the critic (default).
-        "matched": no critic: the data's episode costs, each weighted by how closely the executed
-        candidate reproduces that episode's actions along it (``OfflineAlgorithm.matched_episode_cost``),
-        so a policy that acts as the costly episodes do reads their cost.
+        "matched": no critic: the critic batch's episode costs weighted by how closely the
+        executed candidate matches the data's action at each row
+        (``OfflineAlgorithm.matched_episode_cost``), so a policy that acts as the costly episodes
+        do reads their cost.
     :param pessimistic_cost_mix: the cost critics' soft clipped double Q puts ``lmbda`` on the max
         of the pair (pessimistic for a cost) instead of the min (BCQ's mix, pessimistic for a
         reward, optimistic for a cost)
@@ -260,15 +261,13 @@ class BCQLag(OfflineAlgorithm):
         best = (mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)).argmax(1, keepdim=True)
         return mixed_r, mixed_c, best, q_c.view(self.n_costs, -1, b, m), actions.view(b, m, -1)
 
-    def _matched_cost(self) -> np.ndarray:
-        """The "matched" estimate: on ``MATCH_EPISODES`` of the data's episodes, the executed
-        candidate at their sampled steps against the episodes' own actions."""
-        obs, actions, costs = self.matched_trajectories(MATCH_EPISODES)
+    def _matched_cost(self, batch: OfflineBatch, unit_actions: th.Tensor) -> np.ndarray:
+        """The "matched" estimate on ``batch`` (the critics' batch: every transition with
+        ``critic_data="all"``): the executed candidate at its states against the data's actions."""
         with th.no_grad():
-            *_, best, _, candidates = self._scored_candidates(obs)
+            *_, best, _, candidates = self._scored_candidates(batch.observations)
             executed = candidates.gather(1, best[:, :, None].expand(-1, -1, candidates.shape[-1])).squeeze(1)
-        gaps = (executed - self.policy.scaler.to_unit(actions)).pow(2).mean(1).view(MATCH_EPISODES, -1).mean(1)
-        return self.matched_episode_cost(gaps, costs)
+        return self.matched_episode_cost(executed, unit_actions, batch.episode_cost)
 
     def episode_cost_at(self, states: th.Tensor) -> np.ndarray:
         """The episode cost per constraint (K,) that the multipliers read on ``states``: the target
@@ -395,7 +394,7 @@ class BCQLag(OfflineAlgorithm):
         elif self.cost_estimate == "relative":
             cost_now = self._relative_cost(batch, unit_actions)
         elif self.cost_estimate == "matched":
-            cost_now = self._matched_cost()
+            cost_now = self._matched_cost(cb, c_actions)
         elif self.cost_estimate == "executed" and cb is batch:  # the targets' forward already has it
             cost_now = self.estimated_episode_cost(executed_c.squeeze(-1), "executed", self.cost_scale)
         else:  # the first states, or the weighted data's next states when the critics saw all data

@@ -60,9 +60,8 @@ def learning_rate_schedule(value: Any) -> Any:
     return value
 
 
-# The "matched" cost estimate (matched_episode_cost): episodes per reading, steps read per
-# episode (together one batch of states), and its kernel width as a quantile of the gaps.
-MATCH_EPISODES, MATCH_STATES, MATCH_QUANTILE = 32, 8, 0.1
+# The "matched" cost estimate's kernel width, as a quantile of the batch's action gaps.
+MATCH_QUANTILE = 0.1
 
 
 @dataclass
@@ -79,8 +78,10 @@ class OfflineBatch:
     # (``uses_returns_to_go``): (B, 1) and (B, K).
     reward_to_go: th.Tensor | None = None
     cost_to_go: th.Tensor | None = None
-    # Length (B, 1) of each row's episode, present when the learner asks (``uses_episode_lengths``).
+    # Length (B, 1) and cost return (B, K) of each row's episode, present when the learner asks
+    # (``uses_episode_totals``).
     episode_length: th.Tensor | None = None
+    episode_cost: th.Tensor | None = None
     # The rows' transition indices in the dataset (B,), for what a learner keeps per transition.
     index: th.Tensor | None = None
 
@@ -160,9 +161,10 @@ class OfflineAlgorithm(BaseAlgorithm):
     critic_data_rule = {"critic_data": choice("weighted", "all")}
 
     @property
-    def uses_episode_lengths(self) -> bool:
-        """Every batch carries ``episode_length`` (for the "relative" cost estimate)."""
-        return getattr(self, "cost_estimate", None) == "relative"
+    def uses_episode_totals(self) -> bool:
+        """Every batch carries ``episode_length`` and ``episode_cost`` (for the "relative" and
+        "matched" cost estimates)."""
+        return getattr(self, "cost_estimate", None) in ("relative", "matched")
 
     @property
     def uses_returns_to_go(self) -> bool:
@@ -279,7 +281,6 @@ class OfflineAlgorithm(BaseAlgorithm):
         # "initial" cost estimate evaluates the policy (the env's start distribution).
         self._start_rows = traj.starts[np.unique(np.linspace(0, traj.n - 1, min(traj.n, INITIAL_STATES)).astype(np.int64))]
         self._tensors = None  # built lazily on the model's device
-        self._match_rows = self._match_costs = None  # (matched_trajectories)
 
     def estimated_episode_cost(self, q_cost: th.Tensor, mode: str = "executed", cost_scale: float = 1.0) -> np.ndarray:
         """A Lagrangian learner's cost values (K, B) of its policy on batch states -> the policy's
@@ -317,33 +318,17 @@ class OfflineAlgorithm(BaseAlgorithm):
         gap = ((q_policy - q_data) * lengths.T).mean(1).cpu().numpy() / cost_scale
         return np.asarray(self.weighted_episode_cost) + gap
 
-    def matched_trajectories(self, n: int) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """``n`` of the data's episodes drawn uniformly (every episode, whatever its weight), each
-        at ``MATCH_STATES`` evenly spaced steps: their observations (n * S, obs_dim), actions
-        (n * S, act_dim) and episode costs (n, K), for the "matched" cost estimate."""
-        if self._match_rows is None:
-            traj = Trajectories.from_dataset(self.dataset)
-            spread = np.linspace(0.0, 1.0, MATCH_STATES)
-            rows = traj.starts[:, None] + np.round(spread[None, :] * (traj.lengths[:, None] - 1)).astype(np.int64)
-            self._match_rows = th.as_tensor(rows, device=self.device)
-            self._match_costs = th.as_tensor(traj.cost_returns, dtype=th.float32, device=self.device)
-        pick = th.randint(self._match_rows.shape[0], (n,), device=self.device)
-        rows = self._match_rows.index_select(0, pick).reshape(-1)
-        t = self._dataset_tensors()
-        return t["observations"].index_select(0, rows), t["actions"].index_select(0, rows), self._match_costs.index_select(0, pick)
-
-    @staticmethod
-    def matched_episode_cost(gaps: th.Tensor, episode_cost: th.Tensor) -> np.ndarray:
+    def matched_episode_cost(self, executed: th.Tensor, data_actions: th.Tensor, episode_cost: th.Tensor) -> np.ndarray:
         """The policy's episode cost per constraint (K,) read off the data's own episodes, no
-        critic involved: each episode's cost (n, K) weighted by how closely the policy reproduces
-        its actions, ``exp(-g / h)`` with ``g`` (n,) the episode's mean squared gap between the
-        policy's action and the episode's own, in unit actions, at its sampled steps, and ``h`` the
-        ``MATCH_QUANTILE`` quantile of the gaps (a kernel about a tenth of the episodes wide: a
-        wider one pulls every reading toward the data's mean). A whole episode must be
-        reproduced: a policy that acts as a costly episode does at its states, but turns away
-        before the cost (so never reaches them), does not read that cost. The estimate stays
-        within the data's episode costs."""
-        w = th.exp(-gaps / th.quantile(gaps, MATCH_QUANTILE).clamp_min(1e-8))
+        critic involved: the batch rows' episode costs (B, K), each weighted by how closely the
+        policy's action ``executed`` (B, A) matches the data's there, ``exp(-d / h)`` with ``d``
+        the mean squared gap in unit actions and ``h`` its ``MATCH_QUANTILE`` quantile over the
+        batch (a kernel about a tenth of the batch wide: wider pulls every reading toward the
+        data's mean). A policy that acts as the costly episodes do reads their cost wherever its
+        critics would extrapolate; one that acts as all the data do reads the data's mean; the
+        estimate never leaves the range of the data's episode costs."""
+        d = (executed - data_actions).pow(2).mean(1)
+        w = th.exp(-d / th.quantile(d, MATCH_QUANTILE).clamp_min(1e-8))
         return ((w[:, None] * episode_cost).sum(0) / w.sum()).cpu().numpy()
 
     def _dataset_tensors(self) -> dict[str, th.Tensor]:
@@ -360,13 +345,14 @@ class OfflineAlgorithm(BaseAlgorithm):
                 "dones": as_t(dones),
             }
             self._initial_observations = as_t(ds.observations[self._start_rows])
-            traj = Trajectories.from_dataset(ds) if self.uses_returns_to_go or self.uses_episode_lengths else None
+            traj = Trajectories.from_dataset(ds) if self.uses_returns_to_go or self.uses_episode_totals else None
             if self.uses_returns_to_go:
                 cut = ds.timeouts[traj.starts + traj.lengths - 1]
                 self._tensors["reward_to_go"] = as_t(discounted_to_go(ds.rewards, traj, self.gamma, cut)[:, None])
                 self._tensors["cost_to_go"] = as_t(discounted_to_go(ds.costs, traj, self.gamma, cut))
-            if self.uses_episode_lengths:  # trajectories are consecutive runs of rows, in order
+            if self.uses_episode_totals:  # trajectories are consecutive runs of rows, in order
                 self._tensors["episode_length"] = as_t(np.repeat(traj.lengths, traj.lengths)[:, None])
+                self._tensors["episode_cost"] = as_t(np.repeat(traj.cost_returns, traj.lengths, axis=0))
         return self._tensors
 
     @property
@@ -418,7 +404,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         # The dataset stays on disk; its path, fingerprint and env id are kept for `diam eval`.
         return [*super()._excluded_save_params(), "dataset", "_sampler", "_uniform_sampler", "_tensors", "_trajectory_weights",
-                "_initial_observations", "_start_rows", "_match_rows", "_match_costs", "logged_means"]
+                "_initial_observations", "_start_rows", "logged_means"]
 
     def save(self, path, exclude=None, include=None) -> None:
         """SB3's ``save``, plus the plain-JSON metadata that :meth:`load` reads instead of pickles."""
