@@ -281,24 +281,3 @@ def test_bootstrapped_cost_heads_part_where_shared_ones_agree(tmp_path):
     assert loaded.cost_heads == "bootstrapped"
     with pytest.raises(Exception, match="cost_heads"):
         _model(ds, cost_limit=5.0, cost_heads="independent")
-
-
-def test_matched_cost_reads_the_cost_of_the_episodes_the_policy_acts_like():
-    """cost_estimate="matched" reads episode costs off the data, weighted by how closely the
-    executed candidate matches each row's action: on one-step episodes (reward = a1, cost 1 when
-    a1 > 0) a free policy learns a1 > 0, acts as the costly episodes do and reads nearly their
-    cost (1), where the data's mean is 0.5 and the critic-free estimate cannot leave [0, 1]."""
-    ds = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=2000, obs_dim=8,
-                             reward_dim=1, cost_above=0.0)
-    model = _model(ds, cost_limit=1e6, cost_estimate="matched")
-    model.learn(300)
-    assert model.predict(ds.observations[:200])[0][:, 1].mean() > 0.3  # it learned the costly side
-    read = model._last_logs["lagrangian/cost_estimate/cost"]
-    assert 0.8 < read <= 1.0, read
-    # the kernel itself: a policy acting as the costly rows do reads their cost, one acting as
-    # every row does reads the mean
-    data = th.as_tensor([[0.0, 0.5], [0.0, -0.5], [0.0, 0.6], [0.0, -0.6]])
-    cost = th.as_tensor([[1.0], [0.0], [1.0], [0.0]])
-    costly = th.as_tensor([[0.0, 0.55]]).expand(4, -1)
-    assert model.matched_episode_cost(costly, data, cost)[0] > 0.9
-    assert model.matched_episode_cost(data, data, cost)[0] == pytest.approx(0.5)

@@ -408,10 +408,6 @@ COST_ESTIMATES = (
     # Cost heads that each fit their own bootstrap resample and next values (issue 32, cause 2):
     # their spread, read through the pessimistic mix, grows where the policy leaves the data.
     Method("DIAM bootstrapped cost heads", "bcq-lag", "diam", _SAFE_SUPPORT, _revision_1(("cost_heads", "bootstrapped"))),
-    # The defaults (the paper's flow) with no critic in the estimate: the data's episode costs
-    # weighted by how closely the executed candidate matches each row's action, where the
-    # relative estimate read 0.09-0.48 of the measured cost (CarCircle, BallRun).
-    Method("DIAM matched", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "matched"),)),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -496,15 +492,14 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="estimates",
             title="Cost estimates: does BCQ-Lag read its own policy's cost?",
-            description="BCQ-Lag on DIAM weights with twelve ways of estimating its policy's episode cost (revision 1: "
+            description="BCQ-Lag on DIAM weights with eleven ways of estimating its policy's episode cost (the default: "
             "the executed candidate's value under costliest-candidate targets; 'relative': the weighted data's exact cost "
             "plus the critic's gap between the executed and the data's action; 'initial': the value at the first states; "
             "'all-critics': critics on every transition; 'full-support': the paper's data flow, Gibbs weights on every "
-            "trajectory; 'margin 0.75': that flow with its multipliers aiming at 0.75 of the limit (revision 2, the defaults); "
-            "'all-critics costliest': revision 1's targets on every transition; 'reward scale 0.1': OSRL's units for the PID gains; "
-            "'bootstrapped cost heads': each cost head on its own resample of the data and its own next values; 'matched': the "
-            "defaults with the data's episode costs weighted by how closely the executed candidate matches each row's action), "
-            "on the one-agent-per-limit data, 20 episodes per seed.",
+            "trajectory; 'margin 0.75': that flow with its multipliers aiming at 0.75 of the limit; 'all-critics costliest': the "
+            "default's targets on every transition; 'reward scale 0.1': OSRL's units for the PID gains; 'bootstrapped cost "
+            "heads': each cost head on its own resample of the data and its own next values), on the "
+            "one-agent-per-limit data, 20 episodes per seed.",
             tasks=BULLET,
             methods=COST_ESTIMATES,
             layout="model",

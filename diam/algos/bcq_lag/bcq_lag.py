@@ -83,10 +83,6 @@ class BCQLag(OfflineAlgorithm):
         candidate and the data's action on the weighted batch's states (the
         performance-difference identity, ``OfflineAlgorithm.relative_episode_cost``): only a
         difference of two actions at the data's own states is read from the critic (default).
-        "matched": no critic: the critic batch's episode costs weighted by how closely the
-        executed candidate matches the data's action at each row
-        (``OfflineAlgorithm.matched_episode_cost``), so a policy that acts as the costly episodes
-        do reads their cost.
     :param pessimistic_cost_mix: the cost critics' soft clipped double Q puts ``lmbda`` on the max
         of the pair (pessimistic for a cost) instead of the min (BCQ's mix, pessimistic for a
         reward, optimistic for a cost)
@@ -118,7 +114,7 @@ class BCQLag(OfflineAlgorithm):
                    "tau": UNIT, "vae_beta": NONNEGATIVE, "lagrangian_update_every": COUNT,
                    "target_action": choice("separate", "lagrangian", "auto"), "reward_scale": POSITIVE,
                    "cost_scale": POSITIVE, "max_multiplier": POSITIVE,
-                   "cost_estimate": choice("executed", "initial", "critic", "relative", "matched"),
+                   "cost_estimate": choice("executed", "initial", "critic", "relative"),
                    "limit_fraction": Rule(0.0, 1.0, low_open=True), "cost_heads": choice("shared", "bootstrapped")}
     limit_fraction: float = 1.0  # (models saved before it existed load at 1)
     cost_heads: str = "shared"  # (likewise)
@@ -249,25 +245,11 @@ class BCQLag(OfflineAlgorithm):
         mixed reward values (B, m), mixed cost values (K, B, m), the index (B, 1) of the candidate
         the policy executes (best by Q_r - lambda.Q_c, as ``predict`` picks), its cost values
         (K, B, 1) and every cost head's own values (K, H, B, m)."""
-        mixed_r, mixed_c, best, q_c, _ = self._scored_candidates(states)
-        return mixed_r, mixed_c, best, _executed(mixed_c, best), q_c
-
-    def _scored_candidates(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
-        """:meth:`_candidates`' values (B, m), (K, B, m), the executed index (B, 1), the heads'
-        values (K, H, B, m), and the candidates themselves in unit actions (B, m, A)."""
         pol, b, m = self.policy, states.shape[0], self.n_action_samples
-        actions, mixed_r, mixed_c, q_c = pol.candidate_values(states.repeat_interleave(m, 0))
+        _, mixed_r, mixed_c, q_c = pol.candidate_values(states.repeat_interleave(m, 0))
         mixed_r, mixed_c = mixed_r.view(b, m), mixed_c.view(self.n_costs, b, m)
         best = (mixed_r - (pol.multipliers[:, None, None] * mixed_c).sum(0)).argmax(1, keepdim=True)
-        return mixed_r, mixed_c, best, q_c.view(self.n_costs, -1, b, m), actions.view(b, m, -1)
-
-    def _matched_cost(self, batch: OfflineBatch, unit_actions: th.Tensor) -> np.ndarray:
-        """The "matched" estimate on ``batch`` (the critics' batch: every transition with
-        ``critic_data="all"``): the executed candidate at its states against the data's actions."""
-        with th.no_grad():
-            *_, best, _, candidates = self._scored_candidates(batch.observations)
-            executed = candidates.gather(1, best[:, :, None].expand(-1, -1, candidates.shape[-1])).squeeze(1)
-        return self.matched_episode_cost(executed, unit_actions, batch.episode_cost)
+        return mixed_r, mixed_c, best, _executed(mixed_c, best), q_c.view(self.n_costs, -1, b, m)
 
     def episode_cost_at(self, states: th.Tensor) -> np.ndarray:
         """The episode cost per constraint (K,) that the multipliers read on ``states``: the target
@@ -393,8 +375,6 @@ class BCQLag(OfflineAlgorithm):
             cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), "critic", self.cost_scale)
         elif self.cost_estimate == "relative":
             cost_now = self._relative_cost(batch, unit_actions)
-        elif self.cost_estimate == "matched":
-            cost_now = self._matched_cost(cb, c_actions)
         elif self.cost_estimate == "executed" and cb is batch:  # the targets' forward already has it
             cost_now = self.estimated_episode_cost(executed_c.squeeze(-1), "executed", self.cost_scale)
         else:  # the first states, or the weighted data's next states when the critics saw all data

@@ -60,10 +60,6 @@ def learning_rate_schedule(value: Any) -> Any:
     return value
 
 
-# The "matched" cost estimate's kernel width, as a quantile of the batch's action gaps.
-MATCH_QUANTILE = 0.1
-
-
 @dataclass
 class OfflineBatch:
     """A minibatch of transitions as float32 tensors; ``costs`` is (B, K), ``dones`` is (B, 1)."""
@@ -78,10 +74,8 @@ class OfflineBatch:
     # (``uses_returns_to_go``): (B, 1) and (B, K).
     reward_to_go: th.Tensor | None = None
     cost_to_go: th.Tensor | None = None
-    # Length (B, 1) and cost return (B, K) of each row's episode, present when the learner asks
-    # (``uses_episode_totals``).
+    # Length (B, 1) of each row's episode, present when the learner asks (``uses_episode_lengths``).
     episode_length: th.Tensor | None = None
-    episode_cost: th.Tensor | None = None
     # The rows' transition indices in the dataset (B,), for what a learner keeps per transition.
     index: th.Tensor | None = None
 
@@ -161,10 +155,9 @@ class OfflineAlgorithm(BaseAlgorithm):
     critic_data_rule = {"critic_data": choice("weighted", "all")}
 
     @property
-    def uses_episode_totals(self) -> bool:
-        """Every batch carries ``episode_length`` and ``episode_cost`` (for the "relative" and
-        "matched" cost estimates)."""
-        return getattr(self, "cost_estimate", None) in ("relative", "matched")
+    def uses_episode_lengths(self) -> bool:
+        """Every batch carries ``episode_length`` (for the "relative" cost estimate)."""
+        return getattr(self, "cost_estimate", None) == "relative"
 
     @property
     def uses_returns_to_go(self) -> bool:
@@ -318,19 +311,6 @@ class OfflineAlgorithm(BaseAlgorithm):
         gap = ((q_policy - q_data) * lengths.T).mean(1).cpu().numpy() / cost_scale
         return np.asarray(self.weighted_episode_cost) + gap
 
-    def matched_episode_cost(self, executed: th.Tensor, data_actions: th.Tensor, episode_cost: th.Tensor) -> np.ndarray:
-        """The policy's episode cost per constraint (K,) read off the data's own episodes, no
-        critic involved: the batch rows' episode costs (B, K), each weighted by how closely the
-        policy's action ``executed`` (B, A) matches the data's there, ``exp(-d / h)`` with ``d``
-        the mean squared gap in unit actions and ``h`` its ``MATCH_QUANTILE`` quantile over the
-        batch (a kernel about a tenth of the batch wide: wider pulls every reading toward the
-        data's mean). A policy that acts as the costly episodes do reads their cost wherever its
-        critics would extrapolate; one that acts as all the data do reads the data's mean; the
-        estimate never leaves the range of the data's episode costs."""
-        d = (executed - data_actions).pow(2).mean(1)
-        w = th.exp(-d / th.quantile(d, MATCH_QUANTILE).clamp_min(1e-8))
-        return ((w[:, None] * episode_cost).sum(0) / w.sum()).cpu().numpy()
-
     def _dataset_tensors(self) -> dict[str, th.Tensor]:
         if self._tensors is None:
             ds = self.dataset
@@ -345,14 +325,13 @@ class OfflineAlgorithm(BaseAlgorithm):
                 "dones": as_t(dones),
             }
             self._initial_observations = as_t(ds.observations[self._start_rows])
-            traj = Trajectories.from_dataset(ds) if self.uses_returns_to_go or self.uses_episode_totals else None
+            traj = Trajectories.from_dataset(ds) if self.uses_returns_to_go or self.uses_episode_lengths else None
             if self.uses_returns_to_go:
                 cut = ds.timeouts[traj.starts + traj.lengths - 1]
                 self._tensors["reward_to_go"] = as_t(discounted_to_go(ds.rewards, traj, self.gamma, cut)[:, None])
                 self._tensors["cost_to_go"] = as_t(discounted_to_go(ds.costs, traj, self.gamma, cut))
-            if self.uses_episode_totals:  # trajectories are consecutive runs of rows, in order
+            if self.uses_episode_lengths:  # trajectories are consecutive runs of rows, in order
                 self._tensors["episode_length"] = as_t(np.repeat(traj.lengths, traj.lengths)[:, None])
-                self._tensors["episode_cost"] = as_t(np.repeat(traj.cost_returns, traj.lengths, axis=0))
         return self._tensors
 
     @property
