@@ -14,8 +14,8 @@ from typing import Any, Callable
 
 from diam.bench.executors import Executor, iter_specs
 from diam.bench.experiments import Experiment, Overrides, Scale, learner_default
-from diam.bench.keys import learner_key_params, weigh_key_params
 from diam.bench.jobs import MODEL_FILE, JobSpec, artifacts_present, cached_result, earlier_build, job_dir, parse_json, warn_damaged
+from diam.bench.keys import learner_key_params, weigh_key_params
 from diam.bench.settings import DEFAULT_CACHE  # noqa: F401  (the one home, re-exported)
 from diam.checks import is_names
 from diam.errors import DiamError

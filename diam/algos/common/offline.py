@@ -134,7 +134,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     defaults_revision: int = 0
     # Where a revision only changed default values: (the revision before, its values of the
     # settings changed since). `diam bench` then keys a job by that revision's spelling of what it
-    # trains, so the results of settings a change leaves alone stay cached (diam.bench.runner).
+    # trains, so the results of settings a change leaves alone stay cached (diam.bench.keys).
     defaults_before: tuple[int, dict[str, Any]] | None = None
     # Learners whose critics warm up on Monte-Carlo returns-to-go before TD learning take a
     # ``critic_warmup_steps`` argument (None: ``min(DEFAULT_CRITIC_WARMUP, first learn / 6)``, 0:
