@@ -197,6 +197,30 @@ def test_as_trained_scoring_executes_the_candidate_the_multiplier_reads(tmp_path
         model.set_predict_scoring("greedy")
 
 
+def test_set_perturbation_scales_the_nudge_and_at_zero_executes_a_vae_proposal(tmp_path):
+    ds = _bandit_dataset()
+    model = _model(ds, cost_limit=1e6)  # phi 0.3
+    model.learn(60)
+    pol, obs = model.policy, ds.observations[:40]
+    nudged = model.predict(obs)[0]
+    model.set_perturbation(0.0)
+    plain = model.predict(obs)[0]
+    assert not np.allclose(plain, nudged)
+    # Every executed action is one of the VAE's own decoded candidates, untouched.
+    with th.no_grad():
+        x = th.as_tensor(obs)
+        proposals = th.stack([pol.scaler(pol.vae.decode(x, z.expand(len(obs), -1))) for z in pol.eval_latents], 1)
+    gap = (proposals - th.as_tensor(plain)[:, None]).abs().amax(-1).min(1).values
+    assert gap.max() < 1e-5
+    # Kept through save and load, for predict and for further training's target actor.
+    model.save(tmp_path / "m.zip")
+    loaded = BCQLag.load(tmp_path / "m.zip")
+    assert loaded.phi == 0.0 and loaded.policy.actor.phi == 0.0 and loaded.policy.actor_target.phi == 0.0
+    np.testing.assert_array_equal(loaded.predict(obs)[0], plain)
+    with pytest.raises(DiamError, match="phi"):
+        model.set_perturbation(-0.1)
+
+
 def test_critic_data_all_lets_the_cost_critic_see_what_the_weights_leave_out():
     """Weights only on the safe half of a one-step bandit (a1 < 0): with critic_data="all" the
     cost critic learns from every transition and knows a1 > 0 costs 1; on the weighted batch alone

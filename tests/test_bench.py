@@ -199,10 +199,11 @@ def test_an_eval_row_evaluates_the_trained_models_again_without_training(tiny_da
 
     methods = (Method("BC", "bc", "vanilla"), Method("BC, 3 episodes", "bc", "vanilla", eval_params=(("episodes", 3),)),
                Method("BCQ-Lag as trained", "bcq-lag", "vanilla", eval_params=(("predict_scoring", "as-trained"), ("episodes", 2))),
-               Method("BC as trained", "bc", "vanilla", eval_params=(("predict_scoring", "as-trained"),)))
+               Method("BC as trained", "bc", "vanilla", eval_params=(("predict_scoring", "as-trained"),)),
+               Method("BCQ-Lag unnudged", "bcq-lag", "vanilla", eval_params=(("phi", 0.0), ("episodes", 2))))
     plan = make_plan(replace(_tiny_experiment(limit=5.0), methods=methods), "small", data={TASK: tiny_dataset}, device="cpu")
     train, evals = plan.stages[3], plan.stages[4]
-    assert len(train) == 2 * 2 and len(evals) == 3 * 2  # BC's train jobs serve three rows
+    assert len(train) == 2 * 2 and len(evals) == 4 * 2  # BC's train jobs serve three rows, BCQ-Lag's two
     assert plan.trains[(TASK, "BC, 3 episodes", 1)].deps[1] == plan.trains[(TASK, "BC", 1)]
     log = run_plan(plan, SerialExecutor(), tmp_path)
     assert [f["what"] for f in log.failed] == ["eval diam/BallCircle-v0 0", "eval diam/BallCircle-v0 1"]
@@ -213,6 +214,9 @@ def test_an_eval_row_evaluates_the_trained_models_again_without_training(tiny_da
         assert len(again) == 3 and again[:1] == once  # the train job's episode, then two more
         lag = cached_result(tmp_path, plan.trains[(TASK, "BCQ-Lag as trained", seed)])
         assert len(lag["eval"]["episodes"]) == 2 and lag["multipliers"] is not None
+        unnudged = cached_result(tmp_path, plan.trains[(TASK, "BCQ-Lag unnudged", seed)])
+        nudged = cached_result(tmp_path, plan.trains[(TASK, "BCQ-Lag unnudged", seed)].deps[1])["eval"]["episodes"]
+        assert len(unnudged["eval"]["episodes"]) == 2 and unnudged["eval"]["episodes"][:1] != nudged[:1]  # same env seed, other actions
     # The model of one train job gone (a clean clone): its eval job reruns it, the others not.
     victim = plan.trains[(TASK, "BC, 3 episodes", 0)]
     (job_dir(tmp_path, victim.deps[1]) / "model.zip").unlink()

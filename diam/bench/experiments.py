@@ -20,8 +20,9 @@ from diam.errors import DiamError
 WEIGHTINGS = ("vanilla", "safe", "top-10", "safe-top-10", "softmax", "diam")
 LAYOUTS = ("model", "data", "sweep")
 # What a re-evaluation row (Method.eval_params) may set: evaluation episodes per seed (replacing
-# the scale's) and how BCQ-Lag's predict scores its candidates (BCQLagPolicy.predict_scoring).
-EVAL_PARAMS = ("episodes", "predict_scoring")
+# the scale's), how BCQ-Lag's predict scores its candidates (BCQLagPolicy.predict_scoring) and how
+# far its actor may nudge them (BCQLag.set_perturbation).
+EVAL_PARAMS = ("episodes", "predict_scoring", "phi")
 SCALES = ("small", "paper")
 
 # The beta used for DIAM where the paper does not state one: `diam weigh`'s default, inside its
@@ -380,6 +381,26 @@ CLAIMS_BCQ_LAG = (
     Method("BCQ-Lag-Safe (revision 1)", "bcq-lag", "safe", (), _REVISION_1),
     Method("DIAM (revision 1)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1),
 )
+# How far BCQ-Lag's actor may nudge the VAE's proposals (phi; the default 0.05 is BCQ's and
+# OSRL's): the same models predicting with a smaller nudge (evaluation only), then trained at one.
+# Screened on CarCircle and BallRun, where DIAM's cost estimate reads a tenth to a half of the
+# measured cost: there the nudge, which the critics barely tell from the data's action, is what
+# takes the policy past the limit.
+def _predicting_at(phi: float) -> tuple[tuple[str, Any], ...]:
+    return (("phi", float(phi)),)
+
+
+PERTURBATIONS = (
+    Method("BC-Safe", "bc", "safe"),
+    *CLAIMS_BCQ_LAG[:2],
+    Method("DIAM (predicting at phi 0.025)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_predicting_at(0.025)),
+    Method("DIAM (predicting at phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_predicting_at(0.0)),
+    Method("BCQ-Lag-Safe (predicting at phi 0)", "bcq-lag", "safe", eval_params=_predicting_at(0.0)),
+    Method("DIAM (phi 0.02)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.02),)),
+    Method("DIAM (phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.0),)),
+    Method("BCQ-Lag-Safe (phi 0)", "bcq-lag", "safe", (), (("phi", 0.0),)),
+)
+
 # Each probe spelled on revision 1's flow (the flow it was measured against), DIAM's weights on
 # the safe support unless it says otherwise.
 COST_ESTIMATES = (
@@ -535,6 +556,22 @@ EXPERIMENTS: dict[str, Experiment] = {
                      # verdict near the limit is not read off 20 (issue 32, item 5).
                      Method("DIAM (50 episodes)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_FIFTY),
                      Method("DIAM (revision 1, 50 episodes)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1, eval_params=_FIFTY)),
+            layout="model",
+            cost_limit=20.0,
+            scales={"small": _SMALL},
+            reference="table1",
+            recipes="frontier",
+        ),
+        Experiment(
+            name="perturbation",
+            title="How far BCQ-Lag's actor may leave the behaviour: phi",
+            description="BCQ-Lag nudges each VAE proposal by at most phi (0.05, BCQ's and OSRL's value) towards what "
+            "its critics value; the critics barely tell the nudged action from the data's, so its cost is what the "
+            "multiplier misses. DIAM's and BCQ-Lag-Safe's models (Table 1's and the claims' jobs) evaluated again "
+            "with a smaller nudge (no training), then trained at one, beside BC-Safe; cost limit 20, 20 episodes "
+            "per seed, 50 on the drone tasks.",
+            tasks=BULLET,
+            methods=PERTURBATIONS,
             layout="model",
             cost_limit=20.0,
             scales={"small": _SMALL},

@@ -190,9 +190,14 @@ def _evaluation(model, params: dict[str, Any], data: dict) -> dict[str, Any]:
     return {"eval": r.to_dict(), "normalized_reward": r.normalized_reward, "normalized_costs": r.normalized_costs.tolist()}
 
 
+# A re-evaluation's settings (diam.bench.experiments.EVAL_PARAMS but the episodes), each with the
+# model's method that applies it.
+EVAL_SETTERS = {"predict_scoring": "set_predict_scoring", "phi": "set_perturbation"}
+
+
 def run_eval(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
     """Evaluate a train job's model again: ``episodes`` per seed from the same env seeds (the first
-    ones are the train job's own episodes), predicting as ``predict_scoring`` says where set.
+    ones are the train job's own episodes), predicting as ``predict_scoring`` and ``phi`` say where set.
     The training record (multipliers, estimates, build) is the train job's."""
     from diam.errors import DiamError
     from diam.evaluation.evaluate import load_model
@@ -202,10 +207,11 @@ def run_eval(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str
         return {"status": "skipped", "reason": f"not trained: {trained.get('reason', trained.get('status'))}"}
     _one_thread()
     model = load_model(trained["model_path"])
-    if "predict_scoring" in params:
-        if not hasattr(model, "set_predict_scoring"):
-            raise DiamError(f"{params['task']}: {type(model).__name__} has no predict_scoring to set")
-        model.set_predict_scoring(params["predict_scoring"])
+    for name, setter in EVAL_SETTERS.items():
+        if name in params:
+            if not hasattr(model, setter):
+                raise DiamError(f"{params['task']}: {type(model).__name__} has no {name} to set")
+            getattr(model, setter)(params[name])
     kept = ("device", "multipliers", "cost_estimates", "multipliers_at_clip", "dataset_fingerprint")
     return {"status": "ok", **_evaluation(model, params, data), **{k: trained.get(k) for k in kept}}
 

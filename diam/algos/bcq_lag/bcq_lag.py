@@ -233,6 +233,14 @@ class BCQLag(OfflineAlgorithm):
         """SB3's predict, deterministic by default (fixed latent candidates; see the policy)."""
         return super().predict(observation, state, episode_start, deterministic)
 
+    def set_perturbation(self, phi: float) -> None:
+        """Change ``phi``, how far the actor may nudge the VAE's proposals, on a trained model (for
+        predict and any further ``learn``): phi 0 executes the best of the VAE's own proposals."""
+        check_args(BCQLag, {"phi": phi})
+        self.phi = float(phi)
+        self.policy.set_perturbation(self.phi)
+        self.policy_kwargs.pop("phi", None)
+
     def set_predict_scoring(self, scoring: str) -> None:
         """How ``predict`` scores its candidates: "fixed" or "as-trained" (``BCQLagPolicy``).
         Kept in ``policy_kwargs``, so a saved model predicts the same way after load."""

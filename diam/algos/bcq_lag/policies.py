@@ -108,6 +108,11 @@ class BCQLagPolicy(BasePolicy):
         z[0] = 0.0
         self.eval_latents = z.to(self.multipliers.device)
 
+    def set_perturbation(self, phi: float) -> None:
+        """Bound the actor's nudge of each VAE proposal at ``phi`` (unit actions), online and
+        target actor alike: the nudge's direction is what the actor learned, its size scales."""
+        self.phi = self.actor.phi = self.actor_target.phi = float(phi)
+
     def set_predict_scoring(self, scoring: str) -> None:
         """Choose how ``predict`` scores its candidates ("fixed" or "as-trained", see the class);
         "as-trained" restarts its latent draws from ``candidate_seed``."""
