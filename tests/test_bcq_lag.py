@@ -192,6 +192,7 @@ def test_as_trained_scoring_executes_the_candidate_the_multiplier_reads(tmp_path
     model.save(tmp_path / "m.zip")
     loaded = BCQLag.load(tmp_path / "m.zip")
     assert loaded.policy.predict_scoring == "as-trained"
+    assert "predict_scoring" not in SMALL  # the caller's policy_kwargs are not written to
     np.testing.assert_allclose(loaded.predict(obs)[0], chosen, atol=1e-6)
     with pytest.raises(DiamError, match="predict_scoring"):
         model.set_predict_scoring("greedy")
@@ -217,6 +218,11 @@ def test_set_perturbation_scales_the_nudge_and_at_zero_executes_a_vae_proposal(t
     loaded = BCQLag.load(tmp_path / "m.zip")
     assert loaded.phi == 0.0 and loaded.policy.actor.phi == 0.0 and loaded.policy.actor_target.phi == 0.0
     np.testing.assert_array_equal(loaded.predict(obs)[0], plain)
+    # Training on at phi 0 has no nudge to learn: the actor is left as it was.
+    before = [p.clone() for p in loaded.policy.actor.parameters()]
+    loaded.set_dataset(ds)
+    loaded.learn(10)
+    assert all(th.equal(a, b) for a, b in zip(before, loaded.policy.actor.parameters()))
     with pytest.raises(DiamError, match="phi"):
         model.set_perturbation(-0.1)
 

@@ -239,13 +239,13 @@ class BCQLag(OfflineAlgorithm):
         check_args(BCQLag, {"phi": phi})
         self.phi = float(phi)
         self.policy.set_perturbation(self.phi)
-        self.policy_kwargs.pop("phi", None)
+        self.policy_kwargs = {k: v for k, v in self.policy_kwargs.items() if k != "phi"}
 
     def set_predict_scoring(self, scoring: str) -> None:
         """How ``predict`` scores its candidates: "fixed" or "as-trained" (``BCQLagPolicy``).
         Kept in ``policy_kwargs``, so a saved model predicts the same way after load."""
         self.policy.set_predict_scoring(scoring)
-        self.policy_kwargs["predict_scoring"] = scoring
+        self.policy_kwargs = {**self.policy_kwargs, "predict_scoring": scoring}  # (a new dict: never the caller's)
 
     # ---------------------------------------------------------------- train
     def _candidates(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
@@ -358,21 +358,24 @@ class BCQLag(OfflineAlgorithm):
         # 3) all critics in one batched forward/backward (loss summed over members)
         sq, _ = self._fit_critics(c_obs, c_actions, self._member_targets(y_r, y_c), cb.index)
 
-        # 4) actor on the Lagrangian (critics frozen so no weight gradients are computed for them)
+        # 4) actor on the Lagrangian (critics frozen so no weight gradients are computed for them);
+        # at phi 0 there is no nudge to learn, and the critics' view of a VAE sample stands in.
         for p in self._ensemble_params:
             p.requires_grad_(False)
         with th.no_grad():
             sampled = pol.vae.decode(obs)
         actions = pol.actor(obs, sampled)
-        q_pi_r, q_pi_c = pol.split_q(pol.critic(obs, actions))
-        q_r = q_pi_r.min(0).values.mean()
-        q_pi_c_states = q_pi_c.max(1).values  # (K, B): the pessimistic cost head per state
-        q_c = q_pi_c_states.mean(1)  # (K,)
-        lam = pol.multipliers
-        actor_loss = -(q_r - (lam * q_c).sum()) / (1.0 + lam.sum())
-        pol.optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        pol.optimizer.step()
+        with th.set_grad_enabled(self.phi > 0):
+            q_pi_r, q_pi_c = pol.split_q(pol.critic(obs, actions))
+            q_r = q_pi_r.min(0).values.mean()
+            q_pi_c_states = q_pi_c.max(1).values  # (K, B): the pessimistic cost head per state
+            q_c = q_pi_c_states.mean(1)  # (K,)
+            lam = pol.multipliers
+            actor_loss = -(q_r - (lam * q_c).sum()) / (1.0 + lam.sum())
+        if self.phi > 0:
+            pol.optimizer.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            pol.optimizer.step()
         for p in self._ensemble_params:
             p.requires_grad_(True)
 

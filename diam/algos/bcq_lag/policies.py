@@ -26,6 +26,8 @@ class PerturbationActor(nn.Module):
         self.net = mlp(obs_dim + act_dim, act_dim, hidden, squash_output=True)
 
     def forward(self, obs: th.Tensor, unit_actions: th.Tensor) -> th.Tensor:
+        if self.phi == 0.0:  # no nudge: the proposals as they are, without the network's forward
+            return unit_actions.clamp(-1.0, 1.0)
         nudge = self.phi * self.net(th.cat([obs, unit_actions], dim=-1))
         return (unit_actions + nudge).clamp(-1.0, 1.0)
 
