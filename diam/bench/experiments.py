@@ -398,6 +398,7 @@ PERTURBATIONS = (
     Method("BCQ-Lag-Safe (predicting at phi 0)", "bcq-lag", "safe", eval_params=_predicting_at(0.0)),
     Method("DIAM (phi 0.02)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.02),)),
     Method("DIAM (phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.0),)),
+    Method("BCQ-Lag-Safe (phi 0.02)", "bcq-lag", "safe", (), (("phi", 0.02),)),
     Method("BCQ-Lag-Safe (phi 0)", "bcq-lag", "safe", (), (("phi", 0.0),)),
 )
 
