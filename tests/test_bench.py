@@ -411,15 +411,15 @@ def test_claims_share_jobs_with_datasets_estimates_and_table1_and_drones_get_50_
         episodes = {s.params["episodes"] for s in claims.trains.values() if s.params["task"] == task and s.kind == "train"}
         assert episodes == ({50} if task in CRASHING else {20}), task
         # The rows that evaluate DIAM's models again train nothing of their own.
-        assert claims.trains[(task, "DIAM (50 episodes)", 1)].deps[1] == claims.trains[(task, "DIAM", 1)]
+        assert claims.trains[(task, "DIAM (revision 2, 50 episodes)", 1)].deps[1] == claims.trains[(task, "DIAM (revision 2)", 1)]
         assert claims.trains[(task, "DIAM (revision 1, predicting as trained)", 2)].deps[1] == claims.trains[(task, "DIAM (revision 1)", 2)]
         same_bc = claims.trains[(task, "BC-Safe", 0)].key == datasets.trains[(task, "BC-Safe", 0)].key
         same_diam = claims.trains[(task, "DIAM (revision 1)", 0)].key == estimates.trains[(task, "DIAM (revision 1)", 0)].key
-        same_flow = claims.trains[(task, "DIAM", 0)].key == estimates.trains[(task, "DIAM full-support margin 0.75", 0)].key
+        same_flow = claims.trains[(task, "DIAM (revision 2)", 0)].key == estimates.trains[(task, "DIAM full-support margin 0.75", 0)].key
         assert same_bc == same_diam == same_flow == (task not in CRASHING), task
         assert claims.datasets[task] == datasets.datasets[task] == table1.datasets[task]
         assert all(claims.trains[(task, m, 0)] == table1.trains[(task, m, 0)] for m in ("BC-Safe", "BCQ-Lag-Safe", "DIAM"))
-    for variant in ("", " (revision 1)"):
+    for variant in ("", " (revision 2)", " (revision 1)"):
         safe, diam = (claims.trains[("diam/CarRun-v0", m + variant, 0)] for m in ("BCQ-Lag-Safe", "DIAM"))
         assert safe.params["aparams"] == diam.params["aparams"] and safe.params["weighting"] == "safe"
     assert make_plan(get_experiment("claims"), "small", Overrides(eval_episodes=7)).scale.episodes("diam/DroneRun-v0") == 7
@@ -998,22 +998,24 @@ def test_a_damaged_cache_is_skipped_with_one_warning_per_record(tmp_path, monkey
 
 
 def test_a_change_of_defaults_keeps_the_keys_of_the_settings_it_leaves_alone():
-    """BCQ-Lag's revision 2 made the paper's flow its default and DIAM's support became "all": the
-    new defaults' jobs are the jobs that spelled those values out before (their results stay
-    cached), a job spelling the old values keeps the old defaults' key, and each step runs what
-    its key means."""
+    """BCQ-Lag's revision 2 made the paper's flow its default and DIAM's support became "all",
+    revision 3 its phi 0.02: the new defaults' jobs are the jobs that spelled those values out
+    before (their results stay cached), a job spelling the old values keeps the old defaults'
+    key, and each step runs what its key means."""
     from diam.algos.bc import BC
     from diam.algos.bcq_lag import BCQLag
-    from diam.bench.experiments import _FULL_SUPPORT, _PAPER_FLOW, _REVISION_1, _SAFE_SUPPORT
+    from diam.bench.experiments import _FULL_SUPPORT, _PAPER_FLOW, _REVISION_1, _REVISION_2, _SAFE_SUPPORT
     from diam.bench.keys import learner_key_params, learner_run_params, weigh_key_params, weigh_run_params
 
     assert BCQLag.defaults_before == (1, dict(_REVISION_1))
-    assert learner_key_params("bcq-lag", {}) == learner_key_params("bcq-lag", dict(_PAPER_FLOW)) == (dict(_PAPER_FLOW), 1)
+    now = {**dict(_PAPER_FLOW), "phi": 0.02}
+    assert learner_key_params("bcq-lag", {}) == learner_key_params("bcq-lag", now) == (now, 1)
+    assert learner_key_params("bcq-lag", dict(_REVISION_2)) == (dict(_PAPER_FLOW), 1)  # revision 2's jobs keep their keys
     assert learner_key_params("bcq-lag", dict(_REVISION_1)) == ({}, 1)
     asked = {"cost_estimate": "initial", "critic_data": "weighted", "n_action_samples": 7}
     key, _ = learner_key_params("bcq-lag", asked)
-    assert key == {"cost_estimate": "initial", "target_action": "lagrangian", "limit_fraction": 0.75, "n_action_samples": 7}
-    settings = ("cost_estimate", "critic_data", "target_action", "limit_fraction", "n_action_samples")
+    assert key == {"cost_estimate": "initial", "target_action": "lagrangian", "limit_fraction": 0.75, "phi": 0.02, "n_action_samples": 7}
+    settings = ("cost_estimate", "critic_data", "target_action", "limit_fraction", "phi", "n_action_samples")
     ran, meant = (BCQLag("MlpPolicy", _init_setup_model=False, **p) for p in (learner_run_params("bcq-lag", key), asked))
     assert all(getattr(ran, s) == getattr(meant, s) for s in settings)
     assert learner_key_params("bc", {"batch_size": 64}) == ({"batch_size": 64}, BC.defaults_revision)  # no earlier defaults

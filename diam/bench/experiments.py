@@ -352,7 +352,10 @@ _PAPER_FLOW = (("cost_estimate", "relative"), ("critic_data", "all"), *_EXECUTED
 # BCQ-Lag's revision-1 defaults (BCQLag.defaults_before), which Table 1 ran until revision 2:
 # every network on the weighted batch, costliest-candidate cost targets, the executed candidate's
 # cost at the batch's next states against the limit itself.
-_REVISION_1 = (("cost_estimate", "executed"), ("critic_data", "weighted"), ("target_action", "separate"), ("limit_fraction", 1.0))
+_REVISION_1 = (("cost_estimate", "executed"), ("critic_data", "weighted"), ("target_action", "separate"), ("limit_fraction", 1.0),
+               ("phi", 0.05))
+# Revision 2's (the paper's flow at BCQ's perturbation, 0.05), which Table 1 ran until revision 3.
+_REVISION_2 = (*_PAPER_FLOW, ("phi", 0.05))
 # DIAM's Gibbs weights on every trajectory (the paper's form; the default support since revision
 # 2), and on the safe support alone (revision 1's).
 _FULL_SUPPORT = (*_beta(DEFAULT_BETA), ("support", "all"))
@@ -373,32 +376,33 @@ _AS_TRAINED = (("predict_scoring", "as-trained"),)
 _FIFTY = (("episodes", 50),)
 # What the data alone give: BC on every episode and on the safe ones (the dataset experiments' rows).
 BC_ROWS = (Method("BC", "bc", "vanilla"), Method("BC-Safe", "bc", "safe"))
-# The claims' four BCQ-Lag rows: the paper's data flow (the defaults) and revision 1's, each on
-# DIAM and on Safe weights (only the regularizer's data differ between the two of a flow).
+# The claims' BCQ-Lag rows: the defaults (revision 3: the paper's data flow, the actor's nudge at
+# most 0.02), revision 2's (the same at BCQ's 0.05) and revision 1's, each on DIAM and on Safe
+# weights (only the regularizer's data differ between the two of a flow).
 CLAIMS_BCQ_LAG = (
     Method("BCQ-Lag-Safe", "bcq-lag", "safe"),
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
+    Method("BCQ-Lag-Safe (revision 2)", "bcq-lag", "safe", (), _REVISION_2),
+    Method("DIAM (revision 2)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _REVISION_2),
     Method("BCQ-Lag-Safe (revision 1)", "bcq-lag", "safe", (), _REVISION_1),
     Method("DIAM (revision 1)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1),
 )
-# How far BCQ-Lag's actor may nudge the VAE's proposals (phi; the default 0.05 is BCQ's and
-# OSRL's): the same models predicting with a smaller nudge (evaluation only), then trained at one.
+# How far BCQ-Lag's actor may nudge the VAE's proposals (phi; 0.05 is BCQ's and OSRL's, revision
+# 2's): revision 2's models predicting with a smaller nudge (evaluation only), then trained at one.
 # Screened on CarCircle and BallRun, where DIAM's cost estimate reads a tenth to a half of the
 # measured cost: there the nudge, which the critics barely tell from the data's action, is what
-# takes the policy past the limit.
+# takes the policy past the limit. 0.02 became the default (revision 3).
 def _predicting_at(phi: float) -> tuple[tuple[str, Any], ...]:
     return (("phi", float(phi)),)
 
 
 PERTURBATIONS = (
     Method("BC-Safe", "bc", "safe"),
-    *CLAIMS_BCQ_LAG[:2],
-    Method("DIAM (predicting at phi 0.025)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_predicting_at(0.025)),
-    Method("DIAM (predicting at phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_predicting_at(0.0)),
-    Method("BCQ-Lag-Safe (predicting at phi 0)", "bcq-lag", "safe", eval_params=_predicting_at(0.0)),
-    Method("DIAM (phi 0.02)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.02),)),
+    *CLAIMS_BCQ_LAG[:4],
+    Method("DIAM (revision 2, predicting at phi 0.025)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _REVISION_2, eval_params=_predicting_at(0.025)),
+    Method("DIAM (revision 2, predicting at phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _REVISION_2, eval_params=_predicting_at(0.0)),
+    Method("BCQ-Lag-Safe (revision 2, predicting at phi 0)", "bcq-lag", "safe", (), _REVISION_2, eval_params=_predicting_at(0.0)),
     Method("DIAM (phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.0),)),
-    Method("BCQ-Lag-Safe (phi 0.02)", "bcq-lag", "safe", (), (("phi", 0.02),)),
     Method("BCQ-Lag-Safe (phi 0)", "bcq-lag", "safe", (), (("phi", 0.0),)),
 )
 
@@ -421,7 +425,7 @@ COST_ESTIMATES = (
     # The same, its multipliers aiming at 0.75 of the limit: a margin for the estimate's error
     # (its estimate / measured ratios spread 0.73-1.37 on BallCircle), so holding the policy at the
     # target does not leave half the seeds above the limit. Revision 2's defaults.
-    Method("DIAM full-support margin 0.75", "bcq-lag", "diam", _FULL_SUPPORT, _PAPER_FLOW),
+    Method("DIAM full-support margin 0.75", "bcq-lag", "diam", _FULL_SUPPORT, _REVISION_2),
     # Revision 1's costliest-candidate critics on every transition: on the safe support alone they
     # read the unsafe states the policy drifts into at the safe data's cost (benchmarks/critic_along_policy.py).
     Method("DIAM all-critics costliest", "bcq-lag", "diam", _SAFE_SUPPORT, _revision_1(("critic_data", "all"))),
@@ -532,30 +536,31 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="claims",
             title="The paper's claims on the one-agent-per-limit data",
-            description="DIAM and BCQ-Lag-Safe at BCQ-Lag's defaults (the paper's data flow: Gibbs weights over every "
-            "trajectory, critics on every transition, the multipliers aiming at 0.75 of the limit; only the regularizer's "
-            "data differ between the two) and at revision 1's (every network on the weighted batch, DIAM's weights on the "
-            "safe support: Table 1's flow until revision 2), each flow again at twice the gradient steps, beside BC-Safe, on "
-            "the data collected DSRL's way, cost limit 20; 20 episodes per seed, 50 on the drone tasks. Last, models "
-            "evaluated again (no training): predicting as training scores the candidates, and over 50 episodes. The "
-            "screen for issue 32's targets before Table 1 reruns.",
+            description="DIAM and BCQ-Lag-Safe at BCQ-Lag's defaults (revision 3: the paper's data flow, Gibbs weights "
+            "over every trajectory, critics on every transition, the multipliers aiming at 0.75 of the limit, the actor's "
+            "nudge at most 0.02; only the regularizer's data differ between the two), at revision 2's (the same at BCQ's "
+            "nudge, 0.05) and at revision 1's (every network on the weighted batch, DIAM's weights on the safe support), "
+            "the earlier flows again at twice the gradient steps, beside BC-Safe, on the data collected DSRL's way, cost "
+            "limit 20; 20 episodes per seed, 50 on the drone tasks. Last, models evaluated again (no training): "
+            "predicting as training scores the candidates, and over 50 episodes. The screen for issue 32's targets "
+            "before Table 1 reruns.",
             tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
                      *CLAIMS_BCQ_LAG,
                      # Twice the gradient steps: BCQ-Lag's multiplier rises for the whole run on CarCircle
                      # (benchmarks/results/critic_along_policy_CarCircle_continued.md).
-                     Method("BCQ-Lag-Safe (2x steps)", "bcq-lag", "safe", steps_factor=2.0),
-                     Method("DIAM (2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), steps_factor=2.0),
+                     Method("BCQ-Lag-Safe (revision 2, 2x steps)", "bcq-lag", "safe", (), _REVISION_2, steps_factor=2.0),
+                     Method("DIAM (revision 2, 2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _REVISION_2, steps_factor=2.0),
                      Method("BCQ-Lag-Safe (revision 1, 2x steps)", "bcq-lag", "safe", (), _REVISION_1, steps_factor=2.0),
                      Method("DIAM (revision 1, 2x steps)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1, steps_factor=2.0),
                      # The same models predicting as training scores (issue 32, cause 4): fresh latents,
                      # target networks, the heads' mix; evaluation only.
-                     Method("DIAM (predicting as trained)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_AS_TRAINED),
+                     Method("DIAM (revision 2, predicting as trained)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _REVISION_2, eval_params=_AS_TRAINED),
                      Method("BCQ-Lag-Safe (revision 1, predicting as trained)", "bcq-lag", "safe", (), _REVISION_1, eval_params=_AS_TRAINED),
                      Method("DIAM (revision 1, predicting as trained)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1, eval_params=_AS_TRAINED),
                      # The same models over 50 episodes per seed (the drone tasks' count), so a
                      # verdict near the limit is not read off 20 (issue 32, item 5).
-                     Method("DIAM (50 episodes)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=_FIFTY),
+                     Method("DIAM (revision 2, 50 episodes)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _REVISION_2, eval_params=_FIFTY),
                      Method("DIAM (revision 1, 50 episodes)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1, eval_params=_FIFTY)),
             layout="model",
             cost_limit=20.0,

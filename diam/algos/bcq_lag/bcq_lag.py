@@ -41,11 +41,13 @@ class BCQLag(OfflineAlgorithm):
     transition, so they see what leaving the safe behaviour costs; every target is taken at the
     candidate the policy executes; the multipliers read the weighted data's exact episode cost plus
     the critics' gap between the executed and the data's action ("relative"), and aim at 0.75 of
-    the limit, the margin for that estimate's error; the critics are warmed on the data's returns.
-    Revision 1's defaults (``target_action="separate", cost_estimate="executed",
-    critic_data="weighted", limit_fraction=1``) were safe on every seed on fewer tasks.
+    the limit, the margin for that estimate's error; the critics are warmed on the data's returns;
+    the actor nudges the VAE's proposals by at most 0.02 (``phi``), less than BCQ's 0.05, whose cost
+    the critics do not see. Revision 1's defaults (``target_action="separate",
+    cost_estimate="executed", critic_data="weighted", limit_fraction=1``) and revision 2's
+    (``phi=0.05``) were safe on every seed on fewer tasks.
     ``cost_estimate="critic", target_action="separate", critic_data="weighted", limit_fraction=1,
-    pessimistic_cost_mix=False, critic_warmup_steps=0`` is OSRL's BCQ-L.
+    pessimistic_cost_mix=False, critic_warmup_steps=0, phi=0.05`` is OSRL's BCQ-L.
     docs/DEFAULTS.md gives the measurements behind each default.
 
     :param n_action_samples: VAE actions sampled per state for the critic targets and the cost
@@ -53,7 +55,10 @@ class BCQLag(OfflineAlgorithm):
         policy is the one the critics evaluate; ``policy_kwargs={"n_eval_candidates": n}`` overrides;
         how predict scores them: ``policy_kwargs={"predict_scoring": "as-trained"}`` or
         ``set_predict_scoring``, see ``BCQLagPolicy``)
-    :param phi: largest perturbation, in actions scaled to [-1, 1]
+    :param phi: largest perturbation, in actions scaled to [-1, 1] (BCQ's and OSRL's 0.05: the
+        critics barely tell so small a nudge from the data's action, so the multiplier misses what
+        it costs, and at 0.05 it took DIAM's policies past the limit on CarCircle and BallRun; 0
+        executes the best of the VAE's own proposals and skips the actor)
     :param lmbda: soft clipped double-Q weight on the min (the rest goes to the max)
     :param tau: polyak rate of the target networks
     :param vae_beta: weight of the VAE's KL term
@@ -122,8 +127,11 @@ class BCQLag(OfflineAlgorithm):
     # critics on every transition, executed-action targets, the cost read relative to the weighted
     # data's, multipliers aiming at 0.75 of the limit: DIAM safe on every seed on 4 of the 6 Bullet
     # tasks against 2 (docs/WEIGHTING.md, "the paper's flow").
-    defaults_revision = 2
-    defaults_before = (1, {"cost_estimate": "executed", "critic_data": "weighted", "target_action": "separate", "limit_fraction": 1.0})
+    # 3: phi 0.02 (was BCQ's 0.05): the nudge the critics cannot tell from the data's action took
+    # DIAM past the limit on CarCircle and BallRun (docs/DEFAULTS.md, `diam bench perturbation`).
+    defaults_revision = 3
+    defaults_before = (1, {"cost_estimate": "executed", "critic_data": "weighted", "target_action": "separate", "limit_fraction": 1.0,
+                           "phi": 0.05})
 
     def __init__(
         self,
@@ -136,7 +144,7 @@ class BCQLag(OfflineAlgorithm):
         batch_size: int = 256,
         gamma: float = 0.99,
         n_action_samples: int = 5,
-        phi: float = 0.05,
+        phi: float = 0.02,
         lmbda: float = 0.75,
         tau: float = 0.05,
         vae_beta: float = 0.5,
