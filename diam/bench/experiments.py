@@ -403,7 +403,6 @@ PERTURBATIONS = (
     Method("DIAM (revision 2, predicting at phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _REVISION_2, eval_params=_predicting_at(0.0)),
     Method("BCQ-Lag-Safe (revision 2, predicting at phi 0)", "bcq-lag", "safe", (), _REVISION_2, eval_params=_predicting_at(0.0)),
     Method("DIAM (phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.0),)),
-    Method("BCQ-Lag-Safe (phi 0)", "bcq-lag", "safe", (), (("phi", 0.0),)),
 )
 
 # Each probe spelled on revision 1's flow (the flow it was measured against), DIAM's weights on
@@ -571,11 +570,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="perturbation",
             title="How far BCQ-Lag's actor may leave the behaviour: phi",
-            description="BCQ-Lag nudges each VAE proposal by at most phi (0.05, BCQ's and OSRL's value) towards what "
-            "its critics value; the critics barely tell the nudged action from the data's, so its cost is what the "
-            "multiplier misses. DIAM's and BCQ-Lag-Safe's models (Table 1's and the claims' jobs) evaluated again "
-            "with a smaller nudge (no training), then trained at one, beside BC-Safe; cost limit 20, 20 episodes "
-            "per seed, 50 on the drone tasks.",
+            description="BCQ-Lag nudges each VAE proposal by at most phi towards what its critics value; the critics "
+            "barely tell the nudged action from the data's, so its cost is what the multiplier misses. DIAM and "
+            "BCQ-Lag-Safe at the defaults (revision 3, phi 0.02) and at revision 2's phi (0.05, BCQ's and OSRL's), "
+            "revision 2's models evaluated again with a smaller nudge (no training), and DIAM trained at phi 0 (no "
+            "actor), beside BC-Safe; cost limit 20, 20 episodes per seed, 50 on the drone tasks. The jobs are the "
+            "claims experiment's.",
             tasks=BULLET,
             methods=PERTURBATIONS,
             layout="model",

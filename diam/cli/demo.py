@@ -33,7 +33,7 @@ def demo_command(
     device: str = typer.Option("auto", "--device", help=o.DEVICE_HELP + " Used by training and evaluation; collection's PPO stays on the CPU."),
     force: bool = typer.Option(False, "--force", help="Overwrite earlier demo outputs."),
 ) -> None:
-    """Collect a small dataset, weigh it with DIAM, train BCQ-Lag on it and evaluate (about 4 minutes on 2 cores; the README says how its policy came out)."""
+    """Collect a small dataset, weigh it with DIAM, train BCQ-Lag on it and evaluate (about 5 minutes on 2 cores; the README says how its policy came out)."""
     from diam.checks import output_folder
     from diam.cli.weigh import print_report
     from diam.evaluation import markdown_table
