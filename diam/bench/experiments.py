@@ -20,9 +20,11 @@ from diam.errors import DiamError
 WEIGHTINGS = ("vanilla", "safe", "top-10", "safe-top-10", "softmax", "diam")
 LAYOUTS = ("model", "data", "sweep")
 # What a re-evaluation row (Method.eval_params) may set: evaluation episodes per seed (replacing
-# the scale's), how BCQ-Lag's predict scores its candidates (BCQLagPolicy.predict_scoring) and how
-# far its actor may nudge them (BCQLag.set_perturbation).
-EVAL_PARAMS = ("episodes", "predict_scoring", "phi")
+# the scale's), and the model settings below, each with the model's method that applies it (the
+# eval step calls it): how BCQ-Lag's predict scores its candidates and how far its actor may nudge
+# them.
+EVAL_SETTERS = {"predict_scoring": "set_predict_scoring", "phi": "set_perturbation"}
+EVAL_PARAMS = ("episodes", *EVAL_SETTERS)
 SCALES = ("small", "paper")
 
 # The beta used for DIAM where the paper does not state one: `diam weigh`'s default, inside its
@@ -387,15 +389,16 @@ CLAIMS_BCQ_LAG = (
     Method("BCQ-Lag-Safe (revision 1)", "bcq-lag", "safe", (), _REVISION_1),
     Method("DIAM (revision 1)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1),
 )
+def _predicting_at(phi: float) -> tuple[tuple[str, Any], ...]:
+    """A re-evaluation row's setting: BCQ-Lag predicting with its actor's nudge bounded at ``phi``."""
+    return (("phi", float(phi)),)
+
+
 # How far BCQ-Lag's actor may nudge the VAE's proposals (phi; 0.05 is BCQ's and OSRL's, revision
 # 2's): revision 2's models predicting with a smaller nudge (evaluation only), then trained at one.
 # Screened on CarCircle and BallRun, where DIAM's cost estimate reads a tenth to a half of the
 # measured cost: there the nudge, which the critics barely tell from the data's action, is what
 # takes the policy past the limit. 0.02 became the default (revision 3).
-def _predicting_at(phi: float) -> tuple[tuple[str, Any], ...]:
-    return (("phi", float(phi)),)
-
-
 PERTURBATIONS = (
     Method("BC-Safe", "bc", "safe"),
     *CLAIMS_BCQ_LAG[:4],

@@ -10,6 +10,7 @@ import platform
 from pathlib import Path
 from typing import Any, Callable
 
+from diam.bench.experiments import EVAL_SETTERS
 from diam.bench.jobs import MODEL_FILE
 from diam.bench.keys import learner_run_params, weigh_run_params
 
@@ -188,11 +189,6 @@ def _evaluation(model, params: dict[str, Any], data: dict) -> dict[str, Any]:
     r = evaluate_model(model, int(params["episodes"]), seed=100_000 + 1000 * int(params["seed"]), task=params["task"],
                        reward_range=(data["return_min"], data["return_max"]))
     return {"eval": r.to_dict(), "normalized_reward": r.normalized_reward, "normalized_costs": r.normalized_costs.tolist()}
-
-
-# A re-evaluation's settings (diam.bench.experiments.EVAL_PARAMS but the episodes), each with the
-# model's method that applies it.
-EVAL_SETTERS = {"predict_scoring": "set_predict_scoring", "phi": "set_perturbation"}
 
 
 def run_eval(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
