@@ -311,3 +311,30 @@ def test_bootstrapped_cost_heads_part_where_shared_ones_agree(tmp_path):
     assert loaded.cost_heads == "bootstrapped"
     with pytest.raises(Exception, match="cost_heads"):
         _model(ds, cost_limit=5.0, cost_heads="independent")
+
+
+def test_relative_estimate_holds_from_either_anchor():
+    """The bandit's data cost 0.5 per episode, the weighted half (a1 > 0) 1. Without a binding
+    limit the policy imitates that half and costs 1 per episode: anchored on the weighted data (1)
+    or on every transition (0.5, the critics' gap supplying the rest), the relative estimate reads
+    that 1. The all-data anchor needs critics on all data (on the weighted half alone they never
+    see what the other actions cost)."""
+    ds = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=2000, obs_dim=8,
+                             reward_dim=1, cost_above=0.0)
+    weights = (ds.actions[:, 1] > 0).astype(np.float64)
+    for anchor in ("weighted", "all"):
+        model = _model(ds, cost_limit=100.0, cost_estimate="relative", target_action="lagrangian", critic_data="all",
+                       cost_anchor=anchor)
+        model.set_dataset(ds, weights)
+        assert model.weighted_episode_cost == [1.0]
+        assert model.all_data_episode_cost[0] == pytest.approx(ds.costs.mean())
+        model.learn(600)
+        assert (model.predict(ds.observations[:200])[0][:, 1] > 0).mean() > 0.9  # the costly side
+        assert model._last_logs["lagrangian/cost_estimate/cost"] == pytest.approx(1.0, abs=0.3), anchor
+
+
+def test_cost_anchor_is_checked():
+    with pytest.raises(DiamError, match="cost_anchor"):
+        _model(_bandit_dataset(), cost_limit=1.0, cost_anchor="everything")
+    with pytest.raises(DiamError, match="needs critic_data='all'"):
+        _model(_bandit_dataset(), cost_limit=1.0, cost_anchor="all", critic_data="weighted")

@@ -408,6 +408,17 @@ PERTURBATIONS = (
     Method("DIAM (phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.0),)),
 )
 
+# Where BCQ-Lag's "relative" estimate is anchored (its cost_anchor): on the weighted data (the
+# default) or on every transition, the critics' own data. Critics that tell policies apart too
+# little pull the estimate towards its anchor; DIAM's weighted data cost a fifth of the limit on
+# CarCircle, where its unsafe seed's estimate read 5 per episode against a measured 53.
+ANCHORS = (
+    Method("BC-Safe", "bc", "safe"),
+    *CLAIMS_BCQ_LAG[:2],
+    Method("BCQ-Lag-Safe (all-data anchor)", "bcq-lag", "safe", (), (("cost_anchor", "all"),)),
+    Method("DIAM (all-data anchor)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_anchor", "all"),)),
+)
+
 # Each probe spelled on revision 1's flow (the flow it was measured against), DIAM's weights on
 # the safe support unless it says otherwise.
 COST_ESTIMATES = (
@@ -581,6 +592,22 @@ EXPERIMENTS: dict[str, Experiment] = {
             "claims experiment's.",
             tasks=BULLET,
             methods=PERTURBATIONS,
+            layout="model",
+            cost_limit=20.0,
+            scales={"small": _SMALL},
+            reference="table1",
+            recipes="frontier",
+        ),
+        Experiment(
+            name="anchor",
+            title="Where BCQ-Lag's cost estimate is anchored: the weighted data or every transition",
+            description="BCQ-Lag's multipliers read the policy's episode cost as an anchor's exact cost plus the "
+            "critics' gap between the executed and the data's action at the anchor's states (the "
+            "performance-difference identity). DIAM and BCQ-Lag-Safe at the defaults (anchored on the weighted data) "
+            "and anchored on every transition (cost_anchor all), beside BC-Safe; cost limit 20, 20 episodes per seed, "
+            "50 on the drone tasks. The default rows' jobs are the claims experiment's.",
+            tasks=BULLET,
+            methods=ANCHORS,
             layout="model",
             cost_limit=20.0,
             scales={"small": _SMALL},

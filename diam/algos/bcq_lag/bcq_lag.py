@@ -31,6 +31,7 @@ from diam.algos.common.lagrangian import PIDLagrangian
 from diam.algos.common.offline import OfflineAlgorithm, OfflineBatch
 from diam.algos.common.params import COUNT, NONNEGATIVE, POSITIVE, UNIT, Rule, check_args, choice
 from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH, q_threshold
+from diam.errors import DiamError
 
 
 class BCQLag(OfflineAlgorithm):
@@ -88,6 +89,11 @@ class BCQLag(OfflineAlgorithm):
         candidate and the data's action on the weighted batch's states (the
         performance-difference identity, ``OfflineAlgorithm.relative_episode_cost``): only a
         difference of two actions at the data's own states is read from the critic (default).
+    :param cost_anchor: the "relative" estimate's anchor. "weighted" (default): the weighted data's
+        episode cost, the gap at the weighted batch's states. "all" (with ``critic_data="all"``):
+        every transition's, the gap on the critics' own uniform batch. Critics that tell
+        policies apart too little pull the estimate towards its anchor: DIAM's weighted data cost
+        a fifth of the limit on CarCircle, every transition above it
     :param pessimistic_cost_mix: the cost critics' soft clipped double Q puts ``lmbda`` on the max
         of the pair (pessimistic for a cost) instead of the min (BCQ's mix, pessimistic for a
         reward, optimistic for a cost)
@@ -120,9 +126,11 @@ class BCQLag(OfflineAlgorithm):
                    "target_action": choice("separate", "lagrangian", "auto"), "reward_scale": POSITIVE,
                    "cost_scale": POSITIVE, "max_multiplier": POSITIVE,
                    "cost_estimate": choice("executed", "initial", "critic", "relative"),
-                   "limit_fraction": Rule(0.0, 1.0, low_open=True), "cost_heads": choice("shared", "bootstrapped")}
+                   "limit_fraction": Rule(0.0, 1.0, low_open=True), "cost_heads": choice("shared", "bootstrapped"),
+                   "cost_anchor": choice("weighted", "all")}
     limit_fraction: float = 1.0  # (models saved before it existed load at 1)
     cost_heads: str = "shared"  # (likewise)
+    cost_anchor: str = "weighted"  # (likewise)
     # 1: target_action "separate" (was "lagrangian"). 2: the paper's data flow (section 4.3):
     # critics on every transition, executed-action targets, the cost read relative to the weighted
     # data's, multipliers aiming at 0.75 of the limit: DIAM safe on every seed on 4 of the 6 Bullet
@@ -160,6 +168,7 @@ class BCQLag(OfflineAlgorithm):
         critic_data: str = "all",
         limit_fraction: float = 0.75,
         cost_heads: str = "shared",
+        cost_anchor: str = "weighted",
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -170,10 +179,14 @@ class BCQLag(OfflineAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         check_args(BCQLag, locals())
+        if cost_anchor == "all" and critic_data != "all":
+            raise DiamError("cost_anchor='all' needs critic_data='all': critics on the weighted batch alone never see "
+                            "the other transitions' actions, so they cannot price the gap from them")
         self.cost_estimate = cost_estimate
         self.critic_data = critic_data
         self.limit_fraction = float(limit_fraction)
         self.cost_heads = cost_heads
+        self.cost_anchor = cost_anchor
         self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
         self.n_action_samples = int(n_action_samples)
         self.phi = float(phi)
@@ -277,15 +290,16 @@ class BCQLag(OfflineAlgorithm):
         return self.estimated_episode_cost(executed_c, mode, self.cost_scale)
 
     def _relative_cost(self, batch: OfflineBatch, unit_actions: th.Tensor) -> np.ndarray:
-        """The "relative" estimate: the weighted data's episode cost plus the target critics' cost
-        gap between the executed candidate and the data's action at the batch's states
-        (``OfflineAlgorithm.relative_episode_cost``), both through the same mix."""
+        """The "relative" estimate: the anchor's episode cost (``cost_anchor``) plus the target
+        critics' cost gap between the executed candidate and the data's action at ``batch``'s
+        states, a batch drawn as the anchor's (``OfflineAlgorithm.relative_episode_cost``), both
+        through the same mix."""
         pol = self.policy
         with th.no_grad():
             executed_c = self._candidates(batch.observations)[3].squeeze(-1)  # (K, B)
             _, q_c = pol.split_q(pol.critic_target(batch.observations, unit_actions))
             data_c = th.stack([pol.mix(q, self.pessimistic_cost_mix).squeeze(-1) for q in q_c])  # (K, B)
-        return self.relative_episode_cost(executed_c, data_c, batch.episode_length, self.cost_scale)
+        return self.relative_episode_cost(executed_c, data_c, batch.episode_length, self.cost_scale, self.cost_anchor)
 
     def _bootstrap_counts(self, index: th.Tensor) -> th.Tensor:
         """Each cost head's Poisson(1) count of the transitions ``index`` (B, K * H): one table per
@@ -392,8 +406,8 @@ class BCQLag(OfflineAlgorithm):
         q_c_np = q_c.detach().cpu().numpy()
         if self.cost_estimate == "critic":
             cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), "critic", self.cost_scale)
-        elif self.cost_estimate == "relative":
-            cost_now = self._relative_cost(batch, unit_actions)
+        elif self.cost_estimate == "relative":  # at the anchor's states: the critics' uniform batch, or the weighted one
+            cost_now = self._relative_cost(cb, c_actions) if self.cost_anchor == "all" else self._relative_cost(batch, unit_actions)
         elif self.cost_estimate == "executed" and cb is batch:  # the targets' forward already has it
             cost_now = self.estimated_episode_cost(executed_c.squeeze(-1), "executed", self.cost_scale)
         else:  # the first states, or the weighted data's next states when the critics saw all data

@@ -270,6 +270,8 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._value_per_cost_at_start = value_per_episode_cost_at_start(traj, self.gamma, timed_out)
         # The training distribution's mean episode cost per constraint (what the weights make of the data).
         self.weighted_episode_cost = [float(c) for c in self._sampler.trajectory_probabilities @ traj.cost_returns]
+        # The same over every transition alike (a uniform batch draws an episode in proportion to its length).
+        self.all_data_episode_cost = [float(c) for c in (traj.lengths / traj.lengths.sum()) @ traj.cost_returns]
         # Up to INITIAL_STATES first states, evenly spread over the trajectories: where an
         # "initial" cost estimate evaluates the policy (the env's start distribution).
         self._start_rows = traj.starts[np.unique(np.linspace(0, traj.n - 1, min(traj.n, INITIAL_STATES)).astype(np.int64))]
@@ -295,8 +297,10 @@ class OfflineAlgorithm(BaseAlgorithm):
             per_unit = np.full(self.n_costs, self._value_per_cost * cost_scale)
         return q_cost.mean(1).cpu().numpy() / per_unit
 
-    def relative_episode_cost(self, q_policy: th.Tensor, q_data: th.Tensor, lengths: th.Tensor, cost_scale: float = 1.0) -> np.ndarray:
-        """The policy's episode cost per constraint (K,) anchored on the weighted data's own.
+    def relative_episode_cost(self, q_policy: th.Tensor, q_data: th.Tensor, lengths: th.Tensor, cost_scale: float = 1.0,
+                              anchor: str = "weighted") -> np.ndarray:
+        """The policy's episode cost per constraint (K,) anchored on the weighted data's own
+        (``anchor="weighted"``), or on every transition's (``"all"``, for a batch drawn uniformly).
 
         The performance-difference identity (Kakade and Langford, ICML 2002) holds for any
         trajectory distribution of the environment, so for the weighted data's:
@@ -307,9 +311,12 @@ class OfflineAlgorithm(BaseAlgorithm):
         read at states the data do not hold. A batch row of an L-step episode stands for L of
         its steps (the sampler draws a trajectory, then a step inside it). ``q_policy`` and
         ``q_data`` are (K, B) at the batch's states, ``lengths`` the batch's ``episode_length``.
+        With ``anchor="all"`` the identity is taken over every transition alike
+        (``all_data_episode_cost``, a uniform batch): the distribution critics with
+        ``critic_data="all"`` learn on.
         """
         gap = ((q_policy - q_data) * lengths.T).mean(1).cpu().numpy() / cost_scale
-        return np.asarray(self.weighted_episode_cost) + gap
+        return np.asarray(self.weighted_episode_cost if anchor == "weighted" else self.all_data_episode_cost) + gap
 
     def _dataset_tensors(self) -> dict[str, th.Tensor]:
         if self._tensors is None:
