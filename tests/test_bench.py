@@ -1024,3 +1024,22 @@ def test_a_change_of_defaults_keeps_the_keys_of_the_settings_it_leaves_alone():
     assert weigh_key_params("diam", beta) == weigh_key_params("diam", dict(_FULL_SUPPORT)) == {**beta, "support": "all"}
     assert weigh_key_params("diam", dict(_SAFE_SUPPORT)) == beta and weigh_run_params("diam", beta) == {**beta, "support": "safe"}
     assert weigh_key_params("safe", {}) == {} == weigh_run_params("safe", {})
+
+
+def test_an_interrupted_process_pool_stops_without_waiting_for_its_running_jobs():
+    """`kill` or Ctrl-C on `diam bench`: the pool's workers are stopped, not waited for (a train job
+    runs minutes; it reruns next time); a finished run still waits for its workers to exit."""
+    import time
+
+    from diam.bench.executors import ProcessExecutor
+
+    ex = ProcessExecutor(1)
+    busy = ex._get_pool().submit(time.sleep, 60)
+    time.sleep(0.5)
+    start = time.perf_counter()
+    ex.close(interrupted=True)
+    assert time.perf_counter() - start < 15 and busy.done()
+    calm = ProcessExecutor(1)
+    quick = calm._get_pool().submit(time.sleep, 0.5)
+    calm.close()
+    assert quick.result() is None

@@ -41,8 +41,9 @@ class Executor:
     def run(self, specs: list[JobSpec], cache: str, on_done: OnDone | None = None) -> list[dict]:
         raise NotImplementedError
 
-    def close(self) -> None:
-        pass
+    def close(self, interrupted: bool = False) -> None:
+        """Release the workers; ``interrupted``: the run was stopped, so running jobs are abandoned
+        (they rerun next time) rather than waited for."""
 
 
 class SerialExecutor(Executor):
@@ -95,8 +96,15 @@ class ProcessExecutor(Executor):
                 on_done(specs[i], r)
         return out  # type: ignore[return-value]
 
-    def close(self) -> None:
+    def close(self, interrupted: bool = False) -> None:
         if self._pool is not None:
+            if interrupted:  # `kill` or Ctrl-C: stop now, not when the running jobs end minutes later
+                stop = getattr(self._pool, "terminate_workers", None)  # (Python 3.14; before it, by hand)
+                if stop is not None:
+                    stop()
+                else:
+                    for proc in list(getattr(self._pool, "_processes", {}).values()):
+                        proc.terminate()
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
@@ -188,7 +196,7 @@ class RayExecutor(Executor):
                     on_done(specs[i], r)
         return out  # type: ignore[return-value]
 
-    def close(self) -> None:
+    def close(self, interrupted: bool = False) -> None:
         if self._started:
             self._ray.shutdown()
             self._started = False

@@ -101,7 +101,7 @@ def execute(run: BenchRun, on_stage: Callable[[str, int, int], None] | None = No
         run_plan(run.plan, executor, s.cache, on_done=done, on_stage=on_stage, log=log)
         finished = True
     finally:
-        executor.close()
+        executor.close(interrupted=not finished)
         sitting(interrupted=not finished)
     return log
 
