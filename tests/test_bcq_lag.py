@@ -338,3 +338,26 @@ def test_cost_anchor_is_checked():
         _model(_bandit_dataset(), cost_limit=1.0, cost_anchor="everything")
     with pytest.raises(DiamError, match="needs critic_data='all'"):
         _model(_bandit_dataset(), cost_limit=1.0, cost_anchor="all", critic_data="weighted")
+
+
+def test_cost_gate_admits_only_candidates_no_costlier_than_the_mode(tmp_path):
+    """The bandit (cost 1 when a1 > 0) with the multiplier at 0: the free policy takes a1 > 0. Its
+    critics price a1 > 0 above the VAE's mode (a1 near 0), so a gate at 0 keeps predict on the
+    candidates the critics call no costlier, which cuts a1; the setting survives save and load,
+    and a negative gate is refused."""
+    ds = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=2000, obs_dim=8,
+                             reward_dim=1, cost_above=0.0)
+    model = _model(ds, cost_limit=1e6)
+    model.learn(400)
+    obs = ds.observations[:300]
+    free = model.predict(obs)[0][:, 1].mean()
+    model.set_cost_gate(0.0)
+    gated = model.predict(obs)[0][:, 1]
+    assert gated.mean() < free - 0.2, (free, gated.mean())
+    model.save(tmp_path / "gated.zip")
+    again = BCQLag.load(tmp_path / "gated.zip", device="cpu")
+    np.testing.assert_allclose(again.predict(obs)[0][:, 1], gated, atol=1e-5)
+    model.set_cost_gate(None)
+    assert model.predict(obs)[0][:, 1].mean() == pytest.approx(free, abs=1e-5)
+    with pytest.raises(DiamError, match="cost_gate"):
+        model.set_cost_gate(-1.0)

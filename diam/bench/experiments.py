@@ -21,9 +21,9 @@ WEIGHTINGS = ("vanilla", "safe", "top-10", "safe-top-10", "softmax", "diam")
 LAYOUTS = ("model", "data", "sweep")
 # What a re-evaluation row (Method.eval_params) may set: evaluation episodes per seed (replacing
 # the scale's), and the model settings below, each with the model's method that applies it (the
-# eval step calls it): how BCQ-Lag's predict scores its candidates and how far its actor may nudge
-# them.
-EVAL_SETTERS = {"predict_scoring": "set_predict_scoring", "phi": "set_perturbation"}
+# eval step calls it): how BCQ-Lag's predict scores its candidates, how far its actor may nudge
+# them and which of them its cost gate admits.
+EVAL_SETTERS = {"predict_scoring": "set_predict_scoring", "phi": "set_perturbation", "cost_gate": "set_cost_gate"}
 EVAL_PARAMS = ("episodes", *EVAL_SETTERS)
 SCALES = ("small", "paper")
 
@@ -408,15 +408,20 @@ PERTURBATIONS = (
     Method("DIAM (phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.0),)),
 )
 
-# Where BCQ-Lag's "relative" estimate is anchored (its cost_anchor): on the weighted data (the
-# default) or on every transition, the critics' own data. Critics that tell policies apart too
-# little pull the estimate towards its anchor; DIAM's weighted data cost a fifth of the limit on
-# CarCircle, where its unsafe seed's estimate read 5 per episode against a measured 53.
-ANCHORS = (
+# What BCQ-Lag reads of its own policy's cost, two ways past the estimate's error. Where its
+# "relative" estimate is anchored (cost_anchor): on the weighted data (the default) or on every
+# transition, the critics' own data; critics that tell policies apart too little pull the
+# estimate towards its anchor, and DIAM's weighted data cost a fifth of the limit on CarCircle,
+# where its unsafe seed's estimate read 5 per episode against a measured 53. And a gate on the
+# candidates predict picks among (cost_gate, evaluation only): none the critics judge costlier
+# than the VAE's mode, so the critics' ranking of actions counts where their level does not.
+READING = (
     Method("BC-Safe", "bc", "safe"),
     *CLAIMS_BCQ_LAG[:2],
     Method("BCQ-Lag-Safe (all-data anchor)", "bcq-lag", "safe", (), (("cost_anchor", "all"),)),
     Method("DIAM (all-data anchor)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_anchor", "all"),)),
+    Method("BCQ-Lag-Safe (predicting with cost gate 0)", "bcq-lag", "safe", eval_params=(("cost_gate", 0.0),)),
+    Method("DIAM (predicting with cost gate 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=(("cost_gate", 0.0),)),
 )
 
 # Each probe spelled on revision 1's flow (the flow it was measured against), DIAM's weights on
@@ -599,15 +604,16 @@ EXPERIMENTS: dict[str, Experiment] = {
             recipes="frontier",
         ),
         Experiment(
-            name="anchor",
-            title="Where BCQ-Lag's cost estimate is anchored: the weighted data or every transition",
+            name="reading",
+            title="What BCQ-Lag reads of its own cost: the estimate's anchor, a cost gate on its candidates",
             description="BCQ-Lag's multipliers read the policy's episode cost as an anchor's exact cost plus the "
             "critics' gap between the executed and the data's action at the anchor's states (the "
-            "performance-difference identity). DIAM and BCQ-Lag-Safe at the defaults (anchored on the weighted data) "
-            "and anchored on every transition (cost_anchor all), beside BC-Safe; cost limit 20, 20 episodes per seed, "
-            "50 on the drone tasks. The default rows' jobs are the claims experiment's.",
+            "performance-difference identity). DIAM and BCQ-Lag-Safe at the defaults (anchored on the weighted data), "
+            "anchored on every transition (cost_anchor all), and the defaults' models predicting only among candidates "
+            "the cost critics judge no costlier than the VAE's mode (cost_gate 0, no training), beside BC-Safe; cost "
+            "limit 20, 20 episodes per seed, 50 on the drone tasks. The default rows' jobs are the claims experiment's.",
             tasks=BULLET,
-            methods=ANCHORS,
+            methods=READING,
             layout="model",
             cost_limit=20.0,
             scales={"small": _SMALL},

@@ -262,6 +262,13 @@ class BCQLag(OfflineAlgorithm):
         self.policy.set_perturbation(self.phi)
         self.policy_kwargs = {k: v for k, v in self.policy_kwargs.items() if k != "phi"}
 
+    def set_cost_gate(self, gate: float | None) -> None:
+        """Admit at predict only candidates whose cost value exceeds the VAE mode's by at most
+        ``gate`` (cost-critic units; None: none), ``BCQLagPolicy.set_cost_gate``. Kept in
+        ``policy_kwargs``, so a saved model predicts the same way after load."""
+        self.policy.set_cost_gate(gate)
+        self.policy_kwargs = {**self.policy_kwargs, "cost_gate": self.policy.cost_gate}
+
     def set_predict_scoring(self, scoring: str) -> None:
         """How ``predict`` scores its candidates: "fixed" or "as-trained" (``BCQLagPolicy``).
         Kept in ``policy_kwargs``, so a saved model predicts the same way after load."""

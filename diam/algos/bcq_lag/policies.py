@@ -68,6 +68,7 @@ class BCQLagPolicy(BasePolicy):
         lmbda: float = 0.75,
         pessimistic_cost_mix: bool = True,
         predict_scoring: str = "fixed",
+        cost_gate: float | None = None,
         **kwargs,
     ) -> None:
         super().__init__(observation_space, action_space, **kwargs)
@@ -82,6 +83,7 @@ class BCQLagPolicy(BasePolicy):
         self.candidate_seed = int(candidate_seed)
         self.lmbda, self.pessimistic_cost_mix = float(lmbda), bool(pessimistic_cost_mix)
         self.set_predict_scoring(predict_scoring)
+        self.set_cost_gate(cost_gate)
 
         self.vae = VAE(obs_dim, act_dim, self.latent_dim, self.vae_arch)
         self.actor = PerturbationActor(obs_dim, act_dim, self.net_arch, self.phi)
@@ -124,6 +126,30 @@ class BCQLagPolicy(BasePolicy):
             raise DiamError(f"predict_scoring must be one of {', '.join(PREDICT_SCORINGS)}, not {scoring!r}")
         self.predict_scoring = scoring
         self._predict_generator = th.Generator().manual_seed(self.candidate_seed)
+
+    def set_cost_gate(self, gate: float | None) -> None:
+        """Admit at predict only the candidates whose cost value, every constraint's, exceeds the
+        VAE mode's (the behaviour's most likely action, nudged like the rest) by at most ``gate``
+        (in the cost critics' units; None: no gate). The mode always passes, so a state always has
+        an action; among those admitted the Lagrangian picks as before."""
+        if gate is not None and not gate >= 0:
+            from diam.errors import DiamError
+
+            raise DiamError(f"cost_gate must be >= 0 (or None for no gate), not {gate!r}")
+        self.cost_gate = None if gate is None else float(gate)
+
+    def _gated(self, score: th.Tensor, obs: th.Tensor, cost: th.Tensor, as_trained: bool) -> th.Tensor:
+        """``score`` (B, m) with the candidates the cost gate refuses at -inf; ``cost`` (K, B, m)
+        the candidates' cost values as the score read them, the mode's read the same way."""
+        if self.cost_gate is None:
+            return score
+        z0 = th.zeros(obs.shape[0], self.latent_dim, device=obs.device)
+        if as_trained:
+            mode_c = self.candidate_values(obs, z0)[2]
+        else:
+            mode_c = self.split_q(self.critic(obs, self.actor(obs, self.vae.decode(obs, z0))))[1].max(1).values
+        over = (cost - mode_c[:, :, None] > self.cost_gate).any(0)  # (B, m)
+        return score.masked_fill(over, float("-inf"))
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # A saved model keeps its own candidate count (models saved before predict followed
@@ -180,13 +206,16 @@ class BCQLagPolicy(BasePolicy):
             z = th.randn(b * m, self.latent_dim, generator=self._predict_generator).clamp(-self.vae.max_latent, self.vae.max_latent)
             actions, value_r, value_c, _ = self.candidate_values(rep, z.to(obs.device))
             score = (value_r - (self.multipliers[:, None] * value_c).sum(0)).view(b, m)
+            score = self._gated(score, obs, value_c.view(self.n_costs, b, m), as_trained=True)
             return self.scaler(actions.view(b, m, -1)[th.arange(b, device=obs.device), score.argmax(1)])
         if deterministic:
             z = self.eval_latents.repeat(b, 1)
         else:
             z = th.randn(b * m, self.latent_dim, device=obs.device).clamp(-self.vae.max_latent, self.vae.max_latent)
         actions = self.actor(rep, self.vae.decode(rep, z))
-        score = self.lagrangian_value(self.critic(rep, actions)).view(b, m)
+        q = self.critic(rep, actions)
+        score = self.lagrangian_value(q).view(b, m)
+        score = self._gated(score, obs, self.split_q(q)[1].max(1).values.view(self.n_costs, b, m), as_trained=False)
         best = score.argmax(1)
         chosen = actions.view(b, m, -1)[th.arange(b, device=obs.device), best]
         return self.scaler(chosen)
@@ -207,5 +236,6 @@ class BCQLagPolicy(BasePolicy):
             lmbda=self.lmbda,
             pessimistic_cost_mix=self.pessimistic_cost_mix,
             predict_scoring=self.predict_scoring,
+            cost_gate=self.cost_gate,
         )
         return data
