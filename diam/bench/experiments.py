@@ -415,6 +415,10 @@ PERTURBATIONS = (
 # where its unsafe seed's estimate read 5 per episode against a measured 53. And a gate on the
 # candidates predict picks among (cost_gate, evaluation only): none the critics judge costlier
 # than the VAE's mode, so the critics' ranking of actions counts where their level does not.
+# Last, DIAM's weights on the safe trajectories alone for what the VAE imitates (the critics still
+# on every transition): on CarCircle's unsafe seed the VAE's mode alone, no selection and no
+# nudge, cost 28.5 per episode where the weighted data average 4.2, a costly component of the
+# weighted mixture imitated; on the safe support every component is within the limit.
 READING = (
     Method("BC-Safe", "bc", "safe"),
     *CLAIMS_BCQ_LAG[:2],
@@ -422,6 +426,7 @@ READING = (
     Method("DIAM (all-data anchor)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_anchor", "all"),)),
     Method("BCQ-Lag-Safe (predicting with cost gate 0)", "bcq-lag", "safe", eval_params=(("cost_gate", 0.0),)),
     Method("DIAM (predicting with cost gate 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=(("cost_gate", 0.0),)),
+    Method("DIAM (safe support)", "bcq-lag", "diam", _SAFE_SUPPORT),
 )
 
 # Each probe spelled on revision 1's flow (the flow it was measured against), DIAM's weights on
