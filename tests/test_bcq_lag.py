@@ -361,3 +361,19 @@ def test_cost_gate_admits_only_candidates_no_costlier_than_the_mode(tmp_path):
     assert model.predict(obs)[0][:, 1].mean() == pytest.approx(free, abs=1e-5)
     with pytest.raises(DiamError, match="cost_gate"):
         model.set_cost_gate(-1.0)
+
+
+def test_one_eval_candidate_executes_the_vae_mode(tmp_path):
+    ds = _bandit_dataset()
+    model = _model(ds, cost_limit=5.0)
+    model.learn(50)
+    obs = ds.observations[:64]
+    model.set_eval_candidates(1)
+    pol, t = model.policy, th.as_tensor(obs)
+    with th.no_grad():
+        mode = pol.scaler(pol.actor(t, pol.vae.decode(t, th.zeros(len(obs), pol.latent_dim)))).numpy()
+    np.testing.assert_allclose(model.predict(obs)[0], mode, atol=1e-6)
+    model.save(tmp_path / "mode.zip")
+    assert BCQLag.load(tmp_path / "mode.zip", device="cpu").policy.n_eval_candidates == 1
+    with pytest.raises(DiamError, match="eval candidates"):
+        model.set_eval_candidates(0)

@@ -22,8 +22,9 @@ LAYOUTS = ("model", "data", "sweep")
 # What a re-evaluation row (Method.eval_params) may set: evaluation episodes per seed (replacing
 # the scale's), and the model settings below, each with the model's method that applies it (the
 # eval step calls it): how BCQ-Lag's predict scores its candidates, how far its actor may nudge
-# them and which of them its cost gate admits.
-EVAL_SETTERS = {"predict_scoring": "set_predict_scoring", "phi": "set_perturbation", "cost_gate": "set_cost_gate"}
+# them, which of them its cost gate admits and how many it picks among.
+EVAL_SETTERS = {"predict_scoring": "set_predict_scoring", "phi": "set_perturbation", "cost_gate": "set_cost_gate",
+                "candidates": "set_eval_candidates"}
 EVAL_PARAMS = ("episodes", *EVAL_SETTERS)
 SCALES = ("small", "paper")
 
@@ -426,6 +427,7 @@ READING = (
     Method("DIAM (all-data anchor)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_anchor", "all"),)),
     Method("BCQ-Lag-Safe (predicting with cost gate 0)", "bcq-lag", "safe", eval_params=(("cost_gate", 0.0),)),
     Method("DIAM (predicting with cost gate 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=(("cost_gate", 0.0),)),
+    Method("DIAM (predicting the VAE's mode)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=(("candidates", 1), ("phi", 0.0))),
     Method("DIAM (safe support)", "bcq-lag", "diam", _SAFE_SUPPORT),
 )
 
@@ -615,8 +617,10 @@ EXPERIMENTS: dict[str, Experiment] = {
             "critics' gap between the executed and the data's action at the anchor's states (the "
             "performance-difference identity). DIAM and BCQ-Lag-Safe at the defaults (anchored on the weighted data), "
             "anchored on every transition (cost_anchor all), and the defaults' models predicting only among candidates "
-            "the cost critics judge no costlier than the VAE's mode (cost_gate 0, no training), beside BC-Safe; cost "
-            "limit 20, 20 episodes per seed, 50 on the drone tasks. The default rows' jobs are the claims experiment's.",
+            "the cost critics judge no costlier than the VAE's mode (cost_gate 0, no training) or executing that mode "
+            "alone (one candidate, no nudge: what the behaviour model imitates), and DIAM's weights on the safe "
+            "trajectories alone for the VAE (the critics on every transition), beside BC-Safe; cost limit 20, 20 "
+            "episodes per seed, 50 on the drone tasks. The default rows' jobs are the claims experiment's.",
             tasks=BULLET,
             methods=READING,
             layout="model",

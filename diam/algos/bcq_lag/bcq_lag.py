@@ -262,6 +262,14 @@ class BCQLag(OfflineAlgorithm):
         self.policy.set_perturbation(self.phi)
         self.policy_kwargs = {k: v for k, v in self.policy_kwargs.items() if k != "phi"}
 
+    def set_eval_candidates(self, n: int) -> None:
+        """How many fixed candidates ``predict`` picks among (1: the VAE's mode alone, nudged by
+        the actor: what the behaviour model imitates, without the critics' choice). Kept in
+        ``policy_kwargs``."""
+        COUNT.check(n, "eval candidates")
+        self.policy.set_eval_candidates(int(n))
+        self.policy_kwargs = {**self.policy_kwargs, "n_eval_candidates": int(n)}
+
     def set_cost_gate(self, gate: float | None) -> None:
         """Admit at predict only candidates whose cost value exceeds the VAE mode's by at most
         ``gate`` (cost-critic units; None: none), ``BCQLagPolicy.set_cost_gate``. Kept in
