@@ -612,7 +612,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
         Experiment(
             name="reading",
-            title="What BCQ-Lag reads of its own cost: the estimate's anchor, a cost gate on its candidates",
+            title="What BCQ-Lag reads of its own cost, and what its VAE imitates",
             description="BCQ-Lag's multipliers read the policy's episode cost as an anchor's exact cost plus the "
             "critics' gap between the executed and the data's action at the anchor's states (the "
             "performance-difference identity). DIAM and BCQ-Lag-Safe at the defaults (anchored on the weighted data), "
