@@ -461,6 +461,14 @@ COST_ESTIMATES = (
     Method("DIAM bootstrapped cost heads", "bcq-lag", "diam", _SAFE_SUPPORT, _revision_1(("cost_heads", "bootstrapped"))),
 )
 
+
+def _on_claims_footing(**fields: Any) -> Experiment:
+    """An experiment on the claims' footing: the six Bullet tasks on the data collected DSRL's way,
+    cost limit 20, Table 1's reference numbers, the small scale (so the rows it shares with
+    ``claims`` are the same jobs)."""
+    return Experiment(tasks=BULLET, layout="model", cost_limit=20.0, scales={"small": _SMALL}, reference="table1",
+                      recipes="frontier", **fields)
+
 EXPERIMENTS: dict[str, Experiment] = {
     e.name: e
     for e in (
@@ -558,7 +566,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             scales={"small": _SMALL_20},
             recipes="frontier",
         ),
-        Experiment(
+        _on_claims_footing(
             name="claims",
             title="The paper's claims on the one-agent-per-limit data",
             description="DIAM and BCQ-Lag-Safe at BCQ-Lag's defaults (revision 3: the paper's data flow, Gibbs weights "
@@ -569,7 +577,6 @@ EXPERIMENTS: dict[str, Experiment] = {
             "limit 20; 20 episodes per seed, 50 on the drone tasks. Last, models evaluated again (no training): "
             "predicting as training scores the candidates, and over 50 episodes. The screen for issue 32's targets "
             "before Table 1 reruns.",
-            tasks=BULLET,
             methods=(Method("BC-Safe", "bc", "safe"),
                      *CLAIMS_BCQ_LAG,
                      # Twice the gradient steps: BCQ-Lag's multiplier rises for the whole run on CarCircle
@@ -587,13 +594,8 @@ EXPERIMENTS: dict[str, Experiment] = {
                      # verdict near the limit is not read off 20 (issue 32, item 5).
                      Method("DIAM (revision 2, 50 episodes)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _REVISION_2, eval_params=_FIFTY),
                      Method("DIAM (revision 1, 50 episodes)", "bcq-lag", "diam", _SAFE_SUPPORT, _REVISION_1, eval_params=_FIFTY)),
-            layout="model",
-            cost_limit=20.0,
-            scales={"small": _SMALL},
-            reference="table1",
-            recipes="frontier",
         ),
-        Experiment(
+        _on_claims_footing(
             name="perturbation",
             title="How far BCQ-Lag's actor may leave the behaviour: phi",
             description="BCQ-Lag nudges each VAE proposal by at most phi towards what its critics value; the critics "
@@ -602,15 +604,9 @@ EXPERIMENTS: dict[str, Experiment] = {
             "revision 2's models evaluated again with a smaller nudge (no training), and DIAM trained at phi 0 (no "
             "actor), beside BC-Safe; cost limit 20, 20 episodes per seed, 50 on the drone tasks. The jobs are the "
             "claims experiment's.",
-            tasks=BULLET,
             methods=PERTURBATIONS,
-            layout="model",
-            cost_limit=20.0,
-            scales={"small": _SMALL},
-            reference="table1",
-            recipes="frontier",
         ),
-        Experiment(
+        _on_claims_footing(
             name="reading",
             title="What BCQ-Lag reads of its own cost, and what its VAE imitates",
             description="BCQ-Lag's multipliers read the policy's episode cost as an anchor's exact cost plus the "
@@ -621,13 +617,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "alone (one candidate, no nudge: what the behaviour model imitates), and DIAM's weights on the safe "
             "trajectories alone for the VAE (the critics on every transition), beside BC-Safe; cost limit 20, 20 "
             "episodes per seed, 50 on the drone tasks. The default rows' jobs are the claims experiment's.",
-            tasks=BULLET,
             methods=READING,
-            layout="model",
-            cost_limit=20.0,
-            scales={"small": _SMALL},
-            reference="table1",
-            recipes="frontier",
         ),
         Experiment(
             name="highway",
