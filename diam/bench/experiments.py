@@ -420,6 +420,10 @@ PERTURBATIONS = (
 # on every transition): on CarCircle's unsafe seed the VAE's mode alone, no selection and no
 # nudge, cost 28.5 per episode where the weighted data average 4.2, a costly component of the
 # weighted mixture imitated; on the safe support every component is within the limit.
+# DIAM's weights on the safe trajectories alone for what the VAE imitates, the critics still on
+# every transition (the paper's flow otherwise): where the unsafe episodes are the rewarding ones
+# (the drones' frontier-filtered data) the Gibbs weights hand the VAE costly proposals.
+DIAM_SAFE_SUPPORT = Method("DIAM (safe support)", "bcq-lag", "diam", _SAFE_SUPPORT)
 READING = (
     Method("BC-Safe", "bc", "safe"),
     *CLAIMS_BCQ_LAG[:2],
@@ -428,7 +432,7 @@ READING = (
     Method("BCQ-Lag-Safe (predicting with cost gate 0)", "bcq-lag", "safe", eval_params=(("cost_gate", 0.0),)),
     Method("DIAM (predicting with cost gate 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=(("cost_gate", 0.0),)),
     Method("DIAM (predicting the VAE's mode)", "bcq-lag", "diam", _beta(DEFAULT_BETA), eval_params=(("candidates", 1), ("phi", 0.0))),
-    Method("DIAM (safe support)", "bcq-lag", "diam", _SAFE_SUPPORT),
+    DIAM_SAFE_SUPPORT,
 )
 
 # Each probe spelled on revision 1's flow (the flow it was measured against), DIAM's weights on
@@ -536,12 +540,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
         Experiment(
             name="filtered",
-            title="Frontier removal on the drone tasks' data: BC, BC-Safe and the claims' BCQ-Lag rows",
+            title="Frontier removal on the drone tasks' data: BC, BC-Safe, the claims' BCQ-Lag rows and DIAM on the safe support",
             description="BC on all episodes and on the safe ones (BC-Safe), and the claims experiment's four BCQ-Lag rows, on the drone tasks' one-agent-per-limit data "
             "(the datasets experiment's collect runs) after DSRL's frontier removal: every episode more than 0.2 of the "
-            "reward range below the best reward at no higher cost dropped (FILTERED_RECIPES); limit 20, 50 episodes per seed.",
+            "reward range below the best reward at no higher cost dropped (FILTERED_RECIPES), and DIAM's weights on the safe "
+            "trajectories alone for the VAE (the reading experiment's row); limit 20, 50 episodes per seed.",
             tasks=tuple(f"diam/{t}-v0" for t in FILTERED_RECIPES),
-            methods=(*BC_ROWS, *CLAIMS_BCQ_LAG),
+            methods=(*BC_ROWS, *CLAIMS_BCQ_LAG, DIAM_SAFE_SUPPORT),
             layout="model",
             cost_limit=20.0,
             scales={"small": replace(_SMALL_20, eval_episodes=50)},
