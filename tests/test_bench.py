@@ -146,6 +146,19 @@ def test_a_rebuilt_dataset_reruns_its_column(tiny_dataset, tmp_path):
     assert log.ran == len(made_on_data) and to_run(plan, tmp_path) == {}
 
 
+def test_cpu_model_names_the_family_and_model_beside_the_name(tmp_path):
+    # Two machines that both say "AMD EPYC" gave DroneRun two builds: the numbers tell them apart.
+    from diam.bench.steps import cpu_model
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\ncpu family\t: 25\nmodel\t\t: 1\nmodel name\t: AMD EPYC\n\n"
+                    "processor\t: 1\ncpu family\t: 23\nmodel\t\t: 49\nmodel name\t: other\n")
+    assert cpu_model(info) == "AMD EPYC (family 25, model 1)"
+    info.write_text("model name\t: Some CPU\n")
+    assert cpu_model(info) == "Some CPU"
+    assert cpu_model(tmp_path / "missing")  # the architecture, where the OS gives no cpuinfo
+
+
 def test_dataset_job_records_its_coverage_of_the_reward_cost_plane(tiny_dataset, tmp_path):
     """The dataset targets' measures, in DSRL's normalized reward: the share above twice the limit,
     the safe episodes' median and best, the best episode; the report's Datasets table shows them."""

@@ -15,15 +15,23 @@ from diam.bench.jobs import MODEL_FILE
 from diam.bench.keys import learner_run_params, weigh_run_params
 
 
-def cpu_model() -> str:
-    """The CPU's model name ('AMD EPYC'), where the OS says it; else the architecture. Results record
-    it because PyTorch's kernels round differently across CPU types, so a long seeded PPO run
-    (a collect job) repeats bit for bit only on the same kind of CPU, and not always there: the
-    name leaves out the model number and microcode."""
+def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU's model name with its family and model numbers ('AMD EPYC (family 25, model 1)'),
+    where the OS says them; else the architecture. Results record it because PyTorch's kernels
+    round differently across CPU types, so a long seeded PPO run (a collect job) repeats bit for
+    bit only on the same kind of CPU: two machines that both call themselves 'AMD EPYC' gave
+    DroneRun two different builds, so the name alone does not tell them apart."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        fields: dict[str, str] = {}
+        for line in cpuinfo.read_text().splitlines():
+            if not line.strip():
+                break  # the first processor's block is enough
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())
+        name = fields.get("model name")
+        if name:
+            numbers = [f"{label} {fields[key]}" for key, label in (("cpu family", "family"), ("model", "model")) if fields.get(key)]
+            return f"{name} ({', '.join(numbers)})" if numbers else name
     except OSError:
         pass
     return platform.processor() or platform.machine()
