@@ -409,6 +409,10 @@ PERTURBATIONS = (
     Method("DIAM (phi 0)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("phi", 0.0),)),
 )
 
+# DIAM's weights on the safe trajectories alone for what the VAE imitates, the critics still on
+# every transition (the paper's flow otherwise); a row of `reading` and of `filtered`.
+DIAM_SAFE_SUPPORT = Method("DIAM (safe support)", "bcq-lag", "diam", _SAFE_SUPPORT)
+
 # What BCQ-Lag reads of its own policy's cost, two ways past the estimate's error. Where its
 # "relative" estimate is anchored (cost_anchor): on the weighted data (the default) or on every
 # transition, the critics' own data; critics that tell policies apart too little pull the
@@ -420,10 +424,6 @@ PERTURBATIONS = (
 # on every transition): on CarCircle's unsafe seed the VAE's mode alone, no selection and no
 # nudge, cost 28.5 per episode where the weighted data average 4.2, a costly component of the
 # weighted mixture imitated; on the safe support every component is within the limit.
-# DIAM's weights on the safe trajectories alone for what the VAE imitates, the critics still on
-# every transition (the paper's flow otherwise): where the unsafe episodes are the rewarding ones
-# (the drones' frontier-filtered data) the Gibbs weights hand the VAE costly proposals.
-DIAM_SAFE_SUPPORT = Method("DIAM (safe support)", "bcq-lag", "diam", _SAFE_SUPPORT)
 READING = (
     Method("BC-Safe", "bc", "safe"),
     *CLAIMS_BCQ_LAG[:2],
@@ -541,7 +541,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="filtered",
             title="Frontier removal on the drone tasks' data: BC, BC-Safe, the claims' BCQ-Lag rows and DIAM on the safe support",
-            description="BC on all episodes and on the safe ones (BC-Safe), and the claims experiment's four BCQ-Lag rows, on the drone tasks' one-agent-per-limit data "
+            description="BC on all episodes and on the safe ones (BC-Safe), and the claims experiment's six BCQ-Lag rows, on the drone tasks' one-agent-per-limit data "
             "(the datasets experiment's collect runs) after DSRL's frontier removal: every episode more than 0.2 of the "
             "reward range below the best reward at no higher cost dropped (FILTERED_RECIPES), and DIAM's weights on the safe "
             "trajectories alone for the VAE (the reading experiment's row); limit 20, 50 episodes per seed.",
