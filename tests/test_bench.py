@@ -394,7 +394,7 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
         assert plan.tasks == tasks and plan.scale.seeds == (0, 1, 2) and len(plan.trains) == len(tasks) * n_methods * 3
         for task in tasks:
             recipe = plan.experiment.recipe(task)
-            assert recipe == (RECIPES if name == "table2" else FRONTIER_RECIPES)[task_option(task)]  # Table 1's data: DSRL's way
+            assert recipe == FRONTIER_RECIPES[task_option(task)]  # every table's data: DSRL's way
             runs = [d.params for d in plan.datasets[task].deps]
             assert [r["seed"] for r in runs] == list(range(recipe.runs))
             assert all((r["steps"], r["schedule"], r["n_envs"], r.get("log_std_init", 0.0))
@@ -402,9 +402,10 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
     assert plans["table1"].datasets == plans["fig4"].datasets  # the two experiments share their data
     from diam.bench.report import recipe_text
 
-    assert recipe_text(plans["table2"], "diam/DroneCircle-MultiVel-v0") == (
-        "2 x 2,000,000 env steps, schedule 160:160:160,80:80:80,40:40:40,20:20:20,5:5:5, initial log-std -1")
-    assert recipe_text(plans["table2"], "diam/BallCircle-MultiVel-v0").startswith("2 x 1,000,000 env steps, schedule 80:80:80,")
+    assert recipe_text(plans["table2"], "diam/BallCircle-MultiVel-v0").startswith(
+        "6 x 200,000 env steps, one agent per fixed limit 5:5:5 / 10:10:10 / 20:20:20 / 40:40:40 / 80:80:80 / 160:160:160")
+    car = plans["table2"].datasets["diam/CarCircle-MultiVel-v0"].deps
+    assert [r.params["schedule"] for r in car][:2] == ["160:160:160,5:5:5,5:5:5,5:5:5", "160:160:160,10:10:10,10:10:10,10:10:10"]
     sub = make_plan(get_experiment("table1"), "small", Overrides(tasks=("CarRun",)))
     assert sub.tasks == ("diam/CarRun-v0",) and len(sub.trains) == 27
     assert sub.datasets["diam/CarRun-v0"] == plans["table1"].datasets["diam/CarRun-v0"]
@@ -552,14 +553,14 @@ def test_report_lists_remaining_jobs_and_the_command(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     plan = make_plan(get_experiment("table2"), "small")
     text = write_report(plan, "cache", tmp_path / "out")["markdown"].read_text()
-    assert "69 of 69 jobs have no result yet" in text and "\ndiam bench table2 --cache cache\n" in text
+    assert "77 of 77 jobs have no result yet" in text and "\ndiam bench table2 --cache cache\n" in text
     for kind, specs in zip(("collect", "dataset", "weigh", "train"), plan.stages):
         for spec in specs:
             if spec.params["task"] == "diam/BallCircle-MultiVel-v0":
                 summary = {"source": "collect", "n_trajectories": 10, "n_transitions": 2000, "safe_fraction": 0.5, "mean_cost_returns": [9.0] * 3}
                 _store("cache", spec, 1.0, **(summary if kind == "dataset" else {}))
     text = write_report(plan, "cache", tmp_path / "out")["markdown"].read_text()
-    assert "46 of 69 jobs have no result yet" in text and "| CarCircle | 2 | 1 | 5 | 15 |" in text and "| BallCircle |" not in text.split("## Remaining")[1]
+    assert "50 of 77 jobs have no result yet" in text and "| CarCircle | 4 | 1 | 5 | 15 |" in text and "| BallCircle |" not in text.split("## Remaining")[1]
     assert "\ndiam bench table2 --task CarCircle-MultiVel --task DroneCircle-MultiVel --cache cache\n" in text
 
 

@@ -165,12 +165,14 @@ def test_frontier_recipes_plan_one_agent_per_limit_and_the_highway_driver():
     assert [r.get("behaviour") for r in road] == [None, None, "car-following"]
     # Each task is judged at its recipe's limits: any collision is unsafe on highway.
     assert plan.limits["diam/Highway-SpeedBand-v0"] == [0.5, 20.0, 20.0] and plan.limits["diam/CarRun-v0"] == [20.0]
-    # Table 1 trains on these data (one build per task for every experiment on them); Table 2's
-    # MultiVel tasks keep the schedule recipes.
+    # Tables 1 and 2 train on these data (one build per task for every experiment on them), the
+    # MultiVel tasks' agents each at one limit on all three costs.
     table1, table2 = (make_plan(get_experiment(n), "small") for n in ("table1", "table2"))
     assert table1.datasets["diam/CarRun-v0"] == plan.datasets["diam/CarRun-v0"]
-    assert {d.params["schedule"] for d in table2.datasets["diam/BallCircle-MultiVel-v0"].deps} == {"80:80:80,40:40:40,20:20:20,5:5:5"}
-    assert "skip_steps" not in table2.datasets["diam/BallCircle-MultiVel-v0"].params
+    ball = "diam/BallCircle-MultiVel-v0"
+    assert table2.datasets[ball] == plan.datasets[ball] and plan.limits[ball] == [20.0, 20.0, 20.0]
+    assert [d.params["schedule"] for d in table2.datasets[ball].deps] == [f"{x}:{x}:{x}" for x in (5, 10, 20, 40, 80, 160)]
+    assert table2.datasets[ball].params["skip_steps"] == 20_000
 
 
 def test_drive_records_whole_collision_free_episodes_and_merge_joins_them(tmp_path):

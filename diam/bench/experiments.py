@@ -184,11 +184,17 @@ RECIPES: dict[str, Recipe] = {
 # each trained at its limit alone, every episode kept but each agent's first steps. The `datasets`
 # experiment measures these against issue 31's targets (BC-Safe at the paper's reward, BC unsafe
 # where the paper's is); they gave BC-Safe more reward than RECIPES on five of the six Bullet
-# tasks, so Table 1, Figures 4 and 5 and highway train on them (RECIPES: Table 2's MultiVel tasks).
+# tasks, so every experiment trains on them (RECIPES stay for `diam collect` users and the docs).
 # CarRun: an agent at limit 5 alone earns 0.75 normalized at 45k steps, its first 15k steps
 # near-random (0.4 at 5k-10k). Agents at 80 and 160 give the tempting part: with the four at
 # 5-40 alone BC on all the data was safe (docs/RESULTS.md, "Datasets"), where the paper's is not.
 _FIVE_TO_160 = ("5", "10", "20", "40", "80", "160")
+
+
+def _multivel(limits: tuple[str, ...]) -> tuple[str, ...]:
+    """Each limit on all three of a MultiVel task's costs (task, high and low velocity)."""
+    return tuple(":".join([limit] * 3) for limit in limits)
+
 FRONTIER_RECIPES: dict[str, Recipe] = {
     "CarRun": Recipe(steps=200_000, fixed_limits=_FIVE_TO_160, skip_steps=20_000),
     "BallRun": Recipe(steps=200_000, fixed_limits=_FIVE_TO_160, skip_steps=20_000),
@@ -203,6 +209,15 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     # limit (docs/COLLECT.md): no recipe yet meets the target here.
     "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000, log_std_init=-1.0),
     "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
+    # Table 2's tasks the same way as their single-constraint tasks, each agent at one limit on all
+    # three costs: on Table 1's tasks this gave BC-Safe more reward than the schedule recipes on five
+    # of six, and on the schedule data (RECIPES) no Table 2 method was safe on every seed.
+    "BallCircle-MultiVel": Recipe(steps=200_000, fixed_limits=_multivel(_FIVE_TO_160), skip_steps=20_000,
+                                  limits=_MULTIVEL_LIMITS),
+    "CarCircle-MultiVel": Recipe(steps=400_000, fixed_limits=_multivel(("5", "10", "20", "40")), warmup="160:160:160",
+                                 skip_steps=40_000, limits=_MULTIVEL_LIMITS),
+    "DroneCircle-MultiVel": Recipe(steps=1_000_000, fixed_limits=_multivel(("5", "10", "20", "40")), skip_steps=100_000,
+                                   log_std_init=-1.0, limits=_MULTIVEL_LIMITS),
     # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
     # 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density
     # grid that caps the crash cluster near the origin: 25 per cell of 20 x 20 leaves about a third
@@ -492,13 +507,15 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             name="table2",
             title="Table 2: data-centric baselines on BCQ-Lag, multi-constraint Circle tasks",
-            description="Safe-Top-10, Safe, Vanilla, Top-10 and DIAM weights for BCQ-Lag; task cost plus binary high- and low-velocity costs, limit 20 each.",
+            description="Safe-Top-10, Safe, Vanilla, Top-10 and DIAM weights for BCQ-Lag; task cost plus binary high- and low-velocity costs, limit 20 each, "
+            "on data collected DSRL's way (FRONTIER_RECIPES: one agent per fixed limit on all three costs).",
             tasks=MULTIVEL,
             methods=DATA_CENTRIC,
             layout="data",
             cost_limit=20.0,
             scales={"small": _SMALL, "paper": _PAPER},
             reference="table2",
+            recipes="frontier",
             notes="The paper states the normalized threshold (1) but not the velocity costs' raw limits; 20 per constraint is used here.",
         ),
         Experiment(
