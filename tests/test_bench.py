@@ -560,7 +560,7 @@ def test_report_lists_remaining_jobs_and_the_command(tmp_path, monkeypatch):
                 summary = {"source": "collect", "n_trajectories": 10, "n_transitions": 2000, "safe_fraction": 0.5, "mean_cost_returns": [9.0] * 3}
                 _store("cache", spec, 1.0, **(summary if kind == "dataset" else {}))
     text = write_report(plan, "cache", tmp_path / "out")["markdown"].read_text()
-    assert "50 of 77 jobs have no result yet" in text and "| CarCircle | 4 | 1 | 5 | 15 |" in text and "| BallCircle |" not in text.split("## Remaining")[1]
+    assert "50 of 77 jobs have no result yet" in text and "| CarCircle-MultiVel | 4 | 1 | 5 | 15 |" in text and "| BallCircle-MultiVel |" not in text.split("## Remaining")[1]
     assert "\ndiam bench table2 --task CarCircle-MultiVel --task DroneCircle-MultiVel --cache cache\n" in text
 
 
@@ -676,6 +676,24 @@ def test_paper_numbers_are_the_shared_reference():
         pytest.skip("no shared/reference beside this checkout")
     for name in ("paper_table1.csv", "paper_table2.csv"):
         assert resources.files("diam.bench.reference").joinpath(name).read_text() == (shared / name).read_text()
+
+
+def test_paper_numbers_are_keyed_by_the_task_a_column_shows(tmp_path, monkeypatch):
+    """Table 2's numbers belong to the MultiVel tasks, Table 1's to the single-constraint ones, so
+    the datasets experiment's BallCircle-MultiVel column shows no Table 1 BallCircle number and its
+    column names stay apart from BallCircle's (as its plot files do)."""
+    from diam.bench.experiments import get_experiment
+    from diam.bench.report import load_reference, write_report
+    from diam.bench.runner import make_plan
+
+    table1, table2 = load_reference("table1"), load_reference("table2")
+    assert table2[("DIAM", "BallCircle-MultiVel", "reward")] == 0.77 and ("DIAM", "BallCircle", "reward") not in table2
+    assert table1[("BC", "BallCircle", "reward")] == 0.76 and ("BC", "BallCircle-MultiVel", "reward") not in table1
+    monkeypatch.chdir(tmp_path)
+    plan = make_plan(get_experiment("datasets"), "small")
+    text = write_report(plan, "cache", tmp_path / "out")["markdown"].read_text()
+    head = next(line for line in text.splitlines() if line.startswith("| Method | Stat |"))
+    assert "| BallCircle |" in head and "| BallCircle-MultiVel |" in head and "[0.76]" in text
 
 
 def test_a_stopped_sitting_is_recorded(tmp_path):
