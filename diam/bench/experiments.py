@@ -211,7 +211,8 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
     # Table 2's tasks the same way as their single-constraint tasks, each agent at one limit on all
     # three costs: on Table 1's tasks this gave BC-Safe more reward than the schedule recipes on five
-    # of six, and on the schedule data (RECIPES) no Table 2 method was safe on every seed.
+    # of six, and on the schedule data (RECIPES) no Table 2 method was safe on every seed. On
+    # BallCircle-MultiVel BC-Safe earns 0.29 (docs/COLLECT.md); not yet compared on the schedule data.
     "BallCircle-MultiVel": Recipe(steps=200_000, fixed_limits=_multivel(_FIVE_TO_160), skip_steps=20_000,
                                   limits=_MULTIVEL_LIMITS),
     "CarCircle-MultiVel": Recipe(steps=400_000, fixed_limits=_multivel(("5", "10", "20", "40")), warmup="160:160:160",
