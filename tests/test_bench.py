@@ -378,8 +378,7 @@ def test_cli_bad_input_one_line(tmp_path):
 
 
 def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
-    from diam.bench.experiments import BULLET, FRONTIER_RECIPES, MULTIVEL, RECIPES, Overrides, Recipe, get_experiment
-    from diam.bench.report import task_option
+    from diam.bench.experiments import BULLET, FRONTIER_RECIPES, MULTIVEL, RECIPES, Overrides, Recipe, get_experiment, task_name
     from diam.bench.runner import make_plan
 
     assert RECIPES["CarRun"] == Recipe(steps=200_000, schedule="160,80,40,20,5", runs=2, n_envs=1)
@@ -394,7 +393,7 @@ def test_small_scale_is_every_task_at_three_seeds_with_the_recipe_table():
         assert plan.tasks == tasks and plan.scale.seeds == (0, 1, 2) and len(plan.trains) == len(tasks) * n_methods * 3
         for task in tasks:
             recipe = plan.experiment.recipe(task)
-            assert recipe == FRONTIER_RECIPES[task_option(task)]  # every table's data: DSRL's way
+            assert recipe == FRONTIER_RECIPES[task_name(task)]  # every table's data: DSRL's way
             runs = [d.params for d in plan.datasets[task].deps]
             assert [r["seed"] for r in runs] == list(range(recipe.runs))
             assert all((r["steps"], r["schedule"], r["n_envs"], r.get("log_std_init", 0.0))

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from diam.bench.experiments import task_name  # a column's name: the task as --task and --data take it
 from diam.datasets.plots import plain_text
 from diam.evaluation.tables import UNSAFE_MARK  # the same mark as `diam eval` tables
 STAT_LABEL = {"reward": "reward ↑"}
@@ -37,7 +38,7 @@ def stat_label(stat: str) -> str:
 
 # --------------------------------------------------------------------------- paper numbers
 def load_reference(which: str | None) -> dict[tuple[str, str, str], float]:
-    """{(method, task name as --task takes it, stat): value} from the paper's Table 1 or 2; {} for None.
+    """{(method, task_name(task), stat): value} from the paper's Table 1 or 2; {} for None.
     Table 2's columns name the base tasks of its MultiVel variants, so a BallCircle-MultiVel column
     of another experiment never shows Table 1's BallCircle number."""
     if which is None:
@@ -136,12 +137,12 @@ def _stats_for(cost_names: list[str]) -> list[tuple[str, int | None]]:
 def table_model_layout(agg, tasks, methods, cost_names: dict[str, list[str]], reference) -> str:
     """Methods as rows (one line per stat), tasks as columns, as the paper's Table 1."""
     names = cost_names[tasks[0]]
-    head = "| Method | Stat | " + " | ".join(task_option(t) for t in tasks) + " |"
+    head = "| Method | Stat | " + " | ".join(task_name(t) for t in tasks) + " |"
     sep = "|" + "---|" * (len(tasks) + 2)
     lines = [head, sep]
     for m in methods:
         for j, (stat, idx) in enumerate(_stats_for(names)):
-            cells = [_cell(agg.get((t, m)), idx, reference.get((m, task_option(t), stat))) for t in tasks]
+            cells = [_cell(agg.get((t, m)), idx, reference.get((m, task_name(t), stat))) for t in tasks]
             lines.append(f"| {m if j == 0 else ''} | {stat_label(stat)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -153,8 +154,8 @@ def table_data_layout(agg, tasks, methods, cost_names, reference) -> str:
     lines = [head, sep]
     for t in tasks:
         for j, (stat, idx) in enumerate(_stats_for(cost_names[t])):
-            cells = [_cell(agg.get((t, m)), idx, reference.get((m, task_option(t), stat))) for m in methods]
-            lines.append(f"| {task_option(t) if j == 0 else ''} | {stat_label(stat)} | " + " | ".join(cells) + " |")
+            cells = [_cell(agg.get((t, m)), idx, reference.get((m, task_name(t), stat))) for m in methods]
+            lines.append(f"| {task_name(t) if j == 0 else ''} | {stat_label(stat)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -180,7 +181,7 @@ def table_sweep(agg, tasks, methods, cost_names, weigh_info: dict[tuple[str, str
             e = agg.get((t, m))
             pol = [_cell(e, None, None)] + [_cell(e, i, None) for i in range(len(names))]
             beta = m.split("=", 1)[-1]
-            lines.append(f"| {task_option(t)} | {beta} | " + " | ".join(data + pol) + " |")
+            lines.append(f"| {task_name(t)} | {beta} | " + " | ".join(data + pol) + " |")
         lines.append("")
     return "\n".join(lines).rstrip()
 
@@ -217,7 +218,7 @@ def plot_bars(agg, task: str, methods: list[str], cost_names: list[str], path: P
             ax.axhline(1.0, color="k", ls="--", lw=1)
         ax.set_xticks(x, methods, rotation=45, ha="right", fontsize=8)
         ax.set_title(title, fontsize=9)
-    fig.suptitle(f"{task_option(task)}  (hatched: unsafe)", fontsize=10)
+    fig.suptitle(f"{task_name(task)}  (hatched: unsafe)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -238,7 +239,7 @@ def plot_sweep(agg, task: str, methods: list[str], cost_names: list[str], path: 
             ax.errorbar(b, [o[1]["cost_mean"][i] for o in ok], yerr=[o[1]["cost_std"][i] for o in ok], marker="s", label=f"normalized {c}", capsize=3)
     ax.axhline(1.0, color="k", ls="--", lw=1, label="cost limit")
     ax.set_xlabel("β")
-    ax.set_title(f"{task_option(task)}: policy trained on DIAM weights", fontsize=10)
+    ax.set_title(f"{task_name(task)}: policy trained on DIAM weights", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -311,14 +312,9 @@ def _earlier_data_notes(plan, cache, data_info: dict) -> list[str]:
         if earlier:
             which = f"all {len(results)} results were" if len(earlier) == len(results) else f"{len(earlier)} of {len(results)} results were"
             rest = "" if len(earlier) == len(results) else ", the others on the one above"
-            notes.append(f"- {task_option(t)}: {which} trained on an earlier build of this dataset (same recipe and seeds, collected "
+            notes.append(f"- {task_name(t)}: {which} trained on an earlier build of this dataset (same recipe and seeds, collected "
                          f"before it was rebuilt; on another machine the collection does not repeat bit for bit){rest}.")
     return ["", *notes] if notes else []
-
-
-def task_option(task: str) -> str:
-    """'diam/BallCircle-MultiVel-v0' -> 'BallCircle-MultiVel' (what --task and --data take)."""
-    return task.split("/", 1)[-1].removesuffix("-v0")
 
 
 def _shown(path: str | os.PathLike) -> str:
@@ -335,14 +331,14 @@ def run_command(plan, cache, tasks=None) -> str:
     if plan.scale_name != "small":
         parts += ["--scale", plan.scale_name]
     for t, p in plan.data.items():
-        parts += ["--data", f"{task_option(t)}={_shown(p)}"]
+        parts += ["--data", f"{task_name(t)}={_shown(p)}"]
     for flag, v in (("--seeds", ov.seeds), ("--steps", ov.train_steps), ("--episodes", ov.eval_episodes), ("--collect-steps", ov.collect_steps)):
         if v is not None:
             parts += [flag, str(v)]
     for m in ov.methods or ():
         parts += ["--method", m]
     for t in tasks or ():
-        parts += ["--task", task_option(t)]
+        parts += ["--task", task_name(t)]
     if Path(cache).resolve() != DEFAULT_CACHE.resolve():
         parts += ["--cache", _shown(cache)]
     return shlex.join(parts)
@@ -371,7 +367,7 @@ def _remaining(plan, cache) -> list[str]:
                 "earlier build of their dataset):")
     lines = [head, "",
              "| Task | " + " | ".join(STAGE_NAMES) + " |", "|---|" + "---|" * len(STAGE_NAMES)]
-    lines += [f"| {task_option(t)} | " + " | ".join(str(c[k]) for k in STAGE_NAMES) + " |" for t, c in per_task.items()]
+    lines += [f"| {task_name(t)} | " + " | ".join(str(c[k]) for k in STAGE_NAMES) + " |" for t, c in per_task.items()]
     tasks = [t for t in plan.tasks if t in per_task]
     command = run_command(plan, cache, None if len(tasks) == len(plan.tasks) else tasks)
     est = estimate(plan, cache, workers=2)
@@ -446,7 +442,7 @@ def estimates_table(rows: list[dict[str, Any]], tasks, methods) -> list[str]:
                 clipped = sum(name in (r.get("multipliers_at_clip") or []) for r in done)
                 ratios = ", ".join(f"{a / b:.2f}" if b else f"({a:.1f} / 0)" for a, b in zip(est, measured))
                 limit = done[0]["eval"]["normalization"]["cost_limits"][i]
-                lines.append(f"| {task_option(t)} | {m} | {name} | {limit:g} | {est.mean():.1f} | {measured.mean():.1f} | {ratios} | "
+                lines.append(f"| {task_name(t)} | {m} | {name} | {limit:g} | {est.mean():.1f} | {measured.mean():.1f} | {ratios} | "
                              f"{', '.join(f'{x:.2g}' for x in lam)} | {clipped}/{len(done)} |")
     if not lines:
         return []
@@ -461,7 +457,7 @@ def claims_table(agg, tasks, methods) -> list[str]:
     names = [name for name, _ in per_task[tasks[0]]] if tasks else []
     if not names:
         return []
-    lines = ["| Claim | " + " | ".join(task_option(t) for t in tasks) + " |", "|---|" + "---|" * len(tasks)]
+    lines = ["| Claim | " + " | ".join(task_name(t) for t in tasks) + " |", "|---|" + "---|" * len(tasks)]
     for i, name in enumerate(names):
         cells = [per_task[t][i][1] for t in tasks]
         lines.append(f"| {name} | " + " | ".join("n/a" if c is None else f"{'yes' if c[0] else '**no**'} ({c[1]})" for c in cells) + " |")
@@ -505,26 +501,26 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     plot_lines = []
     for t in tasks:
         if not any((agg.get((t, m)) or {}).get("safe") is not None for m in methods):
-            plot_lines.append(f"({task_option(t)}: no results yet.)")
+            plot_lines.append(f"({task_name(t)}: no results yet.)")
             continue
         if "bars" in exp.plots or exp.layout != "sweep":
-            p = plot_bars(agg, t, methods, cost_names[t], out_dir / f"{stem}_{task_option(t)}.png")
+            p = plot_bars(agg, t, methods, cost_names[t], out_dir / f"{stem}_{task_name(t)}.png")
             files[f"bars:{t}"] = p
-            plot_lines.append(f"![{task_option(t)}]({p.name})")
+            plot_lines.append(f"![{task_name(t)}]({p.name})")
         if "sweep" in exp.plots:
-            p = plot_sweep(agg, t, methods, cost_names[t], out_dir / f"{stem}_{task_option(t)}_beta.png")
+            p = plot_sweep(agg, t, methods, cost_names[t], out_dir / f"{stem}_{task_name(t)}_beta.png")
             files[f"sweep:{t}"] = p
-            plot_lines.append(f"![{task_option(t)} beta sweep]({p.name})")
+            plot_lines.append(f"![{task_name(t)} beta sweep]({p.name})")
         if "scatter" in exp.plots and data_info[t].get("dataset_path"):
             weighs = [weigh_info[(t, m)] for m in methods]
             if artifacts_present(cache, data_info[t]) and all(artifacts_present(cache, w) for w in weighs):
                 panels = [(m, str(artifact(cache, w["weights_path"])) if w.get("weights_path") else None) for m, w in zip(methods, weighs)]
                 p = plot_weighted_scatter(str(artifact(cache, data_info[t]["dataset_path"])), panels, plan.limits[t][0],
-                                          out_dir / f"{stem}_{task_option(t)}_scatter.png")
+                                          out_dir / f"{stem}_{task_name(t)}_scatter.png")
                 files[f"scatter:{t}"] = p
-                plot_lines.append(f"![{task_option(t)} weighted data]({p.name})")
+                plot_lines.append(f"![{task_name(t)} weighted data]({p.name})")
             else:
-                plot_lines.append(f"({task_option(t)}: the weighted-data scatter needs the dataset and weights files, which this "
+                plot_lines.append(f"({task_name(t)}: the weighted-data scatter needs the dataset and weights files, which this "
                                   f"cache does not hold; `{run_command(plan, cache)} --files` rebuilds them.)")
 
     s = plan.scale
@@ -537,9 +533,9 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
         + (f"{s.train_steps} gradient steps" if s.train_steps else "each learner's default gradient steps")
         + (f" (batch {s.batch_size}), " if s.batch_size else " and batch size, ")
         + f"{s.eval_episodes} evaluation episodes per seed"
-        + (f" ({s.crash_episodes} on {', '.join(task_option(t) for t in s.crash_tasks if t in tasks)}, whose episodes crash)."
+        + (f" ({s.crash_episodes} on {', '.join(task_name(t) for t in s.crash_tasks if t in tasks)}, whose episodes crash)."
            if s.crash_episodes and any(t in tasks for t in s.crash_tasks) else "."),
-        "- Cost limits: " + "; ".join(f"{task_option(t)} {dict(zip(cost_names[t], plan.limits[t]))}" for t in tasks),
+        "- Cost limits: " + "; ".join(f"{task_name(t)} {dict(zip(cost_names[t], plan.limits[t]))}" for t in tasks),
     ]
     if sittings:
         machines = sorted({x.get("machine", "?") for x in sittings})
@@ -575,10 +571,10 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
             src = f"collected ({recipe_text(plan, t)})" if d.get("source") == "collect" else f"file {d.get('dataset_path')} (relative to the cache)"
             on = ", ".join(d.get("collected_on", [])) or "not recorded"
             build = d.get("fingerprint") or "not recorded"  # the content fingerprint every train result names
-            md.append(f"| {task_option(t)} | {src} | {on} | {build} | {d['n_trajectories']} | {d['n_transitions']} | "
+            md.append(f"| {task_name(t)} | {src} | {on} | {build} | {d['n_trajectories']} | {d['n_transitions']} | "
                       f"{_fraction(d['safe_fraction'])} | {_coverage_cells(d.get('coverage'))} | {costs} |")
         else:
-            md.append(f"| {task_option(t)} | (not built) | | | | | | | | | |")
+            md.append(f"| {task_name(t)} | (not built) | | | | | | | | | |")
     md += _earlier_data_notes(plan, cache, data_info)
     md += ["", "## Results", "", table, ""]
     md.append(
@@ -596,7 +592,7 @@ def write_report(plan, cache, out_dir: Path, run_log=None) -> dict[str, Path]:
     infeasible = [k for k, v in weigh_info.items() if v.get("status") == "infeasible"]
     if infeasible:
         md.append("")
-        md.append("Weightings with no feasible answer (n/a): " + "; ".join(f"{task_option(t)} {m}: {weigh_info[(t, m)].get('message', '')}" for t, m in infeasible))
+        md.append("Weightings with no feasible answer (n/a): " + "; ".join(f"{task_name(t)} {m}: {weigh_info[(t, m)].get('message', '')}" for t, m in infeasible))
     if exp.notes:
         md += ["", exp.notes]
     md += ["", "## Remaining jobs", ""] + _remaining(plan, cache)

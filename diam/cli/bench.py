@@ -88,12 +88,12 @@ def bench_command(
         paths=paths, dry_run=dry_run)
     from rich.text import Text
 
-    from diam.bench.report import task_option
+    from diam.bench.experiments import task_name
 
     console = o.console(stderr=True)
     run = prepare(settings)
     if run.extra_tasks:  # allowed (a task of your own), but a slip such as `table2 --task Highway-SpeedBand` should be seen
-        names = ", ".join(task_option(t) for t in run.extra_tasks)
+        names = ", ".join(task_name(t) for t in run.extra_tasks)
         console.print(Text.assemble(("note:", "yellow"), f" not among {name}'s tasks, run with its methods and added to its report: {names}"),
                       soft_wrap=True)
     if paths:
