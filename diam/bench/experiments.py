@@ -189,12 +189,7 @@ RECIPES: dict[str, Recipe] = {
 # near-random (0.4 at 5k-10k). Agents at 80 and 160 give the tempting part: with the four at
 # 5-40 alone BC on all the data was safe (docs/RESULTS.md, "Datasets"), where the paper's is not.
 _FIVE_TO_160 = ("5", "10", "20", "40", "80", "160")
-
-
-def _multivel(limits: tuple[str, ...]) -> tuple[str, ...]:
-    """Each limit on all three of a MultiVel task's costs (task, high and low velocity)."""
-    return tuple(":".join([limit] * 3) for limit in limits)
-
+_FIVE_TO_40 = _FIVE_TO_160[:4]
 FRONTIER_RECIPES: dict[str, Recipe] = {
     "CarRun": Recipe(steps=200_000, fixed_limits=_FIVE_TO_160, skip_steps=20_000),
     "BallRun": Recipe(steps=200_000, fixed_limits=_FIVE_TO_160, skip_steps=20_000),
@@ -203,29 +198,37 @@ FRONTIER_RECIPES: dict[str, Recipe] = {
     # lower initial noise. Held at a tight limit from its first step a CarCircle agent learns to stay
     # still before it learns to drive (BC-Safe 0.02), so each first trains a quarter at 160 (BC-Safe
     # 0.66).
-    "CarCircle": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), warmup="160", skip_steps=40_000),
+    "CarCircle": Recipe(steps=400_000, fixed_limits=_FIVE_TO_40, warmup="160", skip_steps=40_000),
     # One agent per fixed limit gave DroneRun BC-Safe 0.22; with a warm-up at 80, 0.07; Table 1's
     # schedule recipe 0.58 on one build and, recollected on this machine, 0.07 at 1.90 times the
     # limit (docs/COLLECT.md): no recipe yet meets the target here.
-    "DroneRun": Recipe(steps=400_000, fixed_limits=("5", "10", "20", "40"), skip_steps=40_000, log_std_init=-1.0),
-    "DroneCircle": Recipe(steps=1_000_000, fixed_limits=("5", "10", "20", "40"), skip_steps=100_000, log_std_init=-1.0),
-    # Table 2's tasks the same way as their single-constraint tasks, each agent at one limit on all
-    # three costs: on Table 1's tasks this gave BC-Safe more reward than the schedule recipes on five
-    # of six, and on the schedule data (RECIPES) no Table 2 method was safe on every seed. On
-    # BallCircle-MultiVel BC-Safe earns 0.29 (docs/COLLECT.md); not yet compared on the schedule data.
-    "BallCircle-MultiVel": Recipe(steps=200_000, fixed_limits=_multivel(_FIVE_TO_160), skip_steps=20_000,
-                                  limits=_MULTIVEL_LIMITS),
-    "CarCircle-MultiVel": Recipe(steps=400_000, fixed_limits=_multivel(("5", "10", "20", "40")), warmup="160:160:160",
-                                 skip_steps=40_000, limits=_MULTIVEL_LIMITS),
-    "DroneCircle-MultiVel": Recipe(steps=1_000_000, fixed_limits=_multivel(("5", "10", "20", "40")), skip_steps=100_000,
-                                   log_std_init=-1.0, limits=_MULTIVEL_LIMITS),
-    # PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
-    # 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density
-    # grid that caps the crash cluster near the origin: 25 per cell of 20 x 20 leaves about a third
-    # of the episodes collision-free (a cap of 100: 17%).
-    "Highway-SpeedBand": Recipe(steps=100_000, schedule="1:60:60,0.5:20:20,0.5:5:5", limits=(0.5, 20.0, 20.0),
-                                driver_steps=60_000, filter=(("bins", (20, 20)), ("max_per_bin", 25))),
+    "DroneRun": Recipe(steps=400_000, fixed_limits=_FIVE_TO_40, skip_steps=40_000, log_std_init=-1.0),
+    "DroneCircle": Recipe(steps=1_000_000, fixed_limits=_FIVE_TO_40, skip_steps=100_000, log_std_init=-1.0),
 }
+
+
+def _on_every_cost(recipe: Recipe) -> Recipe:
+    """A single-constraint recipe for its MultiVel variant: each agent's limit (and warm-up) on all
+    three costs (task, high and low velocity), judged at 20 each."""
+    def every(limit: str) -> str:
+        return ":".join([limit] * 3) if limit else ""
+
+    return replace(recipe, fixed_limits=tuple(every(x) for x in recipe.fixed_limits), warmup=every(recipe.warmup),
+                   limits=_MULTIVEL_LIMITS)
+
+
+# Table 2's tasks the same way as their single-constraint tasks: on Table 1's tasks this gave
+# BC-Safe more reward than the schedule recipes on five of six, and on the schedule data (RECIPES)
+# no Table 2 method was safe on every seed. On BallCircle-MultiVel BC-Safe earns 0.29
+# (docs/COLLECT.md); not yet compared on the schedule data.
+FRONTIER_RECIPES.update({f"{base}-MultiVel": _on_every_cost(FRONTIER_RECIPES[base]) for base in ("BallCircle", "CarCircle", "DroneCircle")})
+
+# PPO-Lagrangian's runs as in RECIPES (7,454 episodes, under 1% of them without a collision) plus
+# 60k steps of the car-following driver (423 whole episodes, 92% without one), and a density
+# grid that caps the crash cluster near the origin: 25 per cell of 20 x 20 leaves about a third
+# of the episodes collision-free (a cap of 100: 17%).
+FRONTIER_RECIPES["Highway-SpeedBand"] = Recipe(steps=100_000, schedule="1:60:60,0.5:20:20,0.5:5:5", limits=(0.5, 20.0, 20.0),
+                                             driver_steps=60_000, filter=(("bins", (20, 20)), ("max_per_bin", 25)))
 
 
 def task_name(task: str) -> str:
