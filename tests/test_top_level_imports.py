@@ -53,11 +53,13 @@ def test_gym_make_works_after_import_diam_in_either_order(order):
 def test_help_of_every_command_imports_nothing_heavy():
     """`diam <command> --help` loads typer and rich only (start-up is what a user waits for on every
     call): numpy, torch, h5py, gymnasium, matplotlib and the bench/pipeline packages load when a
-    command runs."""
+    command runs, and rich's markdown and traceback modules (typer imports them for features diam
+    turns off, diam/cli/help_imports.py) not at all."""
     commands = ["", "demo", "tasks", "collect", "drive", "data", "data info", "data filter", "weigh", "train", "eval", "plot", "bench"]
     code = ("import sys, runpy\n"
             "from diam.cli.app import app\n"
-            "heavy = ('numpy', 'torch', 'h5py', 'gymnasium', 'matplotlib', 'diam.bench', 'diam.pipeline')\n"
+            "heavy = ('numpy', 'torch', 'h5py', 'gymnasium', 'matplotlib', 'diam.bench', 'diam.pipeline',\n"
+            "         'rich.markdown', 'markdown_it', 'rich.traceback', 'pygments')\n"
             "for cmd in " + repr(commands) + ":\n"
             "    try:\n"
             "        app(cmd.split() + ['--help'], prog_name='diam')\n"
@@ -66,3 +68,22 @@ def test_help_of_every_command_imports_nothing_heavy():
             "print(sorted(m for m in heavy if m in sys.modules))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "[]"
+
+
+def test_typers_deferred_rich_classes_load_the_real_ones_when_used():
+    """The stand-ins typer.rich_utils holds for Markdown and Traceback build the real objects, and
+    rich.markdown imports as the real module afterwards (nothing of rich is left patched)."""
+    code = ("import sys\n"
+            "from diam.cli.help_imports import import_typer_rich_utils\n"
+            "utils = import_typer_rich_utils()\n"
+            "before = 'rich.markdown' in sys.modules\n"
+            "md = utils.Markdown('# title')\n"
+            "import rich.markdown, rich.traceback\n"
+            "try:\n"
+            "    1 / 0\n"
+            "except ZeroDivisionError as exc:\n"
+            "    tb = utils.Traceback.from_exception(type(exc), exc, exc.__traceback__)\n"
+            "print(before, type(md) is rich.markdown.Markdown, isinstance(tb, rich.traceback.Traceback),\n"
+            "      utils._make_rich_text(text='*x*', markup_mode='markdown').__class__ is rich.markdown.Markdown)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "True", "True", "True"]

@@ -2,16 +2,19 @@
 
 Each command runs as a user types it, through `python3 -m uv run --frozen --all-extras` (uv's
 environment check included) and from the venv directly; the median of ``--rounds`` runs is
-reported. The weigh instance is a DSRL-layout file (seven keys, no diam attributes) of 100,000
+reported. With ``--baseline REV`` the venv rows also run REV's code (a temporary git worktree on
+PYTHONPATH, the same venv), its rounds interleaved with this tree's, and the ratio is reported.
+The weigh instance is a DSRL-layout file (seven keys, no diam attributes) of 100,000
 two-step trajectories whose costs rise with reward, so the DIAM ratio constraint binds.
 
     uv run --frozen --all-extras python benchmarks/speed/startup_speed.py --rounds 5 \
-        --out benchmarks/speed/results/startup_speed.md
+        --baseline 29dcac1 --out benchmarks/speed/results/startup_speed.md
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import statistics
@@ -47,13 +50,34 @@ def write_instance(path: Path, n_traj: int, seed: int = 0) -> None:
         f["timeouts"] = timeouts
 
 
-def median_wall(cmd: list[str], rounds: int) -> tuple[float, list[float]]:
-    times = []
+def wall_times(runs: list[tuple[list[str], dict | None]], rounds: int) -> list[list[float]]:
+    """Seconds per round of each (command, environment), the commands taking turns within a round."""
+    times: list[list[float]] = [[] for _ in runs]
     for _ in range(rounds):
-        start = time.perf_counter()
-        subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), times
+        for cmd_times, (cmd, env) in zip(times, runs):
+            start = time.perf_counter()
+            subprocess.run(cmd, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            cmd_times.append(time.perf_counter() - start)
+    return times
+
+
+@contextlib.contextmanager
+def baseline_tree(rev: str | None):
+    """A detached git worktree of ``rev`` (None: no baseline), removed afterwards."""
+    if rev is None:
+        yield None
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "baseline"
+        subprocess.run(["git", "worktree", "add", "--detach", "-q", str(tree), rev], cwd=ROOT, check=True)
+        try:
+            yield tree
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=True)
+
+
+def _seconds(times: list[float]) -> str:
+    return ", ".join(f"{t:.2f}" for t in times)
 
 
 def main() -> None:
@@ -61,12 +85,13 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--trajectories", type=int, default=100_000)
     parser.add_argument("--out", type=Path, default=None, help="markdown report (default: print only)")
+    parser.add_argument("--baseline", default=None, help="a git revision whose code the venv rows also time")
     args = parser.parse_args()
 
     # `uv run` tells its children where uv is; else the one on PATH.
     uv = [os.environ.get("UV") or shutil.which("uv") or "uv", "run", "--frozen", "--all-extras"]
     venv_diam = str(Path(sys.executable).with_name("diam"))
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, baseline_tree(args.baseline) as baseline:
         data = Path(tmp) / "dsrl.hdf5"
         write_instance(data, args.trajectories)
         weigh = ["weigh", str(data), "--cost-limit", "10", "--out", str(Path(tmp) / "w.h5"), "--force"]
@@ -78,18 +103,27 @@ def main() -> None:
             (f"`diam weigh` ({args.trajectories:,} trajectories)", "venv", [venv_diam, *weigh]),
         ]
         subprocess.run(rows[0][2], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)  # uv's first sync
-        results = [(what, how, *median_wall(cmd, args.rounds)) for what, how, cmd in rows]
+        results = []
+        for what, how, cmd in rows:
+            runs = [(cmd, None)]
+            if baseline is not None and how == "venv":
+                runs.append((cmd, {**os.environ, "PYTHONPATH": str(baseline)}))
+            times = wall_times(runs, args.rounds)
+            ratio = statistics.median(times[1]) / statistics.median(times[0]) if len(times) > 1 else None
+            results.append((what, how, times[0], times[1] if len(times) > 1 else None, ratio))
     load = os.getloadavg()[0]
     lines = [
         "# Start-up and whole-command time",
         "",
         f"`uv run --frozen --all-extras python benchmarks/speed/startup_speed.py --rounds {args.rounds}`; "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average {load:.2f} at the end, "
-        f"{os.cpu_count()} cores.",
+        f"{os.cpu_count()} cores" + (f"; baseline {args.baseline} in the same rounds." if args.baseline else "."),
         "",
-        "| command | through | median wall (s) | rounds (s) |",
-        "|---|---|---|---|",
-        *[f"| {what} | {how} | {med:.2f} | {', '.join(f'{t:.2f}' for t in ts)} |" for what, how, med, ts in results],
+        "| command | through | median wall (s) | rounds (s) | baseline median (s) | baseline / this |",
+        "|---|---|---|---|---|---|",
+        *[f"| {what} | {how} | {statistics.median(ts):.2f} | {_seconds(ts)} | "
+          + (f"{statistics.median(base):.2f} | {ratio:.2f}x |" if base else "| |")
+          for what, how, ts, base, ratio in results],
     ]
     publish(lines, args.out)
 

@@ -12,7 +12,10 @@ import warnings
 import typer
 
 from diam import __version__
+from diam.cli.help_imports import import_typer_rich_utils
 from diam.errors import DiamError
+
+import_typer_rich_utils()  # before anything formats help: see diam/cli/help_imports.py
 
 app = typer.Typer(
     name="diam",
