@@ -838,6 +838,28 @@ def test_estimate_prefers_the_closest_measured_jobs():
     assert job_seconds(car, results)[1] is False
 
 
+def test_train_estimate_scales_training_by_steps_and_evaluation_by_episodes():
+    """Highway's train jobs went from 10 to 50 evaluation episodes and the bench, scaling the whole
+    job by its gradient steps, priced them at 1.49x less than they took: the evaluation part is
+    priced per episode, measured where a result times it."""
+    from diam.bench.estimate import EVAL_SECONDS_PER_EPISODE_BY_ROBOT, job_seconds
+    from diam.bench.jobs import JobSpec
+
+    def train(task, episodes, steps=6000):
+        return JobSpec.make("train", {"task": f"diam/{task}-v0", "algo": "bcq-lag", "steps": steps, "episodes": episodes,
+                                      "limits": [20.0]})
+
+    old = [{"kind": "train", "seconds": 426.0, "status": "ok", "params": train("Highway-SpeedBand", 10).params}]
+    per_episode = EVAL_SECONDS_PER_EPISODE_BY_ROBOT["Highway"]
+    assert job_seconds(train("Highway-SpeedBand", 50), old) == (pytest.approx(426.0 + 40 * per_episode), True)
+    # twice the steps doubles the training part only
+    assert job_seconds(train("Highway-SpeedBand", 10, steps=12000), old)[0] == pytest.approx(2 * 426.0 - 10 * per_episode)
+    # a result that timed its evaluation sets the rate per episode for its task
+    timed = [{"kind": "train", "seconds": 300.0, "eval_seconds": 100.0, "status": "ok",
+              "params": train("BallCircle", 20).params}]
+    assert job_seconds(train("BallCircle", 50), timed) == (pytest.approx(200.0 + 50 * 5.0), True)
+
+
 def test_collect_estimate_follows_the_recipe_before_the_task():
     """A drone collected at initial log-std -1 flips less, resets less and steps twice as fast per
     env step as at 0: the new recipe of a task is timed by the same noise on the same robot, not

@@ -30,6 +30,9 @@ COLLECT_SECONDS_PER_STEP_OTHER = 1.05e-3
 TRAIN_SECONDS = {"bc": 45, "bcq-lag": 240, "bear-lag": 285, "cpq": 240, "coptidice": 135, "cdt": 380}
 TRAIN_SECONDS_OTHER = 240
 EVAL_SECONDS_PER_EPISODE = 0.5  # 20 episodes of a Bullet task in about 10 s
+# highway-env's episodes: its BCQ-Lag train jobs took a median 426 s at 10 evaluation episodes and
+# 676 s at 50 (the bench's cache, 2026-12-25, 2 workers), 6.2 s per episode.
+EVAL_SECONDS_PER_EPISODE_BY_ROBOT = {"Highway": 6.0}
 DATASET_SECONDS = 5  # merging two collected runs and summarizing them
 WEIGH_SECONDS = 5  # one weighting (DIAM's solver included) on about 1,000 trajectories
 
@@ -59,6 +62,17 @@ def _closest(results: list[dict], *matches) -> list[dict]:
         if hits:
             return hits
     return []
+
+
+def eval_seconds_per_episode(task: str, results: list[dict]) -> float:
+    """Seconds per evaluation episode on ``task``: measured where results time their evaluation
+    (train results record ``eval_seconds``; an eval job is all evaluation), else the robot's default."""
+    timed = [(r["eval_seconds"] if "eval_seconds" in r else r["seconds"], r["params"]["episodes"]) for r in results
+             if r["kind"] in ("train", "eval") and r["params"].get("task") == task and r["params"].get("episodes")
+             and (r["kind"] == "eval" or "eval_seconds" in r)]
+    if timed:
+        return sum(t for t, _ in timed) / sum(n for _, n in timed)
+    return EVAL_SECONDS_PER_EPISODE_BY_ROBOT.get(_robot(task), EVAL_SECONDS_PER_EPISODE)
 
 
 def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
@@ -95,10 +109,17 @@ def job_seconds(spec: JobSpec, results: list[dict]) -> tuple[float, bool]:
         same = _closest([r for r in results if r["kind"] == "train" and r["params"].get("algo") == p["algo"]],
                         lambda r: r["params"].get("task") == p["task"] and settings(r), lambda r: costs(r) and settings(r),
                         lambda r: r["params"].get("task") == p["task"], costs, lambda r: True)
+        per_episode = eval_seconds_per_episode(p["task"], results)
+        episodes = p.get("episodes", 0)
         if same:
-            return sum(r["seconds"] * p["steps"] / r["params"]["steps"] for r in same) / len(same), True
+            # A measured job's training scales with the gradient steps, its evaluation with the episodes.
+            def scaled(r: dict) -> float:
+                evaluation = r.get("eval_seconds", per_episode * r["params"].get("episodes", episodes))
+                return (r["seconds"] - evaluation) * p["steps"] / r["params"]["steps"] + per_episode * episodes
+
+            return sum(scaled(r) for r in same) / len(same), True
         base = TRAIN_SECONDS.get(p["algo"], TRAIN_SECONDS_OTHER)
-        return base * p["steps"] / learner_default(p["algo"], "default_train_steps") + EVAL_SECONDS_PER_EPISODE * p["episodes"], False
+        return base * p["steps"] / learner_default(p["algo"], "default_train_steps") + per_episode * episodes, False
     if spec.kind == "eval":  # seconds per episode of the task's evaluations (a train job's run-time is mostly training)
         same = [r for r in results if r["kind"] == "eval" and r["params"].get("task") == p["task"]]
         if same:

@@ -7,6 +7,7 @@ own folder, and returns a JSON-able dict; ``jobs.run_job`` adds bookkeeping and 
 from __future__ import annotations
 
 import platform
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -194,9 +195,12 @@ def _evaluation(model, params: dict[str, Any], data: dict) -> dict[str, Any]:
     without a DSRL range."""
     from diam.pipeline import evaluate_model
 
+    start = time.perf_counter()
     r = evaluate_model(model, int(params["episodes"]), seed=100_000 + 1000 * int(params["seed"]), task=params["task"],
                        reward_range=(data["return_min"], data["return_max"]))
-    return {"eval": r.to_dict(), "normalized_reward": r.normalized_reward, "normalized_costs": r.normalized_costs.tolist()}
+    # eval_seconds: what the estimate scales by the episodes (diam/bench/estimate.py)
+    return {"eval": r.to_dict(), "normalized_reward": r.normalized_reward, "normalized_costs": r.normalized_costs.tolist(),
+            "eval_seconds": time.perf_counter() - start}
 
 
 def run_eval(params: dict[str, Any], deps: list[dict], folder: Path) -> dict[str, Any]:
