@@ -10,6 +10,13 @@ critic itself does not follow the policy. Both are in episode-cost units (a disc
 by the value one unit of episode cost has, ``_value_per_cost``); the realized cost-to-go past the
 time-out, which the critic bootstraps through, continues at the episode's own mean rate.
 
+The last two columns ask why: how far the cost critic's value moves over the whole action box at
+a data state (the std over uniform random actions, averaged over 2,000 of the data's states)
+against how far it moves between states. A critic that barely tells actions apart cannot follow
+a policy: temporal-difference learning bootstraps through Q(s', pi(s')), and where Q ignores its
+action that is the data's own next value, so its fixed point is the value of the data's
+behaviour, whatever the policy does.
+
 ``--continue-steps N --chunks k`` trains each model k times N more gradient steps on its bench
 weights and repeats the reading after each: how the multiplier and the two readings move on.
 
@@ -72,7 +79,24 @@ def readings(model, task: str, episodes: int, seed: int) -> dict[str, np.ndarray
     return {k_: np.asarray(v) for k_, v in (("measured", measured), ("critic", critic), ("realized", realized), ("reward", reward))}
 
 
-def row(label: str, seed: int, steps: int, model, got: dict, estimate) -> str:
+def action_spread(model, dataset, n_states: int = 2000, n_actions: int = 16, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Per constraint, in episode units: the target cost critic's (mean over heads) std over
+    ``n_actions`` uniform actions at each of ``n_states`` data states, averaged over the states;
+    and the std over those states of its mean over the actions."""
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(dataset.observations), size=min(n_states, len(dataset.observations)), replace=False)
+    obs = th.as_tensor(np.asarray(dataset.observations[idx], dtype=np.float32), device=model.device)
+    act_dim = model.action_space.shape[0]
+    values = []
+    with th.no_grad():
+        for _ in range(n_actions):
+            actions = th.as_tensor(rng.uniform(-1.0, 1.0, size=(len(idx), act_dim)).astype(np.float32), device=model.device)
+            values.append(model.policy.split_q(model.policy.critic_target(obs, actions))[1].mean(1))  # (K, B)
+    v = th.stack(values).cpu().numpy() / (model._value_per_cost * model.cost_scale)  # (actions, K, B)
+    return v.std(0).mean(-1), v.mean(0).std(-1)
+
+
+def row(label: str, seed: int, steps: int, model, got: dict, estimate, spread) -> str:
     lam = ", ".join(f"{m:.3g}" for m in model.lagrangian.multipliers)
     est = "" if estimate is None else ", ".join(f"{e:.1f}" for e in np.atleast_1d(estimate))
     m, c, r = got["measured"].mean(0), got["critic"].mean(0), got["realized"].mean(0)
@@ -80,7 +104,7 @@ def row(label: str, seed: int, steps: int, model, got: dict, estimate) -> str:
     fmt = lambda a: ", ".join(f"{x:.1f}" for x in a)  # noqa: E731
     ratio = ", ".join(f"{a / b:.2f}" if b else "n/a" for a, b in zip(c, r))
     return (f"| {label} | {seed} | {steps:,} | {got['reward'].mean():.1f} | {fmt(m)} ± {fmt(se)} | {fmt(c)} | {fmt(r)} | {ratio} | "
-            f"{est} | {lam} |")
+            f"{est} | {lam} | {fmt(spread[0])} | {fmt(spread[1])} |")
 
 
 def main() -> None:
@@ -100,7 +124,8 @@ def main() -> None:
 
     run = prepare(BenchSettings(experiment=args.experiment, tasks=(args.task,), methods=tuple(args.method), cache=args.cache))
     lines = ["| Method | seed | gradient steps | reward | measured episode cost ± se | critic on own states | realized (discounted, episode units) "
-             "| critic / realized | estimate in training | multiplier |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| critic / realized | estimate in training | multiplier | critic's spread over actions | over states |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     pairs = []  # (critic, realized) per reading and constraint
     for files in run.files():
         spec = next(m for m in run.plan.methods if m.label == files["method"])
@@ -123,7 +148,7 @@ def main() -> None:
                     estimate = [model.logged_means.get(f"lagrangian/cost_estimate/{n}") for n in model.cost_names[: model.n_costs]]
                 got = readings(model, files["task"], args.episodes, args.seed)
                 pairs += list(zip(got["critic"].mean(0), got["realized"].mean(0)))
-                lines.append(row(files["method"], seed, model._n_updates, model, got, estimate))
+                lines.append(row(files["method"], seed, model._n_updates, model, got, estimate, action_spread(model, ds)))
                 print(lines[-1], flush=True)
     if len(pairs) >= 2:
         critic, realized = np.asarray(pairs).T
@@ -133,7 +158,8 @@ def main() -> None:
                   f"{critic.max():.1f} where the realized cost ran {realized.min():.1f} to {realized.max():.1f}."]
         print(lines[-1])
     if args.out:
-        cmd = (f"python benchmarks/critic_along_policy.py --task {args.task} " + " ".join(f'--method "{m}"' for m in args.method)
+        cmd = (f"python benchmarks/critic_along_policy.py "
+               + (f"--experiment {args.experiment} " if args.experiment != "claims" else "") + f"--task {args.task} " + " ".join(f'--method "{m}"' for m in args.method)
                + f" --episodes {args.episodes}" + "".join(f" --model-seed {m}" for m in args.model_seed or ())
                + (f" --continue-steps {args.continue_steps} --chunks {args.chunks}" if args.continue_steps else ""))
         head = [f"# BCQ-Lag's cost critic on its own policy's episodes: {args.task}", "",
@@ -141,7 +167,9 @@ def main() -> None:
                 f"{args.episodes} episodes per reading.", "",
                 "Critic on own states: the target cost critic's value of the executed candidate at the states the policy visits; "
                 "realized: the discounted cost-to-go those episodes had (past the time-out at the episode's mean rate); both "
-                "in episode-cost units. Estimate in training: what the multiplier last compared with the limit (at the data's states).", ""]
+                "in episode-cost units. Estimate in training: what the multiplier last compared with the limit (at the data's states). "
+                "Spread over actions: the target cost critic's std over 16 uniform random actions at a data state, averaged "
+                "over 2,000 of the data's states; over states: the std of its action-mean across those states (episode units).", ""]
         args.out.write_text("\n".join(head + lines) + "\n")
 
 
