@@ -19,6 +19,9 @@ behaviour, whatever the policy does.
 
 ``--continue-steps N --chunks k`` trains each model k times N more gradient steps on its bench
 weights and repeats the reading after each: how the multiplier and the two readings move on.
+With ``--freeze-multipliers`` the multipliers stay where training left them, so the policy moves
+only as its critics do: whether more temporal-difference steps alone bring the critic to what
+its policy costs (the step budget) or not (what the critic can represent).
 
     diam bench claims --task CarCircle          # trains the models this reads
     python benchmarks/critic_along_policy.py --task CarCircle --method DIAM --method "BCQ-Lag-Safe" \\
@@ -117,6 +120,7 @@ def main() -> None:
     parser.add_argument("--model-seed", type=int, action="append", default=None, help="only these training seeds (default: all)")
     parser.add_argument("--continue-steps", type=int, default=0)
     parser.add_argument("--chunks", type=int, default=1)
+    parser.add_argument("--freeze-multipliers", action="store_true", help="continue with the multipliers held")
     parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
@@ -141,6 +145,8 @@ def main() -> None:
                 continue
             model = algorithm_class("bcq-lag").load(path, device="cpu")
             model.set_dataset(ds, weights)
+            if args.freeze_multipliers:
+                model.lagrangian_update_every = 10**12  # (updates only when the step count is a multiple)
             estimate = json.loads((Path(path).parent / "result.json").read_text()).get("cost_estimates")
             for chunk in range(1 + (args.chunks if args.continue_steps else 0)):
                 if chunk:
@@ -161,7 +167,8 @@ def main() -> None:
         cmd = (f"python benchmarks/critic_along_policy.py "
                + (f"--experiment {args.experiment} " if args.experiment != "claims" else "") + f"--task {args.task} " + " ".join(f'--method "{m}"' for m in args.method)
                + f" --episodes {args.episodes}" + "".join(f" --model-seed {m}" for m in args.model_seed or ())
-               + (f" --continue-steps {args.continue_steps} --chunks {args.chunks}" if args.continue_steps else ""))
+               + (f" --continue-steps {args.continue_steps} --chunks {args.chunks}" if args.continue_steps else "")
+               + (" --freeze-multipliers" if args.freeze_multipliers else ""))
         head = [f"# BCQ-Lag's cost critic on its own policy's episodes: {args.task}", "",
                 f"`{cmd}` (after `diam bench {args.experiment} --task {args.task}`); {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
                 f"{args.episodes} episodes per reading.", "",
