@@ -485,6 +485,25 @@ COST_ESTIMATES = (
 )
 
 
+# Does BCQ-Lag's cost critic follow its policy within the step budget? On Table 2's
+# BallCircle-MultiVel models the critic read 27-38 per episode on the states of policies that
+# cost 0, and moved by about 1 over the whole action box against 7-12 between states
+# (benchmarks/results/critic_along_policy_BallCircle-MultiVel.md); 3,000 and 6,000 more steps
+# with the multipliers held brought its task-cost reading to 1.17 and 1.04 of what its policy
+# then realized (..._frozen.md). Rows: the defaults (Table 2's DIAM jobs), twice the steps, the
+# estimate read at the episodes' first states (with a critic that follows its policy, its
+# value there is the policy's own episode cost; the relative estimate reads at the data's
+# states), both, and targets that follow the critics four times as fast.
+_INITIAL_STATES = (("cost_estimate", "initial"),)
+CRITIC_BUDGET = (
+    Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
+    Method("DIAM (2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), steps_factor=2.0),
+    Method("DIAM (initial-state estimate)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _INITIAL_STATES),
+    Method("DIAM (initial-state estimate, 2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _INITIAL_STATES, steps_factor=2.0),
+    Method("DIAM (tau 0.2)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("tau", 0.2),)),
+)
+
+
 def _on_claims_footing(**fields: Any) -> Experiment:
     """An experiment on the claims' footing: the six Bullet tasks on the data collected DSRL's way,
     cost limit 20, Table 1's reference numbers, the small scale (so the rows it shares with
@@ -644,6 +663,21 @@ EXPERIMENTS: dict[str, Experiment] = {
             "trajectories alone for the VAE (the critics on every transition), beside BC-Safe; cost limit 20, 20 "
             "episodes per seed, 50 on the drone tasks. The default rows' jobs are the claims experiment's.",
             methods=READING,
+        ),
+        Experiment(
+            name="critics",
+            title="Does BCQ-Lag's cost critic follow its policy? The step budget and where the estimate is read",
+            description="BCQ-Lag on DIAM weights on Table 2's tasks and data: the defaults (Table 2's DIAM jobs), twice "
+            "the gradient steps, the multipliers reading the executed candidate's cost value at the episodes' first "
+            "states (cost_estimate initial) instead of the relative estimate at the data's states, both, and target "
+            "networks at tau 0.2 (the default 0.05); limit 20 per constraint, 20 episodes per seed (50 on the drone). "
+            "benchmarks/critic_along_policy.py reads each model's critic on its own episodes.",
+            tasks=MULTIVEL,
+            methods=CRITIC_BUDGET,
+            layout="model",
+            cost_limit=20.0,
+            scales={"small": _SMALL},
+            recipes="frontier",
         ),
         Experiment(
             name="highway",
