@@ -493,7 +493,8 @@ COST_ESTIMATES = (
 # then realized (..._frozen.md). Rows: the defaults (Table 2's DIAM jobs), twice the steps, the
 # estimate read at the episodes' first states (with a critic that follows its policy, its
 # value there is the policy's own episode cost; the relative estimate reads at the data's
-# states), both, and targets that follow the critics four times as fast.
+# states), both, and targets that follow the critics four times as fast. Highway too: there the
+# estimate reads no collision where the policies crash in half their episodes.
 _INITIAL_STATES = (("cost_estimate", "initial"),)
 CRITIC_BUDGET = (
     Method("DIAM", "bcq-lag", "diam", _beta(DEFAULT_BETA)),
@@ -670,12 +671,14 @@ EXPERIMENTS: dict[str, Experiment] = {
             description="BCQ-Lag on DIAM weights on Table 2's tasks and data: the defaults (Table 2's DIAM jobs), twice "
             "the gradient steps, the multipliers reading the executed candidate's cost value at the episodes' first "
             "states (cost_estimate initial) instead of the relative estimate at the data's states, both, and target "
-            "networks at tau 0.2 (the default 0.05); limit 20 per constraint, 20 episodes per seed (50 on the drone). "
-            "benchmarks/critic_along_policy.py reads each model's critic on its own episodes.",
-            tasks=MULTIVEL,
+            "networks at tau 0.2 (the default 0.05); and on highway's data (the estimate there reads no collision "
+            "where the policies crash in half their episodes). Each recipe's limits (20 per constraint; highway 0.5, "
+            "20, 20), 20 episodes per seed (50 on the drone and highway). benchmarks/critic_along_policy.py reads each "
+            "model's critic on its own episodes.",
+            tasks=(*MULTIVEL, *HIGHWAY),
             methods=CRITIC_BUDGET,
             layout="model",
-            cost_limit=20.0,
+            cost_limit=None,
             scales={"small": _SMALL},
             recipes="frontier",
         ),
