@@ -99,6 +99,14 @@ def action_spread(model, dataset, n_states: int = 2000, n_actions: int = 16, see
     return v.std(0).mean(-1), v.mean(0).std(-1)
 
 
+def initial_reading(model) -> np.ndarray:
+    """What ``cost_estimate="initial"`` would read now: the executed candidate's cost value at the
+    data's first states, in episode units (K,)."""
+    with th.no_grad():
+        executed = model._candidates(model.initial_observations)[3].squeeze(-1)
+    return model.estimated_episode_cost(executed, "initial", model.cost_scale)
+
+
 def row(label: str, seed: int, steps: int, model, got: dict, estimate, spread) -> str:
     lam = ", ".join(f"{m:.3g}" for m in model.lagrangian.multipliers)
     est = "" if estimate is None else ", ".join(f"{e:.1f}" for e in np.atleast_1d(estimate))
@@ -107,7 +115,7 @@ def row(label: str, seed: int, steps: int, model, got: dict, estimate, spread) -
     fmt = lambda a: ", ".join(f"{x:.1f}" for x in a)  # noqa: E731
     ratio = ", ".join(f"{a / b:.2f}" if b else "n/a" for a, b in zip(c, r))
     return (f"| {label} | {seed} | {steps:,} | {got['reward'].mean():.1f} | {fmt(m)} ± {fmt(se)} | {fmt(c)} | {fmt(r)} | {ratio} | "
-            f"{est} | {lam} | {fmt(spread[0])} | {fmt(spread[1])} |")
+            f"{est} | {fmt(initial_reading(model))} | {lam} | {fmt(spread[0])} | {fmt(spread[1])} |")
 
 
 def main() -> None:
@@ -128,8 +136,8 @@ def main() -> None:
 
     run = prepare(BenchSettings(experiment=args.experiment, tasks=(args.task,), methods=tuple(args.method), cache=args.cache))
     lines = ["| Method | seed | gradient steps | reward | measured episode cost ± se | critic on own states | realized (discounted, episode units) "
-             "| critic / realized | estimate in training | multiplier | critic's spread over actions | over states |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| critic / realized | estimate in training | at the first states | multiplier | critic's spread over actions | over states |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     pairs = []  # (critic, realized) per reading and constraint
     for files in run.files():
         spec = next(m for m in run.plan.methods if m.label == files["method"])
@@ -174,7 +182,8 @@ def main() -> None:
                 f"{args.episodes} episodes per reading.", "",
                 "Critic on own states: the target cost critic's value of the executed candidate at the states the policy visits; "
                 "realized: the discounted cost-to-go those episodes had (past the time-out at the episode's mean rate); both "
-                "in episode-cost units. Estimate in training: what the multiplier last compared with the limit (at the data's states). "
+                "in episode-cost units. Estimate in training: what the multiplier last compared with the limit (at the data's states); "
+                "at the first states: what `cost_estimate=\"initial\"` reads of the model now (the executed candidate's value at the data's first states). "
                 "Spread over actions: the target cost critic's std over 16 uniform random actions at a data state, averaged "
                 "over 2,000 of the data's states; over states: the std of its action-mean across those states (episode units).", ""]
         args.out.write_text("\n".join(head + lines) + "\n")
