@@ -377,3 +377,23 @@ def test_one_eval_candidate_executes_the_vae_mode(tmp_path):
     assert BCQLag.load(tmp_path / "mode.zip", device="cpu").policy.n_eval_candidates == 1
     with pytest.raises(DiamError, match="eval candidates"):
         model.set_eval_candidates(0)
+
+
+def test_critic_lr_factor_speeds_the_critics_fit_and_survives_save_load(tmp_path):
+    """At 3x the rate the critics fit their Monte-Carlo targets further within the same steps (the
+    warm-up: a plain regression), and the ratio to the actor's rate holds after learn and load."""
+    ds = _bandit_dataset()
+    loss = {}
+    for factor in (1.0, 3.0):
+        model = _model(ds, cost_limit=1e6, critic_lr_factor=factor, critic_warmup_steps=40, learning_rate=3e-4)
+        model.learn(40)
+        loss[factor] = model._last_logs["critic_loss"] + model._last_logs["cost_critic_loss"]
+    assert loss[3.0] < 0.9 * loss[1.0], loss  # seeds 0-2: 0.77, 0.81, 0.84
+    rate = lambda m, opt: getattr(m.policy, opt).param_groups[0]["lr"]  # noqa: E731
+    assert rate(model, "critic_optimizer") == pytest.approx(3.0 * rate(model, "optimizer"))
+    model.save(tmp_path / "m.zip")
+    loaded = BCQLag.load(tmp_path / "m.zip")
+    assert loaded.critic_lr_factor == 3.0
+    assert rate(loaded, "critic_optimizer") == pytest.approx(3.0 * rate(loaded, "optimizer"))
+    with pytest.raises(DiamError, match="critic_lr_factor"):
+        _model(ds, cost_limit=1.0, critic_lr_factor=0.0)

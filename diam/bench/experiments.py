@@ -502,6 +502,9 @@ CRITIC_BUDGET = (
     Method("DIAM (initial-state estimate)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _INITIAL_STATES),
     Method("DIAM (initial-state estimate, 2x steps)", "bcq-lag", "diam", _beta(DEFAULT_BETA), _INITIAL_STATES, steps_factor=2.0),
     Method("DIAM (tau 0.2)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("tau", 0.2),)),
+    # Twice the steps made the critics follow, faster targets did not: the critics' regression is
+    # what lags, so the same steps at three times the critics' learning rate.
+    Method("DIAM (critics at 3x the rate)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_lr_factor", 3.0),)),
 )
 
 
@@ -671,7 +674,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             description="BCQ-Lag on DIAM weights on Table 2's tasks and data: the defaults (Table 2's DIAM jobs), twice "
             "the gradient steps, the multipliers reading the executed candidate's cost value at the episodes' first "
             "states (cost_estimate initial) instead of the relative estimate at the data's states, both, and target "
-            "networks at tau 0.2 (the default 0.05); and on highway's data (the estimate there reads no collision "
+            "networks at tau 0.2 (the default 0.05), the critics at 3x the learning rate; and on highway's data (the estimate there reads no collision "
             "where the policies crash in half their episodes). Each recipe's limits (20 per constraint; highway 0.5, "
             "20, 20), 20 episodes per seed (50 on the drone and highway). benchmarks/critic_along_policy.py reads each "
             "model's critic on its own episodes.",

@@ -113,6 +113,10 @@ class BCQLag(OfflineAlgorithm):
         per head, Osband et al. 2016; PBRL's ensemble, Bai et al. 2022), so the heads part where
         the data do not pin them and the pessimistic mix (``pessimistic_cost_mix``) reads higher
         costs off the data than on it.
+    :param critic_lr_factor: the critics learn at this multiple of ``learning_rate`` (the actor and
+        VAE at ``learning_rate``). At the small scale's 6,000 steps the cost critics are still near
+        the data's own value where their policy costs far less or more (docs/RESULTS.md, "Does
+        the cost critic follow its policy?"): faster regression is the cheap way to more of them.
     :param critic_data: "weighted": every network learns from the weighted batch.
         "all" (default): the critics learn from a second batch drawn uniformly from every transition, so
         they see what the unsafe trajectories cost, while the VAE, the actor and the cost estimate
@@ -127,10 +131,11 @@ class BCQLag(OfflineAlgorithm):
                    "cost_scale": POSITIVE, "max_multiplier": POSITIVE,
                    "cost_estimate": choice("executed", "initial", "critic", "relative"),
                    "limit_fraction": Rule(0.0, 1.0, low_open=True), "cost_heads": choice("shared", "bootstrapped"),
-                   "cost_anchor": choice("weighted", "all")}
+                   "cost_anchor": choice("weighted", "all"), "critic_lr_factor": POSITIVE}
     limit_fraction: float = 1.0  # (models saved before it existed load at 1)
     cost_heads: str = "shared"  # (likewise)
     cost_anchor: str = "weighted"  # (likewise)
+    critic_lr_factor: float = 1.0  # (likewise)
     # 1: target_action "separate" (was "lagrangian"). 2: the paper's data flow (section 4.3):
     # critics on every transition, executed-action targets, the cost read relative to the weighted
     # data's, multipliers aiming at 0.75 of the limit: DIAM safe on every seed on 4 of the 6 Bullet
@@ -169,6 +174,7 @@ class BCQLag(OfflineAlgorithm):
         limit_fraction: float = 0.75,
         cost_heads: str = "shared",
         cost_anchor: str = "weighted",
+        critic_lr_factor: float = 1.0,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -187,6 +193,7 @@ class BCQLag(OfflineAlgorithm):
         self.limit_fraction = float(limit_fraction)
         self.cost_heads = cost_heads
         self.cost_anchor = cost_anchor
+        self.critic_lr_factor = float(critic_lr_factor)
         self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
         self.n_action_samples = int(n_action_samples)
         self.phi = float(phi)
@@ -224,6 +231,8 @@ class BCQLag(OfflineAlgorithm):
         # Fused Adam: one kernel per optimizer step instead of several per parameter (CPU overhead).
         kwargs.setdefault("optimizer_kwargs", {"fused": True})
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs).to(self.device)
+        for group in self.policy.critic_optimizer.param_groups:  # (a schedule keeps the ratio: _scheduled_optimizers)
+            group["lr"] *= self.critic_lr_factor
         if self.lagrangian is None:  # (a loaded model brings its own controller state)
             kp, ki, kd = self.pid
             self.lagrangian = PIDLagrangian(self.qc_thresholds, kp=kp, ki=ki, kd=kd, max_multiplier=self.max_multiplier)
