@@ -278,6 +278,20 @@ def test_table_marks_unsafe_entries():
     assert data.splitlines()[2].count(UNSAFE_MARK) == 1
 
 
+def test_model_table_rows_name_every_cost_they_hold_across_tasks():
+    """Table 2's tasks beside highway's (the critics experiment): row 1 is each task's first cost,
+    so it says both names instead of the first task's; a task with fewer costs leaves its cell blank."""
+    from diam.bench.report import table_model_layout
+
+    agg = {}  # no results yet: every cell n/a, except where a task has no such cost
+    names = {TASK: ["cost", "high_vel"], "diam/Highway-SpeedBand-v0": ["collision", "over_speed"], "diam/Other-v0": ["cost"]}
+    lines = table_model_layout(agg, [TASK, "diam/Highway-SpeedBand-v0", "diam/Other-v0"], ["Careful"], names, {}).splitlines()
+    assert [line.split(" | ")[1] for line in lines[2:]] == ["reward ↑", "cost / collision ↓", "high vel / over speed ↓"]
+    assert lines[4].endswith("| n/a | n/a |  |")  # diam/Other-v0 has no second cost: its cell is blank
+    same = table_model_layout(agg, [TASK], ["Careful"], {TASK: ["cost", "high_vel"]}, {}).splitlines()
+    assert [line.split(" | ")[1] for line in same[2:]] == ["reward ↑", "cost ↓", "high vel cost ↓"]
+
+
 def test_estimates_table_sets_each_learners_estimate_beside_the_measured_cost():
     from diam.bench.report import estimates_table
 

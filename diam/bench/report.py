@@ -134,16 +134,35 @@ def _stats_for(cost_names: list[str]) -> list[tuple[str, int | None]]:
     return [("reward", None)] + [(cost_stat(c), i) for i, c in enumerate(cost_names)]
 
 
+def _cost_row_label(names: list[str]) -> str:
+    """The label of a row holding each task's cost of one index: its name, or every name it
+    stands for where the tasks name it differently (Table 2's tasks beside highway's)."""
+    distinct = list(dict.fromkeys(names))
+    if len(distinct) == 1:
+        return stat_label(cost_stat(distinct[0]))
+    return " / ".join(n.replace("_", " ") for n in distinct) + " ↓"
+
+
 def table_model_layout(agg, tasks, methods, cost_names: dict[str, list[str]], reference) -> str:
-    """Methods as rows (one line per stat), tasks as columns, as the paper's Table 1."""
-    names = cost_names[tasks[0]]
+    """Methods as rows (one line per stat), tasks as columns, as the paper's Table 1. Row i + 1
+    holds each task's i-th cost (blank where a task has fewer)."""
+    n_costs = max(len(cost_names[t]) for t in tasks)
+    labels = ["reward ↑"] + [_cost_row_label([cost_names[t][i] for t in tasks if i < len(cost_names[t])]) for i in range(n_costs)]
     head = "| Method | Stat | " + " | ".join(task_name(t) for t in tasks) + " |"
     sep = "|" + "---|" * (len(tasks) + 2)
     lines = [head, sep]
     for m in methods:
-        for j, (stat, idx) in enumerate(_stats_for(names)):
-            cells = [_cell(agg.get((t, m)), idx, reference.get((m, task_name(t), stat))) for t in tasks]
-            lines.append(f"| {m if j == 0 else ''} | {stat_label(stat)} | " + " | ".join(cells) + " |")
+        for j, label in enumerate(labels):
+            idx = None if j == 0 else j - 1
+            cells = []
+            for t in tasks:
+                names = cost_names[t]
+                if idx is not None and idx >= len(names):
+                    cells.append("")
+                    continue
+                stat = "reward" if idx is None else cost_stat(names[idx])
+                cells.append(_cell(agg.get((t, m)), idx, reference.get((m, task_name(t), stat))))
+            lines.append(f"| {m if j == 0 else ''} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
