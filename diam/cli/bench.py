@@ -32,7 +32,7 @@ def _list_experiments() -> None:
 
 
 def bench_command(
-    name: Optional[str] = typer.Argument(None, help="Experiment: table1, table2, fig4, fig5, highway, datasets, filtered, estimates, claims, perturbation or reading (see --list)."),
+    name: Optional[str] = typer.Argument(None, help="Experiment: table1, table2, fig4, fig5, highway, datasets, filtered, estimates, claims, perturbation, reading or critics (see --list)."),
     scale: str = typer.Option("small", "--scale", help="small: every task, 3 seeds, each task's collect recipe, each learner's default steps (hours on 2 cores, resumable); paper: the paper's budgets."),
     data: Optional[List[str]] = typer.Option(
         None, "--data", help="Reuse a dataset instead of collecting one: TASK=PATH.h5 (diam or DSRL HDF5). Repeat per task."
