@@ -153,14 +153,13 @@ def table_model_layout(agg, tasks, methods, cost_names: dict[str, list[str]], re
     lines = [head, sep]
     for m in methods:
         for j, label in enumerate(labels):
-            idx = None if j == 0 else j - 1
             cells = []
             for t in tasks:
-                names = cost_names[t]
-                if idx is not None and idx >= len(names):
+                stats = _stats_for(cost_names[t])
+                if j >= len(stats):  # this task has fewer costs
                     cells.append("")
                     continue
-                stat = "reward" if idx is None else cost_stat(names[idx])
+                stat, idx = stats[j]
                 cells.append(_cell(agg.get((t, m)), idx, reference.get((m, task_name(t), stat))))
             lines.append(f"| {m if j == 0 else ''} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
