@@ -23,7 +23,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
-from diam.collection.signals import die_with_parent, signals_ignored
+from diam.collection.signals import die_with_parent, signals_deferred, signals_ignored
 
 # Without an episode end, a worker reports its progress every this many steps, so the main
 # process can write the other workers' episodes that end earlier (see _writable).
@@ -272,7 +272,8 @@ class SegmentVecEnv(SubprocVecEnv):
         errors: list[str] = []
 
         def receive(i: int) -> None:
-            msg = self.remotes[i].recv()
+            with signals_deferred():  # a whole message or none: a half-read one desyncs the pipe
+                msg = self.remotes[i].recv()
             if msg[0] == "error":
                 errors.append(msg[1])
                 results[i] = {}
@@ -287,9 +288,10 @@ class SegmentVecEnv(SubprocVecEnv):
 
         def flush(everything: bool = False) -> None:
             while pending and (everything or _writable(pending[0][0], pending[0][1], progress)):
-                t, i, ep = heapq.heappop(pending)
-                if on_episode is not None:
-                    on_episode(i, t, ep)
+                with signals_deferred():  # an episode taken off the heap is an episode handed on
+                    t, i, ep = heapq.heappop(pending)
+                    if on_episode is not None:
+                        on_episode(i, t, ep)
 
         try:
             while any(r is None for r in results):

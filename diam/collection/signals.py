@@ -1,4 +1,4 @@
-"""Cleanup that a second Ctrl-C must not cut short."""
+"""Cleanup that a second Ctrl-C must not cut short, and steps that one must not cut in half."""
 
 from __future__ import annotations
 
@@ -18,6 +18,27 @@ def signals_ignored():
     finally:
         for s, handler in (old or {}).items():
             signal.signal(s, handler)
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """SIGINT and SIGTERM that arrive inside the block take effect when it ends (main thread only).
+
+    For steps that must not be cut in half: a Ctrl-C inside ``Connection.recv`` leaves the rest
+    of a message in the pipe, and the next ``recv`` reads its middle as a length (seen as a
+    collect that never exits, or an EOFError in place of the interrupt)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    old = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        if caught:
+            signal.raise_signal(caught[0])  # now handled as it would have been, KeyboardInterrupt included
 
 
 # prctl(2) option: the signal the kernel sends this process when its parent thread exits.

@@ -1,0 +1,101 @@
+"""Ctrl-C against the collect's worker pipes: a message is read whole or not at all."""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import pickle
+import signal
+import struct
+import threading
+import time
+
+import pytest
+
+from diam.collection.signals import signals_deferred
+
+
+def _send_in_two_halves(conn, pause: float) -> None:
+    """Write one Connection message (length header, pickled body) and a second one, pausing in
+    the middle of the first body: the reader is then blocked inside ``recv`` mid-message."""
+    body = pickle.dumps(("ep", list(range(50_000))))
+    second = pickle.dumps(("done", 7))
+    fd = conn.fileno()
+    frame = struct.pack("!i", len(body)) + body
+    half = len(frame) // 2
+    os.write(fd, frame[:half])
+    time.sleep(pause)
+    for piece in (frame[half:], struct.pack("!i", len(second)) + second):
+        view = memoryview(piece)
+        while view:
+            view = view[os.write(fd, view):]
+
+
+def _interrupt_during_recv(deferred: bool):
+    reader, writer = mp.Pipe(duplex=False)
+    sender = threading.Thread(target=_send_in_two_halves, args=(writer, 0.6))
+    # SIGINT to the main thread (as a Ctrl-C usually lands) while recv waits for the second half.
+    timer = threading.Timer(0.3, signal.pthread_kill, args=(threading.main_thread().ident, signal.SIGINT))
+    sender.start()
+    timer.start()
+    first = None
+    try:
+        try:
+            if deferred:
+                with signals_deferred():
+                    first = reader.recv()
+            else:
+                first = reader.recv()
+        except KeyboardInterrupt:
+            interrupted = True
+        else:
+            interrupted = False
+        return first, interrupted, reader, sender
+    finally:
+        timer.cancel()
+
+
+@pytest.fixture
+def default_sigint():
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_inside_recv_takes_effect_after_the_whole_message(default_sigint):
+    first, interrupted, reader, sender = _interrupt_during_recv(deferred=True)
+    assert interrupted  # the Ctrl-C is not lost...
+    assert first is not None and first[0] == "ep" and len(first[1]) == 50_000  # ...and the message is whole
+    assert reader.recv() == ("done", 7)  # the pipe is still in step
+    sender.join()
+
+
+def test_ctrl_c_inside_a_plain_recv_desyncs_the_pipe(default_sigint):
+    """Why the deferral is there: without it the next recv reads from a message's middle."""
+    first, interrupted, reader, sender = _interrupt_during_recv(deferred=False)
+    assert interrupted and first is None
+    os.set_blocking(reader.fileno(), False)
+    left = b""
+    while sender.is_alive():  # drain what is left, so that the sender can finish
+        with contextlib.suppress(BlockingIOError):
+            left += os.read(reader.fileno(), 1 << 16)
+        time.sleep(0.01)
+    with contextlib.suppress(BlockingIOError):
+        while chunk := os.read(reader.fileno(), 1 << 16):
+            left += chunk
+    second = pickle.dumps(("done", 7))
+    # Half of the first message is still in the pipe: the next recv would read it as a length.
+    assert len(left) > len(second) + 4 and left[:4] != struct.pack("!i", len(second))
+
+
+def test_deferred_sigterm_reaches_its_handler_after_the_block():
+    seen = []
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: seen.append(signum))
+    try:
+        with signals_deferred():
+            signal.raise_signal(signal.SIGTERM)
+            assert seen == []
+        assert seen == [signal.SIGTERM]
+    finally:
+        signal.signal(signal.SIGTERM, previous)
