@@ -240,3 +240,23 @@ def test_diverged_subproblem_is_never_taken_for_the_optimum():
     std = np.sqrt(w @ (traj.cost_returns[:, 0] - mean) ** 2)
     assert std > 0 and mean < 10.0
     assert (10.0 - mean) / std >= result.reference_ratios[0] - 1e-6
+
+
+def test_gibbs_dual_converges_from_next_to_its_optimum():
+    """A warm start a hair from the optimum (as the SCA loop gives) puts Newton's predicted
+    decrease below what float64 resolves in the dual value: the line search must not then
+    backtrack on rounding (before the fix: 27 iterations from mu* + 3e-10, here at most 3)."""
+    from diam.weighting.gibbs import solve_gibbs_dual
+
+    for seed in (0, 1):
+        rng = np.random.default_rng(seed)
+        skill = rng.uniform(size=20_000)
+        r = 2 * skill + 0.1 * rng.normal(size=skill.size)
+        G = (rng.poisson(40 * skill) - 20.0)[None, :]
+        best = solve_gibbs_dual(r, G, 0.4, tol=1e-12)
+        assert best.converged and best.mu[0] > 0
+        for offset in (-1e-9, -5e-10, -1e-10, 1e-10, 3e-10, 1e-9, 3e-9):
+            warm = solve_gibbs_dual(r, G, 0.4, mu0=best.mu + offset, tol=1e-12)
+            assert warm.converged and warm.iterations <= 3, (seed, offset, warm.iterations)
+            assert abs(G @ warm.w)[0] <= 1e-12
+            np.testing.assert_allclose(warm.mu, best.mu, rtol=1e-8)

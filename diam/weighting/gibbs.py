@@ -121,6 +121,11 @@ def _solve(r, G, beta, mu0, tol, max_iter) -> DualSolution:
                 d[free] = -g[free] / np.maximum(np.diag(H), 1e-300)
         alpha = 1.0
         accepted = False
+        # Near the optimum Newton's predicted decrease drops below what float64 resolves in f;
+        # Armijo then passes or fails on rounding alone and backtracks at random (seen: 44
+        # iterations and 247 evaluations where 5 iterations do). There a step that raises f by
+        # no more than its rounding is taken: the gradient, not f, then says when to stop.
+        resolution = 16 * np.finfo(np.float64).eps * max(abs(f), 1.0)
         while alpha > 1e-30:
             mu_new = np.maximum(mu + alpha * d, 0.0)
             step = mu_new - mu
@@ -130,7 +135,9 @@ def _solve(r, G, beta, mu0, tol, max_iter) -> DualSolution:
             if not np.isfinite(f_new):
                 alpha *= 0.5
                 continue
-            if f_new <= f + 1e-4 * (g @ step) or (f_new <= f and alpha < 1e-8):
+            decrease = -(g @ step)
+            if (f_new <= f - 1e-4 * decrease or (f_new <= f and alpha < 1e-8)
+                    or (decrease <= resolution and f_new <= f + resolution)):
                 accepted = True
                 break
             alpha *= 0.5
