@@ -87,3 +87,18 @@ def test_typers_deferred_rich_classes_load_the_real_ones_when_used():
             "      utils._make_rich_text(text='*x*', markup_mode='markdown').__class__ is rich.markdown.Markdown)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "True", "True", "True"]
+
+
+@pytest.mark.parametrize("user_value", [None, "3"])
+def test_the_cli_runs_numpy_blas_on_one_thread_unless_told(user_value):
+    """The CLI's default (diam/cli/__init__.py), read by OpenBLAS when numpy loads, after the CLI
+    package; the library alone leaves the environment as it is."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS",)}
+    if user_value is not None:
+        env["OPENBLAS_NUM_THREADS"] = user_value
+    code = ("import os, sys, diam; lib = os.environ.get('OPENBLAS_NUM_THREADS'); import diam.cli; "
+            "print(lib, os.environ['OPENBLAS_NUM_THREADS'], 'numpy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout.split()
+    assert out == [str(user_value), user_value or "1", "False"]
