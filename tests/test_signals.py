@@ -1,4 +1,4 @@
-"""Ctrl-C against the collect's worker pipes: a message is read whole or not at all."""
+"""Ctrl-C against the collect: a worker-pipe message is read whole or not at all, an episode taken off its env is written."""
 
 from __future__ import annotations
 
@@ -99,3 +99,33 @@ def test_deferred_sigterm_reaches_its_handler_after_the_block():
         assert seen == [signal.SIGTERM]
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+class _InterruptedWriter:
+    """Keeps episodes in memory; a Ctrl-C arrives while the first one is being written."""
+
+    def __init__(self):
+        self.episodes = []
+
+    def append_episode(self, obs, next_obs, actions, rewards, costs, terminated):
+        if not self.episodes:
+            signal.raise_signal(signal.SIGINT)
+        self.episodes.append(len(rewards))
+
+
+def test_ctrl_c_while_an_episode_is_written_keeps_the_others_of_that_step(default_sigint):
+    """Two envs end their 200-step episodes at the same step: a Ctrl-C during the first write
+    takes effect after both are handed to the writer (before, the second was dropped)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from diam.algos import PPOLag
+    from diam.collection.recorder import EpisodeRecorder
+    from diam.wrappers import make_env
+
+    env = DummyVecEnv([lambda: make_env("BallCircle")] * 2)
+    writer = _InterruptedWriter()
+    model = PPOLag("MlpPolicy", env, cost_limit=[20.0], n_steps=256, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(1024, callback=EpisodeRecorder(writer, 1))
+    assert writer.episodes == [200, 200]
+    env.close()

@@ -7,6 +7,7 @@ import collections
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from diam.collection.signals import signals_deferred
 from diam.datasets.format import DatasetWriter
 
 
@@ -104,8 +105,9 @@ class EpisodeRecorder(BaseCallback):
         self._t += 1
         self.n_steps_seen += n
         if dones.any():
-            for i in np.flatnonzero(dones):
-                self._finish(i, infos[i])
+            with signals_deferred():  # a Ctrl-C here would drop an episode already taken off its env
+                for i in np.flatnonzero(dones):
+                    self._finish(i, infos[i])
         self._last_new_obs = new_obs
         return True
 
