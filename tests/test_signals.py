@@ -16,15 +16,16 @@ import pytest
 from diam.collection.signals import signals_deferred
 
 
-def _send_in_two_halves(conn, pause: float) -> None:
+def _send_in_two_halves(conn, pause: float, halfway: threading.Event) -> None:
     """Write one Connection message (length header, pickled body) and a second one, pausing in
-    the middle of the first body: the reader is then blocked inside ``recv`` mid-message."""
+    the middle of the first body (``halfway`` set): the reader then waits inside ``recv``."""
     body = pickle.dumps(("ep", list(range(50_000))))
     second = pickle.dumps(("done", 7))
     fd = conn.fileno()
     frame = struct.pack("!i", len(body)) + body
     half = len(frame) // 2
     os.write(fd, frame[:half])
+    halfway.set()
     time.sleep(pause)
     for piece in (frame[half:], struct.pack("!i", len(second)) + second):
         view = memoryview(piece)
@@ -34,9 +35,15 @@ def _send_in_two_halves(conn, pause: float) -> None:
 
 def _interrupt_during_recv(deferred: bool):
     reader, writer = mp.Pipe(duplex=False)
-    sender = threading.Thread(target=_send_in_two_halves, args=(writer, 0.6))
-    # SIGINT to the main thread (as a Ctrl-C usually lands) while recv waits for the second half.
-    timer = threading.Timer(0.3, signal.pthread_kill, args=(threading.main_thread().ident, signal.SIGINT))
+    halfway = threading.Event()
+    sender = threading.Thread(target=_send_in_two_halves, args=(writer, 0.6, halfway))
+
+    def interrupt() -> None:  # SIGINT to the main thread (where a Ctrl-C lands) mid-message
+        halfway.wait(30)
+        time.sleep(0.2)
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+    timer = threading.Thread(target=interrupt)
     sender.start()
     timer.start()
     first = None
@@ -53,7 +60,7 @@ def _interrupt_during_recv(deferred: bool):
             interrupted = False
         return first, interrupted, reader, sender
     finally:
-        timer.cancel()
+        timer.join()
 
 
 @pytest.fixture
