@@ -260,3 +260,7 @@ def test_gibbs_dual_converges_from_next_to_its_optimum():
             assert warm.converged and warm.iterations <= 3, (seed, offset, warm.iterations)
             assert abs(G @ warm.w)[0] <= 1e-12
             np.testing.assert_allclose(warm.mu, best.mu, rtol=1e-8)
+        # A tolerance float64 cannot meet ends the loop at the optimum, not at max_iter.
+        unattainable = solve_gibbs_dual(r, G, 0.4, tol=1e-300)
+        assert not unattainable.converged and unattainable.iterations <= 10
+        np.testing.assert_allclose(unattainable.mu, best.mu, rtol=1e-8)

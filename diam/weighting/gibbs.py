@@ -92,6 +92,7 @@ def _solve(r, G, beta, mu0, tol, max_iter) -> DualSolution:
         f, w = dual.value(mu)
     converged = False
     it = 0
+    below_rounding = None  # the residual before the last step taken below f's rounding, if it was
     GW = np.empty_like(G)
     for it in range(1, max_iter + 1):
         # One pass gives both the slacks (row sums) and, below, the Hessian.
@@ -102,6 +103,8 @@ def _solve(r, G, beta, mu0, tol, max_iter) -> DualSolution:
         if (resid <= tol).all():
             converged = True
             break
+        if below_rounding is not None and resid.max() > 0.5 * below_rounding:
+            break  # a step below f's rounding that did not halve the residual: as good as it gets
         if K == 0:
             converged = True
             break
@@ -136,9 +139,11 @@ def _solve(r, G, beta, mu0, tol, max_iter) -> DualSolution:
                 alpha *= 0.5
                 continue
             decrease = -(g @ step)
-            if (f_new <= f - 1e-4 * decrease or (f_new <= f and alpha < 1e-8)
-                    or (decrease <= resolution and f_new <= f + resolution)):
-                accepted = True
+            if f_new <= f - 1e-4 * decrease or (f_new <= f and alpha < 1e-8):
+                accepted, below_rounding = True, None
+                break
+            if decrease <= resolution and f_new <= f + resolution:
+                accepted, below_rounding = True, float(resid.max())
                 break
             alpha *= 0.5
         if not accepted:
