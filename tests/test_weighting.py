@@ -264,3 +264,30 @@ def test_gibbs_dual_converges_from_next_to_its_optimum():
         unattainable = solve_gibbs_dual(r, G, 0.4, tol=1e-300)
         assert not unattainable.converged and unattainable.iterations <= 10
         np.testing.assert_allclose(unattainable.mu, best.mu, rtol=1e-8)
+
+
+def test_anderson_restart_takes_fewer_iterations_to_the_same_optimum(monkeypatch):
+    """Restarting the SCA loop's Anderson mixing where a step grew the residual (its history had
+    extrapolated backwards) reaches the same weights in fewer iterations, on seeded instances."""
+    from diam.weighting.solver import _AndersonMixing
+
+    instances = []
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        skill = rng.uniform(size=20_000)
+        rew = 2 * skill + 0.1 * rng.normal(size=skill.size)
+        costs = np.stack([rng.poisson(20 * skill) + rng.poisson(20 * skill) for _ in range(1 + seed)], 1).astype(float)
+        instances += [(rew, costs, limit, beta) for limit in (10.0, 20.0) for beta in (0.1, 0.4)]
+
+    def solve_all():
+        return [solve_diam(*inst) for inst in instances]
+
+    restarted = solve_all()
+    monkeypatch.setattr(_AndersonMixing, "restart_on_growth", False)
+    plain = solve_all()
+    assert all(a.status == b.status == "converged" for a, b in zip(restarted, plain))
+    for a, b in zip(restarted, plain):
+        np.testing.assert_allclose(a.weights, b.weights, rtol=1e-6, atol=1e-12)
+        assert a.objective == pytest.approx(b.objective, rel=1e-9)
+    fewer = sum(b.iterations for b in plain) - sum(a.iterations for a in restarted)
+    assert fewer >= 0.1 * sum(b.iterations for b in plain), ([a.iterations for a in restarted], [b.iterations for b in plain])
