@@ -107,6 +107,19 @@ def initial_reading(model) -> np.ndarray:
     return model.estimated_episode_cost(executed, "initial", model.cost_scale)
 
 
+def relative_parts(model, n_batches: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """The "relative" estimate's two parts, read now on ``n_batches`` weighted batches (K,) each:
+    the weighted data's own episode cost (its anchor) and the critics' gap between the executed
+    candidate and the data's action, summed along the episode (the estimate is their sum)."""
+    every = getattr(model, "cost_anchor", "weighted") == "all"  # then the anchor is every transition's, the batch uniform
+    anchor = np.asarray(model.all_data_episode_cost if every else model.weighted_episode_cost, dtype=np.float64)
+    gaps = []
+    for _ in range(n_batches):
+        batch = model.sample_batch(uniform=every)
+        gaps.append(model._relative_cost(batch, model.policy.scaler.to_unit(batch.actions)) - anchor)
+    return anchor, np.mean(gaps, axis=0)
+
+
 def row(label: str, seed: int, steps: int, model, got: dict, estimate, spread) -> str:
     lam = ", ".join(f"{m:.3g}" for m in model.lagrangian.multipliers)
     est = "" if estimate is None else ", ".join(f"{e:.1f}" for e in np.atleast_1d(estimate))
@@ -114,8 +127,9 @@ def row(label: str, seed: int, steps: int, model, got: dict, estimate, spread) -
     se = got["measured"].std(0, ddof=1) / np.sqrt(len(got["measured"]))
     fmt = lambda a: ", ".join(f"{x:.1f}" for x in a)  # noqa: E731
     ratio = ", ".join(f"{a / b:.2f}" if b else "n/a" for a, b in zip(c, r))
+    anchor, gap = relative_parts(model)
     return (f"| {label} | {seed} | {steps:,} | {got['reward'].mean():.1f} | {fmt(m)} ± {fmt(se)} | {fmt(c)} | {fmt(r)} | {ratio} | "
-            f"{est} | {fmt(initial_reading(model))} | {lam} | {fmt(spread[0])} | {fmt(spread[1])} |")
+            f"{est} | {fmt(anchor)} + {fmt(gap)} | {fmt(initial_reading(model))} | {lam} | {fmt(spread[0])} | {fmt(spread[1])} |")
 
 
 def main() -> None:
@@ -136,8 +150,9 @@ def main() -> None:
 
     run = prepare(BenchSettings(experiment=args.experiment, tasks=(args.task,), methods=tuple(args.method), cache=args.cache))
     lines = ["| Method | seed | gradient steps | reward | measured episode cost ± se | critic on own states | realized (discounted, episode units) "
-             "| critic / realized | estimate in training | at the first states | multiplier | critic's spread over actions | over states |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| critic / realized | estimate in training | relative now: data's cost + critic's gap | at the first states | multiplier "
+             "| critic's spread over actions | over states |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     pairs = []  # (critic, realized) per reading and constraint
     for files in run.files():
         spec = next(m for m in run.plan.methods if m.label == files["method"])
@@ -183,6 +198,8 @@ def main() -> None:
                 "Critic on own states: the target cost critic's value of the executed candidate at the states the policy visits; "
                 "realized: the discounted cost-to-go those episodes had (past the time-out at the episode's mean rate); both "
                 "in episode-cost units. Estimate in training: what the multiplier last compared with the limit (at the data's states); "
+                "relative now: the `cost_estimate=\"relative\"` reading of the model now, split into its anchor (the weighted data's own "
+                "episode cost) and the critics' gap between the executed candidate and the data's action (over 20 weighted batches); "
                 "at the first states: what `cost_estimate=\"initial\"` reads of the model now (the executed candidate's value at the data's first states). "
                 "Spread over actions: the target cost critic's std over 16 uniform random actions at a data state, averaged "
                 "over 2,000 of the data's states; over states: the std of its action-mean across those states (episode units).", ""]
