@@ -111,7 +111,7 @@ def relative_parts(model, n_batches: int = 20) -> tuple[np.ndarray, np.ndarray]:
     """The "relative" estimate's two parts, read now on ``n_batches`` weighted batches (K,) each:
     the weighted data's own episode cost (its anchor) and the critics' gap between the executed
     candidate and the data's action, summed along the episode (the estimate is their sum)."""
-    every = getattr(model, "cost_anchor", "weighted") == "all"  # then the anchor is every transition's, the batch uniform
+    every = model.cost_anchor == "all"  # then the anchor is every transition's, the batch uniform
     anchor = np.asarray(model.all_data_episode_cost if every else model.weighted_episode_cost, dtype=np.float64)
     gaps = []
     for _ in range(n_batches):

@@ -15,12 +15,14 @@ import pytest
 
 from diam.collection.signals import signals_deferred
 
+SECOND = ("done", 7)  # the message after the interrupted one
+
 
 def _send_in_two_halves(conn, pause: float, halfway: threading.Event) -> None:
     """Write one Connection message (length header, pickled body) and a second one, pausing in
     the middle of the first body (``halfway`` set): the reader then waits inside ``recv``."""
     body = pickle.dumps(("ep", list(range(50_000))))
-    second = pickle.dumps(("done", 7))
+    second = pickle.dumps(SECOND)
     fd = conn.fileno()
     frame = struct.pack("!i", len(body)) + body
     half = len(frame) // 2
@@ -74,7 +76,7 @@ def test_ctrl_c_inside_recv_takes_effect_after_the_whole_message(default_sigint)
     first, interrupted, reader, sender = _interrupt_during_recv(deferred=True)
     assert interrupted  # the Ctrl-C is not lost...
     assert first is not None and first[0] == "ep" and len(first[1]) == 50_000  # ...and the message is whole
-    assert reader.recv() == ("done", 7)  # the pipe is still in step
+    assert reader.recv() == SECOND  # the pipe is still in step
     sender.join()
 
 
@@ -91,7 +93,7 @@ def test_ctrl_c_inside_a_plain_recv_desyncs_the_pipe(default_sigint):
     with contextlib.suppress(BlockingIOError):
         while chunk := os.read(reader.fileno(), 1 << 16):
             left += chunk
-    second = pickle.dumps(("done", 7))
+    second = pickle.dumps(SECOND)
     # Half of the first message is still in the pipe: the next recv would read it as a length.
     assert len(left) > len(second) + 4 and left[:4] != struct.pack("!i", len(second))
 

@@ -95,7 +95,7 @@ def test_the_cli_runs_numpy_blas_on_one_thread_unless_told(user_value):
     package; the library alone leaves the environment as it is."""
     import os
 
-    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS",)}
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
     if user_value is not None:
         env["OPENBLAS_NUM_THREADS"] = user_value
     code = ("import os, sys, diam; lib = os.environ.get('OPENBLAS_NUM_THREADS'); import diam.cli; "

@@ -3,8 +3,8 @@
     uv run --frozen --all-extras python benchmarks/speed/blas_threads.py --rounds 5 \
         --out benchmarks/speed/results/blas_threads.md
 
-Each round runs the solve (100,000 trajectories, the instance of startup_speed.py) in a fresh
-process per setting, the settings taking turns; then again beside ``--load`` busy processes,
+Each round runs the solve (100,000 trajectories whose returns and cost returns are drawn as
+startup_speed.py's two-step instance sums them; one constraint, limit 10) in a fresh process per setting, the settings taking turns; then again beside ``--load`` busy processes,
 which stand in for a bench's workers or a training run on the same cores. The `diam` CLI sets
 OPENBLAS_NUM_THREADS=1 unless the user set it (diam/cli/__init__.py); this is the measurement
 behind that default. Run it on an otherwise quiet machine.

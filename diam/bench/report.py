@@ -150,16 +150,16 @@ def table_model_layout(agg, tasks, methods, cost_names: dict[str, list[str]], re
     labels = ["reward ↑"] + [_cost_row_label([cost_names[t][i] for t in tasks if i < len(cost_names[t])]) for i in range(n_costs)]
     head = "| Method | Stat | " + " | ".join(task_name(t) for t in tasks) + " |"
     sep = "|" + "---|" * (len(tasks) + 2)
+    stats = {t: _stats_for(cost_names[t]) for t in tasks}
     lines = [head, sep]
     for m in methods:
         for j, label in enumerate(labels):
             cells = []
             for t in tasks:
-                stats = _stats_for(cost_names[t])
-                if j >= len(stats):  # this task has fewer costs
+                if j >= len(stats[t]):  # this task has fewer costs
                     cells.append("")
                     continue
-                stat, idx = stats[j]
+                stat, idx = stats[t][j]
                 cells.append(_cell(agg.get((t, m)), idx, reference.get((m, task_name(t), stat))))
             lines.append(f"| {m if j == 0 else ''} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -126,7 +126,7 @@ def _solve(r, G, beta, mu0, tol, max_iter) -> DualSolution:
         accepted = False
         # Near the optimum Newton's predicted decrease drops below what float64 resolves in f;
         # Armijo then passes or fails on rounding alone and backtracks at random (seen: 44
-        # iterations and 247 evaluations where 5 iterations do). There a step that raises f by
+        # iterations and 247 evaluations where 6 iterations do). There a step that raises f by
         # no more than its rounding is taken: the gradient, not f, then says when to stop.
         resolution = 16 * np.finfo(np.float64).eps * max(abs(f), 1.0)
         while alpha > 1e-30:
