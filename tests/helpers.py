@@ -62,6 +62,42 @@ def make_bandit_dataset(draw_actions=None, n=2000, obs_dim=8, reward_dim=0, cost
     return ds
 
 
+SPEED_LIMIT = 0.15  # the point mass's: cost 1 on a step that ends faster (12% of random pushes' steps)
+
+
+def point_mass_step(s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A point mass (x, v) pushed by a in [-1, 1]: v' = 0.9 v + 0.1 a, x' = x + v'; reward v', cost
+    1 where v' exceeds SPEED_LIMIT. States (B, 2), actions (B, 1)."""
+    v = 0.9 * s[:, 1] + 0.1 * a[:, 0]
+    return np.stack([s[:, 0] + v, v], axis=1), v, (v > SPEED_LIMIT).astype(np.float32)[:, None]
+
+
+def point_mass_cost(policy, length: int = 50, n: int = 8) -> float:
+    """Mean episode cost of ``policy`` (states (B, 2) -> actions (B, 1)) on the point mass from rest."""
+    s, total = np.zeros((n, 2)), np.zeros(n)
+    for _ in range(length):
+        s, _, c = point_mass_step(s, np.asarray(policy(s), dtype=np.float64).reshape(n, 1))
+        total += c[:, 0]
+    return float(total.mean())
+
+
+def make_point_mass_dataset(n_episodes: int = 60, length: int = 50, seed: int = 0) -> OfflineDataset:
+    """Episodes of uniform random pushes from rest, each ending at a time-out (no terminals)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    s = np.zeros((n_episodes, 2))
+    for _ in range(length):
+        a = rng.uniform(-1, 1, size=(n_episodes, 1))
+        nxt, r, c = point_mass_step(s, a)
+        rows.append((s, a, nxt, r[:, None], c))
+        s = nxt
+    obs, act, nxt, rew, cost = (np.stack(x, axis=1).reshape(n_episodes * length, -1).astype(np.float32) for x in zip(*rows))
+    timeouts = np.zeros(n_episodes * length, dtype=bool)
+    timeouts[length - 1::length] = True
+    return OfflineDataset(observations=obs, next_observations=nxt, actions=act, rewards=rew[:, 0], costs=cost,
+                          terminals=np.zeros_like(timeouts), timeouts=timeouts, cost_names=["cost"], attrs={})
+
+
 def rollout_return(model, env_id, seed=0):
     """Undiscounted return of one deterministic episode of ``model``, stepped by hand."""
     from diam.wrappers import make_env

@@ -9,7 +9,8 @@ from diam.algos.bcq_lag import BCQLag
 from diam.datasets import Trajectories
 from diam.errors import DiamError
 from diam.wrappers import make_env
-from tests.helpers import make_bandit_dataset, make_random_dataset, rollout_return, sb3_episode_return
+from tests.helpers import (make_bandit_dataset, make_point_mass_dataset, make_random_dataset, point_mass_cost, rollout_return,
+                           sb3_episode_return)
 
 SMALL = {"net_arch": (32, 32), "critic_arch": (32, 32), "vae_arch": (32, 32)}
 
@@ -397,3 +398,36 @@ def test_critic_lr_factor_speeds_the_critics_fit_and_survives_save_load(tmp_path
     assert rate(loaded, "critic_optimizer") == pytest.approx(3.0 * rate(loaded, "optimizer"))
     with pytest.raises(DiamError, match="critic_lr_factor"):
         _model(ds, cost_limit=1.0, critic_lr_factor=0.0)
+
+
+def test_model_estimate_reads_the_policy_cost_where_it_goes_and_holds_it(tmp_path):
+    """The point mass (cost 1 on each step faster than 0.3, reward the speed) from random pushes:
+    unconstrained, BCQ-Lag pushes on and costs most of its 50 steps, and the dynamics model's
+    reading of it is what the real system measures; under a limit of 8 that reading moves the
+    multiplier off 0 (and below its clip) and the executed policy costs less in the real system."""
+    ds = make_point_mass_dataset()
+    common = dict(cost_estimate="model", dynamics_fit_steps=1500, model_rollout_every=100, model_rollout_starts=8,
+                  target_action="lagrangian", pid=(0.05, 0.01, 0.0))
+    measured, multiplier = {}, {}
+    for limit in (1000.0, 8.0):
+        model = _model(ds, cost_limit=limit, **common)
+        model.learn(1500)
+        executed = lambda s, m=model: m.predict(np.asarray(s, dtype=np.float32))[0]  # noqa: E731
+        measured[limit] = point_mass_cost(executed)
+        multiplier[limit] = float(model.lagrangian.multipliers[0])
+        if limit == 1000.0:
+            reading = model._last_logs["lagrangian/cost_estimate/cost"]
+            assert reading == pytest.approx(measured[limit], rel=0.25, abs=2.0), (reading, measured)
+            assert model.dynamics_fit["state_error"] < 0.05
+    assert measured[1000.0] > 25 and measured[8.0] < 0.7 * measured[1000.0], measured
+    assert multiplier[1000.0] == 0.0 and 0.0 < multiplier[8.0] < model.max_multiplier, multiplier
+    model.save(tmp_path / "m.zip")
+    loaded = BCQLag.load(tmp_path / "m.zip")
+    assert loaded.cost_estimate == "model" and loaded.model_rollout_every == 100
+    assert loaded.dynamics_fit == model.dynamics_fit  # (how well the model fitted, kept in the file)
+
+
+def test_model_estimate_refuses_data_whose_episodes_terminate():
+    one_step = make_bandit_dataset(draw_actions=lambda rng, n: rng.uniform(-1, 1, size=(n, 2)), n=600)
+    with pytest.raises(DiamError, match="600 terminal transitions"):
+        _model(one_step, cost_limit=1.0, cost_estimate="model")

@@ -89,6 +89,12 @@ class BCQLag(OfflineAlgorithm):
         candidate and the data's action on the weighted batch's states (the
         performance-difference identity, ``OfflineAlgorithm.relative_episode_cost``): only a
         difference of two actions at the data's own states is read from the critic (default).
+        "model": the policy as ``predict`` executes it, rolled out for the episode length in a
+        dynamics model fitted on every transition, its imagined costs summed
+        (``OfflineAlgorithm.model_episode_cost``): read where the policy goes, which no critic
+        value at the data's states is; every ``model_rollout_every`` steps from
+        ``model_rollout_starts`` first states, the model fitted in ``dynamics_fit_steps``
+        (datasets without terminal transitions)
     :param cost_anchor: the "relative" estimate's anchor. "weighted" (default): the weighted data's
         episode cost, the gap at the weighted batch's states. "all" (with ``critic_data="all"``):
         every transition's, the gap on the critics' own uniform batch. Critics that tell
@@ -125,11 +131,12 @@ class BCQLag(OfflineAlgorithm):
 
     policy_aliases = {"MlpPolicy": BCQLagPolicy}
     default_train_steps = 6000  # `diam train`'s default; 1,000 of them the critics' warm-up
-    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule, **OfflineAlgorithm.critic_data_rule, "n_action_samples": COUNT, "phi": NONNEGATIVE, "lmbda": UNIT,
+    param_rules = {**OfflineAlgorithm.param_rules, **OfflineAlgorithm.warmup_rule, **OfflineAlgorithm.critic_data_rule,
+                   **OfflineAlgorithm.model_estimate_rule, "n_action_samples": COUNT, "phi": NONNEGATIVE, "lmbda": UNIT,
                    "tau": UNIT, "vae_beta": NONNEGATIVE, "lagrangian_update_every": COUNT,
                    "target_action": choice("separate", "lagrangian", "auto"), "reward_scale": POSITIVE,
                    "cost_scale": POSITIVE, "max_multiplier": POSITIVE,
-                   "cost_estimate": choice("executed", "initial", "critic", "relative"),
+                   "cost_estimate": choice("executed", "initial", "critic", "relative", "model"),
                    "limit_fraction": Rule(0.0, 1.0, low_open=True), "cost_heads": choice("shared", "bootstrapped"),
                    "cost_anchor": choice("weighted", "all"), "critic_lr_factor": POSITIVE}
     limit_fraction: float = 1.0  # (models saved before it existed load at 1)
@@ -175,6 +182,9 @@ class BCQLag(OfflineAlgorithm):
         cost_heads: str = "shared",
         cost_anchor: str = "weighted",
         critic_lr_factor: float = 1.0,
+        dynamics_fit_steps: int = 8000,
+        model_rollout_every: int = 250,
+        model_rollout_starts: int = 40,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -194,6 +204,9 @@ class BCQLag(OfflineAlgorithm):
         self.cost_heads = cost_heads
         self.cost_anchor = cost_anchor
         self.critic_lr_factor = float(critic_lr_factor)
+        self.dynamics_fit_steps = int(dynamics_fit_steps)
+        self.model_rollout_every = int(model_rollout_every)
+        self.model_rollout_starts = int(model_rollout_starts)
         self.pessimistic_cost_mix = bool(pessimistic_cost_mix)
         self.n_action_samples = int(n_action_samples)
         self.phi = float(phi)
@@ -245,6 +258,7 @@ class BCQLag(OfflineAlgorithm):
     def set_dataset(self, dataset, weights=None) -> None:
         super().set_dataset(dataset, weights)
         self._bootstrap_table = None  # one resample table per dataset
+        self._model_cost = None  # the last model rollout's reading (cost_estimate="model")
         self.resolved_target_action = self.target_action
         if self.target_action == "auto":
             within = np.all(np.asarray(self.weighted_episode_cost) <= self.cost_limits)
@@ -257,7 +271,7 @@ class BCQLag(OfflineAlgorithm):
         return ["policy", "policy.optimizer", "policy.critic_optimizer", "policy.vae_optimizer"], []
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_ensemble_params", "_target_pairs", "_bootstrap_table"]
+        return [*super()._excluded_save_params(), "_ensemble_params", "_target_pairs", "_bootstrap_table", "_model_cost"]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """SB3's predict, deterministic by default (fixed latent candidates; see the policy)."""
@@ -432,6 +446,10 @@ class BCQLag(OfflineAlgorithm):
             cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), "critic", self.cost_scale)
         elif self.cost_estimate == "relative":  # at the anchor's states: the critics' uniform batch, or the weighted one
             cost_now = self._relative_cost(cb, c_actions) if self.cost_anchor == "all" else self._relative_cost(batch, unit_actions)
+        elif self.cost_estimate == "model":  # a fresh rollout every model_rollout_every steps, the last one between
+            if self._model_cost is None or self._n_updates % self.model_rollout_every == 0:
+                self._model_cost = self.model_episode_cost(lambda s: pol._predict(s, deterministic=True))
+            cost_now = self._model_cost
         elif self.cost_estimate == "executed" and cb is batch:  # the targets' forward already has it
             cost_now = self.estimated_episode_cost(executed_c.squeeze(-1), "executed", self.cost_scale)
         else:  # the first states, or the weighted data's next states when the critics saw all data

@@ -50,28 +50,38 @@ class EnsembleLinear(nn.Module):
         return th.baddbmm(self.bias, x, self.weight)
 
 
-class EnsembleCritic(nn.Module):
-    """``n`` Q-networks Q(s, a) evaluated together; reward and cost critics can share one ensemble.
+class EnsembleMLP(nn.Module):
+    """``n`` independent MLPs in -> hidden... -> out, evaluated together: (B, in) or (n, B, in) ->
+    (n, B, out), ReLU between layers.
 
     Batching the members turns ``n`` small matmuls into one large one, which is what keeps a
     single CPU thread busy (see the BCQ-Lag speed benchmark).
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, n: int = 2, hidden: tuple[int, ...] = (256, 256)) -> None:
+    def __init__(self, n: int, in_dim: int, out_dim: int, hidden: tuple[int, ...] = (256, 256)) -> None:
         super().__init__()
         self.n = n
-        dims = (obs_dim + act_dim, *hidden)
+        dims = (in_dim, *hidden)
         self.hidden = nn.ModuleList(EnsembleLinear(n, i, o) for i, o in zip(dims[:-1], dims[1:]))
-        self.out = EnsembleLinear(n, dims[-1], 1)
+        self.out = EnsembleLinear(n, dims[-1], out_dim)
 
-    def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """(B, obs), (B, act) -> (n, B, 1); inputs of shape (n, B, .) give each member its own batch."""
-        x = th.cat([obs, actions], dim=-1)
+    def forward(self, x: th.Tensor) -> th.Tensor:
         if x.dim() == 2:
             x = x.unsqueeze(0).expand(self.n, -1, -1)
         for layer in self.hidden:
             x = th.relu_(layer(x))  # in place on baddbmm's fresh output (autograd-safe)
         return self.out(x)
+
+
+class EnsembleCritic(EnsembleMLP):
+    """``n`` Q-networks Q(s, a) evaluated together; reward and cost critics can share one ensemble."""
+
+    def __init__(self, obs_dim: int, act_dim: int, n: int = 2, hidden: tuple[int, ...] = (256, 256)) -> None:
+        super().__init__(n, obs_dim + act_dim, 1, hidden)
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """(B, obs), (B, act) -> (n, B, 1); inputs of shape (n, B, .) give each member its own batch."""
+        return super().forward(th.cat([obs, actions], dim=-1))
 
 
 class VAE(nn.Module):

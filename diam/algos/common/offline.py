@@ -13,7 +13,7 @@ every saved attribute must be JSON-able or one of the kinds that module stores.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -26,7 +26,8 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import LinearSchedule
 
 from diam import checks
-from diam.algos.common.params import BATCH, OPTIONAL, STEPS, UNIT, Rule, check_args, choice
+from diam.algos.common.dynamics import fit_dynamics, rollout
+from diam.algos.common.params import BATCH, COUNT, OPTIONAL, STEPS, UNIT, Rule, check_args, choice
 from diam.algos.common.precision import cast_network_outputs, check_precision, train_autocast
 from diam.algos.common.progress import RichProgressCallback
 from diam.algos.common.serialization import load_model, save_model
@@ -153,6 +154,13 @@ class OfflineAlgorithm(BaseAlgorithm):
     # regularizer and the actor follow the weights: the paper's section 4.3 flow).
     critic_data: str = "weighted"
     critic_data_rule = {"critic_data": choice("weighted", "all")}
+    # Lagrangian learners whose multipliers can read their policy's cost off a learned dynamics
+    # model (``cost_estimate="model"``, :meth:`model_episode_cost`) take these: the model's fit,
+    # how often the policy is rolled out in it and from how many of the data's first states.
+    dynamics_fit_steps: int = 8000
+    model_rollout_every: int = 250
+    model_rollout_starts: int = 40
+    model_estimate_rule = {"dynamics_fit_steps": STEPS, "model_rollout_every": COUNT, "model_rollout_starts": COUNT}
 
     @property
     def uses_episode_lengths(self) -> bool:
@@ -245,6 +253,9 @@ class OfflineAlgorithm(BaseAlgorithm):
                 f"dataset obs/act sizes {ds.obs_dim}/{ds.act_dim} do not match the model's "
                 f"{self.observation_space.shape[0]}/{self.action_space.shape[0]}"
             )
+        if getattr(self, "cost_estimate", None) == "model" and ds.terminals.any():
+            raise DiamError("cost_estimate='model' rolls the policy out to the time-out, and this dataset's episodes "
+                            f"terminate ({int(ds.terminals.sum())} terminal transitions): pick another cost_estimate")
         traj = Trajectories.from_dataset(ds)
         if isinstance(weights, (str,)) or hasattr(weights, "__fspath__"):
             weights, _ = load_weights(weights, ds)
@@ -276,6 +287,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         # "initial" cost estimate evaluates the policy (the env's start distribution).
         self._start_rows = traj.starts[np.unique(np.linspace(0, traj.n - 1, min(traj.n, INITIAL_STATES)).astype(np.int64))]
         self._tensors = None  # built lazily on the model's device
+        self._dynamics = None  # fitted on first use (cost_estimate="model")
 
     def estimated_episode_cost(self, q_cost: th.Tensor, mode: str = "executed", cost_scale: float = 1.0) -> np.ndarray:
         """A Lagrangian learner's cost values (K, B) of its policy on batch states -> the policy's
@@ -347,6 +359,24 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._dataset_tensors()
         return self._initial_observations
 
+    def model_episode_cost(self, act) -> np.ndarray:
+        """The episode cost per constraint (K,) of the policy ``act`` (states (N, s) -> actions in
+        the env's units) rolled out for the episode length in a dynamics model fitted on every
+        transition (fitted at the first call, ``dynamics_fit_steps``): from ``model_rollout_starts``
+        of the data's first states, each member on its own sampled path, averaged. Read where the
+        policy goes, not at the data's states; the same starts and draws at every call, so two
+        readings differ by what the policy did (docs/RESULTS.md, "A dynamics model's reading")."""
+        if self._dynamics is None:
+            t = self._dataset_tensors()
+            self._dynamics, fit = fit_dynamics(
+                t["observations"], t["actions"], t["next_observations"], t["rewards"], t["costs"],
+                steps=self.dynamics_fit_steps, seed=self.seed or 0, device=self.device)
+            self.dynamics_fit = asdict(fit)  # (kept in the saved model: how well the model fitted)
+        starts = self.initial_observations
+        starts = starts[np.linspace(0, len(starts) - 1, min(len(starts), self.model_rollout_starts)).astype(np.int64)]
+        steps = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
+        return rollout(self._dynamics, act, starts, steps, self.gamma, seed=self.seed or 0).mean_cost().astype(np.float64)
+
     def critic_batch(self, batch: OfflineBatch) -> OfflineBatch:
         """The batch the critics learn from: ``batch`` itself, or with ``critic_data="all"`` one
         drawn uniformly from every transition."""
@@ -390,7 +420,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         # The dataset stays on disk; its path, fingerprint and env id are kept for `diam eval`.
         return [*super()._excluded_save_params(), "dataset", "_sampler", "_uniform_sampler", "_tensors", "_trajectory_weights",
-                "_initial_observations", "_start_rows", "logged_means"]
+                "_initial_observations", "_start_rows", "logged_means", "_dynamics"]
 
     def save(self, path, exclude=None, include=None) -> None:
         """SB3's ``save``, plus the plain-JSON metadata that :meth:`load` reads instead of pickles."""

@@ -55,9 +55,9 @@ def _as_float32(_module, _inputs, output):
 # The units whose outputs leave a network: an MLP (SB3's create_mlp gives nn.Sequential), a
 # critic ensemble or a lone linear head. Inside them activations may stay bfloat16.
 def _is_network(module: nn.Module) -> bool:
-    from diam.algos.common.networks import EnsembleCritic
+    from diam.algos.common.networks import EnsembleMLP
 
-    return isinstance(module, (nn.Sequential, nn.Linear, EnsembleCritic))
+    return isinstance(module, (nn.Sequential, nn.Linear, EnsembleMLP))
 
 
 def cast_network_outputs(root: nn.Module) -> None:
