@@ -70,6 +70,7 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=200, help="data first states the policy is rolled out from in the model")
     parser.add_argument("--fit-steps", type=int, default=4000)
     parser.add_argument("--members", type=int, default=5)
+    parser.add_argument("--mean-paths", action="store_true", help="roll out each member's mean path (no draws from its spread)")
     parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
@@ -100,7 +101,8 @@ def main() -> None:
             model = algorithm_class("bcq-lag").load(path, device="cpu")
             model.set_dataset(ds, weights)
             starts = model.initial_observations[th.randperm(len(model.initial_observations), generator=th.Generator().manual_seed(seed))[: args.starts]]
-            imagined = rollout(dyn, lambda s: model.policy._predict(s, deterministic=True), starts, int(model.max_episode_steps or 300))
+            imagined = rollout(dyn, lambda s: model.policy._predict(s, deterministic=True), starts, int(model.max_episode_steps or 300),
+                               seed=None if args.mean_paths else 0)
             got = readings(model, files["task"], args.episodes, args.seed)
             m, se = got["measured"].mean(0), got["measured"].std(0, ddof=1) / np.sqrt(len(got["measured"]))
             anchor, gap = relative_parts(model)
@@ -115,7 +117,7 @@ def main() -> None:
     if args.out:
         cmd = (f"python benchmarks/model_rollout_estimate.py --experiment {args.experiment} --task {args.task} "
                + " ".join(f'--method "{m}"' for m in args.method) + f" --episodes {args.episodes}"
-               + "".join(f" --model-seed {m}" for m in args.model_seed or ()) + f" --fit-steps {args.fit_steps}")
+               + "".join(f" --model-seed {m}" for m in args.model_seed or ()) + f" --fit-steps {args.fit_steps}" + (" --mean-paths" if args.mean_paths else ""))
         head = [f"# A dynamics model's reading of the saved policies' cost: {args.task}", "",
                 f"`{cmd}` (after `diam bench {args.experiment} --task {args.task}`); {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
                 f"{args.episodes} task episodes per model, {args.starts} imagined ones from the data's first states, "
