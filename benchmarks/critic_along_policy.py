@@ -132,19 +132,26 @@ def row(label: str, seed: int, steps: int, model, got: dict, estimate, spread) -
             f"{est} | {fmt(anchor)} + {fmt(gap)} | {fmt(initial_reading(model))} | {lam} | {fmt(spread[0])} | {fmt(spread[1])} |")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def saved_model_parser(description: str, episodes: int) -> argparse.ArgumentParser:
+    """The arguments of a probe of a bench experiment's saved BCQ-Lag models: which models, how
+    many task episodes each is evaluated on, the cache and the report file."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--experiment", default="claims")
     parser.add_argument("--task", required=True)
     parser.add_argument("--method", action="append", required=True, help="a BCQ-Lag method label of the experiment")
-    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--episodes", type=int, default=episodes, help="evaluation episodes in the task per model")
     parser.add_argument("--seed", type=int, default=1000, help="first evaluation episode's seed")
     parser.add_argument("--model-seed", type=int, action="append", default=None, help="only these training seeds (default: all)")
+    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
+    parser.add_argument("--out", type=Path, default=None)
+    return parser
+
+
+def main() -> None:
+    parser = saved_model_parser(__doc__.splitlines()[0], episodes=10)
     parser.add_argument("--continue-steps", type=int, default=0)
     parser.add_argument("--chunks", type=int, default=1)
     parser.add_argument("--freeze-multipliers", action="store_true", help="continue with the multipliers held")
-    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
-    parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     th.set_num_threads(1)
 

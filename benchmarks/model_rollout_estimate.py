@@ -22,7 +22,6 @@ model-based estimate is worth training with; if the replay already misses, the m
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -31,12 +30,12 @@ import numpy as np
 import torch as th
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from critic_along_policy import readings, relative_parts  # noqa: E402
+from critic_along_policy import readings, relative_parts, saved_model_parser  # noqa: E402
 
 from diam.algos.common.dynamics import fit_dynamics, replay, rollout  # noqa: E402
 from diam.algos.registry import algorithm_class  # noqa: E402
 from diam.bench.session import prepare  # noqa: E402
-from diam.bench.settings import DEFAULT_CACHE, BenchSettings  # noqa: E402
+from diam.bench.settings import BenchSettings  # noqa: E402
 from diam.datasets import Trajectories, load_dataset, load_weights  # noqa: E402
 from diam.errors import DiamError  # noqa: E402
 
@@ -60,19 +59,11 @@ def replay_check(dynamics, ds, n_episodes: int, seed: int) -> tuple[np.ndarray, 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--experiment", default="claims")
-    parser.add_argument("--task", required=True)
-    parser.add_argument("--method", action="append", required=True, help="a BCQ-Lag method label of the experiment")
-    parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes in the task per model")
-    parser.add_argument("--seed", type=int, default=1000, help="first evaluation episode's seed")
-    parser.add_argument("--model-seed", type=int, action="append", default=None, help="only these training seeds (default: all)")
+    parser = saved_model_parser(__doc__.splitlines()[0], episodes=20)
     parser.add_argument("--starts", type=int, default=200, help="data first states the policy is rolled out from in the model")
-    parser.add_argument("--fit-steps", type=int, default=4000)
+    parser.add_argument("--fit-steps", type=int, default=8000, help="the model's gradient steps (BCQ-Lag's dynamics_fit_steps)")
     parser.add_argument("--members", type=int, default=5)
     parser.add_argument("--mean-paths", action="store_true", help="roll out each member's mean path (no draws from its spread)")
-    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
-    parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     th.set_num_threads(1)
 
