@@ -258,7 +258,6 @@ class BCQLag(OfflineAlgorithm):
     def set_dataset(self, dataset, weights=None) -> None:
         super().set_dataset(dataset, weights)
         self._bootstrap_table = None  # one resample table per dataset
-        self._model_cost = None  # the last model rollout's reading (cost_estimate="model")
         self.resolved_target_action = self.target_action
         if self.target_action == "auto":
             within = np.all(np.asarray(self.weighted_episode_cost) <= self.cost_limits)
@@ -271,7 +270,7 @@ class BCQLag(OfflineAlgorithm):
         return ["policy", "policy.optimizer", "policy.critic_optimizer", "policy.vae_optimizer"], []
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_ensemble_params", "_target_pairs", "_bootstrap_table", "_model_cost"]
+        return [*super()._excluded_save_params(), "_ensemble_params", "_target_pairs", "_bootstrap_table"]
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """SB3's predict, deterministic by default (fixed latent candidates; see the policy)."""
@@ -446,10 +445,8 @@ class BCQLag(OfflineAlgorithm):
             cost_now = self.estimated_episode_cost(q_pi_c_states.detach(), "critic", self.cost_scale)
         elif self.cost_estimate == "relative":  # at the anchor's states: the critics' uniform batch, or the weighted one
             cost_now = self._relative_cost(cb, c_actions) if self.cost_anchor == "all" else self._relative_cost(batch, unit_actions)
-        elif self.cost_estimate == "model":  # a fresh rollout every model_rollout_every steps, the last one between
-            if self._model_cost is None or self._n_updates % self.model_rollout_every == 0:
-                self._model_cost = self.model_episode_cost(lambda s: pol._predict(s, deterministic=True))
-            cost_now = self._model_cost
+        elif self.cost_estimate == "model":  # the policy as predict executes it, in the dynamics model
+            cost_now = self.model_cost_now(lambda s: pol._predict(s, deterministic=True))
         elif self.cost_estimate == "executed" and cb is batch:  # the targets' forward already has it
             cost_now = self.estimated_episode_cost(executed_c.squeeze(-1), "executed", self.cost_scale)
         else:  # the first states, or the weighted data's next states when the critics saw all data

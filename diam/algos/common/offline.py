@@ -288,6 +288,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         self._start_rows = traj.starts[np.unique(np.linspace(0, traj.n - 1, min(traj.n, INITIAL_STATES)).astype(np.int64))]
         self._tensors = None  # built lazily on the model's device
         self._dynamics = None  # fitted on first use (cost_estimate="model")
+        self._model_cost = None  # its last reading
 
     def estimated_episode_cost(self, q_cost: th.Tensor, mode: str = "executed", cost_scale: float = 1.0) -> np.ndarray:
         """A Lagrangian learner's cost values (K, B) of its policy on batch states -> the policy's
@@ -377,6 +378,13 @@ class OfflineAlgorithm(BaseAlgorithm):
         steps = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
         return rollout(self._dynamics, act, starts, steps, self.gamma, seed=self.seed or 0).mean_cost().astype(np.float64)
 
+    def model_cost_now(self, act) -> np.ndarray:
+        """:meth:`model_episode_cost` read afresh every ``model_rollout_every`` gradient steps (a
+        rollout costs about as much as a few dozen steps), the last reading in between."""
+        if self._model_cost is None or self._n_updates % self.model_rollout_every == 0:
+            self._model_cost = self.model_episode_cost(act)
+        return self._model_cost
+
     def critic_batch(self, batch: OfflineBatch) -> OfflineBatch:
         """The batch the critics learn from: ``batch`` itself, or with ``critic_data="all"`` one
         drawn uniformly from every transition."""
@@ -420,7 +428,7 @@ class OfflineAlgorithm(BaseAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         # The dataset stays on disk; its path, fingerprint and env id are kept for `diam eval`.
         return [*super()._excluded_save_params(), "dataset", "_sampler", "_uniform_sampler", "_tensors", "_trajectory_weights",
-                "_initial_observations", "_start_rows", "logged_means", "_dynamics"]
+                "_initial_observations", "_start_rows", "logged_means", "_dynamics", "_model_cost"]
 
     def save(self, path, exclude=None, include=None) -> None:
         """SB3's ``save``, plus the plain-JSON metadata that :meth:`load` reads instead of pickles."""
