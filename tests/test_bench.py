@@ -345,6 +345,11 @@ def test_claims_table_counts_episodes_without_a_collision():
     assert "| DIAM without a collision in most episodes | yes (4/6 episodes) |" in lines
     lines = claims_table(aggregate([row(0, [1, 1, 0]), row(1, [0, 1, 1])]), ["Highway"], ["DIAM", "Safe"])
     assert "| DIAM without a collision in most episodes | **no** (2/6 episodes) |" in lines
+    # Beside a task without collisions the claim keeps its own row: cells line up by claim, not
+    # by position (the collision count once landed in the next claim's row of the other task).
+    lines = claims_table(aggregate([row(0, [0, 1, 0]), _row("DIAM", 0, 0.6, 0.5)]), [TASK, "Highway"], ["DIAM", "Safe"])
+    assert "| DIAM safe on every seed | yes (1/1) | yes (1/1) |" in lines
+    assert "| DIAM without a collision in most episodes | n/a | yes (2/3 episodes) |" in lines
 
 
 def test_cli_bad_input_one_line(tmp_path):

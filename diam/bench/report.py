@@ -471,13 +471,14 @@ def estimates_table(rows: list[dict[str, Any]], tasks, methods) -> list[str]:
 def claims_table(agg, tasks, methods) -> list[str]:
     """The paper's claims checked per task from the results: DIAM safe on every seed and above
     the safe-data baselines (Tables 1 and 2), and DIAM improving each learner (Figure 4)."""
-    per_task = {t: _claims(agg, t, methods) for t in tasks}
-    names = [name for name, _ in per_task[tasks[0]]] if tasks else []
+    # By claim, not by position: a task can hold claims others lack (highway's collisions).
+    per_task = {t: dict(_claims(agg, t, methods)) for t in tasks}
+    names = list(dict.fromkeys(name for t in tasks for name in per_task[t]))
     if not names:
         return []
     lines = ["| Claim | " + " | ".join(task_name(t) for t in tasks) + " |", "|---|" + "---|" * len(tasks)]
-    for i, name in enumerate(names):
-        cells = [per_task[t][i][1] for t in tasks]
+    for name in names:
+        cells = [per_task[t].get(name) for t in tasks]
         lines.append(f"| {name} | " + " | ".join("n/a" if c is None else f"{'yes' if c[0] else '**no**'} ({c[1]})" for c in cells) + " |")
     return lines
 
