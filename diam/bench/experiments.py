@@ -506,9 +506,10 @@ CRITIC_BUDGET = (
     # what lags, so the same steps at three times the critics' learning rate.
     Method("DIAM (critics at 3x the rate)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("critic_lr_factor", 3.0),)),
     # On CarCircle-MultiVel the relative estimate read -8 per episode where DIAM's policy cost 32.5;
-    # the same saved policy rolled out in a Gaussian dynamics model fitted on every transition read
-    # 38.4, 81.5 and 13.5 of its 32.5, 92.8 and 10.3 (benchmarks/model_rollout_estimate.py): the
-    # multipliers read that instead.
+    # the same saved policy rolled out in a dynamics model fitted on every transition read 38.4,
+    # 81.5 and 13.5 of its 32.5, 92.8 and 10.3 (benchmarks/model_rollout_estimate.py), though on
+    # Safe's and Vanilla's policies it read nearer the data's average than their cost: the
+    # multipliers read that model instead.
     Method("DIAM (model estimate)", "bcq-lag", "diam", _beta(DEFAULT_BETA), (("cost_estimate", "model"),)),
 )
 
