@@ -94,7 +94,9 @@ class BCQLag(OfflineAlgorithm):
         (``OfflineAlgorithm.model_episode_cost``): read where the policy goes, which no critic
         value at the data's states is; every ``model_rollout_every`` steps from
         ``model_rollout_starts`` first states, the model fitted in ``dynamics_fit_steps``
-        (datasets without terminal transitions)
+        (datasets without terminal transitions). Not the default: on CarCircle-MultiVel it read
+        DIAM's policy near its cost and slower ones near the data's average (docs/RESULTS.md,
+        "A dynamics model's reading")
     :param cost_anchor: the "relative" estimate's anchor. "weighted" (default): the weighted data's
         episode cost, the gap at the weighted batch's states. "all" (with ``critic_data="all"``):
         every transition's, the gap on the critics' own uniform batch. Critics that tell

@@ -380,7 +380,7 @@ class OfflineAlgorithm(BaseAlgorithm):
 
     def model_cost_now(self, act) -> np.ndarray:
         """:meth:`model_episode_cost` read afresh every ``model_rollout_every`` gradient steps (a
-        rollout costs about as much as a few dozen steps), the last reading in between."""
+        rollout runs the policy through a whole imagined episode), the last reading in between."""
         if self._model_cost is None or self._n_updates % self.model_rollout_every == 0:
             self._model_cost = self.model_episode_cost(act)
         return self._model_cost
