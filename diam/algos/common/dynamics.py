@@ -26,9 +26,11 @@ from diam.errors import DiamError
 class DynamicsEnsemble(nn.Module):
     """``n_members`` MLPs predicting a Gaussian over (s' - s, r, c_1..c_K) from (s, a), on
     standardized inputs and targets (the buffers hold the data's means and scales, so a saved model
-    predicts alone). The spread is part of the model because the observation need not hold the
-    whole state (a car's wheels, a drone's rotors): a mean alone rolls out as if the next state
-    were certain, and a policy's imagined path then misses where its real ones scatter to.
+    predicts alone). The state's spread is fitted because the observation need not hold the whole
+    state (a car's wheels, a drone's rotors): the likelihood weighs each output by how predictable
+    it is, and rollouts can draw from it. (On CarCircle-MultiVel, drawn and mean paths read a
+    policy's cost about alike; docs/RESULTS.md, "A dynamics model's reading".) The log-std outputs
+    of the reward and costs go unused: those are fitted, and summed, as expectations.
 
     Rolled-out states are clamped to the data's range widened by ``margin`` of its width: outside it
     the networks extrapolate without bound and a few steps compound into nonsense; predicted costs
