@@ -327,6 +327,9 @@ def test_claims_table_checks_the_papers_claims():
         "| DIAM safe on every seed", "| DIAM reward above BC-Safe", "| DIAM reward above BCQ-Lag-Safe",
         "| DIAM (flow) safe on every seed", "| DIAM (flow) reward above BC-Safe", "| DIAM (flow) reward above BCQ-Lag-Safe (flow)"]
     assert lines[-1].endswith("| **no** (0.60 vs 0.70) |") and lines[5].endswith("| yes (1/1) |")
+    # A screen of one seed where three are planned is safe on what it ran, and says so.
+    planned = aggregate(rows + flow + [{"task": TASK, "method": "DIAM (flow)", "seed": s, "status": "missing"} for s in (1, 2)])
+    assert "| DIAM (flow) safe on every seed | yes (1/1, 3 planned) |" in claims_table(planned, [TASK], ["DIAM (flow)"])
 
 
 def test_claims_table_counts_episodes_without_a_collision():

@@ -410,6 +410,14 @@ def _improves(with_diam: dict, without: dict) -> bool:
     return max(with_diam["cost_mean"]) < max(without["cost_mean"])
 
 
+def _every_seed_safe(d: dict) -> tuple[bool, str]:
+    """Whether every seed run is safe, and how many of how many; where seeds are still to run the
+    count says so (a screen of one seed of three is safe on what it ran, not on three)."""
+    if d["n_seeds"] < d["n_planned"]:
+        return d["n_safe_seeds"] == d["n_seeds"], f"{d['n_safe_seeds']}/{d['n_seeds']}, {d['n_planned']} planned"
+    return d["n_safe_seeds"] == d["n_planned"], f"{d['n_safe_seeds']}/{d['n_planned']}"
+
+
 def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
     """(claim, (holds, numbers) or None without results) for one task."""
     got = {m: agg[(t, m)] for m in methods if (agg.get((t, m)) or {}).get("safe") is not None}
@@ -418,8 +426,7 @@ def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:
     for label in (m for m in methods if m == "DIAM" or m.startswith("DIAM (")):
         variant = label.removeprefix("DIAM")
         d = got.get(label)
-        out.append((f"{label} safe on every seed", None if d is None else
-                    (d["n_safe_seeds"] == d["n_planned"], f"{d['n_safe_seeds']}/{d['n_planned']}")))
+        out.append((f"{label} safe on every seed", None if d is None else _every_seed_safe(d)))
         for plain in DIAM_BASELINES:
             # its own variant, else the variant's first part ("(paper flow, 50 episodes)": "(paper flow)"), else the plain row
             first = f" ({variant.strip(' ()').split(',')[0]})" if variant else ""
