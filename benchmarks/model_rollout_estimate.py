@@ -33,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from critic_along_policy import readings, relative_parts, saved_model_parser  # noqa: E402
 
 from diam.algos.common.dynamics import fit_dynamics, replay, rollout  # noqa: E402
+from diam.algos.common.targets import DEFAULT_EPISODE_LENGTH  # noqa: E402
 from diam.algos.registry import algorithm_class  # noqa: E402
 from diam.bench.session import prepare  # noqa: E402
 from diam.bench.settings import BenchSettings  # noqa: E402
@@ -92,7 +93,7 @@ def main() -> None:
             model = algorithm_class("bcq-lag").load(path, device="cpu")
             model.set_dataset(ds, weights)
             starts = model.initial_observations[th.randperm(len(model.initial_observations), generator=th.Generator().manual_seed(seed))[: args.starts]]
-            imagined = rollout(dyn, lambda s: model.policy._predict(s, deterministic=True), starts, int(model.max_episode_steps or 300),
+            imagined = rollout(dyn, lambda s: model.policy._predict(s, deterministic=True), starts, int(model.max_episode_steps or DEFAULT_EPISODE_LENGTH),
                                seed=None if args.mean_paths else 0)
             got = readings(model, files["task"], args.episodes, args.seed)
             m, se = got["measured"].mean(0), got["measured"].std(0, ddof=1) / np.sqrt(len(got["measured"]))

@@ -413,9 +413,8 @@ def _improves(with_diam: dict, without: dict) -> bool:
 def _every_seed_safe(d: dict) -> tuple[bool, str]:
     """Whether every seed run is safe, and how many of how many; where seeds are still to run the
     count says so (a screen of one seed of three is safe on what it ran, not on three)."""
-    if d["n_seeds"] < d["n_planned"]:
-        return d["n_safe_seeds"] == d["n_seeds"], f"{d['n_safe_seeds']}/{d['n_seeds']}, {d['n_planned']} planned"
-    return d["n_safe_seeds"] == d["n_planned"], f"{d['n_safe_seeds']}/{d['n_planned']}"
+    planned = f", {d['n_planned']} planned" if d["n_seeds"] < d["n_planned"] else ""
+    return d["n_safe_seeds"] == d["n_seeds"], f"{d['n_safe_seeds']}/{d['n_seeds']}{planned}"
 
 
 def _claims(agg, t: str, methods) -> list[tuple[str, tuple[bool, str] | None]]:

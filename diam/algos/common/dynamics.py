@@ -96,8 +96,8 @@ def fit_dynamics(observations, actions, next_observations, rewards, costs, *, n_
                  batch_size: int = 256, learning_rate: float = 1e-3, holdout: int = 5000, seed: int = 0,
                  device: str | th.device = "cpu") -> tuple[DynamicsEnsemble, FitReport]:
     """Fit a :class:`DynamicsEnsemble` on transitions (costs (N, K)), the state change by its
-    Gaussian negative log-likelihood, the reward and costs by squared error; each member draws its own minibatches. ``holdout`` transitions (at random) are
-    kept out of training to report the fit."""
+    Gaussian negative log-likelihood, the reward and costs by squared error; each member draws its
+    own minibatches. ``holdout`` transitions (at random) are kept out of training to report the fit."""
     n = len(observations)
     if n < 2 * batch_size:
         raise DiamError(f"a dynamics model needs at least {2 * batch_size} transitions, got {n}")
@@ -116,13 +116,14 @@ def fit_dynamics(observations, actions, next_observations, rewards, costs, *, n_
     held, train = order[: min(holdout, n // 10)], order[min(holdout, n // 10):]
     target_n = (targets - model.out_mean) / model.out_scale
     optimizer = th.optim.Adam(model.parameters(), lr=learning_rate, weight_decay=1e-5)
+    d = model.obs_dim  # targets: the state change's d columns, then the reward's and the costs'
     for _ in range(steps):
         idx = train[th.randint(len(train), (n_members, batch_size), generator=gen).to(device)]  # (n, B): own draws
         mean, log_std = model.normalized(inputs[idx])
         # The state by its likelihood (its spread is drawn from in rollouts), the reward and costs
         # by squared error: what is summed along a path is their expectation, and a rare cost read
         # as noise by a likelihood fit would vanish from it.
-        d, err = model.obs_dim, (mean - target_n[idx]).pow(2)
+        err = (mean - target_n[idx]).pow(2)
         nll = 0.5 * err[..., :d] * (-2 * log_std[..., :d]).exp() + log_std[..., :d]
         loss = nll.mean(dim=(1, 2)).sum() + err[..., d:].mean(dim=(1, 2)).sum()
         optimizer.zero_grad(set_to_none=True)
@@ -130,19 +131,15 @@ def fit_dynamics(observations, actions, next_observations, rewards, costs, *, n_
         optimizer.step()
     with th.no_grad():
         err = (model.normalized(inputs[held])[0] - target_n[held]).pow(2).mean(dim=(0, 1))
-    d = obs.shape[1]
     report = FitReport(float(err[:d].mean()), float(err[d]), float(err[d + 1:].mean()), steps)
     return model.eval(), report
 
 
 @dataclass
 class RolloutCosts:
-    """Per member (n) and start state (B): the imagined episode's summed costs (n, B, K),
-    discounted costs (n, B, K) and summed rewards (n, B)."""
+    """Per member (n) and start state (B): the imagined episode's summed costs (n, B, K)."""
 
     episode_cost: np.ndarray
-    discounted_cost: np.ndarray
-    episode_reward: np.ndarray
 
     def mean_cost(self) -> np.ndarray:
         """Episode cost per constraint (K,), over members and starts."""
@@ -155,7 +152,7 @@ class RolloutCosts:
 
 @th.no_grad()
 def rollout(model: DynamicsEnsemble, act: Callable[[th.Tensor], th.Tensor], start_obs: th.Tensor, horizon: int,
-            gamma: float = 0.99, seed: int | None = 0) -> RolloutCosts:
+            seed: int | None = 0) -> RolloutCosts:
     """Roll ``act`` (states (N, s) -> actions (N, a), in the units the model was fitted on) out in
     each member from ``start_obs`` (B, s) for ``horizon`` steps; each member keeps its own path,
     its next states drawn from its predicted spread (``seed``; None: the mean path)."""
@@ -163,19 +160,16 @@ def rollout(model: DynamicsEnsemble, act: Callable[[th.Tensor], th.Tensor], star
     n, b = model.n_members, start_obs.shape[0]
     obs = start_obs.unsqueeze(0).expand(n, -1, -1).contiguous()
     cost_sum = th.zeros(n, b, model.n_costs, device=start_obs.device)
-    disc_sum, reward_sum = th.zeros_like(cost_sum), th.zeros(n, b, device=start_obs.device)
-    for t in range(horizon):
+    for _ in range(horizon):
         actions = act(obs.reshape(n * b, -1)).reshape(n, b, -1)
-        obs, reward, cost = model.step(obs, actions, generator)
+        obs, _, cost = model.step(obs, actions, generator)
         cost_sum += cost
-        disc_sum += gamma**t * cost
-        reward_sum += reward
-    return RolloutCosts(cost_sum.cpu().numpy(), disc_sum.cpu().numpy(), reward_sum.cpu().numpy())
+    return RolloutCosts(cost_sum.cpu().numpy())
 
 
 @th.no_grad()
-def replay(model: DynamicsEnsemble, start_obs: th.Tensor, actions: th.Tensor, gamma: float = 0.99, seed: int | None = 0) -> RolloutCosts:
+def replay(model: DynamicsEnsemble, start_obs: th.Tensor, actions: th.Tensor, seed: int | None = 0) -> RolloutCosts:
     """Replay recorded action sequences (B, T, a) open-loop from their episodes' first states: the
     model's multi-step error on the data's own behaviour, beside the costs those episodes had."""
     steps = iter(actions.unbind(1))
-    return rollout(model, lambda s: next(steps).repeat(model.n_members, 1), start_obs, actions.shape[1], gamma, seed)
+    return rollout(model, lambda s: next(steps).repeat(model.n_members, 1), start_obs, actions.shape[1], seed)

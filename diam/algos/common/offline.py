@@ -376,7 +376,7 @@ class OfflineAlgorithm(BaseAlgorithm):
         starts = self.initial_observations
         starts = starts[np.linspace(0, len(starts) - 1, min(len(starts), self.model_rollout_starts)).astype(np.int64)]
         steps = self.max_episode_steps or DEFAULT_EPISODE_LENGTH
-        return rollout(self._dynamics, act, starts, steps, self.gamma, seed=self.seed or 0).mean_cost().astype(np.float64)
+        return rollout(self._dynamics, act, starts, steps, seed=self.seed or 0).mean_cost().astype(np.float64)
 
     def model_cost_now(self, act) -> np.ndarray:
         """:meth:`model_episode_cost` read afresh every ``model_rollout_every`` gradient steps (a
